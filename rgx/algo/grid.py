@@ -1,0 +1,165 @@
+"""Occupancy grid: a numpy array of cell states with its geometry.
+
+Conventions (used everywhere in rgx):
+
+* ``data[row, col]`` with ``row`` growing with world *y* and ``col`` with world *x*
+  (row 0 is the lowest y; map files store the top row first and are flipped on I/O).
+* Cell states follow ROS ``nav_msgs/OccupancyGrid``: ``FREE = 0``, ``OCCUPIED = 100``,
+  ``UNKNOWN = -1``, stored as ``int8``. No other values are allowed.
+* ``resolution`` is metres per cell; ``origin`` is the world pose (x [m], y [m], yaw [rad])
+  of the lower-left corner of cell (0, 0), as in map_server.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Final
+
+import numpy as np
+import numpy.typing as npt
+
+FREE: Final = np.int8(0)
+OCCUPIED: Final = np.int8(100)
+UNKNOWN: Final = np.int8(-1)
+
+CellArray = npt.NDArray[np.int8]
+BoolArray = npt.NDArray[np.bool_]
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+
+
+class GridError(ValueError):
+    """An occupancy grid was built from inconsistent values."""
+
+
+@dataclass(frozen=True, eq=False)
+class OccupancyGrid:
+    """A 2D occupancy grid.
+
+    Attributes:
+        data: ``int8`` array of shape (rows, cols) holding FREE, OCCUPIED or UNKNOWN.
+        resolution: cell side length in metres (> 0).
+        origin: world pose (x [m], y [m], yaw [rad]) of the lower-left corner of cell (0, 0).
+    """
+
+    data: CellArray
+    resolution: float
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    _cos: float = field(init=False, repr=False)
+    _sin: float = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.data, np.ndarray) or self.data.ndim != 2:
+            raise GridError("grid data must be a 2D numpy array")
+        if self.data.dtype != np.int8:
+            raise GridError(f"grid data must be int8, got {self.data.dtype}")
+        if self.data.shape[0] == 0 or self.data.shape[1] == 0:
+            raise GridError(f"grid must have at least one cell, got shape {self.data.shape}")
+        if not (math.isfinite(self.resolution) and self.resolution > 0):
+            raise GridError(f"resolution must be a positive number of metres, got {self.resolution}")
+        if len(self.origin) != 3 or not all(math.isfinite(v) for v in self.origin):
+            raise GridError(f"origin must be three finite numbers (x, y, yaw), got {self.origin}")
+        bad = ~((self.data == FREE) | (self.data == OCCUPIED) | (self.data == UNKNOWN))
+        if bad.any():
+            values = np.unique(self.data[bad])[:5].tolist()
+            raise GridError(f"grid holds values other than 0, 100 and -1: {values}")
+        object.__setattr__(self, "origin", tuple(float(v) for v in self.origin))
+        object.__setattr__(self, "_cos", math.cos(self.origin[2]))
+        object.__setattr__(self, "_sin", math.sin(self.origin[2]))
+
+    # -- construction -----------------------------------------------------------------
+    @classmethod
+    def unknown_like(cls, other: OccupancyGrid) -> OccupancyGrid:
+        """An all-unknown grid with the geometry of ``other``."""
+        return cls(np.full_like(other.data, UNKNOWN), other.resolution, other.origin)
+
+    def with_data(self, data: CellArray) -> OccupancyGrid:
+        """A grid with the same geometry and new cell states."""
+        return OccupancyGrid(data, self.resolution, self.origin)
+
+    # -- geometry ---------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, cols)."""
+        return (int(self.data.shape[0]), int(self.data.shape[1]))
+
+    @property
+    def width_m(self) -> float:
+        return self.data.shape[1] * self.resolution
+
+    @property
+    def height_m(self) -> float:
+        return self.data.shape[0] * self.resolution
+
+    @property
+    def cell_area_m2(self) -> float:
+        return self.resolution * self.resolution
+
+    def world_to_cell(self, xy: npt.ArrayLike) -> IntArray:
+        """World points (..., 2) [m] to integer cells (..., 2) as (row, col).
+
+        Cells outside the grid are returned as they are; see :meth:`in_bounds`.
+        """
+        p = np.asarray(xy, dtype=np.float64)
+        inv = 1.0 / self.resolution
+        if self.origin[2] == 0.0:
+            out = np.empty(p.shape, dtype=np.intp)
+            out[..., 0] = np.floor((p[..., 1] - self.origin[1]) * inv)
+            out[..., 1] = np.floor((p[..., 0] - self.origin[0]) * inv)
+            return out
+        dx = p[..., 0] - self.origin[0]
+        dy = p[..., 1] - self.origin[1]
+        lx = self._cos * dx + self._sin * dy
+        ly = -self._sin * dx + self._cos * dy
+        col = np.floor(lx * inv).astype(np.intp)
+        row = np.floor(ly * inv).astype(np.intp)
+        return np.stack([row, col], axis=-1)
+
+    def cell_to_world(self, rc: npt.ArrayLike) -> FloatArray:
+        """Cells (..., 2) as (row, col) to the world coordinates (..., 2) [m] of their centres."""
+        c = np.asarray(rc, dtype=np.float64)
+        lx = (c[..., 1] + 0.5) * self.resolution
+        ly = (c[..., 0] + 0.5) * self.resolution
+        x = self.origin[0] + self._cos * lx - self._sin * ly
+        y = self.origin[1] + self._sin * lx + self._cos * ly
+        return np.stack([x, y], axis=-1)
+
+    def in_bounds(self, rc: npt.ArrayLike) -> BoolArray:
+        """Whether cells (..., 2) as (row, col) lie inside the grid."""
+        c = np.asarray(rc)
+        rows, cols = self.shape
+        return (c[..., 0] >= 0) & (c[..., 0] < rows) & (c[..., 1] >= 0) & (c[..., 1] < cols)
+
+    # -- states -----------------------------------------------------------------------
+    @property
+    def free(self) -> BoolArray:
+        return self.data == FREE
+
+    @property
+    def occupied(self) -> BoolArray:
+        return self.data == OCCUPIED
+
+    @property
+    def unknown(self) -> BoolArray:
+        return self.data == UNKNOWN
+
+    def known_area_m2(self) -> float:
+        """Area of cells that are free or occupied, in square metres."""
+        return float(np.count_nonzero(~self.unknown)) * self.cell_area_m2
+
+
+def grid_from_strings(rows: list[str], resolution: float = 1.0) -> OccupancyGrid:
+    """Build a grid from text, for tests and examples.
+
+    ``.`` is free, ``#`` occupied and ``?`` unknown. The *first* string is the *top* row
+    (largest y), as a reader sees it.
+    """
+    table = {".": FREE, "#": OCCUPIED, "?": UNKNOWN}
+    if not rows or len({len(r) for r in rows}) != 1:
+        raise GridError("rows must be non-empty strings of equal length")
+    try:
+        data = np.array([[table[ch] for ch in r] for r in reversed(rows)], dtype=np.int8)
+    except KeyError as exc:
+        raise GridError(f"unknown cell character {exc.args[0]!r}; use '.', '#' or '?'") from None
+    return OccupancyGrid(data, resolution)

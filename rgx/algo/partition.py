@@ -1,0 +1,61 @@
+"""Voronoi-like partition of the unknown space into regions, one per surviving frontier."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+from scipy import ndimage
+
+from rgx.algo.frontiers import Frontier
+from rgx.algo.grid import BoolArray, OccupancyGrid
+
+NO_REGION = -1
+
+
+_FOUR = ndimage.generate_binary_structure(2, 1)
+
+
+def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray:
+    """Unknown cells inside ``roi`` that a robot could still uncover: those 4-connected,
+    through unknown cells in ``roi``, to an unknown cell beside a free cell.
+
+    Unknown pockets sealed by obstacles (the inside of a wall or a block, a closed room)
+    are nobody's work and belong to no region.
+    """
+    unknown = grid.unknown if roi is None else grid.unknown & roi
+    free = grid.free
+    beside_free = np.zeros_like(unknown)
+    beside_free[1:, :] |= free[:-1, :]
+    beside_free[:-1, :] |= free[1:, :]
+    beside_free[:, 1:] |= free[:, :-1]
+    beside_free[:, :-1] |= free[:, 1:]
+    labels, n = ndimage.label(unknown, structure=_FOUR)
+    if n == 0:
+        return unknown
+    touching = np.zeros(n + 1, dtype=bool)
+    touching[labels[unknown & beside_free]] = True
+    touching[0] = False
+    return touching[labels]
+
+
+def partition_unknown(
+    grid: OccupancyGrid, frontiers: Sequence[Frontier], roi: BoolArray | None = None
+) -> npt.NDArray[np.int32]:
+    """Label each open unknown cell inside ``roi`` (see :func:`open_unknown`) with the
+    position (in ``frontiers``) of the frontier whose nearest cell is closest to it
+    (Euclidean); every other cell gets ``NO_REGION``. With no frontier, nothing is labelled.
+
+    Ties between equally distant frontiers go to one of them, deterministically.
+    """
+    labels = np.full(grid.shape, NO_REGION, dtype=np.int32)
+    if not frontiers:
+        return labels
+    owner = np.full(grid.shape, NO_REGION, dtype=np.int32)
+    for i, f in enumerate(frontiers):
+        owner[f.cells[:, 0], f.cells[:, 1]] = i
+    _, (near_r, near_c) = ndimage.distance_transform_edt(owner == NO_REGION, return_indices=True)
+    target = open_unknown(grid, roi)
+    labels[target] = owner[near_r[target], near_c[target]]
+    return labels

@@ -1,0 +1,243 @@
+"""The RegionGraph planner: one entry point, :func:`plan`, from a map to robot subtasks."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from scipy.sparse.csgraph import dijkstra
+
+from rgx.algo.frontiers import Frontier, cluster_frontiers, detect_frontier_cells
+from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
+from rgx.algo.partition import partition_unknown
+from rgx.algo.region_graph import (
+    ExplorationStats,
+    RegionGraph,
+    build_region_graph,
+    travel_per_area,
+)
+from rgx.algo.routing import (
+    Routes,
+    RoutingProblem,
+    RoutingSolver,
+    build_routing_problem,
+    make_solver,
+    solve_open_vrp,
+)
+from rgx.algo.rrg import RRG, RRGParams, RRGUpdate
+from rgx.algo.settings import PlannerSettings
+from rgx.algo.viewpoints import ViewpointSelection, select_viewpoints
+
+STAGES = ("rrg", "frontiers", "viewpoints", "partition", "distances", "graph", "routing", "paths")
+
+
+def rrg_params(settings: PlannerSettings) -> RRGParams:
+    return RRGParams(
+        step_m=settings.rrg_step_m,
+        connect_radius_m=settings.rrg_connect_radius_m,
+        min_spacing_m=settings.rrg_min_spacing_m,
+        robot_radius_m=settings.robot_radius_m,
+        batch=settings.rrg_batch,
+        max_rounds=settings.rrg_max_rounds,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class RobotAssignment:
+    """One robot's part of a plan (its subtask).
+
+    Attributes:
+        robot: robot index (position in the ``robots_xy`` given to :func:`plan`).
+        regions: region indices (into ``Plan.graph.regions``) in visiting order.
+        roi: mask of the cells of those regions (the subtask's ROI).
+        guide_path_xy: (m, 2) path along the RRG from the robot to the first region's
+            viewpoint, world metres; empty when the robot has no region.
+        cost_m: route cost (travel + workload), metres.
+    """
+
+    robot: int
+    regions: tuple[int, ...]
+    roi: BoolArray
+    guide_path_xy: FloatArray
+    cost_m: float
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """A plan and everything that explains it (for tests and pictures).
+
+    ``viewpoint_distance_m[i, j]`` is the RRG travel distance between the viewpoints of
+    ``viewpoints.viewpoints[i]`` and ``[j]``; ``robot_distance_m[v, i]`` from robot v to
+    viewpoint i. ``labels`` is the partition, by viewpoint position.
+    """
+
+    robots_xy: FloatArray
+    frontiers: tuple[Frontier, ...]
+    viewpoints: ViewpointSelection
+    labels: npt.NDArray[np.int32]
+    graph: RegionGraph
+    problem: RoutingProblem
+    routes: Routes
+    assignments: tuple[RobotAssignment, ...]
+    robot_attached: BoolArray
+    viewpoint_distance_m: FloatArray
+    robot_distance_m: FloatArray
+    rrg: RRG
+    rrg_update: RRGUpdate
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def total_time_s(self) -> float:
+        return sum(self.timings_s.values())
+
+    @property
+    def complete(self) -> bool:
+        """True when there is nothing left to explore: no region survived."""
+        return self.graph.size == 0
+
+
+def plan(
+    grid: OccupancyGrid,
+    robots_xy: npt.ArrayLike,
+    *,
+    rng: np.random.Generator,
+    settings: PlannerSettings | None = None,
+    roi: BoolArray | None = None,
+    rrg: RRG | None = None,
+    stats: ExplorationStats | None = None,
+    solver: RoutingSolver | None = None,
+) -> Plan:
+    """Plan the exploration of the unknown cells of ``grid`` inside ``roi``.
+
+    Args:
+        grid: the (merged) map.
+        robots_xy: (k, 2) robot positions, world metres.
+        rng: the only source of randomness (RRG growth, viewpoint samples).
+        settings: planner parameters (defaults: :class:`PlannerSettings`).
+        roi: region of interest mask (None: the whole map).
+        rrg: the graph from the previous plan on the same map geometry, to grow
+            incrementally; it is updated in place and returned in ``Plan.rrg``.
+        stats: distance travelled and area explored so far, for the workload ratio.
+        solver: routing back end (default: the one named in ``settings``).
+    """
+    s = settings or PlannerSettings()
+    stats = stats or ExplorationStats()
+    robots = np.asarray(robots_xy, dtype=np.float64).reshape(-1, 2)
+    if robots.shape[0] == 0:
+        raise ValueError("plan() needs at least one robot")
+    if roi is not None and roi.shape != grid.shape:
+        raise ValueError(f"roi shape {roi.shape} differs from the grid's {grid.shape}")
+    timings: dict[str, float] = {}
+    clock = time.perf_counter
+
+    t = clock()
+    graph_rrg = rrg if rrg is not None else RRG(rrg_params(s))
+    update = graph_rrg.update(grid, robots, rng)
+    timings["rrg"] = clock() - t
+
+    t = clock()
+    frontiers = cluster_frontiers(
+        grid, detect_frontier_cells(grid, roi), s.sensor_range_m, s.min_frontier_cells
+    )
+    timings["frontiers"] = clock() - t
+
+    t = clock()
+    selection = select_viewpoints(
+        grid,
+        frontiers,
+        graph_rrg,
+        rng,
+        sensor_range_m=s.sensor_range_m,
+        samples=s.viewpoint_samples,
+        fov_threshold=s.fov_threshold,
+        probe_cells=s.fov_probe_cells,
+    )
+    timings["viewpoints"] = clock() - t
+
+    t = clock()
+    vps = selection.viewpoints
+    labels = partition_unknown(grid, [frontiers[v.frontier] for v in vps], roi)
+    timings["partition"] = clock() - t
+
+    t = clock()
+    k, m = robots.shape[0], len(vps)
+    robot_links = graph_rrg.connections(robots, grid.free)
+    attached = np.array([nodes.size > 0 for nodes, _ in robot_links], dtype=bool)
+    extra = robot_links + [(v.links, v.link_lengths_m) for v in vps]
+    # Robots only leave their position: no shortest path runs through another robot.
+    adjacency = graph_rrg.adjacency(extra, outgoing_only=[True] * k + [False] * m)
+    sources = graph_rrg.n_nodes + np.arange(k + m)
+    dist, pred = dijkstra(adjacency, directed=True, indices=sources, return_predecessors=True)
+    between = dist[:, sources]
+    robot_distance = between[:k, k:]
+    vp_distance = between[k:, k:]
+    timings["distances"] = clock() - t
+
+    t = clock()
+    ratio = travel_per_area(stats, s.travel_per_area_prior_m_per_m2, s.min_explored_area_for_ratio_m2)
+    vp_xy = np.stack([v.xy for v in vps]) if vps else np.zeros((0, 2))
+    frontier_of_label = np.array([v.frontier for v in vps], dtype=np.intp)
+    region_graph = build_region_graph(
+        labels, frontier_of_label, vp_xy, vp_distance, grid.cell_area_m2, ratio
+    )
+    timings["graph"] = clock() - t
+
+    t = clock()
+    region_labels = np.array([r.label for r in region_graph.regions], dtype=np.intp)
+    problem = build_routing_problem(
+        region_graph,
+        robot_distance[:, region_labels],
+        count_end_workloads=s.count_end_workloads,
+    )
+    routes = solve_open_vrp(
+        problem,
+        objective=s.objective,
+        solver=solver or make_solver(s.solver),
+        time_limit_s=s.solver_time_limit_s,
+        solution_limit=s.solver_solution_limit,
+    )
+    timings["routing"] = clock() - t
+
+    t = clock()
+    assignments = []
+    coords = np.vstack([graph_rrg.nodes, robots, vp_xy])
+    for v, seq in enumerate(routes.sequences):
+        if seq:
+            first_label = int(region_labels[seq[0]])
+            path = _walk(pred[v], int(sources[v]), int(sources[k + first_label]), coords)
+            roi_mask = np.isin(labels, region_labels[list(seq)])
+        else:
+            path = np.zeros((0, 2))
+            roi_mask = np.zeros(grid.shape, dtype=bool)
+        assignments.append(RobotAssignment(v, seq, roi_mask, path, routes.costs_m[v]))
+    timings["paths"] = clock() - t
+
+    return Plan(
+        robots_xy=robots,
+        frontiers=tuple(frontiers),
+        viewpoints=selection,
+        labels=labels,
+        graph=region_graph,
+        problem=problem,
+        routes=routes,
+        assignments=tuple(assignments),
+        robot_attached=attached,
+        viewpoint_distance_m=vp_distance,
+        robot_distance_m=robot_distance,
+        rrg=graph_rrg,
+        rrg_update=update,
+        timings_s=timings,
+    )
+
+
+def _walk(pred: IntArray, source: int, target: int, coords: FloatArray) -> FloatArray:
+    """The shortest path source -> target from a predecessor row, as world points."""
+    chain = [target]
+    while chain[-1] != source:
+        prev = int(pred[chain[-1]])
+        if prev < 0:
+            raise AssertionError("guide path target is not reachable from its robot")
+        chain.append(prev)
+    return coords[chain[::-1]]

@@ -1,0 +1,272 @@
+"""Routing: the open vehicle routing problem over the RegionGraph.
+
+Nodes are the regions plus one start node per robot. Costs (metres):
+
+* region i -> region j: d*_ij = (w_i + w_j) / 2 + d_ij;
+* robot -> region j: the travel distance to j's viewpoint (+ w_j / 2, see below);
+* region i -> route end: 0 (+ w_i / 2); routes are open, robots do not return.
+
+With ``count_end_workloads`` (the default) the half workloads on the first and last arcs
+make a route's cost equal to its travel plus the whole workload of its regions, so the
+longest route is the exploration time the plan predicts (the makespan). Without it, the
+costs are DESIGN.md's literal d*, where a route's two end regions count half.
+
+One robot gives an open travelling-salesman path. The solver sits behind a small seam
+(:class:`RoutingSolver`); OR-Tools is the default back end.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from rgx.algo.grid import BoolArray, FloatArray
+from rgx.algo.region_graph import RegionGraph
+from rgx.algo.settings import Objective
+
+CENTIMETRES_PER_METRE = 100
+_FORBIDDEN_CM = 10**9
+"""Integer cost (cm) standing for 'no such arc' in solver matrices (10,000 km)."""
+
+
+class RoutingError(RuntimeError):
+    """The routing solver found no solution."""
+
+
+@dataclass(frozen=True, eq=False)
+class RoutingProblem:
+    """The open VRP instance, costs in metres; ``inf`` marks an impossible arc."""
+
+    region_cost_m: FloatArray
+    """(n, n) d*_ij between regions (diagonal 0)."""
+    start_cost_m: FloatArray
+    """(k, n) robot -> region."""
+    end_cost_m: FloatArray
+    """(n,) region -> route end."""
+
+    @property
+    def n_regions(self) -> int:
+        return int(self.end_cost_m.shape[0])
+
+    @property
+    def n_robots(self) -> int:
+        return int(self.start_cost_m.shape[0])
+
+    @property
+    def reachable(self) -> BoolArray:
+        """(k, n): whether robot v can reach region j."""
+        return np.isfinite(self.start_cost_m)
+
+    def route_cost(self, robot: int, sequence: Sequence[int]) -> float:
+        """Cost in metres of ``robot`` visiting ``sequence`` (the sum of its arcs)."""
+        if not sequence:
+            return 0.0
+        cost = float(self.start_cost_m[robot, sequence[0]])
+        for a, b in zip(sequence[:-1], sequence[1:], strict=True):
+            cost += float(self.region_cost_m[a, b])
+        return cost + float(self.end_cost_m[sequence[-1]])
+
+
+def build_routing_problem(
+    graph: RegionGraph, robot_distance_m: FloatArray, *, count_end_workloads: bool = True
+) -> RoutingProblem:
+    """Cost matrices of the open VRP from the graph and robot -> viewpoint distances (k, n)."""
+    w = graph.workload_m
+    n = graph.size
+    region_cost = (w[:, None] + w[None, :]) / 2.0 + graph.distance_m
+    np.fill_diagonal(region_cost, 0.0)
+    start = np.array(robot_distance_m, dtype=np.float64).reshape(-1, n)
+    end = np.zeros(n)
+    if count_end_workloads:
+        start = start + w[None, :] / 2.0
+        end = w / 2.0
+    return RoutingProblem(region_cost, start, end)
+
+
+@dataclass(frozen=True)
+class Routes:
+    """A solution: one region sequence per robot and its cost.
+
+    Attributes:
+        sequences: per robot, the region indices in visiting order.
+        costs_m: per robot, the route cost (metres).
+        unassigned: regions that no robot can reach (left out of every route).
+        solver: back end name. objective: what it minimised. solve_time_s: wall time.
+    """
+
+    sequences: tuple[tuple[int, ...], ...]
+    costs_m: tuple[float, ...]
+    unassigned: tuple[int, ...]
+    solver: str
+    objective: Objective
+    solve_time_s: float
+
+    @property
+    def makespan_m(self) -> float:
+        return max(self.costs_m, default=0.0)
+
+    @property
+    def total_m(self) -> float:
+        return float(sum(self.costs_m))
+
+
+class RoutingSolver(Protocol):
+    """A back end: returns one sequence per robot covering every region it is given.
+
+    ``problem`` only holds regions that some robot can reach; a region may be given only
+    to robots for which ``problem.reachable`` is True.
+    """
+
+    name: str
+
+    def solve(
+        self,
+        problem: RoutingProblem,
+        *,
+        objective: Objective,
+        time_limit_s: float,
+        solution_limit: int | None,
+    ) -> list[list[int]]: ...
+
+
+def to_centimetres(cost_m: FloatArray) -> np.ndarray:
+    """Metres to integer centimetres, with ``inf`` as a large forbidden cost."""
+    out = np.full(cost_m.shape, _FORBIDDEN_CM, dtype=np.int64)
+    fin = np.isfinite(cost_m)
+    out[fin] = np.minimum(np.rint(cost_m[fin] * CENTIMETRES_PER_METRE), _FORBIDDEN_CM)
+    return out
+
+
+class OrToolsSolver:
+    """OR-Tools routing: parallel cheapest insertion, then guided local search.
+
+    'makespan' adds a cost dimension with a global span cost (coefficient
+    ``span_coefficient``) so the longest route dominates and the total breaks ties.
+    """
+
+    name = "ortools"
+
+    def __init__(self, span_coefficient: int = 100) -> None:
+        self.span_coefficient = span_coefficient
+
+    def solve(
+        self,
+        problem: RoutingProblem,
+        *,
+        objective: Objective,
+        time_limit_s: float,
+        solution_limit: int | None,
+    ) -> list[list[int]]:
+        from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+        n, k = problem.n_regions, problem.n_robots
+        size = n + k + 1
+        end = n + k
+        m = np.full((size, size), np.inf)
+        m[:n, :n] = problem.region_cost_m
+        m[n:end, :n] = problem.start_cost_m
+        m[:n, end] = problem.end_cost_m
+        m[n:end, end] = 0.0
+        m[end, :] = 0.0
+        np.fill_diagonal(m, 0.0)
+        cm = to_centimetres(m)
+
+        manager = pywrapcp.RoutingIndexManager(size, k, [n + v for v in range(k)], [end] * k)
+        routing = pywrapcp.RoutingModel(manager)
+        transit = routing.RegisterTransitMatrix(cm.tolist())
+        routing.SetArcCostEvaluatorOfAllVehicles(transit)
+        if objective == "makespan" and k > 1:
+            routing.AddDimension(transit, 0, 2**62, True, "cost")
+            routing.GetDimensionOrDie("cost").SetGlobalSpanCostCoefficient(self.span_coefficient)
+        reach = problem.reachable
+        for j in range(n):
+            if not reach[:, j].all():
+                allowed = [int(v) for v in np.flatnonzero(reach[:, j])]
+                routing.SetAllowedVehiclesForIndex(allowed, manager.NodeToIndex(j))
+
+        params = pywrapcp.DefaultRoutingSearchParameters()
+        params.first_solution_strategy = (
+            routing_enums_pb2.FirstSolutionStrategy.PARALLEL_CHEAPEST_INSERTION
+        )
+        params.local_search_metaheuristic = (
+            routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+        )
+        params.time_limit.FromMilliseconds(max(1, round(time_limit_s * 1000)))
+        if solution_limit is not None:
+            params.solution_limit = solution_limit
+        solution = routing.SolveWithParameters(params)
+        if solution is None:
+            raise RoutingError(f"OR-Tools found no route for {n} regions and {k} robots")
+        routes: list[list[int]] = []
+        for v in range(k):
+            seq = []
+            index = routing.Start(v)
+            while not routing.IsEnd(index):
+                node = manager.IndexToNode(index)
+                if node < n:
+                    seq.append(int(node))
+                index = solution.Value(routing.NextVar(index))
+            routes.append(seq)
+        return routes
+
+
+def make_solver(name: str) -> RoutingSolver:
+    """The back end called ``name`` ('ortools' or 'lkh')."""
+    if name == "ortools":
+        return OrToolsSolver()
+    if name == "lkh":
+        from rgx.algo.lkh import LkhSolver
+
+        return LkhSolver()
+    raise ValueError(f"unknown routing solver {name!r}; choose 'ortools' or 'lkh'")
+
+
+def solve_open_vrp(
+    problem: RoutingProblem,
+    *,
+    objective: Objective = "makespan",
+    solver: RoutingSolver | None = None,
+    time_limit_s: float = 0.05,
+    solution_limit: int | None = None,
+) -> Routes:
+    """Give every reachable region to exactly one robot, minimising ``objective``.
+
+    Regions no robot can reach are returned in ``Routes.unassigned``. Raises
+    :class:`RoutingError` when the back end fails and ``ValueError`` for an empty team.
+    """
+    k, n = problem.n_robots, problem.n_regions
+    if k == 0:
+        raise ValueError("routing needs at least one robot")
+    solver = solver or OrToolsSolver()
+    t0 = time.perf_counter()
+    reachable_any = problem.reachable.any(axis=0)
+    keep = np.flatnonzero(reachable_any)
+    unassigned = tuple(int(j) for j in np.flatnonzero(~reachable_any))
+    if keep.size == 0:
+        seqs: list[list[int]] = [[] for _ in range(k)]
+    elif keep.size == 1:
+        v = int(np.argmin(problem.start_cost_m[:, keep[0]]))
+        seqs = [[int(keep[0])] if u == v else [] for u in range(k)]
+    else:
+        sub = RoutingProblem(
+            problem.region_cost_m[np.ix_(keep, keep)],
+            problem.start_cost_m[:, keep],
+            problem.end_cost_m[keep],
+        )
+        local = solver.solve(
+            sub, objective=objective, time_limit_s=time_limit_s, solution_limit=solution_limit
+        )
+        seqs = [[int(keep[j]) for j in route] for route in local]
+    elapsed = time.perf_counter() - t0
+    return Routes(
+        sequences=tuple(tuple(s) for s in seqs),
+        costs_m=tuple(problem.route_cost(v, s) for v, s in enumerate(seqs)),
+        unassigned=unassigned,
+        solver=solver.name,
+        objective=objective,
+        solve_time_s=elapsed,
+    )

@@ -1,0 +1,318 @@
+"""An incremental rapidly-exploring random graph (RRG) over traversable space.
+
+Traversable cells are known free cells at least the robot radius away from every occupied
+cell. The graph is rooted at the robots: each growth round draws random target cells in
+the traversable space that is connected to a root and not yet covered by a node, steers
+from the nearest node towards each target by at most one step, and keeps the new point
+when the segment is collision free and the point is not too close to an existing node.
+Every new node is then joined to all nodes within the connection radius by collision-free
+edges (the "graph" in RRG). When the map grows, :meth:`RRG.update` prunes what became
+blocked and grows into the new space; nodes and edges that stay valid are kept.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage, sparse
+from scipy.spatial import cKDTree
+
+from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
+
+_EIGHT = np.ones((3, 3), dtype=bool)
+
+
+def traversable_mask(grid: OccupancyGrid, robot_radius_m: float) -> BoolArray:
+    """Free cells whose centre is farther than ``robot_radius_m`` from every occupied cell."""
+    occupied = grid.occupied
+    if not occupied.any():
+        return grid.free.copy()
+    clearance = ndimage.distance_transform_edt(~occupied) * grid.resolution
+    return grid.free & (clearance > robot_radius_m)
+
+
+def segments_free(
+    grid: OccupancyGrid, mask: BoolArray, a: FloatArray, b: FloatArray
+) -> BoolArray:
+    """For segments ``a[i] -> b[i]`` (world metres), whether every cell they cross is in ``mask``.
+
+    Points are sampled every half cell along each segment, ends included.
+    """
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 2)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 2)
+    if a.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    length = np.linalg.norm(b - a, axis=1)
+    k = max(2, math.ceil(float(length.max()) / (0.5 * grid.resolution)) + 1)
+    t = np.linspace(0.0, 1.0, k)
+    pts = a[:, None, :] + (b - a)[:, None, :] * t[None, :, None]
+    rc = grid.world_to_cell(pts)
+    inside = grid.in_bounds(rc)
+    rows = np.clip(rc[..., 0], 0, grid.shape[0] - 1)
+    cols = np.clip(rc[..., 1], 0, grid.shape[1] - 1)
+    ok = inside & mask[rows, cols]
+    return np.asarray(ok.all(axis=1))
+
+
+@dataclass(frozen=True)
+class RRGParams:
+    """Growth parameters (metres); see :class:`rgx.algo.settings.PlannerSettings`."""
+
+    step_m: float = 1.5
+    connect_radius_m: float = 3.0
+    min_spacing_m: float = 0.75
+    robot_radius_m: float = 0.3
+    batch: int = 64
+    max_rounds: int = 200
+
+
+@dataclass(frozen=True)
+class RRGUpdate:
+    """What one :meth:`RRG.update` did."""
+
+    nodes_added: int
+    nodes_pruned: int
+    edges_pruned: int
+    rounds: int
+
+
+@dataclass(eq=False)
+class RRG:
+    """The graph: node positions (world metres) and undirected edges with their lengths.
+
+    The object is the explicit state of an incremental computation: the caller keeps it
+    between plans and calls :meth:`update` with each new map.
+    """
+
+    params: RRGParams
+    nodes: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    edges: IntArray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.intp))
+    lengths: FloatArray = field(default_factory=lambda: np.zeros(0))
+    traversable: BoolArray | None = None
+    _grid: OccupancyGrid | None = None
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.nodes.shape[0])
+
+    @property
+    def n_edges(self) -> int:
+        return int(self.edges.shape[0])
+
+    # -- maintenance ------------------------------------------------------------------
+    def update(
+        self, grid: OccupancyGrid, roots_xy: FloatArray, rng: np.random.Generator
+    ) -> RRGUpdate:
+        """Adapt the graph to ``grid``: prune blocked nodes and edges, add roots, grow."""
+        if self._grid is not None and (
+            self._grid.shape != grid.shape
+            or self._grid.resolution != grid.resolution
+            or self._grid.origin != grid.origin
+        ):
+            # A different geometry invalidates every cell lookup: start again.
+            self.nodes = np.zeros((0, 2))
+            self.edges = np.zeros((0, 2), dtype=np.intp)
+            self.lengths = np.zeros(0)
+            self.traversable = None
+        trav = traversable_mask(grid, self.params.robot_radius_m)
+        previous = self.traversable
+        self._grid = grid
+        self.traversable = trav
+        pruned_nodes = pruned_edges = 0
+        if previous is not None and self.n_nodes and (previous & ~trav).any():
+            pruned_nodes, pruned_edges = self._prune(grid, trav)
+        self._add_roots(grid, trav, np.asarray(roots_xy, dtype=np.float64).reshape(-1, 2))
+        added, rounds = self._grow(grid, trav, rng)
+        return RRGUpdate(added, pruned_nodes, pruned_edges, rounds)
+
+    def _prune(self, grid: OccupancyGrid, trav: BoolArray) -> tuple[int, int]:
+        rc = grid.world_to_cell(self.nodes)
+        keep = grid.in_bounds(rc)
+        keep[keep] = trav[rc[keep, 0], rc[keep, 1]]
+        remap = np.full(self.n_nodes, -1, dtype=np.intp)
+        remap[keep] = np.arange(int(keep.sum()))
+        e = remap[self.edges]
+        ok = (e >= 0).all(axis=1)
+        ok[ok] = segments_free(grid, trav, self.nodes[self.edges[ok, 0]], self.nodes[self.edges[ok, 1]])
+        n_pruned = int((~keep).sum())
+        e_pruned = int((~ok).sum())
+        self.nodes = self.nodes[keep]
+        self.edges = e[ok]
+        self.lengths = self.lengths[ok]
+        return n_pruned, e_pruned
+
+    def _add_roots(self, grid: OccupancyGrid, trav: BoolArray, roots: FloatArray) -> None:
+        """Make sure each root has a node near it (snapped into traversable space)."""
+        if roots.shape[0] == 0 or not trav.any():
+            return
+        nearest: tuple[IntArray, IntArray] | None = None
+        for xy in roots:
+            rc = grid.world_to_cell(xy)
+            if not grid.in_bounds(rc):
+                continue
+            if trav[rc[0], rc[1]]:
+                p = xy
+            else:
+                if nearest is None:
+                    _, nearest = ndimage.distance_transform_edt(~trav, return_indices=True)
+                near_r, near_c = nearest
+                snapped = np.array([near_r[rc[0], rc[1]], near_c[rc[0], rc[1]]])
+                if np.hypot(*(snapped - rc)) * grid.resolution > self.params.connect_radius_m:
+                    continue
+                p = grid.cell_to_world(snapped)
+            if self.n_nodes:
+                d = np.linalg.norm(self.nodes - p, axis=1)
+                if d.min() < self.params.min_spacing_m:
+                    continue
+            self._append(grid, trav, p[None, :])
+
+    def _append(self, grid: OccupancyGrid, trav: BoolArray, new: FloatArray) -> IntArray:
+        """Add nodes and connect them to every node within the connection radius."""
+        first = self.n_nodes
+        self.nodes = np.concatenate([self.nodes, new])
+        idx = np.arange(first, self.n_nodes)
+        tree = cKDTree(self.nodes)
+        pairs = []
+        for i, neigh in zip(idx, tree.query_ball_point(new, self.params.connect_radius_m), strict=True):
+            for j in neigh:
+                if j < i:
+                    pairs.append((j, i))
+        if pairs:
+            e = np.asarray(pairs, dtype=np.intp)
+            ok = segments_free(grid, trav, self.nodes[e[:, 0]], self.nodes[e[:, 1]])
+            e = e[ok]
+            self.edges = np.concatenate([self.edges, e])
+            self.lengths = np.concatenate(
+                [self.lengths, np.linalg.norm(self.nodes[e[:, 0]] - self.nodes[e[:, 1]], axis=1)]
+            )
+        return idx
+
+    def _grow(self, grid: OccupancyGrid, trav: BoolArray, rng: np.random.Generator) -> tuple[int, int]:
+        if self.n_nodes == 0:
+            return 0, 0
+        p = self.params
+        res = grid.resolution
+        # Only space connected to the graph can be reached by steering.
+        labels, _ = ndimage.label(trav, structure=_EIGHT)
+        rc = grid.world_to_cell(self.nodes)
+        inb = grid.in_bounds(rc)
+        seeds = np.unique(labels[rc[inb, 0], rc[inb, 1]])
+        seeds = seeds[seeds > 0]
+        reachable = np.isin(labels, seeds)
+        node_mask = np.zeros(grid.shape, dtype=bool)
+        node_mask[rc[inb, 0], rc[inb, 1]] = True
+        cover = ndimage.distance_transform_edt(~node_mask) * res
+        candidates = reachable & (cover > p.min_spacing_m)
+        added = 0
+        stale = 0
+        rounds = 0
+        r_cells = math.ceil(p.min_spacing_m / res)
+        for rounds in range(1, p.max_rounds + 1):  # noqa: B007
+            flat = np.flatnonzero(candidates)
+            if flat.size == 0:
+                break
+            pick = rng.choice(flat, size=min(p.batch, flat.size), replace=False)
+            cells = np.stack(np.unravel_index(pick, grid.shape), axis=1)
+            targets = grid.cell_to_world(cells) + rng.uniform(-0.5, 0.5, (pick.size, 2)) * res
+            tree = cKDTree(self.nodes)
+            dist, nearest = tree.query(targets)
+            near = self.nodes[nearest]
+            scale = np.minimum(1.0, p.step_m / np.maximum(dist, 1e-9))
+            new = near + (targets - near) * scale[:, None]
+            new_rc = grid.world_to_cell(new)
+            ok = grid.in_bounds(new_rc)
+            ok[ok] = trav[new_rc[ok, 0], new_rc[ok, 1]]
+            d_new, _ = tree.query(new)
+            ok &= d_new >= p.min_spacing_m
+            ok[ok] = segments_free(grid, trav, near[ok], new[ok])
+            # A target next to its nearest node that cannot be reached is dead space.
+            blocked = ~ok & (dist <= p.step_m)
+            candidates.flat[pick[blocked]] = False
+            chosen = _thin(new[ok], p.min_spacing_m)
+            if chosen.shape[0] == 0:
+                stale += 1
+                if stale >= 3:
+                    break
+                continue
+            stale = 0
+            self._append(grid, trav, chosen)
+            added += chosen.shape[0]
+            for r0, c0 in grid.world_to_cell(chosen):
+                sl = (
+                    slice(max(0, r0 - r_cells), min(grid.shape[0], r0 + r_cells + 1)),
+                    slice(max(0, c0 - r_cells), min(grid.shape[1], c0 + r_cells + 1)),
+                )
+                rr, cc = np.ogrid[sl]
+                disk = (rr - r0) ** 2 + (cc - c0) ** 2 <= r_cells * r_cells
+                candidates[sl] &= ~disk
+        return added, rounds
+
+    # -- queries ----------------------------------------------------------------------
+    def connections(
+        self, points_xy: FloatArray, mask: BoolArray, k: int = 8, radius_m: float | None = None
+    ) -> list[tuple[IntArray, FloatArray]]:
+        """For each point, the nodes it can be joined to by a segment inside ``mask``.
+
+        Up to ``k`` nearest nodes within ``radius_m`` (default: the connection radius) are
+        tried. Returns per point (node indices, segment lengths in metres).
+        """
+        assert self._grid is not None, "update() the graph before querying it"
+        pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+        if self.n_nodes == 0 or pts.shape[0] == 0:
+            return [(np.zeros(0, dtype=np.intp), np.zeros(0)) for _ in range(pts.shape[0])]
+        radius = self.params.connect_radius_m if radius_m is None else radius_m
+        tree = cKDTree(self.nodes)
+        kk = min(k, self.n_nodes)
+        dist, idx = tree.query(pts, k=kk, distance_upper_bound=radius)
+        dist = dist.reshape(pts.shape[0], kk)
+        idx = idx.reshape(pts.shape[0], kk)
+        valid = np.isfinite(dist)
+        pi, ci = np.nonzero(valid)
+        ok = np.zeros(valid.shape, dtype=bool)
+        if pi.size:
+            ok[pi, ci] = segments_free(self._grid, mask, pts[pi], self.nodes[idx[pi, ci]])
+        return [(idx[i][ok[i]], dist[i][ok[i]]) for i in range(pts.shape[0])]
+
+    def adjacency(
+        self,
+        extra: Sequence[tuple[IntArray, FloatArray]] = (),
+        outgoing_only: Sequence[bool] | None = None,
+    ) -> sparse.csr_matrix:
+        """Sparse adjacency (edge lengths in metres) of the graph plus extra nodes.
+
+        Extra node ``i`` gets index ``n_nodes + i`` and edges to the given graph nodes,
+        in both directions unless ``outgoing_only[i]``. Graph edges go both ways.
+        """
+        n = self.n_nodes + len(extra)
+        flags = list(outgoing_only) if outgoing_only is not None else [False] * len(extra)
+        src = [self.edges[:, 0], self.edges[:, 1]]
+        dst = [self.edges[:, 1], self.edges[:, 0]]
+        val = [self.lengths, self.lengths]
+        for i, ((nodes, lengths), out_only) in enumerate(zip(extra, flags, strict=True)):
+            me = np.full(nodes.shape[0], self.n_nodes + i, dtype=np.intp)
+            src.append(me)
+            dst.append(nodes)
+            val.append(lengths)
+            if not out_only:
+                src.append(nodes)
+                dst.append(me)
+                val.append(lengths)
+        # Zero-length arcs would vanish from a sparse matrix: give them a micrometre.
+        v = np.maximum(np.concatenate(val), 1e-6)
+        m = sparse.coo_matrix((v, (np.concatenate(src), np.concatenate(dst))), shape=(n, n))
+        return m.tocsr()
+
+
+def _thin(points: FloatArray, spacing: float) -> FloatArray:
+    """Greedy subset of ``points`` whose pairwise distances are at least ``spacing``."""
+    if points.shape[0] <= 1:
+        return points
+    d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=2)
+    keep: list[int] = []
+    for i in range(points.shape[0]):
+        if all(d[i, j] >= spacing for j in keep):
+            keep.append(i)
+    return points[keep]

@@ -1,0 +1,99 @@
+"""Planner parameters: one validated, immutable settings object with units in the names."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Literal
+
+Objective = Literal["makespan", "sum"]
+SolverName = Literal["ortools", "lkh"]
+
+
+class SettingsError(ValueError):
+    """A planner parameter is out of range."""
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """Every parameter of the RegionGraph planner.
+
+    Distances are metres, times seconds, areas square metres; counts are plain integers.
+    """
+
+    sensor_range_m: float = 6.0
+    """Range sensor radius r; frontier clusters are no wider than this."""
+    robot_radius_m: float = 0.3
+    """Clearance every RRG node and edge keeps from occupied cells."""
+    min_frontier_cells: int = 4
+    """Frontier clusters with fewer cells are ignored (sensor noise, slivers)."""
+    viewpoint_samples: int = 30
+    """N: random candidate viewpoints drawn within r of each frontier cluster."""
+    fov_threshold: float = 0.2
+    """t_fov: least share of a frontier's cells a viewpoint must see (0..1, exclusive)."""
+    fov_probe_cells: int = 16
+    """Frontier cells sampled (evenly) per cluster to estimate FOV(p, f)."""
+    rrg_step_m: float = 1.5
+    """RRG steering distance: how far a new node goes from its nearest node."""
+    rrg_connect_radius_m: float = 3.0
+    """RRG nodes closer than this are joined when the segment is collision free."""
+    rrg_min_spacing_m: float = 0.75
+    """A new RRG node must be at least this far from every existing node."""
+    rrg_batch: int = 64
+    """Random samples drawn per RRG growth round."""
+    rrg_max_rounds: int = 200
+    """Upper bound on growth rounds per map update."""
+    travel_per_area_prior_m_per_m2: float = 1.0 / 12.0
+    """Workload ratio used until the team has explored enough to measure it (metres of
+    travel per square metre explored; 1 / (2 r) sweeps a band as wide as the sensor)."""
+    min_explored_area_for_ratio_m2: float = 50.0
+    """Below this explored area the prior ratio is used instead of the measured one."""
+    count_end_workloads: bool = True
+    """Charge w/2 on a route's first and last arcs so that a route's cost is its travel
+    plus the whole workload of its regions. False gives DESIGN.md's literal d* costs,
+    where the two end regions of a route count half."""
+    objective: Objective = "makespan"
+    """'makespan': minimise the longest route (then the total); 'sum': the total."""
+    solver: SolverName = "ortools"
+    """Routing back end: 'ortools' (default) or 'lkh' (elkai, optional extra)."""
+    solver_time_limit_s: float = 0.05
+    """Wall-clock budget of the routing solver per plan."""
+    solver_solution_limit: int | None = None
+    """Stop the OR-Tools search after this many solutions (reproducible tests); None = time."""
+
+    def __post_init__(self) -> None:
+        positive = (
+            "sensor_range_m",
+            "rrg_step_m",
+            "rrg_connect_radius_m",
+            "rrg_min_spacing_m",
+            "travel_per_area_prior_m_per_m2",
+            "solver_time_limit_s",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise SettingsError(f"{name} must be a positive finite number, got {value!r}")
+        if not (math.isfinite(self.robot_radius_m) and self.robot_radius_m >= 0):
+            raise SettingsError(f"robot_radius_m must be >= 0, got {self.robot_radius_m!r}")
+        if not 0.0 < self.fov_threshold < 1.0:
+            raise SettingsError(f"fov_threshold must be in (0, 1), got {self.fov_threshold!r}")
+        if self.min_explored_area_for_ratio_m2 < 0:
+            raise SettingsError("min_explored_area_for_ratio_m2 must be >= 0")
+        for name in ("min_frontier_cells", "viewpoint_samples", "fov_probe_cells", "rrg_batch"):
+            if getattr(self, name) < 1:
+                raise SettingsError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.rrg_max_rounds < 0:
+            raise SettingsError("rrg_max_rounds must be >= 0")
+        if self.rrg_connect_radius_m < self.rrg_step_m:
+            raise SettingsError("rrg_connect_radius_m must be >= rrg_step_m")
+        if self.objective not in ("makespan", "sum"):
+            raise SettingsError(f"objective must be 'makespan' or 'sum', got {self.objective!r}")
+        if self.solver not in ("ortools", "lkh"):
+            raise SettingsError(f"solver must be 'ortools' or 'lkh', got {self.solver!r}")
+        if self.solver_solution_limit is not None and self.solver_solution_limit < 1:
+            raise SettingsError("solver_solution_limit must be >= 1 or None")
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))

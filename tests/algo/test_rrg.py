@@ -1,0 +1,96 @@
+import numpy as np
+
+from rgx.algo.grid import OCCUPIED, OccupancyGrid
+from rgx.algo.rrg import RRG, RRGParams, segments_free, traversable_mask
+
+
+def walled(rows=60, cols=100, res=0.1):
+    d = np.zeros((rows, cols), np.int8)
+    d[0, :] = d[-1, :] = d[:, 0] = d[:, -1] = OCCUPIED
+    return d
+
+
+def check_graph(rrg: RRG, grid: OccupancyGrid) -> None:
+    trav = traversable_mask(grid, rrg.params.robot_radius_m)
+    rc = grid.world_to_cell(rrg.nodes)
+    assert trav[rc[:, 0], rc[:, 1]].all(), "every node is traversable"
+    a, b = rrg.nodes[rrg.edges[:, 0]], rrg.nodes[rrg.edges[:, 1]]
+    assert segments_free(grid, trav, a, b).all(), "every edge is collision free"
+    assert np.allclose(rrg.lengths, np.linalg.norm(a - b, axis=1))
+    assert (np.linalg.norm(a - b, axis=1) <= rrg.params.connect_radius_m + 1e-9).all()
+
+
+def test_traversable_keeps_the_robot_radius_from_obstacles():
+    g = OccupancyGrid(walled(10, 10), 0.1)
+    trav = traversable_mask(g, 0.25)
+    # Wall cells at 0 and 9: cell centres must be more than 0.25 m (2.5 cells) away.
+    assert trav[5].tolist() == [False] * 3 + [True] * 4 + [False] * 3
+
+
+def test_segment_check_sees_a_thin_wall():
+    d = walled()
+    d[:, 50] = OCCUPIED
+    g = OccupancyGrid(d, 0.1)
+    mask = g.free
+    ok = segments_free(g, mask, np.array([[2.0, 3.0], [2.0, 3.0]]), np.array([[8.0, 3.0], [4.0, 3.0]]))
+    assert ok.tolist() == [False, True]
+
+
+def test_growth_covers_the_reachable_room_only():
+    d = walled()
+    d[:, 50] = OCCUPIED  # a wall splits the map; the robot is on the left
+    g = OccupancyGrid(d, 0.1)
+    rrg = RRG(RRGParams(robot_radius_m=0.2))
+    rrg.update(g, np.array([[2.0, 3.0]]), np.random.default_rng(1))
+    check_graph(rrg, g)
+    assert rrg.n_nodes > 10
+    assert (rrg.nodes[:, 0] < 5.0).all(), "nothing beyond the wall"
+    # Coverage: every traversable cell on the left is within step of a node.
+    trav = traversable_mask(g, 0.2)
+    cells = np.argwhere(trav[:, :50])
+    xy = g.cell_to_world(cells)
+    nearest = np.min(np.linalg.norm(xy[:, None] - rrg.nodes[None], axis=2), axis=1)
+    assert nearest.max() < 1.5
+
+
+def test_update_grows_into_new_space_and_keeps_old_nodes():
+    d = walled()
+    d[:, 50] = OCCUPIED
+    g1 = OccupancyGrid(d, 0.1)
+    rng = np.random.default_rng(2)
+    rrg = RRG(RRGParams(robot_radius_m=0.2))
+    rrg.update(g1, np.array([[2.0, 3.0]]), rng)
+    before = rrg.nodes.copy()
+    d2 = d.copy()
+    d2[20:40, 50] = 0  # a door opens
+    g2 = OccupancyGrid(d2, 0.1)
+    upd = rrg.update(g2, np.array([[2.0, 3.0]]), rng)
+    check_graph(rrg, g2)
+    assert upd.nodes_pruned == 0 and upd.nodes_added > 0
+    assert np.array_equal(rrg.nodes[: before.shape[0]], before)
+    assert (rrg.nodes[:, 0] > 6.0).any(), "the graph reached the other room"
+
+
+def test_update_prunes_what_becomes_blocked():
+    g1 = OccupancyGrid(walled(), 0.1)
+    rng = np.random.default_rng(3)
+    rrg = RRG(RRGParams(robot_radius_m=0.2))
+    rrg.update(g1, np.array([[2.0, 3.0]]), rng)
+    d2 = walled()
+    d2[:, 45:55] = OCCUPIED  # an obstacle appears across the middle
+    g2 = OccupancyGrid(d2, 0.1)
+    upd = rrg.update(g2, np.array([[2.0, 3.0]]), rng)
+    assert upd.nodes_pruned > 0 and upd.edges_pruned > 0
+    check_graph(rrg, g2)
+
+
+def test_adjacency_with_outgoing_only_extra_nodes():
+    g = OccupancyGrid(walled(), 0.1)
+    rrg = RRG(RRGParams(robot_radius_m=0.2))
+    rrg.update(g, np.array([[2.0, 3.0]]), np.random.default_rng(4))
+    links = rrg.connections(np.array([[5.0, 3.0]]), g.free)
+    assert links[0][0].size > 0
+    adj = rrg.adjacency(links, outgoing_only=[True])
+    me = rrg.n_nodes
+    assert adj[me].nnz == links[0][0].size
+    assert adj[:, me].nnz == 0
