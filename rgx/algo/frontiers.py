@@ -131,7 +131,9 @@ def cluster_frontiers(
         cells = np.stack([rows[bounds[i] : bounds[i + 1]], cols[bounds[i] : bounds[i + 1]]], axis=1)
         if cells.shape[0] < min_cells:
             continue
-        pieces.extend(p for p in _split(cells, grid.resolution, max_width_m) if p.shape[0] >= min_cells)
+        pieces.extend(
+            p for p in _split(cells, grid.resolution, max_width_m) if p.shape[0] >= min_cells
+        )
     pieces.sort(key=lambda c: (int(c[0, 0]), int(c[0, 1])))
     out = []
     for i, cells in enumerate(pieces):

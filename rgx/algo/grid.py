@@ -57,7 +57,9 @@ class OccupancyGrid:
         if self.data.shape[0] == 0 or self.data.shape[1] == 0:
             raise GridError(f"grid must have at least one cell, got shape {self.data.shape}")
         if not (math.isfinite(self.resolution) and self.resolution > 0):
-            raise GridError(f"resolution must be a positive number of metres, got {self.resolution}")
+            raise GridError(
+                f"resolution must be a positive number of metres, got {self.resolution}"
+            )
         if len(self.origin) != 3 or not all(math.isfinite(v) for v in self.origin):
             raise GridError(f"origin must be three finite numbers (x, y, yaw), got {self.origin}")
         bad = ~((self.data == FREE) | (self.data == OCCUPIED) | (self.data == UNKNOWN))
@@ -86,11 +88,11 @@ class OccupancyGrid:
 
     @property
     def width_m(self) -> float:
-        return self.data.shape[1] * self.resolution
+        return float(self.data.shape[1] * self.resolution)
 
     @property
     def height_m(self) -> float:
-        return self.data.shape[0] * self.resolution
+        return float(self.data.shape[0] * self.resolution)
 
     @property
     def cell_area_m2(self) -> float:
@@ -134,15 +136,15 @@ class OccupancyGrid:
     # -- states -----------------------------------------------------------------------
     @property
     def free(self) -> BoolArray:
-        return self.data == FREE
+        return np.asarray(self.data == FREE, dtype=bool)
 
     @property
     def occupied(self) -> BoolArray:
-        return self.data == OCCUPIED
+        return np.asarray(self.data == OCCUPIED, dtype=bool)
 
     @property
     def unknown(self) -> BoolArray:
-        return self.data == UNKNOWN
+        return np.asarray(self.data == UNKNOWN, dtype=bool)
 
     def known_area_m2(self) -> float:
         """Area of cells that are free or occupied, in square metres."""

@@ -37,7 +37,7 @@ def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray
     touching = np.zeros(n + 1, dtype=bool)
     touching[labels[unknown & beside_free]] = True
     touching[0] = False
-    return touching[labels]
+    return np.asarray(touching[labels], dtype=bool)
 
 
 def partition_unknown(

@@ -176,7 +176,9 @@ def plan(
     timings["distances"] = clock() - t
 
     t = clock()
-    ratio = travel_per_area(stats, s.travel_per_area_prior_m_per_m2, s.min_explored_area_for_ratio_m2)
+    ratio = travel_per_area(
+        stats, s.travel_per_area_prior_m_per_m2, s.min_explored_area_for_ratio_m2
+    )
     vp_xy = np.stack([v.xy for v in vps]) if vps else np.zeros((0, 2))
     frontier_of_label = np.array([v.frontier for v in vps], dtype=np.intp)
     region_graph = build_region_graph(

@@ -17,6 +17,7 @@ One robot gives an open travelling-salesman path. The solver sits behind a small
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -66,7 +67,7 @@ class RoutingProblem:
         if not sequence:
             return 0.0
         cost = float(self.start_cost_m[robot, sequence[0]])
-        for a, b in zip(sequence[:-1], sequence[1:], strict=True):
+        for a, b in itertools.pairwise(sequence):
             cost += float(self.region_cost_m[a, b])
         return cost + float(self.end_cost_m[sequence[-1]])
 
@@ -79,7 +80,9 @@ def build_routing_problem(
     n = graph.size
     region_cost = (w[:, None] + w[None, :]) / 2.0 + graph.distance_m
     np.fill_diagonal(region_cost, 0.0)
-    start = np.array(robot_distance_m, dtype=np.float64).reshape(-1, n)
+    start = np.array(robot_distance_m, dtype=np.float64)
+    if start.ndim != 2 or start.shape[1] != n:
+        raise ValueError(f"robot distances must be (robots, {n}), got {start.shape}")
     end = np.zeros(n)
     if count_end_workloads:
         start = start + w[None, :] / 2.0
@@ -185,8 +188,8 @@ class OrToolsSolver:
         reach = problem.reachable
         for j in range(n):
             if not reach[:, j].all():
-                allowed = [int(v) for v in np.flatnonzero(reach[:, j])]
-                routing.SetAllowedVehiclesForIndex(allowed, manager.NodeToIndex(j))
+                banned = [int(v) for v in np.flatnonzero(~reach[:, j])]
+                routing.VehicleVar(manager.NodeToIndex(j)).RemoveValues(banned)
 
         params = pywrapcp.DefaultRoutingSearchParameters()
         params.first_solution_strategy = (
@@ -215,14 +218,13 @@ class OrToolsSolver:
 
 
 def make_solver(name: str) -> RoutingSolver:
-    """The back end called ``name`` ('ortools' or 'lkh')."""
+    """The back end called ``name`` (one of :data:`SOLVERS`)."""
     if name == "ortools":
         return OrToolsSolver()
-    if name == "lkh":
-        from rgx.algo.lkh import LkhSolver
+    raise ValueError(f"unknown routing solver {name!r}; choose one of {', '.join(SOLVERS)}")
 
-        return LkhSolver()
-    raise ValueError(f"unknown routing solver {name!r}; choose 'ortools' or 'lkh'")
+
+SOLVERS = ("ortools",)
 
 
 def solve_open_vrp(
@@ -238,7 +240,7 @@ def solve_open_vrp(
     Regions no robot can reach are returned in ``Routes.unassigned``. Raises
     :class:`RoutingError` when the back end fails and ``ValueError`` for an empty team.
     """
-    k, n = problem.n_robots, problem.n_regions
+    k = problem.n_robots
     if k == 0:
         raise ValueError("routing needs at least one robot")
     solver = solver or OrToolsSolver()

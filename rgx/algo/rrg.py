@@ -31,12 +31,10 @@ def traversable_mask(grid: OccupancyGrid, robot_radius_m: float) -> BoolArray:
     if not occupied.any():
         return grid.free.copy()
     clearance = ndimage.distance_transform_edt(~occupied) * grid.resolution
-    return grid.free & (clearance > robot_radius_m)
+    return np.asarray(grid.free & (clearance > robot_radius_m), dtype=bool)
 
 
-def segments_free(
-    grid: OccupancyGrid, mask: BoolArray, a: FloatArray, b: FloatArray
-) -> BoolArray:
+def segments_free(grid: OccupancyGrid, mask: BoolArray, a: FloatArray, b: FloatArray) -> BoolArray:
     """For segments ``a[i] -> b[i]`` (world metres), whether every cell they cross is in ``mask``.
 
     Points are sampled every half cell along each segment, ends included.
@@ -135,8 +133,10 @@ class RRG:
         remap = np.full(self.n_nodes, -1, dtype=np.intp)
         remap[keep] = np.arange(int(keep.sum()))
         e = remap[self.edges]
-        ok = (e >= 0).all(axis=1)
-        ok[ok] = segments_free(grid, trav, self.nodes[self.edges[ok, 0]], self.nodes[self.edges[ok, 1]])
+        ok: BoolArray = np.asarray((e >= 0).all(axis=1))
+        ok[ok] = segments_free(
+            grid, trav, self.nodes[self.edges[ok, 0]], self.nodes[self.edges[ok, 1]]
+        )
         n_pruned = int((~keep).sum())
         e_pruned = int((~ok).sum())
         self.nodes = self.nodes[keep]
@@ -175,11 +175,11 @@ class RRG:
         self.nodes = np.concatenate([self.nodes, new])
         idx = np.arange(first, self.n_nodes)
         tree = cKDTree(self.nodes)
-        pairs = []
-        for i, neigh in zip(idx, tree.query_ball_point(new, self.params.connect_radius_m), strict=True):
-            for j in neigh:
-                if j < i:
-                    pairs.append((j, i))
+        pairs: list[tuple[int, int]] = []
+        for i, neigh in zip(
+            idx, tree.query_ball_point(new, self.params.connect_radius_m), strict=True
+        ):
+            pairs.extend((int(j), int(i)) for j in neigh if j < i)
         if pairs:
             e = np.asarray(pairs, dtype=np.intp)
             ok = segments_free(grid, trav, self.nodes[e[:, 0]], self.nodes[e[:, 1]])
@@ -190,7 +190,9 @@ class RRG:
             )
         return idx
 
-    def _grow(self, grid: OccupancyGrid, trav: BoolArray, rng: np.random.Generator) -> tuple[int, int]:
+    def _grow(
+        self, grid: OccupancyGrid, trav: BoolArray, rng: np.random.Generator
+    ) -> tuple[int, int]:
         if self.n_nodes == 0:
             return 0, 0
         p = self.params

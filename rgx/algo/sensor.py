@@ -14,7 +14,9 @@ from rgx.algo.geodesic import geodesic_distance
 from rgx.algo.grid import UNKNOWN, BoolArray, OccupancyGrid
 
 
-def scan(truth: OccupancyGrid, xy: npt.ArrayLike, range_m: float, beams: int | None = None) -> BoolArray:
+def scan(
+    truth: OccupancyGrid, xy: npt.ArrayLike, range_m: float, beams: int | None = None
+) -> BoolArray:
     """Cells seen by a 360-degree range sensor at ``xy`` (world metres).
 
     Each beam travels up to ``range_m`` and stops at (and includes) the first occupied cell.
@@ -26,7 +28,10 @@ def scan(truth: OccupancyGrid, xy: npt.ArrayLike, range_m: float, beams: int | N
     ang = np.linspace(0.0, 2 * math.pi, n_beams, endpoint=False)
     dist = np.linspace(0.0, range_m, steps)
     p = np.asarray(xy, dtype=np.float64)
-    pts = p[None, None, :] + dist[None, :, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)[:, None, :]
+    pts = (
+        p[None, None, :]
+        + dist[None, :, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)[:, None, :]
+    )
     rc = truth.world_to_cell(pts)
     inside = truth.in_bounds(rc)
     rows = np.clip(rc[..., 0], 0, truth.shape[0] - 1)

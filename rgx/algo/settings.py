@@ -7,7 +7,7 @@ from dataclasses import dataclass, fields
 from typing import Literal
 
 Objective = Literal["makespan", "sum"]
-SolverName = Literal["ortools", "lkh"]
+SolverName = Literal["ortools"]
 
 
 class SettingsError(ValueError):
@@ -55,7 +55,7 @@ class PlannerSettings:
     objective: Objective = "makespan"
     """'makespan': minimise the longest route (then the total); 'sum': the total."""
     solver: SolverName = "ortools"
-    """Routing back end: 'ortools' (default) or 'lkh' (elkai, optional extra)."""
+    """Routing back end (see rgx.algo.routing.SOLVERS)."""
     solver_time_limit_s: float = 0.05
     """Wall-clock budget of the routing solver per plan."""
     solver_solution_limit: int | None = None
@@ -89,8 +89,8 @@ class PlannerSettings:
             raise SettingsError("rrg_connect_radius_m must be >= rrg_step_m")
         if self.objective not in ("makespan", "sum"):
             raise SettingsError(f"objective must be 'makespan' or 'sum', got {self.objective!r}")
-        if self.solver not in ("ortools", "lkh"):
-            raise SettingsError(f"solver must be 'ortools' or 'lkh', got {self.solver!r}")
+        if self.solver not in ("ortools",):
+            raise SettingsError(f"solver must be 'ortools', got {self.solver!r}")
         if self.solver_solution_limit is not None and self.solver_solution_limit < 1:
             raise SettingsError("solver_solution_limit must be >= 1 or None")
 

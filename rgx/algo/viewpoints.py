@@ -102,7 +102,7 @@ def fov_scores(
     seen = np.zeros(m * q, dtype=bool)
     if in_range.any():
         seen[in_range] = line_of_sight(grid, grid.free, a[in_range], b[in_range])
-    return seen.reshape(m, q).mean(axis=1)
+    return np.asarray(seen.reshape(m, q).mean(axis=1), dtype=np.float64)
 
 
 def select_viewpoints(

@@ -32,7 +32,9 @@ def test_segment_check_sees_a_thin_wall():
     d[:, 50] = OCCUPIED
     g = OccupancyGrid(d, 0.1)
     mask = g.free
-    ok = segments_free(g, mask, np.array([[2.0, 3.0], [2.0, 3.0]]), np.array([[8.0, 3.0], [4.0, 3.0]]))
+    ok = segments_free(
+        g, mask, np.array([[2.0, 3.0], [2.0, 3.0]]), np.array([[8.0, 3.0], [4.0, 3.0]])
+    )
     assert ok.tolist() == [False, True]
 
 

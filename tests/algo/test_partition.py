@@ -1,0 +1,84 @@
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rgx.algo.frontiers import cluster_frontiers, detect_frontier_cells
+from rgx.algo.grid import OccupancyGrid, grid_from_strings
+from rgx.algo.partition import NO_REGION, open_unknown, partition_unknown
+
+
+def picture(labels):
+    return ["".join("-" if v == NO_REGION else str(v) for v in row) for row in labels[::-1]]
+
+
+def test_unknown_cells_go_to_the_nearest_frontier():
+    g = grid_from_strings(
+        [
+            "????????",
+            "????????",
+            "..####..",
+        ]
+    )
+    frontiers = cluster_frontiers(g, detect_frontier_cells(g), max_width_m=1.5)
+    assert [f.cells.tolist() for f in frontiers] == [[[0, 0], [0, 1]], [[0, 6], [0, 7]]]
+    labels = partition_unknown(g, frontiers)
+    assert picture(labels) == [
+        "00001111",
+        "00001111",
+        "--------",
+    ]
+
+
+def test_sealed_pockets_belong_to_no_region():
+    g = grid_from_strings(
+        [
+            "??????",
+            "......",
+            ".###..",
+            ".#?#..",
+            ".###..",
+        ]
+    )
+    assert not open_unknown(g)[1, 2], "the cell inside the block cannot be uncovered"
+    frontiers = cluster_frontiers(g, detect_frontier_cells(g), max_width_m=10)
+    labels = partition_unknown(g, frontiers)
+    assert picture(labels) == ["000000", "------", "------", "------", "------"]
+
+
+def test_roi_restricts_the_partition():
+    g = grid_from_strings(["????", "...."])
+    roi = np.zeros(g.shape, dtype=bool)
+    roi[1, :2] = True
+    frontiers = cluster_frontiers(g, detect_frontier_cells(g, roi), max_width_m=10)
+    labels = partition_unknown(g, frontiers, roi)
+    assert picture(labels) == ["00--", "----"]
+
+
+def test_no_frontier_no_region():
+    g = grid_from_strings(["??", ".."])
+    assert (partition_unknown(g, []) == NO_REGION).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans())
+def test_every_open_unknown_cell_is_in_exactly_one_region_of_its_nearest_frontier(seed, with_roi):
+    rng = np.random.default_rng(seed)
+    data = rng.choice(np.array([0, 100, -1], np.int8), size=(25, 35), p=[0.5, 0.15, 0.35])
+    g = OccupancyGrid(data, 0.1)
+    roi = rng.random(g.shape) < 0.7 if with_roi else None
+    frontiers = cluster_frontiers(g, detect_frontier_cells(g, roi), max_width_m=0.8)
+    labels = partition_unknown(g, frontiers, roi)
+    target = open_unknown(g, roi)
+    if not frontiers:
+        assert (labels == NO_REGION).all()
+        return
+    # Exactly the open unknown cells in the ROI are labelled, each with one valid label.
+    assert ((labels != NO_REGION) == target).all()
+    assert labels.max() < len(frontiers)
+    # The label's frontier is (one of) the nearest.
+    cells = np.argwhere(target)
+    dist = np.stack(
+        [np.min(np.linalg.norm(cells[:, None] - f.cells[None], axis=2), axis=1) for f in frontiers]
+    )
+    own = dist[labels[cells[:, 0], cells[:, 1]], np.arange(cells.shape[0])]
+    assert np.allclose(own, dist.min(axis=0))

@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from rgx.algo.grid import OCCUPIED, OccupancyGrid
+from rgx.algo.partition import NO_REGION, open_unknown
+from rgx.algo.planner import STAGES, plan
+from rgx.algo.rrg import segments_free
+from rgx.algo.sensor import partially_explored
+from rgx.algo.settings import PlannerSettings, SettingsError
+
+FAST = PlannerSettings(solver_solution_limit=20)
+
+
+def rooms(seed: int, rows: int = 80, cols: int = 120) -> OccupancyGrid:
+    """A walled 12 m x 8 m map with random blocks (0.1 m cells), start area kept clear."""
+    rng = np.random.default_rng(seed)
+    d = np.zeros((rows, cols), np.int8)
+    d[:2, :] = d[-2:, :] = d[:, :2] = d[:, -2:] = OCCUPIED
+    for _ in range(rng.integers(3, 9)):
+        r, c = rng.integers(2, rows - 10), rng.integers(15, cols - 10)
+        d[r : r + rng.integers(3, 15), c : c + rng.integers(3, 15)] = OCCUPIED
+    return OccupancyGrid(d, 0.1)
+
+
+def check_plan(p, grid):
+    k = p.robots_xy.shape[0]
+    n = p.graph.size
+    # Every region in exactly one robot's sequence (all robots reach everything here).
+    visited = sorted(r for a in p.assignments for r in a.regions)
+    assert visited == list(range(n))
+    assert len(p.assignments) == k
+    # Every open unknown cell belongs to exactly one region, and ROIs are disjoint.
+    labelled = p.labels != NO_REGION
+    if n:
+        assert (labelled == open_unknown(grid)).all()
+    cover = sum(a.roi.astype(int) for a in p.assignments)
+    assert (cover == labelled.astype(int)).all()
+    # No viewpoint in an obstacle, nor closer to one than the robot radius.
+    for vp in p.viewpoints.viewpoints:
+        rc = grid.world_to_cell(vp.xy)
+        assert p.rrg.traversable[rc[0], rc[1]]
+    # Guide paths: from the robot to its first viewpoint, through free cells only.
+    for a in p.assignments:
+        if not a.regions:
+            assert a.guide_path_xy.shape == (0, 2)
+            continue
+        path = a.guide_path_xy
+        assert np.allclose(path[0], p.robots_xy[a.robot])
+        assert np.allclose(path[-1], p.graph.regions[a.regions[0]].viewpoint_xy)
+        assert segments_free(grid, grid.free, path[:-1], path[1:]).all()
+        assert a.cost_m == pytest.approx(p.problem.route_cost(a.robot, list(a.regions)))
+    assert set(p.timings_s) == set(STAGES)
+
+
+def test_plan_on_a_half_explored_map():
+    truth = rooms(0)
+    starts = np.array([[0.6, 0.6], [1.2, 0.6], [0.6, 1.2]])
+    known = partially_explored(truth, starts, 0.4)
+    p = plan(known, starts, rng=np.random.default_rng(0), settings=FAST)
+    assert p.graph.size >= 2
+    check_plan(p, known)
+
+
+def test_a_fully_known_map_has_nothing_left():
+    truth = rooms(1)
+    p = plan(truth, [[1.0, 1.0]], rng=np.random.default_rng(0), settings=FAST)
+    assert p.complete and p.assignments[0].regions == ()
+
+
+def test_same_seed_same_plan():
+    truth = rooms(2)
+    known = partially_explored(truth, [[1.0, 1.0]], 0.5)
+    a = plan(known, [[1.0, 1.0], [1.5, 1.0]], rng=np.random.default_rng(9), settings=FAST)
+    b = plan(known, [[1.0, 1.0], [1.5, 1.0]], rng=np.random.default_rng(9), settings=FAST)
+    assert a.routes.sequences == b.routes.sequences
+    assert np.array_equal(a.labels, b.labels)
+
+
+def test_incremental_rrg_is_reused_and_the_roi_limits_the_plan():
+    truth = rooms(3)
+    starts = [[1.0, 1.0]]
+    rng = np.random.default_rng(1)
+    early = partially_explored(truth, starts, 0.3)
+    later = partially_explored(truth, starts, 0.6)
+    first = plan(early, starts, rng=rng, settings=FAST)
+    second = plan(later, starts, rng=rng, settings=FAST, rrg=first.rrg)
+    assert second.rrg is first.rrg and second.rrg_update.nodes_added > 0
+    roi = np.zeros(truth.shape, dtype=bool)
+    roi[:, 60:] = True
+    local = plan(later, starts, rng=rng, settings=FAST, roi=roi, rrg=first.rrg)
+    assert (local.labels[:, :60] == NO_REGION).all()
+
+
+def test_bad_arguments():
+    g = rooms(4)
+    with pytest.raises(ValueError, match="at least one robot"):
+        plan(g, np.zeros((0, 2)), rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match="roi shape"):
+        plan(g, [[1, 1]], rng=np.random.default_rng(0), roi=np.ones((3, 3), bool))
+    with pytest.raises(SettingsError, match="fov_threshold"):
+        PlannerSettings(fov_threshold=1.5)
+    with pytest.raises(SettingsError, match="sensor_range_m"):
+        PlannerSettings(sensor_range_m=-1)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 10_000), st.integers(1, 4), st.floats(0.15, 0.8))
+def test_plan_properties_on_random_maps(seed, k, fraction):
+    truth = rooms(seed)
+    starts = np.array([[0.6 + 0.5 * i, 0.6] for i in range(k)])
+    known = partially_explored(truth, starts, fraction)
+    p = plan(known, starts, rng=np.random.default_rng(seed), settings=FAST)
+    check_plan(p, known)

@@ -1,0 +1,50 @@
+import numpy as np
+import pytest
+
+from rgx.algo.region_graph import (
+    ExplorationStats,
+    build_region_graph,
+    touching_pairs,
+    travel_per_area,
+)
+
+
+def test_touching_pairs_by_shared_cell_sides():
+    labels = np.array(
+        [
+            [0, 0, 1, -1],
+            [2, -1, -1, 3],
+        ],
+        dtype=np.int32,
+    )
+    t = touching_pairs(labels, 4)
+    assert t[0, 1] and t[1, 0] and t[0, 2]
+    assert not t[1, 3] and not t[2, 3] and not t.diagonal().any()
+
+
+def test_workload_and_edge_weights_as_in_the_design():
+    labels = np.array([[0, 0, 1, -1, 2, 2, 2]], dtype=np.int32)
+    dist = np.array([[0.0, 5.0, 9.0], [5.0, 0.0, 4.0], [9.0, 4.0, 0.0]])
+    vp = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    g = build_region_graph(
+        labels, np.array([7, 8, 9]), vp, dist, cell_area_m2=0.5, ratio_m_per_m2=0.2
+    )
+    assert [r.area_m2 for r in g.regions] == [1.0, 0.5, 1.5]
+    assert g.workload_m.tolist() == pytest.approx([0.2, 0.1, 0.3])
+    assert [r.frontier for r in g.regions] == [7, 8, 9]
+    # 0 and 1 touch: d = 0; 1 and 2 do not: the travel distance.
+    assert g.distance_m[0, 1] == 0.0 and g.distance_m[1, 2] == 4.0 and g.distance_m[0, 2] == 9.0
+
+
+def test_empty_regions_are_left_out_and_keep_their_label():
+    labels = np.array([[0, 0, 2]], dtype=np.int32)
+    g = build_region_graph(
+        labels, np.array([0, 1, 2]), np.zeros((3, 2)), np.zeros((3, 3)), 1.0, 1.0
+    )
+    assert [(r.index, r.label) for r in g.regions] == [(0, 0), (1, 2)]
+
+
+def test_travel_per_area_uses_the_prior_until_enough_is_explored():
+    assert travel_per_area(ExplorationStats(0.0, 0.0), 0.1, 50.0) == 0.1
+    assert travel_per_area(ExplorationStats(30.0, 40.0), 0.1, 50.0) == 0.1
+    assert travel_per_area(ExplorationStats(30.0, 120.0), 0.1, 50.0) == 0.25

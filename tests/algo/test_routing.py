@@ -1,0 +1,127 @@
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rgx.algo.region_graph import RegionGraph
+from rgx.algo.routing import (
+    OrToolsSolver,
+    RoutingProblem,
+    build_routing_problem,
+    make_solver,
+    solve_open_vrp,
+)
+
+
+def graph_from_points(points, workload, touching=None):
+    p = np.asarray(points, dtype=float)
+    n = p.shape[0]
+    dist = np.linalg.norm(p[:, None] - p[None], axis=2)
+    touch = np.zeros((n, n), bool) if touching is None else touching
+    dist[touch] = 0.0
+    return RegionGraph((), np.asarray(workload, float), dist, touch, 1.0)
+
+
+def robot_dist(robots, points):
+    return np.linalg.norm(
+        np.asarray(robots, float)[:, None] - np.asarray(points, float)[None], axis=2
+    )
+
+
+def fake_graph_size(graph, n):
+    # RegionGraph.size counts regions; these tests build graphs without Region records.
+    object.__setattr__(graph, "regions", tuple(range(n)))
+    return graph
+
+
+def problem(points, robots, workload, **kw):
+    g = fake_graph_size(graph_from_points(points, workload), len(points))
+    return build_routing_problem(g, robot_dist(robots, points), **kw)
+
+
+def test_costs_follow_the_design():
+    pts = [[0, 0], [3, 4]]
+    p = problem(pts, [[0, 0]], [2.0, 4.0], count_end_workloads=False)
+    # d* = (w_i + w_j) / 2 + d_ij
+    assert p.region_cost_m[0, 1] == pytest.approx(3.0 + 5.0)
+    assert p.start_cost_m[0].tolist() == pytest.approx([0.0, 5.0])
+    assert p.end_cost_m.tolist() == [0.0, 0.0]
+    q = problem(pts, [[0, 0]], [2.0, 4.0], count_end_workloads=True)
+    assert q.start_cost_m[0].tolist() == pytest.approx([1.0, 7.0])
+    assert q.end_cost_m.tolist() == [1.0, 2.0]
+    # With the end workloads, a route costs its travel plus all its workload.
+    assert q.route_cost(0, [0, 1]) == pytest.approx(5.0 + 6.0)
+
+
+def test_single_robot_is_an_open_tsp_along_a_line():
+    pts = [[5, 0], [1, 0], [3, 0], [2, 0], [4, 0]]
+    r = solve_open_vrp(problem(pts, [[0, 0]], [0.0] * 5), solution_limit=50)
+    assert [pts[i][0] for i in r.sequences[0]] == [1, 2, 3, 4, 5]
+    assert r.costs_m[0] == pytest.approx(5.0)
+
+
+def test_makespan_splits_work_that_the_sum_gives_to_one_robot():
+    # Two robots at the same spot, regions on a line: the total is smallest when one robot
+    # takes everything; the exploration time is smallest when they split.
+    pts = [[i, 0.0] for i in range(1, 9)] + [[-i, 0.0] for i in range(1, 3)]
+    robots = [[0, 0], [0, 0]]
+    w = [1.0] * len(pts)
+    by_sum = solve_open_vrp(problem(pts, robots, w), objective="sum", solution_limit=200)
+    by_span = solve_open_vrp(problem(pts, robots, w), objective="makespan", solution_limit=200)
+    assert by_span.makespan_m < by_sum.makespan_m
+    assert all(by_span.sequences), "no robot is left idle"
+
+
+def test_regions_no_robot_reaches_are_reported_not_assigned():
+    p = problem([[1, 0], [2, 0], [3, 0]], [[0, 0], [5, 5]], [0.0] * 3)
+    start = p.start_cost_m.copy()
+    start[:, 2] = np.inf
+    start[1, 0] = np.inf
+    q = RoutingProblem(p.region_cost_m, start, p.end_cost_m)
+    r = solve_open_vrp(q, solution_limit=50)
+    assert r.unassigned == (2,)
+    assert 0 not in r.sequences[1], "robot 2 cannot reach region 0"
+    assert sorted(i for s in r.sequences for i in s) == [0, 1]
+
+
+def test_trivial_instances():
+    empty = problem(np.zeros((0, 2)), [[0, 0]], [])
+    assert solve_open_vrp(empty).sequences == ((),)
+    one = problem([[4, 0]], [[0, 0], [3, 0]], [1.0])
+    assert solve_open_vrp(one).sequences == ((), (0,))
+    with pytest.raises(ValueError, match="at least one robot"):
+        solve_open_vrp(problem([[1, 1]], np.zeros((0, 2)), [1.0]))
+    with pytest.raises(ValueError, match="unknown routing solver"):
+        make_solver("concorde")
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(2, 14),
+    st.integers(1, 4),
+    st.sampled_from(["makespan", "sum"]),
+    st.booleans(),
+)
+def test_every_region_in_exactly_one_sequence_and_costs_add_up(seed, n, k, objective, ends):
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, 30, (n, 2))
+    robots = rng.uniform(0, 30, (k, 2))
+    w = rng.uniform(0, 10, n)
+    touch = rng.random((n, n)) < 0.15
+    touch = (touch | touch.T) & ~np.eye(n, dtype=bool)
+    g = fake_graph_size(graph_from_points(pts, w, touch), n)
+    p = build_routing_problem(g, robot_dist(robots, pts), count_end_workloads=ends)
+    r = solve_open_vrp(p, objective=objective, solver=OrToolsSolver(), solution_limit=30)
+    assert sorted(i for s in r.sequences for i in s) == list(range(n))
+    assert len(r.sequences) == k
+    for v, seq in enumerate(r.sequences):
+        expected = 0.0
+        if seq:
+            expected = p.start_cost_m[v, seq[0]] + p.end_cost_m[seq[-1]]
+            expected += sum(
+                (w[a] + w[b]) / 2 + g.distance_m[a, b] for a, b in itertools.pairwise(seq)
+            )
+        assert r.costs_m[v] == pytest.approx(expected)
