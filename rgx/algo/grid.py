@@ -127,6 +127,45 @@ class OccupancyGrid:
         y = self.origin[1] + self._sin * lx + self._cos * ly
         return np.stack([x, y], axis=-1)
 
+    def world_to_continuous(self, xy: npt.ArrayLike) -> FloatArray:
+        """World points (..., 2) [m] to continuous cell coordinates (..., 2) as (row, col);
+        cell (r, c) spans [r, r + 1) x [c, c + 1)."""
+        p = np.asarray(xy, dtype=np.float64)
+        inv = 1.0 / self.resolution
+        dx = p[..., 0] - self.origin[0]
+        dy = p[..., 1] - self.origin[1]
+        if self.origin[2] == 0.0:
+            return np.stack([dy * inv, dx * inv], axis=-1)
+        lx = self._cos * dx + self._sin * dy
+        ly = -self._sin * dx + self._cos * dy
+        return np.stack([ly * inv, lx * inv], axis=-1)
+
+    def segment_cells(
+        self, a_xy: npt.ArrayLike, b_xy: npt.ArrayLike, spacing_cells: float = 0.5
+    ) -> tuple[IntArray, BoolArray]:
+        """Cells crossed by segments ``a[i] -> b[i]`` (world metres), sampled every
+        ``spacing_cells`` cells, ends included.
+
+        Returns (flat cell indices (m, k), inside (m, k)); outside samples carry a clipped
+        index and ``inside`` False. Every row has the same k, set by the longest segment.
+        """
+        a = self.world_to_continuous(np.asarray(a_xy, dtype=np.float64).reshape(-1, 2))
+        b = self.world_to_continuous(np.asarray(b_xy, dtype=np.float64).reshape(-1, 2))
+        m = a.shape[0]
+        if m == 0:
+            return np.zeros((0, 2), dtype=np.intp), np.zeros((0, 2), dtype=bool)
+        d = b - a
+        longest = float(np.sqrt((d * d).sum(axis=1)).max())
+        k = max(2, math.ceil(longest / spacing_cells) + 1)
+        t = np.linspace(0.0, 1.0, k)
+        rows_n, cols_n = self.shape
+        r = np.floor(a[:, 0:1] + d[:, 0:1] * t).astype(np.intp)
+        c = np.floor(a[:, 1:2] + d[:, 1:2] * t).astype(np.intp)
+        inside = (r >= 0) & (r < rows_n) & (c >= 0) & (c < cols_n)
+        np.clip(r, 0, rows_n - 1, out=r)
+        np.clip(c, 0, cols_n - 1, out=c)
+        return r * cols_n + c, inside
+
     def in_bounds(self, rc: npt.ArrayLike) -> BoolArray:
         """Whether cells (..., 2) as (row, col) lie inside the grid."""
         c = np.asarray(rc)

@@ -39,20 +39,10 @@ def segments_free(grid: OccupancyGrid, mask: BoolArray, a: FloatArray, b: FloatA
 
     Points are sampled every half cell along each segment, ends included.
     """
-    a = np.asarray(a, dtype=np.float64).reshape(-1, 2)
-    b = np.asarray(b, dtype=np.float64).reshape(-1, 2)
-    if a.shape[0] == 0:
+    flat, inside = grid.segment_cells(a, b)
+    if flat.shape[0] == 0:
         return np.zeros(0, dtype=bool)
-    length = np.linalg.norm(b - a, axis=1)
-    k = max(2, math.ceil(float(length.max()) / (0.5 * grid.resolution)) + 1)
-    t = np.linspace(0.0, 1.0, k)
-    pts = a[:, None, :] + (b - a)[:, None, :] * t[None, :, None]
-    rc = grid.world_to_cell(pts)
-    inside = grid.in_bounds(rc)
-    rows = np.clip(rc[..., 0], 0, grid.shape[0] - 1)
-    cols = np.clip(rc[..., 1], 0, grid.shape[1] - 1)
-    ok = inside & mask[rows, cols]
-    return np.asarray(ok.all(axis=1))
+    return np.asarray((inside & mask.ravel()[flat]).all(axis=1))
 
 
 @dataclass(frozen=True)
@@ -91,6 +81,15 @@ class RRG:
     lengths: FloatArray = field(default_factory=lambda: np.zeros(0))
     traversable: BoolArray | None = None
     _grid: OccupancyGrid | None = None
+    _tree: cKDTree | None = field(default=None, repr=False)
+    _tree_size: int = field(default=-1, repr=False)
+
+    def tree(self) -> cKDTree:
+        """A k-d tree of the nodes, rebuilt only when the nodes changed."""
+        if self._tree is None or self._tree_size != self.n_nodes:
+            self._tree = cKDTree(self.nodes)
+            self._tree_size = self.n_nodes
+        return self._tree
 
     @property
     def n_nodes(self) -> int:
@@ -112,6 +111,7 @@ class RRG:
         ):
             # A different geometry invalidates every cell lookup: start again.
             self.nodes = np.zeros((0, 2))
+            self._tree = None
             self.edges = np.zeros((0, 2), dtype=np.intp)
             self.lengths = np.zeros(0)
             self.traversable = None
@@ -140,6 +140,7 @@ class RRG:
         n_pruned = int((~keep).sum())
         e_pruned = int((~ok).sum())
         self.nodes = self.nodes[keep]
+        self._tree = None
         self.edges = e[ok]
         self.lengths = self.lengths[ok]
         return n_pruned, e_pruned
@@ -174,14 +175,14 @@ class RRG:
         first = self.n_nodes
         self.nodes = np.concatenate([self.nodes, new])
         idx = np.arange(first, self.n_nodes)
-        tree = cKDTree(self.nodes)
-        pairs: list[tuple[int, int]] = []
-        for i, neigh in zip(
-            idx, tree.query_ball_point(new, self.params.connect_radius_m), strict=True
-        ):
-            pairs.extend((int(j), int(i)) for j in neigh if j < i)
-        if pairs:
-            e = np.asarray(pairs, dtype=np.intp)
+        tree = self.tree()
+        neigh = tree.query_ball_point(new, self.params.connect_radius_m)
+        counts = np.fromiter((len(n) for n in neigh), dtype=np.intp, count=len(neigh))
+        if counts.sum():
+            j = np.concatenate([np.asarray(n, dtype=np.intp) for n in neigh])
+            i = np.repeat(idx, counts)
+            keep = j < i  # each pair once; old nodes all have smaller indices
+            e = np.stack([j[keep], i[keep]], axis=1)
             ok = segments_free(grid, trav, self.nodes[e[:, 0]], self.nodes[e[:, 1]])
             e = e[ok]
             self.edges = np.concatenate([self.edges, e])
@@ -212,14 +213,19 @@ class RRG:
         stale = 0
         rounds = 0
         r_cells = math.ceil(p.min_spacing_m / res)
+        # Cell offsets of a disc of radius min_spacing, to mark covered space.
+        off_r, off_c = np.mgrid[-r_cells : r_cells + 1, -r_cells : r_cells + 1]
+        in_disc = off_r**2 + off_c**2 <= r_cells * r_cells
+        disk_r, disk_c = off_r[in_disc][None, :], off_c[in_disc][None, :]
         for rounds in range(1, p.max_rounds + 1):  # noqa: B007
             flat = np.flatnonzero(candidates)
             if flat.size == 0:
                 break
-            pick = rng.choice(flat, size=min(p.batch, flat.size), replace=False)
+            # Draw with replacement (a choice without replacement permutes all of flat).
+            pick = np.unique(flat[rng.integers(0, flat.size, size=p.batch)])
             cells = np.stack(np.unravel_index(pick, grid.shape), axis=1)
             targets = grid.cell_to_world(cells) + rng.uniform(-0.5, 0.5, (pick.size, 2)) * res
-            tree = cKDTree(self.nodes)
+            tree = self.tree()
             dist, nearest = tree.query(targets)
             near = self.nodes[nearest]
             scale = np.minimum(1.0, p.step_m / np.maximum(dist, 1e-9))
@@ -242,14 +248,11 @@ class RRG:
             stale = 0
             self._append(grid, trav, chosen)
             added += chosen.shape[0]
-            for r0, c0 in grid.world_to_cell(chosen):
-                sl = (
-                    slice(max(0, r0 - r_cells), min(grid.shape[0], r0 + r_cells + 1)),
-                    slice(max(0, c0 - r_cells), min(grid.shape[1], c0 + r_cells + 1)),
-                )
-                rr, cc = np.ogrid[sl]
-                disk = (rr - r0) ** 2 + (cc - c0) ** 2 <= r_cells * r_cells
-                candidates[sl] &= ~disk
+            centre = grid.world_to_cell(chosen)
+            rr = centre[:, 0:1] + disk_r
+            cc = centre[:, 1:2] + disk_c
+            inside = (rr >= 0) & (rr < grid.shape[0]) & (cc >= 0) & (cc < grid.shape[1])
+            candidates[rr[inside], cc[inside]] = False
         return added, rounds
 
     # -- queries ----------------------------------------------------------------------
@@ -266,7 +269,7 @@ class RRG:
         if self.n_nodes == 0 or pts.shape[0] == 0:
             return [(np.zeros(0, dtype=np.intp), np.zeros(0)) for _ in range(pts.shape[0])]
         radius = self.params.connect_radius_m if radius_m is None else radius_m
-        tree = cKDTree(self.nodes)
+        tree = self.tree()
         kk = min(k, self.n_nodes)
         dist, idx = tree.query(pts, k=kk, distance_upper_bound=radius)
         dist = dist.reshape(pts.shape[0], kk)
@@ -309,12 +312,15 @@ class RRG:
 
 
 def _thin(points: FloatArray, spacing: float) -> FloatArray:
-    """Greedy subset of ``points`` whose pairwise distances are at least ``spacing``."""
+    """Greedy subset of ``points`` (in order) whose pairwise distances are >= ``spacing``."""
     if points.shape[0] <= 1:
         return points
-    d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=2)
-    keep: list[int] = []
-    for i in range(points.shape[0]):
-        if all(d[i, j] >= spacing for j in keep):
-            keep.append(i)
+    pairs = cKDTree(points).query_pairs(spacing, output_type="ndarray")
+    if pairs.shape[0] == 0:
+        return points
+    keep = np.ones(points.shape[0], dtype=bool)
+    pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+    for a, b in pairs:
+        if keep[a]:
+            keep[b] = False
     return points[keep]

@@ -74,18 +74,10 @@ def line_of_sight(
     a = np.asarray(a_xy, dtype=np.float64).reshape(-1, 2)
     if a.shape[0] == 0:
         return np.zeros(0, dtype=bool)
-    b = grid.cell_to_world(b_cells)
-    length = np.linalg.norm(b - a, axis=1)
-    k = max(2, math.ceil(float(length.max()) / (0.5 * grid.resolution)) + 1)
-    t = np.linspace(0.0, 1.0, k)
-    pts = a[:, None, :] + (b - a)[:, None, :] * t[None, :, None]
-    rc = grid.world_to_cell(pts)
-    inside = grid.in_bounds(rc)
-    rows = np.clip(rc[..., 0], 0, grid.shape[0] - 1)
-    cols = np.clip(rc[..., 1], 0, grid.shape[1] - 1)
-    clear = inside & transparent[rows, cols]
-    at_target = (rc[..., 0] == b_cells[:, None, 0]) & (rc[..., 1] == b_cells[:, None, 1])
-    return np.asarray((clear | at_target).all(axis=1))
+    flat, inside = grid.segment_cells(a, grid.cell_to_world(b_cells))
+    target = b_cells[:, 0] * grid.shape[1] + b_cells[:, 1]
+    clear = (inside & transparent.ravel()[flat]) | (flat == target[:, None])
+    return np.asarray(clear.all(axis=1))
 
 
 def fov_scores(
