@@ -67,9 +67,15 @@ def time_case(
     the center does between two plans.
     """
     xy = starts[:robots, :2]
-    known = partially_explored(truth, xy, fraction, range_m=settings.sensor_range_m)
+    known = partially_explored(
+        truth, xy, fraction, range_m=settings.sensor_range_m, robot_radius_m=settings.robot_radius_m
+    )
     earlier = partially_explored(
-        truth, xy, max(0.0, fraction - 0.05), range_m=settings.sensor_range_m
+        truth,
+        xy,
+        max(0.0, fraction - 0.05),
+        range_m=settings.sensor_range_m,
+        robot_radius_m=settings.robot_radius_m,
     )
     out = []
     for mode in ("cold", "warm"):
@@ -136,7 +142,9 @@ def scaling(
 ) -> ScalingResult:
     """Cold plans with 4 robots on the map at cells 2x coarser, as is, and 2x finer."""
     xy = starts[:4, :2]
-    base = partially_explored(truth, xy, 0.5, range_m=settings.sensor_range_m)
+    base = partially_explored(
+        truth, xy, 0.5, range_m=settings.sensor_range_m, robot_radius_m=settings.robot_radius_m
+    )
     grids = [resample(base, 0.5), base, resample(base, 2.0)]
     # The robot radius and spacings are in metres: nothing else changes with the cell size.
     per_stage: dict[str, list[float]] = {s: [] for s in STAGES}
@@ -188,7 +196,9 @@ def solver_quality(
 ) -> list[SolverResult]:
     """Solve the routing problem of one plan with several time limits and both objectives."""
     xy = starts[:robots, :2]
-    known = partially_explored(truth, xy, 0.5, range_m=settings.sensor_range_m)
+    known = partially_explored(
+        truth, xy, 0.5, range_m=settings.sensor_range_m, robot_radius_m=settings.robot_radius_m
+    )
     p = plan(known, xy, rng=np.random.default_rng(0), settings=settings)
     solver = OrToolsSolver()
     rows: list[SolverResult] = []

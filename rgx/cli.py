@@ -99,7 +99,9 @@ def plan_cmd(
     if robots > starts.shape[0]:
         fail(f"the map has start poses for {starts.shape[0]} robots, not {robots}")
     xy = starts[:robots, :2]
-    known = partially_explored(truth, xy, explored, range_m=settings.sensor_range_m)
+    known = partially_explored(
+        truth, xy, explored, range_m=settings.sensor_range_m, robot_radius_m=settings.robot_radius_m
+    )
     result = plan(known, xy, rng=np.random.default_rng(seed), settings=settings)
     try:
         save_png(render_plan(known, result), out)

@@ -138,10 +138,10 @@ def render_plan(
     for asg in plan.assignments:
         colour = ROBOT_RGB[asg.robot % len(ROBOT_RGB)]
         if asg.guide_path_xy.shape[0] >= 2:
-            draw.line(cv.px(asg.guide_path_xy), fill=colour, width=max(2, scale + 1), joint="curve")
+            draw.line(cv.px(asg.guide_path_xy), fill=colour, width=max(3, 2 * scale), joint="curve")
         seq_xy = [plan.graph.regions[r].viewpoint_xy for r in asg.regions]
         if len(seq_xy) >= 2:
-            draw.line(cv.px(np.stack(seq_xy)), fill=colour, width=max(1, scale // 2 + 1))
+            draw.line(cv.px(np.stack(seq_xy)), fill=colour, width=1)
         for order, xy in enumerate(seq_xy, start=1):
             (x, y) = cv.px(xy)[0]
             draw.text(

@@ -23,6 +23,8 @@ from scipy.spatial import cKDTree
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
 
 _EIGHT = np.ones((3, 3), dtype=bool)
+_STEER_TRIES = 4
+"""Nearest nodes tried, in order, when steering towards a random target."""
 
 
 def traversable_mask(grid: OccupancyGrid, robot_radius_m: float) -> BoolArray:
@@ -226,19 +228,30 @@ class RRG:
             cells = np.stack(np.unravel_index(pick, grid.shape), axis=1)
             targets = grid.cell_to_world(cells) + rng.uniform(-0.5, 0.5, (pick.size, 2)) * res
             tree = self.tree()
-            dist, nearest = tree.query(targets)
-            near = self.nodes[nearest]
+            # Steer from the nearest of a few nodes that has a free segment (a plain RRT
+            # steers from the nearest only, which stalls at narrow doors).
+            kk = min(_STEER_TRIES, self.n_nodes)
+            dist, nearest = tree.query(targets, k=kk)
+            dist = dist.reshape(pick.size, kk)
+            nearest = nearest.reshape(pick.size, kk)
+            near = self.nodes[nearest]  # (b, kk, 2)
             scale = np.minimum(1.0, p.step_m / np.maximum(dist, 1e-9))
-            new = near + (targets - near) * scale[:, None]
-            new_rc = grid.world_to_cell(new)
+            new = near + (targets[:, None, :] - near) * scale[..., None]
+            flat_new = new.reshape(-1, 2)
+            new_rc = grid.world_to_cell(flat_new)
             ok = grid.in_bounds(new_rc)
             ok[ok] = trav[new_rc[ok, 0], new_rc[ok, 1]]
-            d_new, _ = tree.query(new)
+            d_new, _ = tree.query(flat_new)
             ok &= d_new >= p.min_spacing_m
-            ok[ok] = segments_free(grid, trav, near[ok], new[ok])
-            # A target next to its nearest node that cannot be reached is dead space.
-            blocked = ~ok & (dist <= p.step_m)
+            ok[ok] = segments_free(grid, trav, near.reshape(-1, 2)[ok], flat_new[ok])
+            ok = ok.reshape(pick.size, kk)
+            first = ok.argmax(axis=1)
+            any_ok = ok.any(axis=1)
+            # A target next to its nearest node that no near node can reach is dead space.
+            blocked = ~any_ok & (dist[:, 0] <= p.step_m)
             candidates.flat[pick[blocked]] = False
+            new = new[np.arange(pick.size), first][any_ok]
+            ok = np.ones(new.shape[0], dtype=bool)
             chosen = _thin(new[ok], p.min_spacing_m)
             if chosen.shape[0] == 0:
                 stale += 1

@@ -12,6 +12,7 @@ import numpy.typing as npt
 
 from rgx.algo.geodesic import geodesic_distance
 from rgx.algo.grid import UNKNOWN, BoolArray, OccupancyGrid
+from rgx.algo.rrg import traversable_mask
 
 
 def scan(
@@ -59,25 +60,26 @@ def partially_explored(
     fraction: float,
     range_m: float = 6.0,
     spacing_m: float = 1.0,
+    robot_radius_m: float = 0.3,
 ) -> OccupancyGrid:
     """A map as if the robots had explored outward from ``starts_xy`` until ``fraction``
     (0..1) of the free space reachable from them is known.
 
-    Scans are taken from points on a ``spacing_m`` lattice of reachable free cells, in order
-    of geodesic distance from the starts, so the known part is one blob around the starts.
-    Deterministic.
+    Scans are taken from points on a ``spacing_m`` lattice of the cells a robot of radius
+    ``robot_radius_m`` can reach, in order of geodesic distance from the starts, so the
+    known part is one blob around the starts. Deterministic.
     """
     if not 0.0 <= fraction <= 1.0:
         raise ValueError(f"fraction must be in [0, 1], got {fraction}")
     starts = np.asarray(starts_xy, dtype=np.float64).reshape(-1, 2)
     start_rc = truth.world_to_cell(starts)
-    dist = geodesic_distance(truth.free, start_rc)
-    reachable = np.isfinite(dist)
+    reachable = np.isfinite(geodesic_distance(truth.free, start_rc))
     target = fraction * float(reachable.sum())
+    dist = geodesic_distance(traversable_mask(truth, robot_radius_m), start_rc)
     step = max(1, round(spacing_m / truth.resolution))
     lattice = np.zeros(truth.shape, dtype=bool)
     lattice[::step, ::step] = True
-    cand = np.argwhere(lattice & reachable)
+    cand = np.argwhere(lattice & np.isfinite(dist))
     order = np.argsort(dist[cand[:, 0], cand[:, 1]], kind="stable")
     points = np.vstack([starts, truth.cell_to_world(cand[order])])
     known = np.full(truth.shape, UNKNOWN, dtype=np.int8)
