@@ -146,21 +146,26 @@ class OccupancyGrid:
         """Cells crossed by segments ``a[i] -> b[i]`` (world metres), sampled every
         ``spacing_cells`` cells, ends included.
 
+        The samples of a segment depend only on the segment (not on its direction nor on
+        the other segments of the batch), so a check gives the same answer every time.
         Returns (flat cell indices (m, k), inside (m, k)); outside samples carry a clipped
-        index and ``inside`` False. Every row has the same k, set by the longest segment.
+        index and ``inside`` False. Rows are padded by repeating the far end.
         """
         a = self.world_to_continuous(np.asarray(a_xy, dtype=np.float64).reshape(-1, 2))
         b = self.world_to_continuous(np.asarray(b_xy, dtype=np.float64).reshape(-1, 2))
         m = a.shape[0]
         if m == 0:
             return np.zeros((0, 2), dtype=np.intp), np.zeros((0, 2), dtype=bool)
-        d = b - a
-        longest = float(np.sqrt((d * d).sum(axis=1)).max())
-        k = max(2, math.ceil(longest / spacing_cells) + 1)
-        t = np.linspace(0.0, 1.0, k)
+        swap = (a[:, 0] > b[:, 0]) | ((a[:, 0] == b[:, 0]) & (a[:, 1] > b[:, 1]))
+        start = np.where(swap[:, None], b, a)
+        d = np.where(swap[:, None], a, b) - start
+        length = np.sqrt((d * d).sum(axis=1))
+        unit = d / np.maximum(length, 1e-12)[:, None]
+        k = max(2, math.ceil(float(length.max()) / spacing_cells) + 1)
+        along = np.minimum(np.arange(k) * spacing_cells, length[:, None])
         rows_n, cols_n = self.shape
-        r = np.floor(a[:, 0:1] + d[:, 0:1] * t).astype(np.intp)
-        c = np.floor(a[:, 1:2] + d[:, 1:2] * t).astype(np.intp)
+        r = np.floor(start[:, 0:1] + unit[:, 0:1] * along).astype(np.intp)
+        c = np.floor(start[:, 1:2] + unit[:, 1:2] * along).astype(np.intp)
         inside = (r >= 0) & (r < rows_n) & (c >= 0) & (c < cols_n)
         np.clip(r, 0, rows_n - 1, out=r)
         np.clip(c, 0, cols_n - 1, out=c)

@@ -173,7 +173,11 @@ class RRG:
             self._append(grid, trav, p[None, :])
 
     def _append(self, grid: OccupancyGrid, trav: BoolArray, new: FloatArray) -> IntArray:
-        """Add nodes and connect them to every node within the connection radius."""
+        """Add nodes and connect them to every node within the connection radius.
+
+        The edge to the node a new node was steered from passes the same check again (a
+        segment's samples do not depend on its direction), so the graph stays connected.
+        """
         first = self.n_nodes
         self.nodes = np.concatenate([self.nodes, new])
         idx = np.arange(first, self.n_nodes)
@@ -251,8 +255,8 @@ class RRG:
             blocked = ~any_ok & (dist[:, 0] <= p.step_m)
             candidates.flat[pick[blocked]] = False
             new = new[np.arange(pick.size), first][any_ok]
-            ok = np.ones(new.shape[0], dtype=bool)
-            chosen = _thin(new[ok], p.min_spacing_m)
+            keep = _thin(new, p.min_spacing_m)
+            chosen = new[keep]
             if chosen.shape[0] == 0:
                 stale += 1
                 if stale >= 3:
@@ -324,16 +328,16 @@ class RRG:
         return m.tocsr()
 
 
-def _thin(points: FloatArray, spacing: float) -> FloatArray:
-    """Greedy subset of ``points`` (in order) whose pairwise distances are >= ``spacing``."""
+def _thin(points: FloatArray, spacing: float) -> BoolArray:
+    """Mask of a greedy subset of ``points`` (in order) with pairwise distances >= ``spacing``."""
+    keep = np.ones(points.shape[0], dtype=bool)
     if points.shape[0] <= 1:
-        return points
+        return keep
     pairs = cKDTree(points).query_pairs(spacing, output_type="ndarray")
     if pairs.shape[0] == 0:
-        return points
-    keep = np.ones(points.shape[0], dtype=bool)
+        return keep
     pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
     for a, b in pairs:
         if keep[a]:
             keep[b] = False
-    return points[keep]
+    return keep

@@ -1,4 +1,7 @@
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.sparse.csgraph import connected_components
 
 from rgx.algo.grid import OCCUPIED, OccupancyGrid
 from rgx.algo.rrg import RRG, RRGParams, segments_free, traversable_mask
@@ -96,3 +99,19 @@ def test_adjacency_with_outgoing_only_extra_nodes():
     me = rrg.n_nodes
     assert adj[me].nnz == links[0][0].size
     assert adj[:, me].nnz == 0
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_growth_from_one_root_gives_one_connected_collision_free_graph(seed):
+    rng = np.random.default_rng(seed)
+    d = walled(80, 120)
+    for _ in range(rng.integers(3, 12)):
+        r, c = rng.integers(2, 70), rng.integers(15, 110)
+        d[r : r + rng.integers(2, 20), c : c + rng.integers(2, 20)] = OCCUPIED
+    g = OccupancyGrid(d, 0.1)
+    rrg = RRG(RRGParams(robot_radius_m=0.2))
+    rrg.update(g, np.array([[0.6, 0.6]]), rng)
+    check_graph(rrg, g)
+    n_components, _ = connected_components(rrg.adjacency(), directed=False)
+    assert n_components == 1
