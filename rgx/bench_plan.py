@@ -10,13 +10,13 @@ import math
 import statistics
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from rgx.algo.grid import OCCUPIED, UNKNOWN, OccupancyGrid
 from rgx.algo.planner import STAGES, Plan, plan
-from rgx.algo.routing import OrToolsSolver, solve_open_vrp
+from rgx.algo.routing import OrToolsSolver, makespan_lower_bound, solve_open_vrp
 from rgx.algo.sensor import partially_explored
 from rgx.algo.settings import Objective, PlannerSettings
 
@@ -182,6 +182,8 @@ class SolverResult:
     total_m: float
     gap_pct: float
     """Makespan (or total, for 'sum') above the best found by any run, percent."""
+    lower_bound_gap_pct: float
+    """Makespan above :func:`rgx.algo.routing.makespan_lower_bound`, percent."""
 
 
 def solver_quality(
@@ -200,6 +202,7 @@ def solver_quality(
         truth, xy, 0.5, range_m=settings.sensor_range_m, robot_radius_m=settings.robot_radius_m
     )
     p = plan(known, xy, rng=np.random.default_rng(0), settings=settings)
+    bound = makespan_lower_bound(p.problem)
     solver = OrToolsSolver()
     rows: list[SolverResult] = []
     objectives: tuple[Objective, ...] = ("makespan", "sum")
@@ -224,6 +227,7 @@ def solver_quality(
                 makespan_m=r.makespan_m,
                 total_m=r.total_m,
                 gap_pct=100 * (key(r.makespan_m, r.total_m) / best - 1) if best > 0 else 0.0,
+                lower_bound_gap_pct=100 * (r.makespan_m / bound - 1) if bound > 0 else 0.0,
             )
             for limit, r in runs
         )
@@ -237,7 +241,7 @@ def run(
     repeats: int,
     team_sizes: Sequence[int] = TEAM_SIZES,
     scaling_map: str | None = "campus",
-    quality_map: str | None = "campus",
+    quality_cases: Sequence[tuple[str, int]] = (("campus", 4), ("campus", 8)),
     progress: Callable[[str], None] = lambda _msg: None,
 ) -> dict[str, object]:
     """The whole benchmark; returns a JSON-ready dict."""
@@ -259,10 +263,12 @@ def run(
         truth, starts = by_name[scaling_map]
         scale = scaling(scaling_map, truth, starts, settings=settings, repeats=repeats)
     quality: list[SolverResult] = []
-    if quality_map in by_name:
-        progress(f"{quality_map}: routing quality against the time limit")
-        truth, starts = by_name[quality_map]
-        quality = solver_quality(quality_map, truth, starts, settings=settings)
+    for qname, qrobots in quality_cases:
+        if qname not in by_name or qrobots > by_name[qname][1].shape[0]:
+            continue
+        progress(f"{qname}: routing quality against the time limit, {qrobots} robots")
+        truth, starts = by_name[qname]
+        quality += solver_quality(qname, truth, starts, settings=settings, robots=qrobots)
     return {
         "settings": asdict(settings),
         "repeats": repeats,
@@ -316,19 +322,18 @@ def markdown(result: dict[str, object]) -> str:
     if isinstance(q, list) and q:
         lines += [
             "",
-            f"Routing on {q[0]['map']} ({q[0]['robots']} robots, {q[0]['regions']} regions):",
+            "Routing quality against the solver time limit (OR-Tools; gap: above the best "
+            "of all runs of that objective; LB gap: makespan above a lower bound):",
             "",
+            "| map | robots | regions | objective | limit ms | makespan m | total m | gap % "
+            "| LB gap % |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
-        lines.append("| objective | time limit ms | makespan m | total m | gap % |")
-        lines.append("|---|---|---|---|---|")
         lines.extend(
-            f"| {r['objective']} | {r['time_limit_ms']:.0f} | {r['makespan_m']:.1f} | "
-            f"{r['total_m']:.1f} | {r['gap_pct']:.1f} |"
+            f"| {r['map']} | {r['robots']} | {r['regions']} | {r['objective']} | "
+            f"{r['time_limit_ms']:.0f} | {r['makespan_m']:.1f} | {r['total_m']:.1f} | "
+            f"{r['gap_pct']:.1f} | {r['lower_bound_gap_pct']:.1f} |"
             for r in q
         )
     lines += ["", f"Benchmark wall time {result['elapsed_s']:.0f} s."]
     return "\n".join(lines)
-
-
-def with_limit(settings: PlannerSettings, limit_ms: float) -> PlannerSettings:
-    return replace(settings, solver_time_limit_s=limit_ms / 1000)

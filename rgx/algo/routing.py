@@ -72,6 +72,32 @@ class RoutingProblem:
         return cost + float(self.end_cost_m[sequence[-1]])
 
 
+def makespan_lower_bound(problem: RoutingProblem) -> float:
+    """A lower bound (metres) on the longest route of any solution visiting every region.
+
+    Every region has one arc in and one arc out (to another region or the route end), so
+    the bound is the larger of: the most expensive region's cheapest arc in plus cheapest
+    arc out, and the total of every region's cheapest arc in plus the cheapest route end,
+    shared evenly by the robots. No triangle inequality is assumed (d = 0 between
+    touching regions breaks it).
+    """
+    n, k = problem.n_regions, problem.n_robots
+    if n == 0:
+        return 0.0
+    reachable = problem.reachable.any(axis=0)
+    if not reachable.any():
+        return 0.0
+    start = problem.start_cost_m[:, reachable]
+    region = problem.region_cost_m[np.ix_(reachable, reachable)].copy()
+    end = problem.end_cost_m[reachable]
+    np.fill_diagonal(region, np.inf)
+    incoming = np.minimum(start.min(axis=0), region.min(axis=0))
+    outgoing = np.minimum(end, region.min(axis=1))
+    single = float(np.max(incoming + outgoing))
+    total = float(incoming.sum() + end.min())
+    return max(single, total / k)
+
+
 def build_routing_problem(
     graph: RegionGraph, robot_distance_m: FloatArray, *, count_end_workloads: bool = True
 ) -> RoutingProblem:

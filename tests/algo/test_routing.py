@@ -11,6 +11,7 @@ from rgx.algo.routing import (
     RoutingProblem,
     build_routing_problem,
     make_solver,
+    makespan_lower_bound,
     solve_open_vrp,
 )
 
@@ -125,3 +126,17 @@ def test_every_region_in_exactly_one_sequence_and_costs_add_up(seed, n, k, objec
                 (w[a] + w[b]) / 2 + g.distance_m[a, b] for a, b in itertools.pairwise(seq)
             )
         assert r.costs_m[v] == pytest.approx(expected)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 10), st.integers(1, 3))
+def test_the_makespan_lower_bound_is_below_every_solution(seed, n, k):
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, 20, (n, 2))
+    g = fake_graph_size(graph_from_points(pts, rng.uniform(0, 5, n)), n)
+    p = build_routing_problem(g, robot_dist(rng.uniform(0, 20, (k, 2)), pts))
+    bound = makespan_lower_bound(p)
+    r = solve_open_vrp(p, objective="makespan", solution_limit=30)
+    assert 0 < bound <= r.makespan_m + 1e-9
+    # Any other assignment too: everything on robot 0 in index order.
+    assert bound <= p.route_cost(0, list(range(n))) + 1e-9
