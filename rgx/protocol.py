@@ -1,0 +1,463 @@
+"""Wire protocol: message models, key expressions, and the one place bytes become objects.
+
+Every message is a pydantic model encoded as a msgpack map ``{"type": ..., "v": ...,
+fields...}``. Grids and masks travel zlib-compressed with their shape and geometry, never
+as lists of numbers. :func:`decode` raises :class:`ProtocolError` for anything that does
+not validate; :class:`DropCounter` turns those into a count and one log line per kind.
+
+Key expressions (relative to the team's Zenoh namespace):
+
+=====================  ==========================  ==========================
+key                    message                     published by
+=====================  ==========================  ==========================
+``clock``              :class:`Clock`              simulator
+``maps/<robot>``       :class:`MapUpdate`          simulator (robot's local map)
+``maps/global``        :class:`MapUpdate`          center (merged map)
+``pose/<robot>``       :class:`Pose`               simulator
+``nav/goal/<robot>``   :class:`NavGoal`            client
+``nav/result/<robot>`` :class:`NavResult`          simulator
+``subtask/<robot>``    :class:`Subtask`            center
+``progress/<robot>``   :class:`Progress`           client
+``cmd``                :class:`Command`            anyone (CLI, team)
+``status/center``      :class:`CenterStatus`       center
+``alive/<role>/<id>``  liveliness token            every process
+=====================  ==========================  ==========================
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import zlib
+from collections.abc import Sequence
+from typing import Annotated, Any, ClassVar, Final, Literal, TypeVar
+
+import msgpack
+import numpy as np
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    model_validator,
+)
+
+from rgx.algo.grid import BoolArray, FloatArray, GridError, OccupancyGrid
+
+PROTOCOL_VERSION: Final = 1
+MAX_PAYLOAD_BYTES: Final = 16 * 1024 * 1024
+"""Messages larger than this are refused before decoding (16 MiB)."""
+MAX_GRID_CELLS: Final = 25_000_000
+"""Largest grid accepted from the wire (5000 x 5000 cells)."""
+MAX_PATH_POINTS: Final = 10_000
+
+GLOBAL: Final = "global"
+_ROBOT_PATTERN = r"^[a-z][a-z0-9_]{0,31}$"
+
+log = logging.getLogger("rgx.protocol")
+
+
+class ProtocolError(ValueError):
+    """A payload that is not a valid message of the expected kind."""
+
+    def __init__(self, kind: str, problem: str) -> None:
+        super().__init__(f"{kind}: {problem}")
+        self.kind = kind
+        self.problem = problem
+
+
+def _robot_id(value: str) -> str:
+    if value == GLOBAL:
+        raise ValueError(f"{GLOBAL!r} is reserved for the merged map")
+    return value
+
+
+RobotId = Annotated[str, Field(pattern=_ROBOT_PATTERN, max_length=32), AfterValidator(_robot_id)]
+"""A robot name: lower-case letter, then letters, digits or '_' (at most 32); not 'global'."""
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Point = tuple[Finite, Finite]
+
+
+def valid_robot_id(name: str) -> bool:
+    """Whether ``name`` can be used as a robot id (and in key expressions)."""
+    import re
+
+    return bool(re.fullmatch(_ROBOT_PATTERN, name)) and name != GLOBAL
+
+
+# -- payload pieces ------------------------------------------------------------------------
+
+
+class GridPayload(BaseModel):
+    """An occupancy grid: int8 cells (0 free, 100 occupied, -1 unknown), zlib-compressed."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    rows: int = Field(ge=1)
+    cols: int = Field(ge=1)
+    resolution: Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+    origin: tuple[Finite, Finite, Finite]
+    data: bytes
+
+    _grid: OccupancyGrid | None = PrivateAttr(default=None)
+
+    @model_validator(mode="after")
+    def _decode(self) -> GridPayload:
+        """A grid that decodes is a valid grid: decompress once, here, and keep it."""
+        if self.rows * self.cols > MAX_GRID_CELLS:
+            raise ValueError(f"grid of {self.rows} x {self.cols} cells is too large")
+        raw = _inflate(self.data, self.rows * self.cols, "grid")
+        data = np.frombuffer(raw, dtype=np.int8).reshape(self.rows, self.cols).copy()
+        try:
+            self._grid = OccupancyGrid(data, self.resolution, self.origin)
+        except GridError as exc:
+            raise ValueError(str(exc)) from None
+        return self
+
+    @classmethod
+    def from_grid(cls, grid: OccupancyGrid, level: int = 1) -> GridPayload:
+        rows, cols = grid.shape
+        raw = np.ascontiguousarray(grid.data).tobytes()
+        return cls(
+            rows=rows,
+            cols=cols,
+            resolution=grid.resolution,
+            origin=grid.origin,
+            data=zlib.compress(raw, level),
+        )
+
+    def to_grid(self) -> OccupancyGrid:
+        """The grid (decoded and checked when the payload was validated)."""
+        assert self._grid is not None
+        return self._grid
+
+
+class MaskPayload(BaseModel):
+    """A boolean mask, bit-packed then zlib-compressed."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    rows: int = Field(ge=1)
+    cols: int = Field(ge=1)
+    data: bytes
+
+    _mask: BoolArray | None = PrivateAttr(default=None)
+
+    @model_validator(mode="after")
+    def _decode(self) -> MaskPayload:
+        if self.rows * self.cols > MAX_GRID_CELLS:
+            raise ValueError(f"mask of {self.rows} x {self.cols} cells is too large")
+        n = self.rows * self.cols
+        raw = _inflate(self.data, (n + 7) // 8, "mask")
+        bits = np.unpackbits(np.frombuffer(raw, dtype=np.uint8), count=n)
+        self._mask = bits.astype(bool).reshape(self.rows, self.cols)
+        return self
+
+    @classmethod
+    def from_mask(cls, mask: BoolArray) -> MaskPayload:
+        rows, cols = mask.shape
+        packed = np.packbits(np.ascontiguousarray(mask, dtype=bool).ravel())
+        return cls(rows=int(rows), cols=int(cols), data=zlib.compress(packed.tobytes(), 1))
+
+    def to_mask(self) -> BoolArray:
+        assert self._mask is not None
+        return self._mask
+
+
+def _inflate(data: bytes, expected: int, what: str) -> bytes:
+    d = zlib.decompressobj()
+    try:
+        raw = d.decompress(data, expected + 1)
+    except zlib.error as exc:
+        raise ValueError(f"{what} data is not valid zlib: {exc}") from None
+    if len(raw) != expected or d.unconsumed_tail:
+        raise ValueError(f"{what} data holds {len(raw)}+ bytes, expected {expected}")
+    return raw
+
+
+def path_to_wire(path_xy: FloatArray) -> list[tuple[float, float]]:
+    return [(float(x), float(y)) for x, y in np.asarray(path_xy, dtype=np.float64).reshape(-1, 2)]
+
+
+def path_from_wire(path: Sequence[tuple[float, float]]) -> FloatArray:
+    return np.asarray(path, dtype=np.float64).reshape(-1, 2)
+
+
+# -- messages ------------------------------------------------------------------------------
+
+
+class Message(BaseModel):
+    """Base of every message: a type tag and the protocol version."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    TYPE: ClassVar[str] = "message"
+    v: Literal[1] = PROTOCOL_VERSION
+
+
+class Clock(Message):
+    """Simulated time, published by the simulator; every node uses it."""
+
+    TYPE: ClassVar[str] = "clock"
+    t: NonNegative
+    """Simulated seconds since the simulator started."""
+    speed: Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+    """Simulated seconds per real second."""
+    running: bool = True
+
+
+class MapUpdate(Message):
+    """A robot's local map (``maps/<robot>``) or the merged map (``maps/global``)."""
+
+    TYPE: ClassVar[str] = "map"
+    source: str = Field(pattern=r"^[a-z][a-z0-9_]{0,31}$")
+    """Robot id, or 'global' for the center's merged map."""
+    seq: int = Field(ge=0)
+    t: NonNegative
+    grid: GridPayload
+
+
+class Pose(Message):
+    """Where a robot is and what its navigation is doing."""
+
+    TYPE: ClassVar[str] = "pose"
+    robot: RobotId
+    seq: int = Field(ge=0)
+    t: NonNegative
+    x: Finite
+    y: Finite
+    yaw: Finite
+    odometry_m: NonNegative
+    """Distance driven since the start, metres."""
+    goal_id: int = Field(default=-1, ge=-1)
+    """The navigation goal being executed, or -1."""
+
+
+class NavGoal(Message):
+    """Drive along ``path`` (world metres) to its last point."""
+
+    TYPE: ClassVar[str] = "nav_goal"
+    robot: RobotId
+    goal_id: int = Field(ge=0)
+    t: NonNegative
+    path: list[Point] = Field(min_length=1, max_length=MAX_PATH_POINTS)
+
+
+NavStatus = Literal["reached", "unreachable", "blocked", "timeout", "cancelled"]
+
+
+class NavResult(Message):
+    TYPE: ClassVar[str] = "nav_result"
+    robot: RobotId
+    goal_id: int = Field(ge=0)
+    t: NonNegative
+    status: NavStatus
+    detail: str = Field(default="", max_length=500)
+
+
+class Subtask(Message):
+    """The center's assignment to one robot: an ROI and a guide path to its first region."""
+
+    TYPE: ClassVar[str] = "subtask"
+    robot: RobotId
+    subtask_id: int = Field(ge=0)
+    """Increases with every subtask the center sends (to any robot)."""
+    plan_id: int = Field(ge=0)
+    t: NonNegative
+    roi: MaskPayload
+    guide_path: list[Point] = Field(max_length=MAX_PATH_POINTS)
+    expected_workload_m: NonNegative
+    """The route cost the center expects (travel + workload), metres."""
+    regions: int = Field(ge=0)
+
+
+ClientState = Literal["idle", "guiding", "exploring", "done", "failed"]
+
+
+class Progress(Message):
+    """A client's report on its subtask (workloads in metres)."""
+
+    TYPE: ClassVar[str] = "progress"
+    robot: RobotId
+    seq: int = Field(ge=0)
+    t: NonNegative
+    subtask_id: int = Field(ge=-1)
+    """-1 before the first subtask."""
+    state: ClientState
+    explored_workload_m: NonNegative
+    remaining_workload_m: NonNegative
+    expected_workload_m: NonNegative
+    plans: int = Field(default=0, ge=0)
+    last_plan_ms: NonNegative = 0.0
+
+
+CommandKind = Literal["start", "stop", "replan"]
+
+
+class Command(Message):
+    TYPE: ClassVar[str] = "command"
+    kind: CommandKind
+    issued_by: str = Field(default="cli", max_length=64)
+
+
+CenterState = Literal["waiting", "exploring", "complete", "stopped"]
+
+
+class CenterStatus(Message):
+    TYPE: ClassVar[str] = "center_status"
+    seq: int = Field(ge=0)
+    t: NonNegative
+    state: CenterState
+    plans: int = Field(ge=0)
+    explored_area_m2: NonNegative
+    regions: int = Field(ge=0)
+    """Regions left in the last plan."""
+    last_plan_ms: NonNegative = 0.0
+    reason: str = Field(default="", max_length=200)
+
+
+MESSAGE_TYPES: Final[dict[str, type[Message]]] = {
+    cls.TYPE: cls
+    for cls in (
+        Clock,
+        MapUpdate,
+        Pose,
+        NavGoal,
+        NavResult,
+        Subtask,
+        Progress,
+        Command,
+        CenterStatus,
+    )
+}
+
+M = TypeVar("M", bound=Message)
+
+
+def encode(msg: Message) -> bytes:
+    """The msgpack bytes of ``msg``."""
+    body: dict[str, Any] = {"type": msg.TYPE}
+    body.update(msg.model_dump(mode="python"))
+    packed: bytes = msgpack.packb(body, use_bin_type=True)
+    return packed
+
+
+def decode(payload: bytes, expected: type[M]) -> M:
+    """Parse ``payload`` as a message of type ``expected``; :class:`ProtocolError` if not."""
+    kind = expected.TYPE
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(kind, f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        body = msgpack.unpackb(
+            payload, raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD_BYTES
+        )
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise ProtocolError(kind, f"not msgpack ({type(exc).__name__})") from None
+    if not isinstance(body, dict):
+        raise ProtocolError(kind, f"expected a map, got {type(body).__name__}")
+    tag = body.pop("type", None)
+    if tag != kind:
+        raise ProtocolError(kind, f"type tag {tag!r} is not {kind!r}")
+    version = body.get("v")
+    if version != PROTOCOL_VERSION:
+        raise ProtocolError(kind, f"protocol version {version!r} is not {PROTOCOL_VERSION}")
+    try:
+        return expected.model_validate(body)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ()))
+        raise ProtocolError(kind, f"{where or 'message'}: {first.get('msg', 'invalid')}") from None
+
+
+# -- key expressions -----------------------------------------------------------------------
+
+
+class Keys:
+    """Key expression builders (relative to the team namespace)."""
+
+    CLOCK: Final = "clock"
+    CMD: Final = "cmd"
+    STATUS: Final = "status/center"
+    MAPS_GLOBAL: Final = "maps/global"
+    MAPS_ALL: Final = "maps/*"
+    POSE_ALL: Final = "pose/*"
+    PROGRESS_ALL: Final = "progress/*"
+    SUBTASK_ALL: Final = "subtask/*"
+    NAV_GOAL_ALL: Final = "nav/goal/*"
+    NAV_RESULT_ALL: Final = "nav/result/*"
+    ALIVE_ALL: Final = "alive/**"
+
+    @staticmethod
+    def maps(robot: str) -> str:
+        return f"maps/{robot}"
+
+    @staticmethod
+    def pose(robot: str) -> str:
+        return f"pose/{robot}"
+
+    @staticmethod
+    def subtask(robot: str) -> str:
+        return f"subtask/{robot}"
+
+    @staticmethod
+    def progress(robot: str) -> str:
+        return f"progress/{robot}"
+
+    @staticmethod
+    def nav_goal(robot: str) -> str:
+        return f"nav/goal/{robot}"
+
+    @staticmethod
+    def nav_result(robot: str) -> str:
+        return f"nav/result/{robot}"
+
+    @staticmethod
+    def alive(role: Literal["center", "client", "sim", "team", "router"], name: str = "") -> str:
+        return f"alive/{role}/{name}" if name else f"alive/{role}"
+
+
+def robot_of(key: str) -> str | None:
+    """The last chunk of a per-robot key (``pose/r1`` -> ``r1``), if it is a valid id."""
+    last = key.rsplit("/", 1)[-1]
+    return last if valid_robot_id(last) else None
+
+
+# -- dropping bad input --------------------------------------------------------------------
+
+
+class DropCounter:
+    """Counts refused messages per (key, problem kind) and logs each kind once per
+    ``log_every_s`` seconds, so a flood of garbage costs one log line, not thousands."""
+
+    def __init__(self, logger: logging.Logger | None = None, log_every_s: float = 10.0) -> None:
+        self.counts: dict[str, int] = {}
+        self._last_log: dict[str, float] = {}
+        self._log = logger or log
+        self._every = log_every_s
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def drop(self, key: str, problem: str) -> None:
+        kind = f"{key.split('/', 1)[0]}: {problem.split(':', 1)[0]}"
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        now = time.monotonic()
+        if now - self._last_log.get(kind, -math.inf) >= self._every:
+            self._last_log[kind] = now
+            self._log.warning(
+                "dropped message on %s (%s); %d of this kind so far",
+                key,
+                problem,
+                self.counts[kind],
+            )
+
+    def parse(self, key: str, payload: bytes, expected: type[M]) -> M | None:
+        """:func:`decode`, or None (counted and maybe logged) if the payload is bad."""
+        try:
+            return decode(payload, expected)
+        except ProtocolError as exc:
+            self.drop(key, exc.problem)
+            return None
