@@ -85,14 +85,14 @@ class Subscription:
             return None
         return self._items.popleft()
 
-    async def get(self, timeout: float | None = None) -> Sample | None:
-        """The next sample, or None after ``timeout`` seconds or once closed."""
+    async def get(self, wait_s: float | None = None) -> Sample | None:
+        """The next sample, or None after ``wait_s`` seconds or once closed."""
         while not self._items:
             if self._closed:
                 return None
             self._ready.clear()
             try:
-                async with asyncio.timeout(timeout):
+                async with asyncio.timeout(wait_s):
                     await self._ready.wait()
             except TimeoutError:
                 return None

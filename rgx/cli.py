@@ -180,11 +180,15 @@ def bench_plan_cmd(
     for name in names:
         grid, starts = load_truth(name)
         cases.append((Path(name).stem if name.endswith((".yaml", ".yml")) else name, grid, starts))
+    quality = [("campus", 4), ("campus", 8)]
+    if shared_maps is not None:
+        quality.append((cases[-1][0], 8))
     result = run(
         cases,
         settings=settings,
         repeats=repeats,
         team_sizes=sizes,
+        quality_cases=quality,
         progress=lambda msg: typer.echo(f"... {msg}", err=True),
     )
     typer.echo(to_markdown(result))
