@@ -271,13 +271,21 @@ class Subtask(Message):
     expected_workload_m: NonNegative
     """The route cost the center expects (travel + workload), metres."""
     regions: int = Field(ge=0)
+    travel_per_area_m_per_m2: NonNegative = 1.0 / 12.0
+    """The center's workload ratio, so that clients report workloads in the same unit."""
 
 
 ClientState = Literal["idle", "guiding", "exploring", "done", "failed"]
 
 
 class Progress(Message):
-    """A client's report on its subtask (workloads in metres)."""
+    """A client's report on its subtask (workloads in metres).
+
+    ``explored_workload_m`` is the distance driven since the subtask began (the effort
+    spent), ``remaining_workload_m`` the ratio times the open unknown area left in the ROI,
+    ``expected_workload_m`` the center's estimate: the center replans when
+    explored + remaining - expected reaches its threshold.
+    """
 
     TYPE: ClassVar[str] = "progress"
     robot: RobotId

@@ -19,12 +19,12 @@ _FOUR = ndimage.generate_binary_structure(2, 1)
 
 def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray:
     """Unknown cells inside ``roi`` that a robot could still uncover: those 4-connected,
-    through unknown cells in ``roi``, to an unknown cell beside a free cell.
+    through unknown cells (anywhere in the map), to an unknown cell beside a free cell.
 
     Unknown pockets sealed by obstacles (the inside of a wall or a block, a closed room)
     are nobody's work and belong to no region.
     """
-    unknown = grid.unknown if roi is None else grid.unknown & roi
+    unknown = grid.unknown
     free = grid.free
     beside_free = np.zeros_like(unknown)
     beside_free[1:, :] |= free[:-1, :]
@@ -37,7 +37,8 @@ def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray
     touching = np.zeros(n + 1, dtype=bool)
     touching[labels[unknown & beside_free]] = True
     touching[0] = False
-    return np.asarray(touching[labels], dtype=bool)
+    out = touching[labels]
+    return np.asarray(out if roi is None else out & roi, dtype=bool)
 
 
 def partition_unknown(

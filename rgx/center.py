@@ -1,0 +1,428 @@
+"""The center: merges the robots' maps, plans globally, hands out subtasks.
+
+:class:`CenterCore` holds every decision and no I/O: messages and the simulated time go
+in, messages to publish and plan requests come out. :func:`run_center` is the asyncio
+runner: it reads the bus, feeds the core, runs plans in a worker process (so the loop
+keeps receiving while OR-Tools works) and publishes what the core returns.
+
+Replanning triggers: the start command or a ``replan`` command; a robot's current subtask
+reported done or failed; abnormal progress, ``explored + remaining - expected >=
+abnormal_threshold_m`` (workloads in metres, see :class:`rgx.protocol.Progress`).
+Triggers that arrive while a plan is running are merged into one plan after it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from rgx.algo.grid import OCCUPIED, UNKNOWN, OccupancyGrid
+from rgx.algo.region_graph import ExplorationStats
+from rgx.algo.settings import PlannerSettings
+from rgx.bus import Bus
+from rgx.planjob import PlanOutcome, PlanRequest, run_plan
+from rgx.protocol import (
+    GLOBAL,
+    CenterState,
+    CenterStatus,
+    Clock,
+    Command,
+    DropCounter,
+    GridPayload,
+    Keys,
+    MapUpdate,
+    MaskPayload,
+    Message,
+    Pose,
+    Progress,
+    Subtask,
+    encode,
+    path_to_wire,
+    robot_of,
+)
+
+log = logging.getLogger("rgx.center")
+
+Out = tuple[str, Message]
+
+
+class CenterSettings(BaseModel):
+    """Center parameters (simulated seconds, metres)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    sensor_range_m: float = Field(6.0, gt=0)
+    robot_radius_m: float = Field(0.3, ge=0)
+    solver_time_limit_ms: float = Field(50.0, gt=0)
+    objective: Literal["makespan", "sum"] = "makespan"
+    abnormal_threshold_m: float = Field(20.0, gt=0)
+    """Replan when a subtask looks this many metres longer than the center expected."""
+    min_replan_interval_s: float = Field(1.0, ge=0)
+    """Simulated seconds between two plans (triggers in between are merged)."""
+    map_publish_hz: float = Field(1.0, gt=0)
+    """Merged map rate, per simulated second."""
+    status_hz: float = Field(1.0, gt=0)
+    seed: int = 0
+
+    def planner(self) -> PlannerSettings:
+        return PlannerSettings(
+            sensor_range_m=self.sensor_range_m,
+            robot_radius_m=self.robot_radius_m,
+            solver_time_limit_s=self.solver_time_limit_ms / 1000.0,
+            objective=self.objective,
+        )
+
+
+@dataclass
+class RobotView:
+    """What the center knows of one robot."""
+
+    pose: Pose | None = None
+    subtask: Subtask | None = None
+    progress: Progress | None = None
+    abnormal_reported: bool = False
+
+
+@dataclass(frozen=True)
+class PlanRecord:
+    plan_id: int
+    reasons: tuple[str, ...]
+    requested_t: float
+    compute_s: float
+    regions: int
+    makespan_m: float
+
+
+@dataclass
+class CenterCore:
+    """The center's decisions. Every method takes the simulated time ``now`` (seconds)."""
+
+    settings: CenterSettings
+    robots: Sequence[str]
+    state: CenterState = "waiting"
+    views: dict[str, RobotView] = field(default_factory=dict)
+    local_maps: dict[str, OccupancyGrid] = field(default_factory=dict)
+    merged: OccupancyGrid | None = None
+    plan_id: int = 0
+    subtask_id: int = 0
+    in_flight: int | None = None
+    pending: list[str] = field(default_factory=list)
+    triggers: list[tuple[float, str]] = field(default_factory=list)
+    history: list[PlanRecord] = field(default_factory=list)
+    last_plan_t: float = -math.inf
+    _in_flight_reasons: tuple[str, ...] = ()
+    _in_flight_t: float = 0.0
+    _rrg: object | None = None
+    _map_seq: int = 0
+    _status_seq: int = 0
+    _next_map_t: float = 0.0
+    _next_status_t: float = 0.0
+    _map_dirty: bool = False
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        self.views = {r: RobotView() for r in self.robots}
+
+    # -- inputs ---------------------------------------------------------------------------
+    def on_map(self, msg: MapUpdate, now: float) -> None:
+        if msg.source not in self.views:
+            return
+        grid = msg.grid.to_grid()
+        if self.merged is not None and (
+            grid.shape != self.merged.shape
+            or grid.resolution != self.merged.resolution
+            or grid.origin != self.merged.origin
+        ):
+            log.warning("map from %s has a different geometry; ignored", msg.source)
+            return
+        self.local_maps[msg.source] = grid
+        if self.merged is None:
+            merged = grid.data.copy()
+        else:
+            merged = self.merged.data.copy()
+            unknown = merged == UNKNOWN
+            merged[unknown] = grid.data[unknown]
+            merged[grid.data == OCCUPIED] = OCCUPIED
+        self.merged = grid.with_data(merged)
+        self._map_dirty = True
+
+    def on_pose(self, msg: Pose, now: float) -> None:
+        view = self.views.get(msg.robot)
+        if view is None:
+            return
+        if view.pose is None or msg.seq > view.pose.seq or msg.t > view.pose.t:
+            view.pose = msg
+
+    def on_progress(self, msg: Progress, now: float) -> None:
+        view = self.views.get(msg.robot)
+        if view is None:
+            return
+        if view.progress is not None and msg.seq <= view.progress.seq and msg.t <= view.progress.t:
+            return  # stale or repeated
+        view.progress = msg
+        current = view.subtask
+        if self.state != "exploring" or current is None or msg.subtask_id != current.subtask_id:
+            return  # a report on an old subtask changes nothing
+        if msg.state in ("done", "failed"):
+            self._trigger(now, f"{msg.robot} subtask {msg.subtask_id} {msg.state}")
+            return
+        excess = msg.explored_workload_m + msg.remaining_workload_m - msg.expected_workload_m
+        if excess >= self.settings.abnormal_threshold_m and not view.abnormal_reported:
+            view.abnormal_reported = True
+            self._trigger(now, f"{msg.robot} abnormal progress (+{excess:.1f} m)")
+
+    def on_command(self, msg: Command, now: float) -> None:
+        if msg.kind == "stop":
+            self.state = "stopped"
+            self.reason = f"stopped by {msg.issued_by}"
+            self.pending.clear()
+            return
+        if self.state in ("complete", "stopped"):
+            return
+        if msg.kind == "start":
+            if self.state == "waiting":
+                self.state = "exploring"
+                self._trigger(now, "start")
+        elif self.state == "exploring":
+            self._trigger(now, f"replan requested by {msg.issued_by}")
+
+    def _trigger(self, now: float, reason: str) -> None:
+        self.triggers.append((now, reason))
+        self.pending.append(reason)
+        log.info("replan trigger at t=%.1f: %s", now, reason)
+
+    # -- planning -------------------------------------------------------------------------
+    def plan_request(self, now: float) -> PlanRequest | None:
+        """A plan to run now, if one is due and possible (one at a time)."""
+        if self.state != "exploring" or not self.pending or self.in_flight is not None:
+            return None
+        if now - self.last_plan_t < self.settings.min_replan_interval_s:
+            return None
+        if self.merged is None or any(v.pose is None for v in self.views.values()):
+            return None
+        self.plan_id += 1
+        self.in_flight = self.plan_id
+        self._in_flight_reasons = tuple(self.pending)
+        self._in_flight_t = now
+        self.pending.clear()
+        self.last_plan_t = now
+        xy = np.array([[v.pose.x, v.pose.y] for v in self.views.values() if v.pose is not None])
+        odometry = sum(v.pose.odometry_m for v in self.views.values() if v.pose is not None)
+        return PlanRequest(
+            plan_id=self.plan_id,
+            grid=self.merged,
+            robots_xy=xy,
+            settings=self.settings.planner(),
+            seed=self.settings.seed + self.plan_id,
+            rrg=self._rrg,  # type: ignore[arg-type]
+            stats=ExplorationStats(odometry, self.merged.known_area_m2()),
+        )
+
+    def on_plan_done(self, outcome: PlanOutcome, now: float) -> list[Out]:
+        if outcome.plan_id != self.in_flight:
+            return []
+        self.in_flight = None
+        self._rrg = outcome.rrg
+        self.history.append(
+            PlanRecord(
+                outcome.plan_id,
+                self._in_flight_reasons,
+                self._in_flight_t,
+                outcome.compute_s,
+                outcome.regions,
+                outcome.makespan_m,
+            )
+        )
+        if self.state != "exploring":
+            return []
+        if outcome.complete:
+            self.state = "complete"
+            self.reason = (
+                "no reachable frontier left"
+                if outcome.unassigned == 0
+                else f"no reachable frontier left ({outcome.unassigned} unreachable regions)"
+            )
+            log.info("exploration complete at t=%.1f: %s", now, self.reason)
+            return [self._status(now)]
+        out: list[Out] = []
+        for robot, part in zip(self.views, outcome.parts, strict=True):
+            self.subtask_id += 1
+            msg = Subtask(
+                robot=robot,
+                subtask_id=self.subtask_id,
+                plan_id=outcome.plan_id,
+                t=now,
+                roi=MaskPayload.from_mask(part.roi),
+                guide_path=path_to_wire(part.guide_path_xy),
+                expected_workload_m=part.cost_m,
+                regions=part.regions,
+                travel_per_area_m_per_m2=outcome.travel_per_area_m_per_m2,
+            )
+            view = self.views[robot]
+            view.subtask = msg
+            view.abnormal_reported = False
+            out.append((Keys.subtask(robot), msg))
+        log.info(
+            "plan %d: %d regions, makespan %.1f m, %.0f ms (%s)",
+            outcome.plan_id,
+            outcome.regions,
+            outcome.makespan_m,
+            outcome.compute_s * 1000,
+            "; ".join(self._in_flight_reasons),
+        )
+        return out
+
+    def on_plan_failed(self, plan_id: int, error: str, now: float) -> None:
+        if plan_id != self.in_flight:
+            return
+        self.in_flight = None
+        log.error("plan %d failed: %s; will retry", plan_id, error)
+        self.pending.append(f"retry after failed plan {plan_id}")
+
+    # -- periodic output ------------------------------------------------------------------
+    def tick(self, now: float) -> list[Out]:
+        out: list[Out] = []
+        if self.merged is not None and self._map_dirty and now >= self._next_map_t:
+            self._map_dirty = False
+            self._next_map_t = now + 1.0 / self.settings.map_publish_hz
+            self._map_seq += 1
+            grid_msg = MapUpdate(
+                source=GLOBAL, seq=self._map_seq, t=now, grid=GridPayload.from_grid(self.merged)
+            )
+            out.append((Keys.MAPS_GLOBAL, grid_msg))
+        if now >= self._next_status_t:
+            self._next_status_t = now + 1.0 / self.settings.status_hz
+            out.append(self._status(now))
+        return out
+
+    def _status(self, now: float) -> Out:
+        self._status_seq += 1
+        last = self.history[-1] if self.history else None
+        msg = CenterStatus(
+            seq=self._status_seq,
+            t=now,
+            state=self.state,
+            plans=len(self.history),
+            explored_area_m2=self.merged.known_area_m2() if self.merged is not None else 0.0,
+            regions=last.regions if last else 0,
+            last_plan_ms=last.compute_s * 1000 if last else 0.0,
+            reason=self.reason,
+        )
+        return (Keys.STATUS, msg)
+
+
+# -- runner -------------------------------------------------------------------------------
+
+PlanFn = Callable[[PlanRequest], PlanOutcome]
+
+
+async def run_center(
+    bus: Bus,
+    core: CenterCore,
+    *,
+    stop: asyncio.Event,
+    executor: Executor | None = None,
+    plan_fn: PlanFn = run_plan,
+    tick_s: float = 0.05,
+    drops: DropCounter | None = None,
+) -> None:
+    """Serve the center until ``stop`` is set (or a stop command arrives).
+
+    Plans run through ``executor`` (a worker process in production; None runs them in a
+    thread, for tests with a fake planner).
+    """
+    drops = drops or DropCounter(log)
+    loop = asyncio.get_running_loop()
+    bus.declare_liveliness(Keys.alive("center"))
+    clock = {"t": 0.0}
+    maps = bus.subscribe(Keys.MAPS_ALL, policy="latest", depth=32)
+    poses = bus.subscribe(Keys.POSE_ALL, policy="latest", depth=64)
+    progress = bus.subscribe(Keys.PROGRESS_ALL, policy="fifo", depth=256)
+    commands = bus.subscribe(Keys.CMD, policy="fifo", depth=64)
+    clocks = bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
+
+    def send(out: list[Out]) -> None:
+        for key, msg in out:
+            bus.publish(key, encode(msg))
+
+    async def read_maps() -> None:
+        async for s in maps:
+            if s.key == Keys.MAPS_GLOBAL:
+                continue
+            msg = drops.parse(s.key, s.payload, MapUpdate)
+            if msg is None:
+                continue
+            if robot_of(s.key) != msg.source:
+                drops.drop(s.key, "source does not match the key")
+                continue
+            core.on_map(msg, clock["t"])
+
+    async def read_poses() -> None:
+        async for s in poses:
+            msg = drops.parse(s.key, s.payload, Pose)
+            if msg is not None and robot_of(s.key) == msg.robot:
+                core.on_pose(msg, clock["t"])
+
+    async def read_progress() -> None:
+        async for s in progress:
+            msg = drops.parse(s.key, s.payload, Progress)
+            if msg is not None and robot_of(s.key) == msg.robot:
+                core.on_progress(msg, clock["t"])
+
+    async def read_commands() -> None:
+        async for s in commands:
+            msg = drops.parse(s.key, s.payload, Command)
+            if msg is not None:
+                core.on_command(msg, clock["t"])
+                if core.state == "stopped":
+                    send([core._status(clock["t"])])
+                    stop.set()
+
+    async def read_clock() -> None:
+        async for s in clocks:
+            msg = drops.parse(s.key, s.payload, Clock)
+            if msg is not None:
+                clock["t"] = max(clock["t"], msg.t)
+
+    async def plan_once(request: PlanRequest) -> None:
+        try:
+            outcome = await loop.run_in_executor(executor, plan_fn, request)
+        except Exception as exc:  # a plan must never take the center down
+            core.on_plan_failed(request.plan_id, f"{type(exc).__name__}: {exc}", clock["t"])
+            return
+        send(core.on_plan_done(outcome, clock["t"]))
+
+    async def ticker(tg: asyncio.TaskGroup) -> None:
+        while not stop.is_set():
+            send(core.tick(clock["t"]))
+            request = core.plan_request(clock["t"])
+            if request is not None:
+                tg.create_task(plan_once(request))
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(tick_s):
+                    await stop.wait()
+
+    subs = (maps, poses, progress, commands, clocks)
+    try:
+        async with asyncio.TaskGroup() as tg:
+            readers = [
+                tg.create_task(f())
+                for f in (read_maps, read_poses, read_progress, read_commands, read_clock)
+            ]
+            tg.create_task(ticker(tg))
+            await stop.wait()
+            for sub in subs:
+                sub.close()
+            for r in readers:
+                r.cancel()
+    finally:
+        for sub in subs:
+            sub.close()

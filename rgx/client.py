@@ -1,0 +1,394 @@
+"""A client: one per robot. Follows its subtask's guide path, then explores its ROI.
+
+:class:`ClientCore` makes the decisions (no I/O); :func:`run_client` is the asyncio
+runner. Inside the ROI the client plans with the same RegionGraph planner and one robot
+(an open TSP over its regions), sends the first region's viewpoint (with the RRG path to
+it) as the navigation goal, and plans again when the goal is reached or fails, or early
+when the region it is heading for is already mostly known (rolling horizon). It keeps
+working on its subtask while the center replans, and switches as soon as a newer subtask
+arrives; late or repeated subtasks (an id not above the current one) change nothing.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import Callable
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from rgx.algo.grid import OCCUPIED, UNKNOWN, BoolArray, OccupancyGrid
+from rgx.algo.partition import open_unknown
+from rgx.algo.region_graph import ExplorationStats
+from rgx.algo.rrg import RRG
+from rgx.algo.settings import PlannerSettings
+from rgx.bus import Bus, Subscription
+from rgx.planjob import PlanOutcome, PlanRequest, run_plan
+from rgx.protocol import (
+    GLOBAL,
+    ClientState,
+    Clock,
+    Command,
+    DropCounter,
+    Keys,
+    MapUpdate,
+    Message,
+    NavGoal,
+    NavResult,
+    Pose,
+    Progress,
+    Subtask,
+    encode,
+    path_from_wire,
+    path_to_wire,
+)
+
+log = logging.getLogger("rgx.client")
+
+Out = tuple[str, Message]
+
+
+class ClientSettings(BaseModel):
+    """Client parameters (simulated seconds, metres)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    robot: str = Field(pattern=r"^[a-z][a-z0-9_]{0,31}$")
+    sensor_range_m: float = Field(6.0, gt=0)
+    robot_radius_m: float = Field(0.3, ge=0)
+    solver_time_limit_ms: float = Field(20.0, gt=0)
+    progress_hz: float = Field(1.0, gt=0)
+    """Progress reports per simulated second."""
+    max_goal_failures: int = Field(3, ge=1)
+    """Failed goals in a row before the subtask is reported failed."""
+    region_known_replan: float = Field(0.9, gt=0, le=1)
+    """Plan again early once this share of the target region is known."""
+    seed: int = 0
+
+    def planner(self) -> PlannerSettings:
+        return PlannerSettings(
+            sensor_range_m=self.sensor_range_m,
+            robot_radius_m=self.robot_radius_m,
+            solver_time_limit_s=self.solver_time_limit_ms / 1000.0,
+        )
+
+
+@dataclass
+class Goal:
+    goal_id: int
+    target_xy: np.ndarray
+    region: BoolArray | None
+    """Unknown cells of the region this goal is for (None for a guide path)."""
+    sent_t: float
+
+
+@dataclass
+class ClientCore:
+    settings: ClientSettings
+    state: ClientState = "idle"
+    subtask: Subtask | None = None
+    roi: BoolArray | None = None
+    pose: Pose | None = None
+    global_map: OccupancyGrid | None = None
+    own_map: OccupancyGrid | None = None
+    view: OccupancyGrid | None = None
+    goal: Goal | None = None
+    goal_seq: int = 0
+    failures: int = 0
+    need_plan: bool = False
+    in_flight: int | None = None
+    plan_seq: int = 0
+    plans: int = 0
+    plan_ms: list[float] = field(default_factory=list)
+    odometry_at_start: float = 0.0
+    progress_seq: int = 0
+    _next_progress_t: float = 0.0
+    _rrg: RRG | None = None
+    _plan_subtask: int = -1
+
+    @property
+    def robot(self) -> str:
+        return self.settings.robot
+
+    # -- inputs ---------------------------------------------------------------------------
+    def on_subtask(self, msg: Subtask, now: float) -> list[Out]:
+        if msg.robot != self.robot:
+            return []
+        if self.subtask is not None and msg.subtask_id <= self.subtask.subtask_id:
+            return []  # late or repeated: the current subtask stands
+        self.subtask = msg
+        self.roi = msg.roi.to_mask()
+        self.failures = 0
+        self.goal = None
+        self.odometry_at_start = self.pose.odometry_m if self.pose else 0.0
+        if msg.regions == 0:
+            self.state = "idle"
+            self.need_plan = False
+            return [self._progress(now)]
+        path = path_from_wire(msg.guide_path)
+        if path.shape[0] >= 2:
+            self.state = "guiding"
+            self.need_plan = False
+            return [self._send_goal(path, None, now), self._progress(now)]
+        self.state = "exploring"
+        self.need_plan = True
+        return [self._progress(now)]
+
+    def on_map(self, msg: MapUpdate, now: float) -> None:
+        grid = msg.grid.to_grid()
+        if msg.source == GLOBAL:
+            self.global_map = grid
+        elif msg.source == self.robot:
+            self.own_map = grid
+        else:
+            return
+        self.view = self._merge()
+        g = self.goal
+        if (
+            self.state == "exploring"
+            and g is not None
+            and g.region is not None
+            and self.view is not None
+            and not self.need_plan
+        ):
+            cells = int(g.region.sum())
+            known = int((g.region & ~self.view.unknown).sum())
+            if cells == 0 or known >= self.settings.region_known_replan * cells:
+                self.need_plan = True
+
+    def _merge(self) -> OccupancyGrid | None:
+        maps = [m for m in (self.global_map, self.own_map) if m is not None]
+        if not maps:
+            return None
+        if len(maps) == 1 or maps[0].shape != maps[1].shape:
+            return maps[-1]
+        a, b = maps[0].data, maps[1].data
+        merged = np.where(a == UNKNOWN, b, a)
+        merged[b == OCCUPIED] = OCCUPIED
+        return maps[0].with_data(merged.astype(np.int8))
+
+    def on_pose(self, msg: Pose, now: float) -> None:
+        if msg.robot == self.robot and (self.pose is None or msg.seq > self.pose.seq):
+            self.pose = msg
+
+    def on_nav_result(self, msg: NavResult, now: float) -> list[Out]:
+        g = self.goal
+        if msg.robot != self.robot or g is None or msg.goal_id != g.goal_id:
+            return []  # a result for an old goal
+        self.goal = None
+        if msg.status == "reached":
+            self.failures = 0
+        elif msg.status != "cancelled":
+            self.failures += 1
+            log.info("%s: goal %d failed (%s)", self.robot, msg.goal_id, msg.status)
+            if self.failures >= self.settings.max_goal_failures:
+                self.state = "failed"
+                self.need_plan = False
+                return [self._progress(now)]
+        if self.state in ("guiding", "exploring"):
+            self.state = "exploring"
+            self.need_plan = True
+        return []
+
+    # -- planning -------------------------------------------------------------------------
+    def plan_request(self, now: float) -> PlanRequest | None:
+        if not self.need_plan or self.in_flight is not None or self.state != "exploring":
+            return None
+        if self.view is None or self.pose is None or self.subtask is None or self.roi is None:
+            return None
+        if self.roi.shape != self.view.shape:
+            log.warning("%s: subtask ROI does not match the map; waiting", self.robot)
+            return None
+        self.need_plan = False
+        self.plan_seq += 1
+        self.in_flight = self.plan_seq
+        self._plan_subtask = self.subtask.subtask_id
+        ratio = self.subtask.travel_per_area_m_per_m2
+        area = self.view.known_area_m2()
+        return PlanRequest(
+            plan_id=self.plan_seq,
+            grid=self.view,
+            robots_xy=np.array([[self.pose.x, self.pose.y]]),
+            settings=self.settings.planner(),
+            seed=self.settings.seed * 100_003 + self.plan_seq,
+            roi=self.roi,
+            rrg=self._rrg,
+            stats=ExplorationStats(ratio * area, area),
+        )
+
+    def on_plan_done(self, outcome: PlanOutcome, now: float) -> list[Out]:
+        if outcome.plan_id != self.in_flight:
+            return []
+        self.in_flight = None
+        self._rrg = outcome.rrg
+        self.plans += 1
+        self.plan_ms.append(outcome.compute_s * 1000)
+        if self.subtask is None or self._plan_subtask != self.subtask.subtask_id:
+            self.need_plan = self.state == "exploring"  # planned for an old subtask
+            return []
+        if self.state != "exploring":
+            return []
+        part = outcome.parts[0]
+        if part.regions == 0:
+            self.state = "done"
+            return [self._progress(now)]
+        path = part.guide_path_xy
+        return [self._send_goal(path, part.first_region, now)]
+
+    def on_plan_failed(self, plan_id: int, error: str, now: float) -> None:
+        if plan_id == self.in_flight:
+            self.in_flight = None
+            self.need_plan = self.state == "exploring"
+            log.error("%s: local plan failed: %s", self.robot, error)
+
+    def _send_goal(self, path: np.ndarray, region: BoolArray | None, now: float) -> Out:
+        self.goal_seq += 1
+        self.goal = Goal(self.goal_seq, path[-1], region, now)
+        msg = NavGoal(robot=self.robot, goal_id=self.goal_seq, t=now, path=path_to_wire(path))
+        return (Keys.nav_goal(self.robot), msg)
+
+    # -- reports --------------------------------------------------------------------------
+    def tick(self, now: float) -> list[Out]:
+        if now >= self._next_progress_t:
+            return [self._progress(now)]
+        return []
+
+    def remaining_workload_m(self) -> float:
+        if self.subtask is None or self.roi is None or self.view is None:
+            return 0.0
+        if self.roi.shape != self.view.shape:
+            return 0.0
+        cells = int(open_unknown(self.view, self.roi).sum())
+        return self.subtask.travel_per_area_m_per_m2 * cells * self.view.cell_area_m2
+
+    def _progress(self, now: float) -> Out:
+        self._next_progress_t = now + 1.0 / self.settings.progress_hz
+        self.progress_seq += 1
+        odo = self.pose.odometry_m if self.pose else 0.0
+        sub = self.subtask
+        msg = Progress(
+            robot=self.robot,
+            seq=self.progress_seq,
+            t=now,
+            subtask_id=sub.subtask_id if sub else -1,
+            state=self.state,
+            explored_workload_m=max(0.0, odo - self.odometry_at_start) if sub else 0.0,
+            remaining_workload_m=self.remaining_workload_m(),
+            expected_workload_m=sub.expected_workload_m if sub else 0.0,
+            plans=self.plans,
+            last_plan_ms=self.plan_ms[-1] if self.plan_ms else 0.0,
+        )
+        return (Keys.progress(self.robot), msg)
+
+
+# -- runner -------------------------------------------------------------------------------
+
+PlanFn = Callable[[PlanRequest], PlanOutcome]
+
+
+async def run_client(
+    bus: Bus,
+    core: ClientCore,
+    *,
+    stop: asyncio.Event,
+    executor: Executor | None = None,
+    plan_fn: PlanFn = run_plan,
+    tick_s: float = 0.05,
+    drops: DropCounter | None = None,
+) -> None:
+    """Serve one robot until ``stop`` is set or a stop command arrives."""
+    drops = drops or DropCounter(log)
+    loop = asyncio.get_running_loop()
+    me = core.robot
+    bus.declare_liveliness(Keys.alive("client", me))
+    clock = {"t": 0.0}
+    subtasks = bus.subscribe(Keys.subtask(me), policy="fifo", depth=16)
+    global_maps = bus.subscribe(Keys.MAPS_GLOBAL, policy="latest", depth=1)
+    own_maps = bus.subscribe(Keys.maps(me), policy="latest", depth=1)
+    poses = bus.subscribe(Keys.pose(me), policy="latest", depth=1)
+    results = bus.subscribe(Keys.nav_result(me), policy="fifo", depth=64)
+    commands = bus.subscribe(Keys.CMD, policy="fifo", depth=16)
+    clocks = bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
+
+    def send(out: list[Out]) -> None:
+        for key, msg in out:
+            bus.publish(key, encode(msg))
+
+    async def read_subtasks() -> None:
+        async for s in subtasks:
+            msg = drops.parse(s.key, s.payload, Subtask)
+            if msg is not None:
+                send(core.on_subtask(msg, clock["t"]))
+
+    async def read_maps(sub_: Subscription, source: str) -> None:
+        async for s in sub_:
+            msg = drops.parse(s.key, s.payload, MapUpdate)
+            if msg is not None and msg.source == source:
+                core.on_map(msg, clock["t"])
+
+    async def read_poses() -> None:
+        async for s in poses:
+            msg = drops.parse(s.key, s.payload, Pose)
+            if msg is not None:
+                core.on_pose(msg, clock["t"])
+
+    async def read_results() -> None:
+        async for s in results:
+            msg = drops.parse(s.key, s.payload, NavResult)
+            if msg is not None:
+                send(core.on_nav_result(msg, clock["t"]))
+
+    async def read_commands() -> None:
+        async for s in commands:
+            msg = drops.parse(s.key, s.payload, Command)
+            if msg is not None and msg.kind == "stop":
+                stop.set()
+
+    async def read_clock() -> None:
+        async for s in clocks:
+            msg = drops.parse(s.key, s.payload, Clock)
+            if msg is not None:
+                clock["t"] = max(clock["t"], msg.t)
+
+    async def plan_once(request: PlanRequest) -> None:
+        try:
+            outcome = await loop.run_in_executor(executor, plan_fn, request)
+        except Exception as exc:  # a failed plan must not take the client down
+            core.on_plan_failed(request.plan_id, f"{type(exc).__name__}: {exc}", clock["t"])
+            return
+        send(core.on_plan_done(outcome, clock["t"]))
+
+    async def ticker(tg: asyncio.TaskGroup) -> None:
+        while not stop.is_set():
+            send(core.tick(clock["t"]))
+            request = core.plan_request(clock["t"])
+            if request is not None:
+                tg.create_task(plan_once(request))
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(tick_s):
+                    await stop.wait()
+
+    subs = (subtasks, global_maps, own_maps, poses, results, commands, clocks)
+    try:
+        async with asyncio.TaskGroup() as tg:
+            readers = [
+                tg.create_task(read_subtasks()),
+                tg.create_task(read_maps(global_maps, GLOBAL)),
+                tg.create_task(read_maps(own_maps, me)),
+                tg.create_task(read_poses()),
+                tg.create_task(read_results()),
+                tg.create_task(read_commands()),
+                tg.create_task(read_clock()),
+            ]
+            tg.create_task(ticker(tg))
+            await stop.wait()
+            for sub in subs:
+                sub.close()
+            for r in readers:
+                r.cancel()
+    finally:
+        for sub in subs:
+            sub.close()

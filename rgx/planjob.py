@@ -1,0 +1,115 @@
+"""Planning off the event loop: a picklable job, its slim result, and the worker pool.
+
+OR-Tools holds the GIL for most of a solve, so a plan in a thread would still stall the
+node's event loop; plans run in a separate worker process (spawned, never forked: the
+parent holds Zenoh threads). The RRG travels with each job and comes back grown, so the
+worker keeps no state of its own.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from rgx.algo.grid import BoolArray, FloatArray, OccupancyGrid
+from rgx.algo.planner import plan
+from rgx.algo.region_graph import ExplorationStats
+from rgx.algo.rrg import RRG
+from rgx.algo.settings import PlannerSettings
+
+
+@dataclass(frozen=True, eq=False)
+class PlanRequest:
+    """Everything a plan needs. ``robots_xy`` is (k, 2), world metres."""
+
+    plan_id: int
+    grid: OccupancyGrid
+    robots_xy: FloatArray
+    settings: PlannerSettings
+    seed: int
+    roi: BoolArray | None = None
+    rrg: RRG | None = None
+    stats: ExplorationStats | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class RobotPart:
+    """One robot's share of a plan."""
+
+    regions: int
+    roi: BoolArray
+    guide_path_xy: FloatArray
+    cost_m: float
+    first_region: BoolArray
+    """Cells of the first region in the sequence (empty mask when there is none)."""
+    first_viewpoint_xy: FloatArray | None
+
+
+@dataclass(frozen=True, eq=False)
+class PlanOutcome:
+    plan_id: int
+    parts: tuple[RobotPart, ...]
+    regions: int
+    unassigned: int
+    makespan_m: float
+    travel_per_area_m_per_m2: float
+    rrg: RRG
+    compute_s: float
+    """Wall time of plan() in the worker."""
+    stages_ms: dict[str, float]
+
+    @property
+    def complete(self) -> bool:
+        """No region any robot can reach: nothing left to explore."""
+        return all(p.regions == 0 for p in self.parts)
+
+
+def run_plan(request: PlanRequest) -> PlanOutcome:
+    """Run :func:`rgx.algo.planner.plan` and keep what a node needs (picklable)."""
+    t0 = time.perf_counter()
+    p = plan(
+        request.grid,
+        request.robots_xy,
+        rng=np.random.default_rng(request.seed),
+        settings=request.settings,
+        roi=request.roi,
+        rrg=request.rrg,
+        stats=request.stats,
+    )
+    parts = []
+    for a in p.assignments:
+        if a.regions:
+            label = p.graph.regions[a.regions[0]].label
+            first = p.labels == label
+            vp: FloatArray | None = p.graph.regions[a.regions[0]].viewpoint_xy
+        else:
+            first = np.zeros(request.grid.shape, dtype=bool)
+            vp = None
+        parts.append(RobotPart(len(a.regions), a.roi, a.guide_path_xy, a.cost_m, first, vp))
+    return PlanOutcome(
+        plan_id=request.plan_id,
+        parts=tuple(parts),
+        regions=p.graph.size,
+        unassigned=len(p.routes.unassigned),
+        makespan_m=p.routes.makespan_m,
+        travel_per_area_m_per_m2=p.graph.travel_per_area_m_per_m2,
+        rrg=p.rrg,
+        compute_s=time.perf_counter() - t0,
+        stages_ms={k: 1000 * v for k, v in p.timings_s.items()},
+    )
+
+
+def _warm_up() -> None:
+    """Import the planner's dependencies in the worker before the first real plan."""
+    import ortools.constraint_solver.pywrapcp  # noqa: F401
+
+
+def make_executor() -> Executor:
+    """One spawned worker process for plans (kept alive between plans)."""
+    ctx = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_warm_up)
+    return pool

@@ -1,0 +1,72 @@
+"""Shared builders for node tests (imported by the test modules of this folder)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rgx.algo.grid import OccupancyGrid
+from rgx.algo.rrg import RRG, RRGParams
+from rgx.planjob import PlanOutcome, PlanRequest, RobotPart
+from rgx.protocol import GridPayload, MapUpdate, Pose, Progress
+
+
+def open_room(rows: int = 40, cols: int = 60) -> OccupancyGrid:
+    d = np.full((rows, cols), -1, np.int8)
+    d[: rows // 2, :] = 0
+    d[0, :] = d[:, 0] = d[:, -1] = 100
+    return OccupancyGrid(d, 0.1)
+
+
+def map_msg(source: str, grid: OccupancyGrid, seq: int = 1, t: float = 0.0) -> MapUpdate:
+    return MapUpdate(source=source, seq=seq, t=t, grid=GridPayload.from_grid(grid))
+
+
+def pose(
+    robot: str, x: float = 1.0, y: float = 1.0, seq: int = 1, t: float = 0.0, odo: float = 0.0
+) -> Pose:
+    return Pose(robot=robot, seq=seq, t=t, x=x, y=y, yaw=0.0, odometry_m=odo)
+
+
+def progress(
+    robot: str,
+    subtask_id: int,
+    seq: int,
+    state: str = "exploring",
+    explored: float = 0.0,
+    remaining: float = 0.0,
+    expected: float = 10.0,
+    t: float = 0.0,
+) -> Progress:
+    return Progress(
+        robot=robot,
+        seq=seq,
+        t=t,
+        subtask_id=subtask_id,
+        state=state,  # type: ignore[arg-type]
+        explored_workload_m=explored,
+        remaining_workload_m=remaining,
+        expected_workload_m=expected,
+    )
+
+
+def fake_outcome(request: PlanRequest, regions_per_robot: list[int]) -> PlanOutcome:
+    shape = request.grid.shape
+    parts = []
+    for i, n in enumerate(regions_per_robot):
+        roi = np.zeros(shape, dtype=bool)
+        if n:
+            roi[-5:, i * 5 : i * 5 + 5] = True
+        xy = request.robots_xy[i]
+        path = np.array([xy, xy + np.array([0.5, 0.0])]) if n else np.zeros((0, 2))
+        parts.append(RobotPart(n, roi, path, 10.0 * n, roi, path[-1] if n else None))
+    return PlanOutcome(
+        plan_id=request.plan_id,
+        parts=tuple(parts),
+        regions=sum(regions_per_robot),
+        unassigned=0,
+        makespan_m=10.0 * max(regions_per_robot, default=0),
+        travel_per_area_m_per_m2=0.1,
+        rrg=RRG(RRGParams()),
+        compute_s=0.001,
+        stages_ms={},
+    )

@@ -1,0 +1,144 @@
+import pytest
+
+from rgx.center import CenterCore, CenterSettings
+from rgx.protocol import Command, Keys, Subtask
+
+from .helpers import fake_outcome, map_msg, open_room, pose, progress
+
+ROBOTS = ["r1", "r2"]
+
+
+def ready_core(**kw) -> CenterCore:
+    core = CenterCore(CenterSettings(min_replan_interval_s=0.0, **kw), ROBOTS)
+    core.on_map(map_msg("r1", open_room()), 0.0)
+    core.on_pose(pose("r1", 1.0, 1.0), 0.0)
+    core.on_pose(pose("r2", 2.0, 1.0), 0.0)
+    return core
+
+
+def plan_round(core: CenterCore, now: float, regions=(2, 1)) -> list[Subtask]:
+    req = core.plan_request(now)
+    assert req is not None
+    out = core.on_plan_done(fake_outcome(req, list(regions)), now)
+    return [m for _, m in out if isinstance(m, Subtask)]
+
+
+def test_no_plan_before_start_then_one_plan_on_start():
+    core = ready_core()
+    assert core.plan_request(0.0) is None
+    core.on_command(Command(kind="start"), 0.0)
+    subs = plan_round(core, 0.0)
+    assert [s.robot for s in subs] == ROBOTS
+    assert [s.subtask_id for s in subs] == [1, 2]
+    assert core.plan_request(1.0) is None, "no trigger, no plan"
+    assert [reason for _, reason in core.triggers] == ["start"]
+
+
+def test_waits_for_a_map_and_every_robot_pose():
+    core = CenterCore(CenterSettings(min_replan_interval_s=0.0), ROBOTS)
+    core.on_command(Command(kind="start"), 0.0)
+    assert core.plan_request(0.0) is None
+    core.on_map(map_msg("r1", open_room()), 0.0)
+    core.on_pose(pose("r1"), 0.0)
+    assert core.plan_request(0.0) is None, "r2 has no pose yet"
+    core.on_pose(pose("r2"), 0.0)
+    assert core.plan_request(0.0) is not None
+
+
+def test_done_or_failed_current_subtask_triggers_a_replan_old_ones_do_not():
+    core = ready_core()
+    core.on_command(Command(kind="start"), 0.0)
+    subs = plan_round(core, 0.0)
+    core.on_progress(progress("r1", subs[0].subtask_id - 1, seq=1, state="done"), 1.0)
+    assert core.plan_request(1.0) is None, "a report on an old subtask"
+    core.on_progress(progress("r1", subs[0].subtask_id, seq=2, state="exploring"), 1.0)
+    assert core.plan_request(1.0) is None, "normal progress"
+    core.on_progress(progress("r1", subs[0].subtask_id, seq=3, state="done"), 2.0)
+    core.on_progress(progress("r1", subs[0].subtask_id, seq=3, state="done"), 2.0)  # repeated
+    assert core.plan_request(2.0) is not None
+    assert sum("done" in r for _, r in core.triggers) == 1
+
+
+def test_abnormal_progress_triggers_once_per_subtask():
+    core = ready_core(abnormal_threshold_m=5.0)
+    core.on_command(Command(kind="start"), 0.0)
+    subs = plan_round(core, 0.0)
+    sid = subs[1].subtask_id
+    # explored + remaining - expected = 3 + 4 - 10 < 5: normal
+    core.on_progress(progress("r2", sid, 1, explored=3.0, remaining=4.0, expected=10.0), 1.0)
+    assert core.plan_request(1.0) is None
+    # 9 + 6 - 10 = 5 >= 5: abnormal, built on purpose
+    core.on_progress(progress("r2", sid, 2, explored=9.0, remaining=6.0, expected=10.0), 2.0)
+    core.on_progress(progress("r2", sid, 3, explored=12.0, remaining=6.0, expected=10.0), 2.5)
+    assert [r for _, r in core.triggers if "abnormal" in r] == ["r2 abnormal progress (+5.0 m)"]
+    assert core.plan_request(3.0) is not None
+
+
+def test_triggers_during_a_plan_are_merged_into_one_plan_after_it():
+    core = ready_core()
+    core.on_command(Command(kind="start"), 0.0)
+    req = core.plan_request(0.0)
+    assert req is not None
+    core.on_command(Command(kind="replan", issued_by="test"), 0.5)
+    core.on_command(Command(kind="replan", issued_by="test"), 0.6)
+    assert core.plan_request(0.7) is None, "one plan at a time"
+    subs = [
+        m for _, m in core.on_plan_done(fake_outcome(req, [1, 1]), 1.0) if isinstance(m, Subtask)
+    ]
+    assert len(subs) == 2
+    second = core.plan_request(1.0)
+    assert second is not None and second.plan_id == 2
+    assert core.plan_request(1.0) is None
+
+
+def test_a_stale_plan_result_is_ignored_and_min_interval_is_respected():
+    core = CenterCore(CenterSettings(min_replan_interval_s=5.0), ROBOTS)
+    core.on_map(map_msg("r1", open_room()), 0.0)
+    core.on_pose(pose("r1"), 0.0)
+    core.on_pose(pose("r2"), 0.0)
+    core.on_command(Command(kind="start"), 0.0)
+    req = core.plan_request(0.0)
+    assert req is not None
+    stale = fake_outcome(req, [1, 1])
+    object.__setattr__(stale, "plan_id", 99)
+    assert core.on_plan_done(stale, 0.1) == []
+    core.on_plan_done(fake_outcome(req, [1, 1]), 0.2)
+    core.on_command(Command(kind="replan"), 1.0)
+    assert core.plan_request(1.0) is None, "within the minimum interval"
+    assert core.plan_request(5.0) is not None
+
+
+def test_completion_is_announced_and_final():
+    core = ready_core()
+    core.on_command(Command(kind="start"), 0.0)
+    req = core.plan_request(0.0)
+    out = core.on_plan_done(fake_outcome(req, [0, 0]), 3.0)
+    assert core.state == "complete"
+    assert out and out[0][0] == Keys.STATUS and out[0][1].state == "complete"
+    core.on_command(Command(kind="replan"), 4.0)
+    assert core.plan_request(4.0) is None
+
+
+def test_unknown_robots_and_foreign_geometry_are_ignored():
+    core = ready_core()
+    core.on_pose(pose("r9"), 0.0)
+    assert "r9" not in core.views
+    other = open_room(10, 10)
+    core.on_map(map_msg("r2", other), 0.0)
+    assert core.merged is not None and core.merged.shape == (40, 60)
+
+
+def test_merged_map_and_periodic_output():
+    core = ready_core()
+    out = core.tick(0.0)
+    keys = [k for k, _ in out]
+    assert Keys.MAPS_GLOBAL in keys and Keys.STATUS in keys
+    assert core.tick(0.1) == [], "rates are per simulated second"
+
+
+@pytest.mark.parametrize("kind", ["stop"])
+def test_stop_command(kind):
+    core = ready_core()
+    core.on_command(Command(kind="start"), 0.0)
+    core.on_command(Command(kind=kind), 0.0)
+    assert core.state == "stopped" and core.plan_request(0.0) is None

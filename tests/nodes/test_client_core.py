@@ -1,0 +1,113 @@
+import numpy as np
+
+from rgx.client import ClientCore, ClientSettings
+from rgx.protocol import GLOBAL, Keys, MaskPayload, NavGoal, NavResult, Progress, Subtask
+
+from .helpers import fake_outcome, map_msg, open_room, pose
+
+
+def subtask(sid: int, regions: int = 2, guide=((1.0, 1.0), (2.0, 1.0))) -> Subtask:
+    roi = np.zeros((40, 60), bool)
+    roi[25:, :] = True
+    return Subtask(
+        robot="r1",
+        subtask_id=sid,
+        plan_id=1,
+        t=0.0,
+        roi=MaskPayload.from_mask(roi),
+        guide_path=list(guide),
+        expected_workload_m=12.0,
+        regions=regions,
+    )
+
+
+def ready() -> ClientCore:
+    core = ClientCore(ClientSettings(robot="r1"))
+    core.on_map(map_msg(GLOBAL, open_room()), 0.0)
+    core.on_pose(pose("r1", 1.0, 1.0, odo=3.0), 0.0)
+    return core
+
+
+def goals(out):
+    return [m for _, m in out if isinstance(m, NavGoal)]
+
+
+def test_follows_the_guide_path_then_plans_locally():
+    core = ready()
+    out = core.on_subtask(subtask(5), 0.0)
+    assert core.state == "guiding"
+    (g,) = goals(out)
+    assert g.path == [(1.0, 1.0), (2.0, 1.0)]
+    assert core.plan_request(0.0) is None, "no local plan while guiding"
+    core.on_nav_result(NavResult(robot="r1", goal_id=g.goal_id, t=1.0, status="reached"), 1.0)
+    assert core.state == "exploring"
+    req = core.plan_request(1.0)
+    assert req is not None and req.roi is not None and req.roi.sum() == 15 * 60
+    out = core.on_plan_done(fake_outcome(req, [1]), 1.2)
+    (g2,) = goals(out)
+    assert g2.goal_id == g.goal_id + 1
+
+
+def test_late_or_repeated_subtasks_change_nothing():
+    core = ready()
+    core.on_subtask(subtask(5), 0.0)
+    current = core.goal
+    assert core.on_subtask(subtask(5), 0.5) == []
+    assert core.on_subtask(subtask(4), 0.6) == []
+    assert core.goal is current and core.subtask.subtask_id == 5
+    out = core.on_subtask(subtask(6), 0.7)
+    assert goals(out) and core.subtask.subtask_id == 6
+
+
+def test_results_for_old_goals_are_ignored_and_a_plan_for_an_old_subtask_is_redone():
+    core = ready()
+    assert goals(core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)) == []
+    assert core.state == "exploring"  # a one-point guide path: plan locally at once
+    req = core.plan_request(0.0)
+    core.on_subtask(subtask(2, guide=((1.0, 1.0),)), 0.1)
+    assert core.on_plan_done(fake_outcome(req, [1]), 0.2) == []
+    assert core.plan_request(0.3) is not None, "plans again for the new subtask"
+    assert core.on_nav_result(NavResult(robot="r1", goal_id=77, t=1.0, status="reached"), 1.0) == []
+
+
+def test_empty_roi_means_done_and_repeated_failures_mean_failed():
+    core = ready()
+    core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
+    req = core.plan_request(0.0)
+    out = core.on_plan_done(fake_outcome(req, [0]), 0.5)
+    assert core.state == "done"
+    assert isinstance(out[0][1], Progress) and out[0][1].state == "done"
+
+    core = ready()
+    core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
+    for i in range(3):
+        req = core.plan_request(float(i))
+        (g,) = goals(core.on_plan_done(fake_outcome(req, [1]), float(i)))
+        core.on_nav_result(
+            NavResult(robot="r1", goal_id=g.goal_id, t=float(i), status="unreachable"), float(i)
+        )
+    assert core.state == "failed"
+
+
+def test_replans_early_when_the_target_region_is_known():
+    core = ready()
+    core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
+    req = core.plan_request(0.0)
+    core.on_plan_done(fake_outcome(req, [1]), 0.1)
+    assert core.plan_request(0.2) is None
+    grid = open_room()
+    d = grid.data.copy()
+    d[:, :] = 0  # everything known now
+    core.on_map(map_msg("r1", grid.with_data(d)), 0.3)
+    assert core.plan_request(0.3) is not None
+
+
+def test_progress_reports_workloads():
+    core = ready()
+    core.on_subtask(subtask(3), 0.0)
+    core.on_pose(pose("r1", 2.0, 1.0, seq=2, odo=7.5), 1.0)
+    ((key, msg),) = core.tick(2.0)
+    assert key == Keys.progress("r1")
+    assert msg.subtask_id == 3 and msg.explored_workload_m == 4.5
+    assert msg.expected_workload_m == 12.0
+    assert msg.remaining_workload_m > 0
