@@ -14,11 +14,17 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
+import re
+import threading
 from collections import deque
 from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any, Final, Literal, Protocol
+
+if TYPE_CHECKING:  # zenoh itself is imported lazily, where a session is opened
+    import zenoh
 
 log = logging.getLogger("rgx.bus")
 
@@ -108,7 +114,12 @@ class Subscription:
                 return
             yield s
 
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
     def close(self) -> None:
+        """End the iteration (queued samples are still returned first); idempotent."""
         if not self._closed:
             self._closed = True
             self._ready.set()
@@ -188,11 +199,16 @@ class InMemoryBus:
         loop = asyncio.get_running_loop()
         entry: list[tuple[str, Subscription]] = []
         sub = Subscription(loop, policy, depth, on_close=lambda: self._forget(self._subs, entry))
+        if self.closed:  # as on a closed Zenoh bus: an iteration that ends at once
+            sub.close()
+            return sub
         entry.append((key_expr, sub))
         self._subs.append(entry[0])
         return sub
 
     def declare_liveliness(self, key: str) -> None:
+        if self.closed:  # a token must not outlive its bus
+            return
         self._tokens.append(key)
         self.hub.liveliness(key, alive=True)
 
@@ -202,6 +218,9 @@ class InMemoryBus:
         sub = Subscription(
             loop, "fifo", depth, on_close=lambda: self._forget(self._live_subs, entry)
         )
+        if self.closed:
+            sub.close()
+            return sub
         entry.append((key_expr, sub))
         self._live_subs.append(entry[0])
         for bus in self.hub.buses:
@@ -214,7 +233,7 @@ class InMemoryBus:
     def _forget(
         registry: list[tuple[str, Subscription]], entry: list[tuple[str, Subscription]]
     ) -> None:
-        with contextlib.suppress(ValueError):
+        with contextlib.suppress(ValueError, IndexError):  # not registered (bus closed)
             registry.remove(entry[0])
 
     async def aclose(self) -> None:
@@ -244,3 +263,375 @@ class InMemoryHub:
             for expr, sub in bus._live_subs:
                 if key_matches(expr, key):
                     sub.deliver_threadsafe(Sample(key, b"1" if alive else b"0"))
+
+
+# -- Zenoh ---------------------------------------------------------------------------------
+
+ZenohMode = Literal["client", "peer", "router"]
+
+CLOSE_TIMEOUT_S: Final = 3.0
+"""How long :meth:`ZenohBus.aclose` waits for the session to close before abandoning it."""
+
+_PROTO = re.compile(r"[a-z][a-z0-9+.-]*")
+_IP_PROTOS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
+_PORT = re.compile(r".+:[0-9]{1,5}")
+_KE_SPECIAL = frozenset("*$?#")
+
+
+def _check_endpoint(endpoint: str, what: str) -> None:
+    """Raise ValueError unless ``endpoint`` looks like ``proto/address`` (``tcp/host:7447``)."""
+    example = "e.g. 'tcp/192.168.1.10:7447' or 'unixsock-stream//tmp/rgx.sock'"
+    proto, sep, address = endpoint.partition("/")
+    if not sep or not _PROTO.fullmatch(proto) or not address:
+        raise ValueError(f"{what} endpoint {endpoint!r} must look like 'proto/address', {example}")
+    locator = re.split(r"[#?]", address, maxsplit=1)[0]
+    if proto in _IP_PROTOS and not _PORT.fullmatch(locator):
+        raise ValueError(f"{what} endpoint {endpoint!r} needs a port ('{proto}/host:port')")
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """How a process joins the Zenoh network; validated on construction (ValueError).
+
+    ``config_file`` (a JSON5 Zenoh configuration: TLS, authentication, access control...) is
+    loaded first, then the fields below are written over it: ``mode``, ``lease_ms``,
+    ``multicast_scouting``, ``tx_queue_batches`` and (clients) ``connect_timeout_ms`` always;
+    ``connect``, ``listen`` and ``namespace`` only when set; the retry schedule and a router's
+    zero scouting delay only where the file leaves them unset.
+    """
+
+    mode: ZenohMode = "client"
+    connect: tuple[str, ...] = ()
+    """Endpoints to connect to, ``proto/address`` (``tcp/192.168.1.10:7447``)."""
+    listen: tuple[str, ...] = ()
+    """Endpoints to listen on (a router: ``tcp/0.0.0.0:7447``); ignored in client mode."""
+    namespace: str | None = None
+    """Zenoh's ``namespace``: prefixed to every key this session sends and stripped from every
+    key it receives, so the code keeps using ``pose/r1``."""
+    lease_ms: int = 1000
+    """``transport/link/tx/lease``, milliseconds: a hung peer's tokens vanish after about this."""
+    config_file: str | None = None
+    multicast_scouting: bool = False
+    connect_timeout_ms: int = 10000
+    """How long a client's ``open`` waits for a router, milliseconds (-1: forever)."""
+    retry_init_ms: int = 250
+    """First wait between connection attempts, milliseconds (doubles up to ``retry_max_ms``)."""
+    retry_max_ms: int = 2000
+    tx_queue_batches: int = 16
+    """``transport/link/tx/queue/size/data``: batches (64 KiB each) queued per link before
+    congestion control DROP discards messages (at most 16). With Zenoh's default of 2, a
+    burst of small messages published just after a 300 kB one lost about 50 of them in 10 of
+    24 runs; with 16, none in 24."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("client", "peer", "router"):
+            raise ValueError(f"mode must be 'client', 'peer' or 'router', not {self.mode!r}")
+        for name in ("connect", "listen"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not isinstance(value, tuple | list):
+                raise ValueError(f"{name} must be a tuple of endpoints, not {value!r}")
+            object.__setattr__(self, name, tuple(value))  # a list (from a CLI) is fine too
+            for endpoint in value:
+                if not isinstance(endpoint, str):
+                    raise ValueError(f"{name} endpoint {endpoint!r} is not a string")
+                _check_endpoint(endpoint, name)
+        ns = self.namespace
+        if ns is not None and (
+            not ns or ns.startswith("/") or ns.endswith("/") or "//" in ns or _KE_SPECIAL & set(ns)
+        ):
+            raise ValueError(
+                f"namespace {ns!r} must be a non-empty key without wildcards or empty chunks"
+            )
+        if self.lease_ms < 100:
+            raise ValueError(f"lease_ms must be >= 100 ms, not {self.lease_ms}")
+        if self.connect_timeout_ms < -1:
+            raise ValueError(f"connect_timeout_ms must be >= -1, not {self.connect_timeout_ms}")
+        if not 1 <= self.tx_queue_batches <= 16:  # Zenoh panics on more (RBLEN = 16)
+            raise ValueError(f"tx_queue_batches must be in 1..16, not {self.tx_queue_batches}")
+        if not 1 <= self.retry_init_ms <= self.retry_max_ms:
+            raise ValueError("retry periods must satisfy 1 <= retry_init_ms <= retry_max_ms")
+
+    def to_zenoh(self) -> zenoh.Config:
+        """The ``zenoh.Config`` of this configuration (reads ``config_file`` if set)."""
+        import zenoh
+
+        try:
+            conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        except zenoh.ZError as exc:
+            raise ValueError(f"Zenoh config file {self.config_file}: {exc}") from None
+
+        def put(key: str, value: object) -> None:
+            conf.insert_json5(key, json.dumps(value))
+
+        put("mode", self.mode)
+        if self.connect:
+            put("connect/endpoints", list(self.connect))
+        if self.listen and self.mode != "client":  # a client never listens
+            put("listen/endpoints", list(self.listen))
+        if self.namespace is not None:
+            put("namespace", self.namespace)
+        put("transport/link/tx/lease", self.lease_ms)
+        put("scouting/multicast/enabled", self.multicast_scouting)
+        put("transport/link/tx/queue/size/data", self.tx_queue_batches)
+        if self.mode == "client":
+            # Without a timeout a client fails open() at once when no router is up yet.
+            put("connect/timeout_ms", self.connect_timeout_ms)
+        unset = ("null", None)
+        quiet = self.mode == "router" and not self.multicast_scouting
+        if quiet and conf.get_json("scouting/delay") in unset:
+            # open() otherwise waits 500 ms for scouting replies that cannot come.
+            put("scouting/delay", 0)
+        if conf.get_json("connect/retry") in unset:
+            put(
+                "connect/retry",
+                {
+                    "period_init_ms": self.retry_init_ms,
+                    "period_max_ms": self.retry_max_ms,
+                    "period_increase_factor": 2,
+                },
+            )
+        return conf
+
+
+class ZenohOpenError(ConnectionError):
+    """The Zenoh session could not be opened (no router within the timeout, bad config...)."""
+
+
+class ZenohBus:
+    """The :class:`Bus` over one Zenoh session. Open with ``await ZenohBus.open(cfg)``.
+
+    Every Zenoh callback does one thing: hand the sample to the event loop. Publishers are
+    declared once per key with congestion control DROP, so ``publish`` never blocks the loop
+    (a congested or disconnected link drops the message instead).
+    """
+
+    def __init__(self, session: zenoh.Session, loop: asyncio.AbstractEventLoop) -> None:
+        """Wrap an open session; use :meth:`open` instead."""
+        self._session = session
+        self._loop = loop
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subs: dict[Subscription, Any] = {}
+        self._tokens: list[zenoh.LivelinessToken] = []
+        self._closed = False
+        self._close_done = asyncio.Event()
+
+    @classmethod
+    async def open(cls, cfg: ZenohConfig) -> ZenohBus:
+        """Open a session in a worker thread (a client waits up to ``connect_timeout_ms`` for
+        its router); :class:`ZenohOpenError` if it cannot."""
+        import zenoh
+
+        loop = asyncio.get_running_loop()
+        conf = cfg.to_zenoh()
+        lock = threading.Lock()
+        state: dict[str, Any] = {"abandoned": False, "session": None}
+
+        def open_session() -> zenoh.Session:
+            session = zenoh.open(conf)
+            with lock:
+                if state["abandoned"]:  # the caller was cancelled meanwhile: do not leak it
+                    _close_session(session)
+                else:
+                    state["session"] = session
+            return session
+
+        try:
+            session = await asyncio.to_thread(open_session)
+        except asyncio.CancelledError:
+            with lock:
+                state["abandoned"] = True
+                leaked = state["session"]
+            if leaked is not None:
+                _close_in_background(leaked)
+            raise
+        except zenoh.ZError as exc:
+            where = ", ".join(cfg.connect) or "no connect endpoints"
+            raise ZenohOpenError(
+                f"cannot open a Zenoh {cfg.mode} session ({where}): {exc}"
+            ) from None
+        return cls(session, loop)
+
+    async def __aenter__(self) -> ZenohBus:
+        return self
+
+    async def __aexit__(self, *exc_info: object) -> None:
+        await self.aclose()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def publish(self, key: str, payload: bytes) -> None:
+        """Send ``payload`` on ``key``; dropped if the bus is closed or the link congested.
+        ValueError if ``key`` is not a valid key (e.g. holds wildcards or empty chunks)."""
+        if self._closed:
+            return
+        import zenoh
+
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            try:
+                publisher = self._session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.DROP
+                )
+            except zenoh.ZError as exc:
+                raise ValueError(f"cannot publish on {key!r}: {exc}") from None
+            self._publishers[key] = publisher
+        try:
+            publisher.put(payload)
+        except zenoh.ZError as exc:  # the session is closing: the message is lost
+            log.debug("put on %s failed: %s", key, exc)
+
+    def subscribe(
+        self, key_expr: str, *, policy: QueuePolicy = "fifo", depth: int = 64
+    ) -> Subscription:
+        sub = self._new_subscription(policy, depth)
+        if sub.closed:
+            return sub
+
+        def on_sample(zs: zenoh.Sample) -> None:
+            with contextlib.suppress(Exception):  # a Zenoh callback must never raise
+                sub.deliver_threadsafe(Sample(str(zs.key_expr), bytes(zs.payload)))
+
+        self._declare(sub, key_expr, lambda: self._session.declare_subscriber(key_expr, on_sample))
+        return sub
+
+    def declare_liveliness(self, key: str) -> None:
+        if self._closed:
+            return
+        import zenoh
+
+        try:
+            self._tokens.append(self._session.liveliness().declare_token(key))
+        except zenoh.ZError as exc:
+            raise ValueError(f"cannot declare a liveliness token on {key!r}: {exc}") from None
+
+    def watch_liveliness(self, key_expr: str, *, depth: int = 256) -> Subscription:
+        import zenoh
+
+        sub = self._new_subscription("fifo", depth)
+        if sub.closed:
+            return sub
+        put_kind = zenoh.SampleKind.PUT
+
+        def on_change(zs: zenoh.Sample) -> None:
+            with contextlib.suppress(Exception):  # a Zenoh callback must never raise
+                alive = b"1" if zs.kind == put_kind else b"0"
+                sub.deliver_threadsafe(Sample(str(zs.key_expr), alive))
+
+        self._declare(
+            sub,
+            key_expr,
+            lambda: self._session.liveliness().declare_subscriber(
+                key_expr, on_change, history=True
+            ),
+        )
+        return sub
+
+    def _new_subscription(self, policy: QueuePolicy, depth: int) -> Subscription:
+        """A subscription that undeclares its Zenoh subscriber when closed; already closed
+        if the bus is."""
+        sub = Subscription(self._loop, policy, depth, on_close=lambda: self._undeclare(sub))
+        if self._closed:
+            sub.close()
+        return sub
+
+    def _declare(self, sub: Subscription, key_expr: str, declare: Callable[[], Any]) -> None:
+        import zenoh
+
+        try:
+            self._subs[sub] = declare()
+        except zenoh.ZError as exc:
+            raise ValueError(f"cannot subscribe to {key_expr!r}: {exc}") from None
+
+    def _undeclare(self, sub: Subscription) -> None:
+        """The user closed ``sub``: stop its Zenoh subscriber (about 0.1 ms)."""
+        handle = self._subs.pop(sub, None)
+        if handle is not None:
+            with contextlib.suppress(Exception):
+                handle.undeclare()
+
+    async def aclose(self) -> None:
+        """Close every subscription, undeclare everything and close the session in a thread;
+        returns within about :data:`CLOSE_TIMEOUT_S` seconds even if Zenoh hangs."""
+        if self._closed:
+            await self._close_done.wait()
+            return
+        self._closed = True
+        try:
+            handles: list[Any] = list(self._subs.values())
+            subs = list(self._subs)
+            self._subs.clear()
+            for sub in subs:
+                sub.close()  # its handle is no longer registered: nothing undeclared here
+            handles += self._tokens + list(self._publishers.values())
+            self._tokens.clear()
+            self._publishers.clear()
+            session = self._session
+
+            def teardown() -> None:
+                for handle in handles:
+                    with contextlib.suppress(Exception):
+                        handle.undeclare()
+                _close_session(session)
+
+            try:
+                async with asyncio.timeout(CLOSE_TIMEOUT_S):
+                    await _run_in_daemon_thread(self._loop, teardown)
+            except TimeoutError:
+                log.warning("Zenoh session did not close within %.0f s; abandoned", CLOSE_TIMEOUT_S)
+            except Exception as exc:
+                log.warning("closing the Zenoh session failed: %s", exc)
+        finally:
+            self._close_done.set()
+
+
+def _close_session(session: Any) -> None:
+    session.close()  # (untyped in zenoh's stubs)
+
+
+def _close_in_background(session: zenoh.Session) -> None:
+    threading.Thread(
+        target=_close_session, args=(session,), name="rgx-zenoh-close", daemon=True
+    ).start()
+
+
+async def _run_in_daemon_thread(loop: asyncio.AbstractEventLoop, fn: Callable[[], None]) -> None:
+    """Run ``fn`` in a daemon thread: unlike the default executor (which ``asyncio.run`` joins
+    at exit), an ``fn`` that never returns cannot keep the process alive."""
+    done: asyncio.Future[None] = loop.create_future()
+
+    def settle(exc: BaseException | None) -> None:
+        if done.done():
+            return
+        if exc is None:
+            done.set_result(None)
+        else:
+            done.set_exception(exc)
+
+    def work() -> None:
+        error: BaseException | None = None
+        try:
+            fn()
+        except BaseException as exc:
+            error = exc
+        with contextlib.suppress(RuntimeError):  # the loop is closed
+            loop.call_soon_threadsafe(settle, error)
+
+    threading.Thread(target=work, name="rgx-zenoh-close", daemon=True).start()
+    await done
+
+
+async def serve_router(
+    cfg: ZenohConfig, stop: asyncio.Event, *, ready: asyncio.Event | None = None
+) -> None:
+    """Run a Zenoh router (``cfg`` with mode "router", listening on ``cfg.listen``) holding
+    the liveliness token ``alive/router`` until ``stop`` is set; ``ready`` is set once it
+    listens."""
+    router_cfg = replace(cfg, mode="router")
+    async with await ZenohBus.open(router_cfg) as bus:
+        bus.declare_liveliness("alive/router")
+        log.info("Zenoh router listening on %s", ", ".join(cfg.listen) or "the default endpoint")
+        if ready is not None:
+            ready.set()
+        await stop.wait()
