@@ -89,6 +89,8 @@ class RobotView:
     subtask: Subtask | None = None
     progress: Progress | None = None
     abnormal_reported: bool = False
+    finish_reported: bool = False
+    """Whether this subtask's done/failed report has triggered a plan already."""
 
 
 @dataclass(frozen=True)
@@ -172,7 +174,9 @@ class CenterCore:
         if self.state != "exploring" or current is None or msg.subtask_id != current.subtask_id:
             return  # a report on an old subtask changes nothing
         if msg.state in ("done", "failed"):
-            self._trigger(now, f"{msg.robot} subtask {msg.subtask_id} {msg.state}")
+            if not view.finish_reported:  # reports repeat every period: plan once
+                view.finish_reported = True
+                self._trigger(now, f"{msg.robot} subtask {msg.subtask_id} {msg.state}")
             return
         excess = msg.explored_workload_m + msg.remaining_workload_m - msg.expected_workload_m
         if excess >= self.settings.abnormal_threshold_m and not view.abnormal_reported:
@@ -269,6 +273,7 @@ class CenterCore:
             view = self.views[robot]
             view.subtask = msg
             view.abnormal_reported = False
+            view.finish_reported = False
             out.append((Keys.subtask(robot), msg))
         log.info(
             "plan %d: %d regions, makespan %.1f m, %.0f ms (%s)",

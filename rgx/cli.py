@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import sys
 from enum import StrEnum
@@ -13,6 +14,7 @@ import typer
 
 from rgx.algo.grid import OccupancyGrid
 from rgx.algo.settings import PlannerSettings, SettingsError
+from rgx.bus import Bus, ZenohConfig
 from rgx.fileio import atomic_write
 from rgx.maps import BUILTIN_MAPS, MapFormatError, UnknownMapError, resolve_map, save_map
 from rgx.maps.mapserver import start_pose_comment
@@ -226,6 +228,332 @@ def export_map_cmd(
     except OSError as exc:
         fail(f"cannot write {yaml_path}: {exc.strerror or exc}")
     typer.echo(f"wrote {path}")
+
+
+# -- the distributed team ----------------------------------------------------------------
+
+ConnectOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--connect", "-e", help="Zenoh endpoint to connect to (repeatable), e.g. tcp/10.0.0.2:7447."
+    ),
+]
+ListenOpt = Annotated[
+    list[str] | None,
+    typer.Option("--listen", "-l", help="Zenoh endpoint to listen on (repeatable)."),
+]
+ZenohFileOpt = Annotated[
+    Path | None,
+    typer.Option("--zenoh-config", help="A Zenoh JSON5 configuration file (see deploy/)."),
+]
+LogOpt = Annotated[str, typer.Option(help="Log level: DEBUG, INFO, WARNING, ERROR.")]
+
+
+def zenoh_config(
+    connect: list[str] | None,
+    listen: list[str] | None,
+    config_file: Path | None,
+    *,
+    mode: str = "client",
+) -> ZenohConfig:
+    """The bus configuration from the command line, or a clean exit on a bad value."""
+    if config_file is not None and not config_file.is_file():
+        fail(f"--zenoh-config {config_file} is not a file")
+    try:
+        return ZenohConfig(
+            mode=mode,  # type: ignore[arg-type]
+            connect=tuple(connect or ()),
+            listen=tuple(listen or ()),
+            config_file=str(config_file) if config_file else None,
+        )
+    except ValueError as exc:
+        fail(str(exc))
+
+
+def parse_robots(value: str) -> list[str]:
+    from rgx.protocol import valid_robot_id
+
+    names = [v.strip() for v in value.split(",") if v.strip()]
+    bad = [n for n in names if not valid_robot_id(n)]
+    if not names or bad or len(set(names)) != len(names):
+        fail(
+            f"--robots must be distinct robot ids (a lower-case letter, then letters, digits "
+            f"or '_'; not 'global') separated by commas, got {value!r}"
+        )
+    return names
+
+
+@app.command("router")
+def router_cmd(
+    listen: ListenOpt = None,
+    config_file: ZenohFileOpt = None,
+    log_level: LogOpt = "INFO",
+) -> None:
+    """Run a Zenoh router (a Python session in router mode; no external binary)."""
+    import asyncio
+    import signal
+
+    from rgx.bus import serve_router
+    from rgx.runtime import setup_logging
+
+    setup_logging("router", log_level)
+    # The default endpoint applies only without a config file (whose endpoints then count).
+    default = ["tcp/127.0.0.1:7447"] if config_file is None else None
+    cfg = zenoh_config(None, listen or default, config_file, mode="router")
+
+    async def main() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await serve_router(cfg, stop)
+
+    asyncio.run(main())
+
+
+@app.command("sim")
+def sim_cmd(
+    map_name: MapOpt = "campus",
+    robots: Annotated[
+        int, typer.Option("--robots", "-n", min=1, max=64, help="Team size (r1..rN).")
+    ] = 4,
+    speed: Annotated[float, typer.Option(help="Simulated seconds per real second.")] = 1.0,
+    speed_mps: Annotated[float, typer.Option(help="Robot speed, m/s.")] = 1.0,
+    sensor_range_m: SensorOpt = 6.0,
+    robot_radius_m: RadiusOpt = 0.3,
+    seed: Annotated[int, typer.Option(help="Seed of the 'random' map.")] = 0,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    config_file: ZenohFileOpt = None,
+    log_level: LogOpt = "INFO",
+) -> None:
+    """Run the world simulator: ground truth, robots, range sensors and navigation."""
+    from pydantic import ValidationError
+
+    from rgx.runtime import run_node, setup_logging
+    from rgx.sim_world import SimSettings, WorldSim, run_sim
+
+    setup_logging("sim", log_level)
+    try:
+        settings = SimSettings(
+            speed_mps=speed_mps,
+            sensor_range_m=sensor_range_m,
+            robot_radius_m=robot_radius_m,
+            time_scale=speed,
+        )
+    except ValidationError as exc:
+        fail(_first_error(exc))
+    truth, starts = load_truth(map_name, seed=seed)
+    if robots > starts.shape[0]:
+        fail(f"the map has start poses for {starts.shape[0]} robots, not {robots}")
+    sim = WorldSim(truth, {f"r{i + 1}": tuple(starts[i]) for i in range(robots)}, settings)
+    cfg = zenoh_config(connect, listen, config_file)
+
+    async def body(bus: Bus, stop: asyncio.Event) -> None:
+        await run_sim(bus, sim, settings, stop=stop)
+
+    raise typer.Exit(run_node(cfg, body, name="sim"))
+
+
+@app.command("center")
+def center_cmd(
+    robots: Annotated[
+        str, typer.Option(help="The team's robot ids, comma-separated.")
+    ] = "r1,r2,r3,r4",
+    sensor_range_m: SensorOpt = 6.0,
+    robot_radius_m: RadiusOpt = 0.3,
+    time_limit_ms: LimitOpt = 50.0,
+    objective: ObjOpt = ObjectiveOpt.makespan,
+    abnormal_threshold_m: Annotated[
+        float, typer.Option(help="Replan when a subtask runs this many metres over.")
+    ] = 20.0,
+    seed: Annotated[int, typer.Option(help="Seed of the planner.")] = 0,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    config_file: ZenohFileOpt = None,
+    log_level: LogOpt = "INFO",
+) -> None:
+    """Run the center: merge maps, plan over the whole map, send subtasks."""
+    from pydantic import ValidationError
+
+    from rgx.center import CenterCore, CenterSettings, run_center
+    from rgx.planjob import make_executor
+    from rgx.runtime import run_node, setup_logging
+
+    setup_logging("center", log_level)
+    names = parse_robots(robots)
+    try:
+        settings = CenterSettings(
+            sensor_range_m=sensor_range_m,
+            robot_radius_m=robot_radius_m,
+            solver_time_limit_ms=time_limit_ms,
+            objective=objective.value,
+            abnormal_threshold_m=abnormal_threshold_m,
+            seed=seed,
+        )
+        settings.planner()
+    except (ValidationError, SettingsError) as exc:
+        fail(_first_error(exc))
+    cfg = zenoh_config(connect, listen, config_file)
+
+    async def body(bus: Bus, stop: asyncio.Event) -> None:
+        executor = make_executor()
+        try:
+            await run_center(bus, CenterCore(settings, names), stop=stop, executor=executor)
+        finally:
+            executor.shutdown(wait=False, cancel_futures=True)
+
+    raise typer.Exit(run_node(cfg, body, name="center"))
+
+
+@app.command("client")
+def client_cmd(
+    robot: Annotated[str, typer.Option(help="This client's robot id.")] = "r1",
+    sensor_range_m: SensorOpt = 6.0,
+    robot_radius_m: RadiusOpt = 0.3,
+    time_limit_ms: LimitOpt = 20.0,
+    seed: Annotated[int, typer.Option(help="Seed of the planner.")] = 0,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    config_file: ZenohFileOpt = None,
+    log_level: LogOpt = "INFO",
+) -> None:
+    """Run the client of one robot: follow subtasks, plan locally, drive the robot."""
+    from pydantic import ValidationError
+
+    from rgx.client import ClientCore, ClientSettings, run_client
+    from rgx.planjob import make_executor
+    from rgx.runtime import run_node, setup_logging
+
+    setup_logging(f"client-{robot}", log_level)
+    parse_robots(robot)
+    try:
+        settings = ClientSettings(
+            robot=robot,
+            sensor_range_m=sensor_range_m,
+            robot_radius_m=robot_radius_m,
+            solver_time_limit_ms=time_limit_ms,
+            seed=seed,
+        )
+        settings.planner()
+    except (ValidationError, SettingsError) as exc:
+        fail(_first_error(exc))
+    cfg = zenoh_config(connect, listen, config_file)
+
+    async def body(bus: Bus, stop: asyncio.Event) -> None:
+        executor = make_executor()
+        try:
+            await run_client(bus, ClientCore(settings), stop=stop, executor=executor)
+        finally:
+            executor.shutdown(wait=False, cancel_futures=True)
+
+    raise typer.Exit(run_node(cfg, body, name=f"client-{robot}"))
+
+
+@app.command("replan")
+def replan_cmd(
+    connect: ConnectOpt = None,
+    config_file: ZenohFileOpt = None,
+) -> None:
+    """Ask a running center to plan again now."""
+    _send_command("replan", connect, config_file)
+
+
+@app.command("stop")
+def stop_cmd(
+    connect: ConnectOpt = None,
+    config_file: ZenohFileOpt = None,
+) -> None:
+    """Stop a running team (center, clients and simulator)."""
+    _send_command("stop", connect, config_file)
+
+
+def _send_command(kind: str, connect: list[str] | None, config_file: Path | None) -> None:
+    from rgx.bus import ZenohBus
+    from rgx.protocol import Command, Keys, encode
+
+    cfg = zenoh_config(connect or ["tcp/127.0.0.1:7447"], None, config_file)
+
+    async def main() -> None:
+        bus = await ZenohBus.open(cfg)
+        try:
+            # A put before the session has met the router is lost: send a few times.
+            for _ in range(5):
+                bus.publish(Keys.CMD, encode(Command(kind=kind, issued_by="cli")))
+                await asyncio.sleep(0.2)
+        finally:
+            await bus.aclose()
+
+    asyncio.run(main())
+    typer.echo(f"sent {kind}")
+
+
+@app.command("team")
+def team_cmd(
+    map_name: MapOpt = "campus",
+    robots: Annotated[int, typer.Option("--robots", "-n", min=1, max=8, help="Team size.")] = 4,
+    speed: Annotated[float, typer.Option(help="Simulated seconds per real second.")] = 10.0,
+    seed: Annotated[int, typer.Option(help="Seed of the planners and the 'random' map.")] = 0,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Results folder (must not exist).")
+    ] = None,
+    timeout_s: Annotated[float, typer.Option(help="Give up after this many real seconds.")] = 900.0,
+    progress: Annotated[bool, typer.Option(help="Show live progress on stderr.")] = True,
+    router: Annotated[
+        str | None,
+        typer.Option(help="Router endpoint to listen on (default: a free port on 127.0.0.1)."),
+    ] = None,
+    log_level: LogOpt = "INFO",
+) -> None:
+    """Run a whole local team (router, simulator, center, clients; one process each)."""
+    from rgx.team import TeamOptions, run_team
+
+    if out is not None and out.exists():
+        fail(f"results folder {out} exists; choose another --out")
+    if not (0 < speed <= 1000):
+        fail(f"--speed must be in (0, 1000], got {speed}")
+    load_truth(map_name, seed=seed)  # a bad map fails here, before any process starts
+    if router is not None:
+        zenoh_config(None, [router], None, mode="router")  # a bad endpoint fails here too
+    opts = TeamOptions(
+        map_name=map_name,
+        robots=robots,
+        time_scale=speed,
+        seed=seed,
+        out=out,
+        timeout_s=timeout_s,
+        progress=progress,
+        log_level=log_level,
+        router=router,
+    )
+    try:
+        report = asyncio.run(run_team(opts))
+    except (ValueError, FileExistsError) as exc:
+        fail(str(exc))
+    m = report.metrics
+    t = m.get("exploration_time_s")
+    share = m.get("explored_share_of_observable")
+    dist = m.get("mean_distance_m")
+    typer.echo(
+        f"{report.outcome}: explored "
+        + (f"{100 * share:.1f}%" if isinstance(share, float) else "?")
+        + " of the observable area"
+        + (f" in {t:.0f} s" if isinstance(t, float) else "")
+        + (f"; mean distance {dist:.0f} m" if isinstance(dist, float) else "")
+        + f"; results in {report.folder}"
+    )
+    if report.outcome != "complete":
+        raise typer.Exit(1)
+
+
+def _first_error(exc: Exception) -> str:
+    from pydantic import ValidationError
+
+    if isinstance(exc, ValidationError):
+        e = exc.errors()[0]
+        where = ".".join(str(p) for p in e.get("loc", ()))
+        return f"{where}: {e.get('msg', 'invalid')}"
+    return str(exc)
 
 
 def main() -> None:  # pragma: no cover - console entry point

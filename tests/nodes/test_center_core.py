@@ -55,6 +55,7 @@ def test_done_or_failed_current_subtask_triggers_a_replan_old_ones_do_not():
     assert core.plan_request(1.0) is None, "normal progress"
     core.on_progress(progress("r1", subs[0].subtask_id, seq=3, state="done"), 2.0)
     core.on_progress(progress("r1", subs[0].subtask_id, seq=3, state="done"), 2.0)  # repeated
+    core.on_progress(progress("r1", subs[0].subtask_id, seq=4, state="done"), 2.5)  # re-sent
     assert core.plan_request(2.0) is not None
     assert sum("done" in r for _, r in core.triggers) == 1
 

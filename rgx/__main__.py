@@ -1,0 +1,5 @@
+"""``python -m rgx``: the same command line as the ``rgx`` script."""
+
+from rgx.cli import app
+
+app()

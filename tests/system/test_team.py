@@ -1,0 +1,157 @@
+"""The team as users run it: every node a real process on a real Zenoh router (slow)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+
+def run_team(out: Path, *extra: str, timeout: float = 240.0) -> subprocess.CompletedProcess[str]:
+    cmd = [
+        sys.executable,
+        "-m",
+        "rgx",
+        "team",
+        "--map",
+        "empty",
+        "--robots",
+        "2",
+        "--speed",
+        "25",
+        "--out",
+        str(out),
+        "--timeout-s",
+        str(timeout - 30),
+        *extra,
+    ]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, 9)
+        stdout, stderr = proc.communicate()
+        pytest.fail(f"rgx team did not finish in {timeout} s\n{stderr[-3000:]}")
+    return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)
+
+
+def no_rgx_processes_left(marker: str) -> bool:
+    out = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True, check=True).stdout
+    return not [
+        line
+        for line in out.splitlines()
+        if marker in line and "rgx" in line and "ps -eo" not in line
+    ]
+
+
+def test_a_two_robot_team_explores_the_empty_map(tmp_path):
+    out = tmp_path / "run"
+    r = run_team(out)
+    assert r.returncode == 0, r.stderr[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["outcome"] == "complete"
+    assert m["explored_share_of_observable"] >= 0.95
+    assert m["exploration_time_s"] < 900
+    assert all(code == 0 for code in m["exit_codes"].values()), m["exit_codes"]
+    assert set(m["distance_m"]) == {"r1", "r2"} and min(m["distance_m"].values()) > 5
+    for name in ("map.yaml", "map.pgm", "final.png", "trajectories.json", "logs/center.log"):
+        assert (out / name).is_file(), name
+    assert no_rgx_processes_left(str(out))
+
+
+def test_garbage_on_every_key_leaves_the_team_exploring(tmp_path):
+    """A rogue session floods every key with garbage while the team runs."""
+    import asyncio
+    import threading
+
+    from rgx.bus import ZenohBus, ZenohConfig
+    from rgx.team import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "run"
+    keys = [
+        "clock",
+        "cmd",
+        "status/center",
+        "maps/global",
+        "maps/r1",
+        "maps/r9",
+        "pose/r1",
+        "pose/r2",
+        "pose/zz",
+        "subtask/r1",
+        "subtask/r2",
+        "progress/r1",
+        "progress/r2",
+        "nav/goal/r1",
+        "nav/goal/r2",
+        "nav/result/r1",
+        "nav/result/r2",
+        "alive/client/r1",
+    ]
+    stop = threading.Event()
+    sent = {"n": 0}
+
+    def rogue() -> None:
+        async def main() -> None:
+            import msgpack
+            import numpy as np
+
+            rng = np.random.default_rng(0)
+            bus = await ZenohBus.open(ZenohConfig(mode="client", connect=(endpoint,)))
+            payloads = [
+                b"",
+                b"\xff" * 7,
+                msgpack.packb({"type": "pose", "v": 1, "robot": "r1"}),
+                msgpack.packb({"type": "subtask", "v": 1, "robot": "r1", "subtask_id": 10**9}),
+                msgpack.packb(
+                    {
+                        "type": "map",
+                        "v": 1,
+                        "source": "r1",
+                        "seq": 1,
+                        "t": 0.0,
+                        "grid": {
+                            "rows": 5000,
+                            "cols": 5000,
+                            "resolution": 0.1,
+                            "origin": [0, 0, 0],
+                            "data": b"x" * 100,
+                        },
+                    }
+                ),
+                msgpack.packb([1, 2, 3]),
+                msgpack.packb({"type": "command", "v": 2, "kind": "stop"}),
+                rng.bytes(2_000_000),
+            ]
+            try:
+                while not stop.is_set():
+                    for k in keys:
+                        bus.publish(k, payloads[sent["n"] % len(payloads)])
+                        sent["n"] += 1
+                    await asyncio.sleep(0.01)
+            finally:
+                await bus.aclose()
+
+        asyncio.run(main())
+
+    # The rogue needs the router: start the team first, then the rogue (it retries).
+    t = threading.Thread(target=rogue, daemon=True)
+    t.start()
+    try:
+        r = run_team(out, "--router", endpoint)
+    finally:
+        stop.set()
+        t.join(timeout=20)
+    assert r.returncode == 0, r.stderr[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["outcome"] == "complete" and m["explored_share_of_observable"] >= 0.95
+    assert sent["n"] > 1000
