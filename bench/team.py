@@ -85,7 +85,8 @@ def table(rows: list[tuple[str, int, dict]], speed: float) -> str:
             f"{100 * m['explored_share_of_observable']:.1f} | - | - | - | - | - | - | - |"
         )
     # Message rates and sizes, from the last run with the largest team.
-    name, k, m = max(rows, key=lambda r: r[1])
+    top = max(r[1] for r in rows)
+    name, k, m = [r for r in rows if r[1] == top][-1]
     wall = m.get("wall_time_s") or 1.0
     out += [
         "",

@@ -365,21 +365,26 @@ async def run_center(
             msg = drops.parse(s.key, s.payload, MapUpdate)
             if msg is None:
                 continue
-            if robot_of(s.key) != msg.source:
-                drops.drop(s.key, "source does not match the key")
-                continue
-            core.on_map(msg, clock["t"])
+            if mine(s.key, msg.source):
+                core.on_map(msg, clock["t"])
+
+    def mine(key: str, robot: str) -> bool:
+        """A message about a robot must come on that robot's key."""
+        if robot_of(key) == robot and robot in core.views:
+            return True
+        drops.drop(key, f"not a team robot's key: message for {robot}")
+        return False
 
     async def read_poses() -> None:
         async for s in poses:
             msg = drops.parse(s.key, s.payload, Pose)
-            if msg is not None and robot_of(s.key) == msg.robot:
+            if msg is not None and mine(s.key, msg.robot):
                 core.on_pose(msg, clock["t"])
 
     async def read_progress() -> None:
         async for s in progress:
             msg = drops.parse(s.key, s.payload, Progress)
-            if msg is not None and robot_of(s.key) == msg.robot:
+            if msg is not None and mine(s.key, msg.robot):
                 core.on_progress(msg, clock["t"])
 
     async def read_commands() -> None:

@@ -247,6 +247,10 @@ ZenohFileOpt = Annotated[
     typer.Option("--zenoh-config", help="A Zenoh JSON5 configuration file (see deploy/)."),
 ]
 LogOpt = Annotated[str, typer.Option(help="Log level: DEBUG, INFO, WARNING, ERROR.")]
+ParentOpt = Annotated[
+    int | None,
+    typer.Option(help="Stop when the process with this PID is no longer the parent (rgx team)."),
+]
 
 
 def zenoh_config(
@@ -287,6 +291,7 @@ def parse_robots(value: str) -> list[str]:
 def router_cmd(
     listen: ListenOpt = None,
     config_file: ZenohFileOpt = None,
+    exit_with_parent: ParentOpt = None,
     log_level: LogOpt = "INFO",
 ) -> None:
     """Run a Zenoh router (a Python session in router mode; no external binary)."""
@@ -294,7 +299,7 @@ def router_cmd(
     import signal
 
     from rgx.bus import serve_router
-    from rgx.runtime import setup_logging
+    from rgx.runtime import setup_logging, watch_parent
 
     setup_logging("router", log_level)
     # The default endpoint applies only without a config file (whose endpoints then count).
@@ -306,7 +311,12 @@ def router_cmd(
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
-        await serve_router(cfg, stop)
+        if exit_with_parent is None:
+            await serve_router(cfg, stop)
+            return
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(watch_parent(exit_with_parent, stop))
+            tg.create_task(serve_router(cfg, stop))
 
     asyncio.run(main())
 
@@ -325,6 +335,7 @@ def sim_cmd(
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
     config_file: ZenohFileOpt = None,
+    exit_with_parent: ParentOpt = None,
     log_level: LogOpt = "INFO",
 ) -> None:
     """Run the world simulator: ground truth, robots, range sensors and navigation."""
@@ -352,7 +363,7 @@ def sim_cmd(
     async def body(bus: Bus, stop: asyncio.Event) -> None:
         await run_sim(bus, sim, settings, stop=stop)
 
-    raise typer.Exit(run_node(cfg, body, name="sim"))
+    raise typer.Exit(run_node(cfg, body, name="sim", parent_pid=exit_with_parent))
 
 
 @app.command("center")
@@ -371,6 +382,7 @@ def center_cmd(
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
     config_file: ZenohFileOpt = None,
+    exit_with_parent: ParentOpt = None,
     log_level: LogOpt = "INFO",
 ) -> None:
     """Run the center: merge maps, plan over the whole map, send subtasks."""
@@ -403,7 +415,7 @@ def center_cmd(
         finally:
             executor.shutdown(wait=False, cancel_futures=True)
 
-    raise typer.Exit(run_node(cfg, body, name="center"))
+    raise typer.Exit(run_node(cfg, body, name="center", parent_pid=exit_with_parent))
 
 
 @app.command("client")
@@ -416,6 +428,7 @@ def client_cmd(
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
     config_file: ZenohFileOpt = None,
+    exit_with_parent: ParentOpt = None,
     log_level: LogOpt = "INFO",
 ) -> None:
     """Run the client of one robot: follow subtasks, plan locally, drive the robot."""
@@ -447,7 +460,7 @@ def client_cmd(
         finally:
             executor.shutdown(wait=False, cancel_futures=True)
 
-    raise typer.Exit(run_node(cfg, body, name=f"client-{robot}"))
+    raise typer.Exit(run_node(cfg, body, name=f"client-{robot}", parent_pid=exit_with_parent))
 
 
 @app.command("replan")

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import os
 import signal
 import sys
 from collections.abc import Awaitable, Callable
@@ -24,8 +26,24 @@ def setup_logging(name: str, level: str = "INFO") -> None:
     )
 
 
-async def serve(cfg: ZenohConfig, body: NodeBody, *, name: str) -> int:
-    """Open the bus, run ``body`` until it returns or SIGINT/SIGTERM, close the bus.
+async def watch_parent(parent_pid: int, stop: asyncio.Event, period_s: float = 0.5) -> None:
+    """Set ``stop`` once this process is no longer the child of ``parent_pid`` (the parent
+    died, even by SIGKILL, and the process was re-parented): no orphaned nodes."""
+    while not stop.is_set():
+        if os.getppid() != parent_pid:
+            log.warning("parent process %d is gone; stopping", parent_pid)
+            stop.set()
+            return
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(period_s):
+                await stop.wait()
+
+
+async def serve(
+    cfg: ZenohConfig, body: NodeBody, *, name: str, parent_pid: int | None = None
+) -> int:
+    """Open the bus, run ``body`` until it returns or SIGINT/SIGTERM (or, with
+    ``parent_pid``, until that parent process is gone), close the bus.
 
     Returns the process exit status: 0 on a clean stop, 1 if the body failed, 2 if no
     session could be opened (no router answered, or a bad configuration).
@@ -40,6 +58,9 @@ async def serve(cfg: ZenohConfig, body: NodeBody, *, name: str) -> int:
     except (ZenohOpenError, ValueError) as exc:
         log.error("%s: cannot open the Zenoh session: %s", name, exc)
         return 2
+    watchdog = (
+        asyncio.create_task(watch_parent(parent_pid, stop)) if parent_pid is not None else None
+    )
     try:
         log.info("%s up", name)
         await body(bus, stop)
@@ -47,6 +68,9 @@ async def serve(cfg: ZenohConfig, body: NodeBody, *, name: str) -> int:
         log.exception("%s failed", name)
         status = 1
     finally:
+        stop.set()
+        if watchdog is not None:
+            await watchdog
         await bus.aclose()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
@@ -54,5 +78,5 @@ async def serve(cfg: ZenohConfig, body: NodeBody, *, name: str) -> int:
     return status
 
 
-def run_node(cfg: ZenohConfig, body: NodeBody, *, name: str) -> int:
-    return asyncio.run(serve(cfg, body, name=name))
+def run_node(cfg: ZenohConfig, body: NodeBody, *, name: str, parent_pid: int | None = None) -> int:
+    return asyncio.run(serve(cfg, body, name=name, parent_pid=parent_pid))

@@ -280,6 +280,8 @@ async def spawn(name: str, args: list[str], logs: Path, python: str) -> Child:
             "-m",
             "rgx",
             *args,
+            "--exit-with-parent",
+            str(os.getpid()),
             stdin=asyncio.subprocess.DEVNULL,
             stdout=fh,
             stderr=fh,
@@ -433,6 +435,7 @@ async def run_team(opts: TeamOptions) -> TeamReport:
             await bus.aclose()
         await stop_children([c for c in children if c.name == "router"], grace_s=0.0)
     metrics = monitor.metrics()
+    metrics["wall_time_s"] = time.monotonic() - started
     metrics.update(
         {
             "outcome": outcome,

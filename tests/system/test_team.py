@@ -44,7 +44,9 @@ def run_team(out: Path, *extra: str, timeout: float = 240.0) -> subprocess.Compl
 
 
 def no_rgx_processes_left(marker: str) -> bool:
-    out = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        ["ps", "-ww", "-eo", "args"], capture_output=True, text=True, check=True
+    ).stdout
     return not [
         line
         for line in out.splitlines()
@@ -155,3 +157,84 @@ def test_garbage_on_every_key_leaves_the_team_exploring(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["outcome"] == "complete" and m["explored_share_of_observable"] >= 0.95
     assert sent["n"] > 1000
+
+
+def _children_of(pid: int) -> list[str]:
+    out = subprocess.run(
+        ["ps", "-ww", "-eo", "pid,args"], capture_output=True, text=True, check=True
+    ).stdout
+    return [line for line in out.splitlines() if f"--exit-with-parent {pid}" in line]
+
+
+def _start_and_wait_for_progress(out: Path) -> subprocess.Popen[str]:
+    cmd = [
+        sys.executable,
+        "-m",
+        "rgx",
+        "team",
+        "--map",
+        "campus",
+        "--robots",
+        "2",
+        "--speed",
+        "2",
+        "--out",
+        str(out),
+        "--timeout-s",
+        "120",
+    ]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    assert proc.stderr is not None
+    for line in proc.stderr:  # "explored  12.3%  t=..." every 5 s
+        if line.startswith("explored") and float(line.split()[1].rstrip("%")) > 1.0:
+            return proc
+    pytest.fail(f"no progress from rgx team (exit {proc.wait()})")
+
+
+def _wait_gone(pid: int, within_s: float) -> list[str]:
+    import time
+
+    deadline = time.monotonic() + within_s
+    left = _children_of(pid)
+    while left and time.monotonic() < deadline:
+        time.sleep(0.2)
+        left = _children_of(pid)
+    return left
+
+
+def test_ctrl_c_stops_every_process_and_keeps_the_results(tmp_path):
+    import signal
+
+    out = tmp_path / "run"
+    proc = _start_and_wait_for_progress(out)
+    try:
+        assert _children_of(proc.pid), "the nodes run as child processes"
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=60)  # drains and closes the pipe
+        assert proc.returncode == 1
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, 9)
+            proc.communicate()
+    assert _wait_gone(proc.pid, 5.0) == []
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["outcome"] == "interrupted"
+    assert all(isinstance(code, int) for code in m["exit_codes"].values()), m["exit_codes"]
+    assert (out / "map.yaml").is_file() and m["explored_share_of_observable"] > 0
+
+
+def test_a_killed_team_leaves_no_orphaned_nodes(tmp_path):
+    proc = _start_and_wait_for_progress(tmp_path / "run")
+    try:
+        assert len(_children_of(proc.pid)) == 5  # router, sim, center, 2 clients
+        proc.kill()
+        proc.communicate(timeout=10)
+        assert _wait_gone(proc.pid, 10.0) == []
+    finally:
+        for line in _children_of(proc.pid):
+            os.kill(int(line.split()[0]), 9)
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
