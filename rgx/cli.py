@@ -332,6 +332,13 @@ def sim_cmd(
     sensor_range_m: SensorOpt = 6.0,
     robot_radius_m: RadiusOpt = 0.3,
     seed: Annotated[int, typer.Option(help="Seed of the 'random' map.")] = 0,
+    start: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Start pose 'x,y[,yaw]' in metres/radians, once per robot (r1, r2, ...); "
+            "default: the map's start area, --robots of them."
+        ),
+    ] = None,
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
     config_file: ZenohFileOpt = None,
@@ -355,9 +362,15 @@ def sim_cmd(
     except ValidationError as exc:
         fail(_first_error(exc))
     truth, starts = load_truth(map_name, seed=seed)
+    if start:
+        starts = np.array([_parse_pose(v) for v in start])
+        robots = len(start)
     if robots > starts.shape[0]:
         fail(f"the map has start poses for {starts.shape[0]} robots, not {robots}")
-    sim = WorldSim(truth, {f"r{i + 1}": tuple(starts[i]) for i in range(robots)}, settings)
+    try:
+        sim = WorldSim(truth, {f"r{i + 1}": tuple(starts[i]) for i in range(robots)}, settings)
+    except ValueError as exc:
+        fail(str(exc))
     cfg = zenoh_config(connect, listen, config_file)
 
     async def body(bus: Bus, stop: asyncio.Event) -> None:
@@ -557,6 +570,18 @@ def team_cmd(
     )
     if report.outcome != "complete":
         raise typer.Exit(1)
+
+
+def _parse_pose(text: str) -> tuple[float, float, float]:
+    import math
+
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        fail(f"--start {text!r}: expected 'x,y' or 'x,y,yaw' (numbers)")
+    if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values):
+        fail(f"--start {text!r}: expected 'x,y' or 'x,y,yaw' (finite numbers)")
+    return (values[0], values[1], values[2] if len(values) == 3 else 0.0)
 
 
 def _first_error(exc: Exception) -> str:

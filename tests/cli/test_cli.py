@@ -74,3 +74,18 @@ def test_bench_plan_runs_a_tiny_case(tmp_path):
     data = json.loads(out.read_text())
     assert {c["mode"] for c in data["cases"]} == {"cold", "warm"}
     assert "| empty |" in r.stdout
+
+
+def test_node_commands_refuse_bad_options_with_one_line():
+    r = runner.invoke(app, ["sim", "--map", "empty", "--start", "1,x"])
+    assert r.exit_code == 2 and "--start" in r.stderr
+    r = runner.invoke(app, ["sim", "--map", "empty", "--start", "0.05,0.05"])
+    assert r.exit_code == 2 and "not on a free cell" in r.stderr
+    r = runner.invoke(app, ["center", "--robots", "r1,global"])
+    assert r.exit_code == 2 and "--robots" in r.stderr
+    r = runner.invoke(app, ["client", "--robot", "R1"])
+    assert r.exit_code == 2
+    r = runner.invoke(app, ["center", "--connect", "localhost:7447"])
+    assert r.exit_code == 2 and "proto/address" in r.stderr
+    r = runner.invoke(app, ["team", "--map", "empty", "--speed", "0"])
+    assert r.exit_code == 2 and "--speed" in r.stderr
