@@ -14,21 +14,19 @@ Triggers that arrive while a plan is running are merged into one plan after it.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from rgx.algo.grid import OCCUPIED, UNKNOWN, OccupancyGrid
 from rgx.algo.region_graph import ExplorationStats
-from rgx.algo.settings import PlannerSettings
 from rgx.bus import Bus
+from rgx.node import NodePlanning, PlanFn, publish_all, serve_core
 from rgx.planjob import PlanOutcome, PlanRequest, run_plan
 from rgx.protocol import (
     GLOBAL,
@@ -45,7 +43,6 @@ from rgx.protocol import (
     Pose,
     Progress,
     Subtask,
-    encode,
     path_to_wire,
     robot_of,
 )
@@ -55,14 +52,9 @@ log = logging.getLogger("rgx.center")
 Out = tuple[str, Message]
 
 
-class CenterSettings(BaseModel):
+class CenterSettings(NodePlanning):
     """Center parameters (simulated seconds, metres)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    sensor_range_m: float = Field(6.0, gt=0)
-    robot_radius_m: float = Field(0.3, ge=0)
-    solver_time_limit_ms: float = Field(50.0, gt=0)
-    objective: Literal["makespan", "sum"] = "makespan"
     abnormal_threshold_m: float = Field(20.0, gt=0)
     """Replan when a subtask looks this many metres longer than the center expected."""
     min_replan_interval_s: float = Field(1.0, ge=0)
@@ -70,15 +62,6 @@ class CenterSettings(BaseModel):
     map_publish_hz: float = Field(1.0, gt=0)
     """Merged map rate, per simulated second."""
     status_hz: float = Field(1.0, gt=0)
-    seed: int = 0
-
-    def planner(self) -> PlannerSettings:
-        return PlannerSettings(
-            sensor_range_m=self.sensor_range_m,
-            robot_radius_m=self.robot_radius_m,
-            solver_time_limit_s=self.solver_time_limit_ms / 1000.0,
-            objective=self.objective,
-        )
 
 
 @dataclass
@@ -326,8 +309,6 @@ class CenterCore:
 
 # -- runner -------------------------------------------------------------------------------
 
-PlanFn = Callable[[PlanRequest], PlanOutcome]
-
 
 async def run_center(
     bus: Bus,
@@ -345,7 +326,6 @@ async def run_center(
     thread, for tests with a fake planner).
     """
     drops = drops or DropCounter(log)
-    loop = asyncio.get_running_loop()
     bus.declare_liveliness(Keys.alive("center"))
     clock = {"t": 0.0}
     maps = bus.subscribe(Keys.MAPS_ALL, policy="latest", depth=32)
@@ -355,8 +335,7 @@ async def run_center(
     clocks = bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
 
     def send(out: list[Out]) -> None:
-        for key, msg in out:
-            bus.publish(key, encode(msg))
+        publish_all(bus, out)
 
     async def read_maps() -> None:
         async for s in maps:
@@ -402,37 +381,14 @@ async def run_center(
             if msg is not None:
                 clock["t"] = max(clock["t"], msg.t)
 
-    async def plan_once(request: PlanRequest) -> None:
-        try:
-            outcome = await loop.run_in_executor(executor, plan_fn, request)
-        except Exception as exc:  # a plan must never take the center down
-            core.on_plan_failed(request.plan_id, f"{type(exc).__name__}: {exc}", clock["t"])
-            return
-        send(core.on_plan_done(outcome, clock["t"]))
-
-    async def ticker(tg: asyncio.TaskGroup) -> None:
-        while not stop.is_set():
-            send(core.tick(clock["t"]))
-            request = core.plan_request(clock["t"])
-            if request is not None:
-                tg.create_task(plan_once(request))
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(tick_s):
-                    await stop.wait()
-
-    subs = (maps, poses, progress, commands, clocks)
-    try:
-        async with asyncio.TaskGroup() as tg:
-            readers = [
-                tg.create_task(f())
-                for f in (read_maps, read_poses, read_progress, read_commands, read_clock)
-            ]
-            tg.create_task(ticker(tg))
-            await stop.wait()
-            for sub in subs:
-                sub.close()
-            for r in readers:
-                r.cancel()
-    finally:
-        for sub in subs:
-            sub.close()
+    await serve_core(
+        core,
+        bus,
+        readers=(read_maps, read_poses, read_progress, read_commands, read_clock),
+        subscriptions=(maps, poses, progress, commands, clocks),
+        now=lambda: clock["t"],
+        stop=stop,
+        executor=executor,
+        plan_fn=plan_fn,
+        tick_s=tick_s,
+    )

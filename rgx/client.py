@@ -12,21 +12,19 @@ arrives; late or repeated subtasks (an id not above the current one) change noth
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
-from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from rgx.algo.grid import OCCUPIED, UNKNOWN, BoolArray, OccupancyGrid
 from rgx.algo.partition import open_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
-from rgx.algo.settings import PlannerSettings
 from rgx.bus import Bus, Subscription
+from rgx.node import NodePlanning, PlanFn, publish_all, serve_core
 from rgx.planjob import PlanOutcome, PlanRequest, run_plan
 from rgx.protocol import (
     GLOBAL,
@@ -42,7 +40,6 @@ from rgx.protocol import (
     Pose,
     Progress,
     Subtask,
-    encode,
     path_from_wire,
     path_to_wire,
 )
@@ -52,13 +49,11 @@ log = logging.getLogger("rgx.client")
 Out = tuple[str, Message]
 
 
-class ClientSettings(BaseModel):
-    """Client parameters (simulated seconds, metres)."""
+class ClientSettings(NodePlanning):
+    """Client parameters (simulated seconds, metres). A client plans for one robot (a
+    TSP), so its solver budget defaults lower than the center's."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
     robot: str = Field(pattern=r"^[a-z][a-z0-9_]{0,31}$")
-    sensor_range_m: float = Field(6.0, gt=0)
-    robot_radius_m: float = Field(0.3, ge=0)
     solver_time_limit_ms: float = Field(20.0, gt=0)
     progress_hz: float = Field(1.0, gt=0)
     """Progress reports per simulated second."""
@@ -66,14 +61,6 @@ class ClientSettings(BaseModel):
     """Failed goals in a row before the subtask is reported failed."""
     region_known_replan: float = Field(0.9, gt=0, le=1)
     """Plan again early once this share of the target region is known."""
-    seed: int = 0
-
-    def planner(self) -> PlannerSettings:
-        return PlannerSettings(
-            sensor_range_m=self.sensor_range_m,
-            robot_radius_m=self.robot_radius_m,
-            solver_time_limit_s=self.solver_time_limit_ms / 1000.0,
-        )
 
 
 @dataclass
@@ -286,8 +273,6 @@ class ClientCore:
 
 # -- runner -------------------------------------------------------------------------------
 
-PlanFn = Callable[[PlanRequest], PlanOutcome]
-
 
 async def run_client(
     bus: Bus,
@@ -301,7 +286,6 @@ async def run_client(
 ) -> None:
     """Serve one robot until ``stop`` is set or a stop command arrives."""
     drops = drops or DropCounter(log)
-    loop = asyncio.get_running_loop()
     me = core.robot
     bus.declare_liveliness(Keys.alive("client", me))
     clock = {"t": 0.0}
@@ -314,8 +298,7 @@ async def run_client(
     clocks = bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
 
     def send(out: list[Out]) -> None:
-        for key, msg in out:
-            bus.publish(key, encode(msg))
+        publish_all(bus, out)
 
     async def read_subtasks() -> None:
         async for s in subtasks:
@@ -353,42 +336,22 @@ async def run_client(
             if msg is not None:
                 clock["t"] = max(clock["t"], msg.t)
 
-    async def plan_once(request: PlanRequest) -> None:
-        try:
-            outcome = await loop.run_in_executor(executor, plan_fn, request)
-        except Exception as exc:  # a failed plan must not take the client down
-            core.on_plan_failed(request.plan_id, f"{type(exc).__name__}: {exc}", clock["t"])
-            return
-        send(core.on_plan_done(outcome, clock["t"]))
-
-    async def ticker(tg: asyncio.TaskGroup) -> None:
-        while not stop.is_set():
-            send(core.tick(clock["t"]))
-            request = core.plan_request(clock["t"])
-            if request is not None:
-                tg.create_task(plan_once(request))
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(tick_s):
-                    await stop.wait()
-
-    subs = (subtasks, global_maps, own_maps, poses, results, commands, clocks)
-    try:
-        async with asyncio.TaskGroup() as tg:
-            readers = [
-                tg.create_task(read_subtasks()),
-                tg.create_task(read_maps(global_maps, GLOBAL)),
-                tg.create_task(read_maps(own_maps, me)),
-                tg.create_task(read_poses()),
-                tg.create_task(read_results()),
-                tg.create_task(read_commands()),
-                tg.create_task(read_clock()),
-            ]
-            tg.create_task(ticker(tg))
-            await stop.wait()
-            for sub in subs:
-                sub.close()
-            for r in readers:
-                r.cancel()
-    finally:
-        for sub in subs:
-            sub.close()
+    await serve_core(
+        core,
+        bus,
+        readers=(
+            read_subtasks,
+            lambda: read_maps(global_maps, GLOBAL),
+            lambda: read_maps(own_maps, me),
+            read_poses,
+            read_results,
+            read_commands,
+            read_clock,
+        ),
+        subscriptions=(subtasks, global_maps, own_maps, poses, results, commands, clocks),
+        now=lambda: clock["t"],
+        stop=stop,
+        executor=executor,
+        plan_fn=plan_fn,
+        tick_s=tick_s,
+    )

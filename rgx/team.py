@@ -349,72 +349,22 @@ async def run_team(opts: TeamOptions) -> TeamReport:
         bus = await ZenohBus.open(ZenohConfig(mode="client", connect=(endpoint,)))
         live = bus.watch_liveliness(Keys.ALIVE_ALL)
         everything = bus.subscribe("**", policy="fifo", depth=1 << 14)
-        common = ["--log-level", opts.log_level]
-        map_args = ["--map", opts.map_name, "--seed", str(opts.seed)]
-        children.append(
-            await spawn(
-                "sim",
-                [
-                    "sim",
-                    *map_args,
-                    "--robots",
-                    str(opts.robots),
-                    "--speed",
-                    str(opts.time_scale),
-                    "--speed-mps",
-                    str(opts.speed_mps),
-                    "--sensor-range-m",
-                    str(opts.sensor_range_m),
-                    "--robot-radius-m",
-                    str(opts.robot_radius_m),
-                    *connect,
-                    *common,
-                ],
-                logs,
-                opts.python,
-            )
-        )
-        children.append(
-            await spawn(
-                "center",
-                [
-                    "center",
-                    "--robots",
-                    ",".join(robots),
-                    "--sensor-range-m",
-                    str(opts.sensor_range_m),
-                    "--robot-radius-m",
-                    str(opts.robot_radius_m),
-                    "--seed",
-                    str(opts.seed),
-                    *connect,
-                    *common,
-                ],
-                logs,
-                opts.python,
-            )
-        )
-        for r in robots:
-            children.append(  # noqa: PERF401 (awaits in the loop)
-                await spawn(
-                    f"client-{r}",
-                    [
-                        "client",
-                        "--robot",
-                        r,
-                        "--sensor-range-m",
-                        str(opts.sensor_range_m),
-                        "--robot-radius-m",
-                        str(opts.robot_radius_m),
-                        "--seed",
-                        str(opts.seed),
-                        *connect,
-                        *common,
-                    ],
-                    logs,
-                    opts.python,
-                )
-            )
+        # Every node gets the same sensor and robot model, the endpoint and the log level.
+        shared = [
+            "--sensor-range-m", str(opts.sensor_range_m),
+            "--robot-radius-m", str(opts.robot_radius_m),
+            "--seed", str(opts.seed),
+            *connect,
+            "--log-level", opts.log_level,
+        ]  # fmt: skip
+        launch = [
+            ("sim", ["sim", "--map", opts.map_name, "--robots", str(opts.robots),
+                     "--speed", str(opts.time_scale), "--speed-mps", str(opts.speed_mps)]),
+            ("center", ["center", "--robots", ",".join(robots)]),
+            *((f"client-{r}", ["client", "--robot", r]) for r in robots),
+        ]  # fmt: skip
+        for name, args in launch:
+            children.append(await spawn(name, [*args, *shared], logs, opts.python))
         needed = {
             Keys.alive("sim"),
             Keys.alive("center"),

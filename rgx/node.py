@@ -1,0 +1,107 @@
+"""The asyncio skeleton shared by the planning nodes (center and clients).
+
+A node is a pure core plus readers: coroutines that turn bus samples into core calls.
+:func:`serve_core` runs the readers and a ticker in one task group; the ticker asks the
+core for periodic messages and for a plan, runs each plan through the executor (a worker
+process in production, so the loop keeps receiving), and publishes what comes back.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Callable, Coroutine, Iterable, Sequence
+from concurrent.futures import Executor
+from typing import Any, Protocol
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from rgx.algo.settings import Objective, PlannerSettings
+from rgx.bus import Bus, Subscription
+from rgx.planjob import PlanOutcome, PlanRequest
+from rgx.protocol import Message, encode
+
+Out = tuple[str, Message]
+PlanFn = Callable[[PlanRequest], PlanOutcome]
+
+
+class NodePlanning(BaseModel):
+    """The planner parameters a planning node takes from its command line (metres, ms)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    sensor_range_m: float = Field(6.0, gt=0)
+    robot_radius_m: float = Field(0.3, ge=0)
+    solver_time_limit_ms: float = Field(50.0, gt=0)
+    objective: Objective = "makespan"
+    seed: int = 0
+
+    def planner(self) -> PlannerSettings:
+        """The planner's own settings (validated there: raises SettingsError)."""
+        return PlannerSettings(
+            sensor_range_m=self.sensor_range_m,
+            robot_radius_m=self.robot_radius_m,
+            solver_time_limit_s=self.solver_time_limit_ms / 1000.0,
+            objective=self.objective,
+        )
+
+
+class PlanningCore(Protocol):
+    def tick(self, now: float) -> list[Out]: ...
+
+    def plan_request(self, now: float) -> PlanRequest | None: ...
+
+    def on_plan_done(self, outcome: PlanOutcome, now: float) -> list[Out]: ...
+
+    def on_plan_failed(self, plan_id: int, error: str, now: float) -> None: ...
+
+
+def publish_all(bus: Bus, out: Iterable[Out]) -> None:
+    for key, msg in out:
+        bus.publish(key, encode(msg))
+
+
+async def serve_core(
+    core: PlanningCore,
+    bus: Bus,
+    *,
+    readers: Sequence[Callable[[], Coroutine[Any, Any, None]]],
+    subscriptions: Sequence[Subscription],
+    now: Callable[[], float],
+    stop: asyncio.Event,
+    executor: Executor | None,
+    plan_fn: PlanFn,
+    tick_s: float,
+) -> None:
+    """Run ``readers`` and the ticker until ``stop`` is set; close every subscription."""
+    loop = asyncio.get_running_loop()
+
+    async def plan_once(request: PlanRequest) -> None:
+        try:
+            outcome = await loop.run_in_executor(executor, plan_fn, request)
+        except Exception as exc:  # a failed plan must never take the node down
+            core.on_plan_failed(request.plan_id, f"{type(exc).__name__}: {exc}", now())
+            return
+        publish_all(bus, core.on_plan_done(outcome, now()))
+
+    async def ticker(tg: asyncio.TaskGroup) -> None:
+        while not stop.is_set():
+            publish_all(bus, core.tick(now()))
+            request = core.plan_request(now())
+            if request is not None:
+                tg.create_task(plan_once(request))
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(tick_s):
+                    await stop.wait()
+
+    try:
+        async with asyncio.TaskGroup() as tg:
+            tasks = [tg.create_task(r()) for r in readers]
+            tg.create_task(ticker(tg))
+            await stop.wait()
+            for sub in subscriptions:
+                sub.close()
+            for t in tasks:
+                t.cancel()
+    finally:
+        for sub in subscriptions:
+            sub.close()
