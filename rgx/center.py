@@ -62,6 +62,8 @@ class CenterSettings(NodePlanning):
     map_publish_hz: float = Field(1.0, gt=0)
     """Merged map rate, per simulated second."""
     status_hz: float = Field(1.0, gt=0)
+    idle_replan_s: float = Field(10.0, gt=0)
+    """A robot left without a region asks for a new plan this often (simulated s)."""
 
 
 @dataclass
@@ -74,6 +76,7 @@ class RobotView:
     abnormal_reported: bool = False
     finish_reported: bool = False
     """Whether this subtask's done/failed report has triggered a plan already."""
+    idle_trigger_t: float = -math.inf
 
 
 @dataclass(frozen=True)
@@ -156,6 +159,13 @@ class CenterCore:
         current = view.subtask
         if self.state != "exploring" or current is None or msg.subtask_id != current.subtask_id:
             return  # a report on an old subtask changes nothing
+        if msg.state == "idle" and current.regions == 0:
+            # An empty subtask is finished at once; the map has grown since, so ask again,
+            # but no more often than idle_replan_s.
+            if now - view.idle_trigger_t >= self.settings.idle_replan_s:
+                view.idle_trigger_t = now
+                self._trigger(now, f"{msg.robot} idle")
+            return
         if msg.state in ("done", "failed"):
             if not view.finish_reported:  # reports repeat every period: plan once
                 view.finish_reported = True
@@ -257,6 +267,8 @@ class CenterCore:
             view.subtask = msg
             view.abnormal_reported = False
             view.finish_reported = False
+            if part.regions == 0:
+                view.idle_trigger_t = now  # its idle reports wait idle_replan_s from here
             out.append((Keys.subtask(robot), msg))
         log.info(
             "plan %d: %d regions, makespan %.1f m, %.0f ms (%s)",

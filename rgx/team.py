@@ -81,6 +81,9 @@ class RobotTrack:
     plans: int = 0
     plan_ms: list[float] = field(default_factory=list)
     local_map: OccupancyGrid | None = None
+    state_since: float | None = None
+    state_time_s: dict[str, float] = field(default_factory=lambda: defaultdict(float))
+    """Simulated seconds spent in each client state (from progress reports)."""
 
 
 @dataclass
@@ -162,6 +165,9 @@ class Monitor:
         if msg is None or msg.robot not in self.tracks:
             return
         tr = self.tracks[msg.robot]
+        if tr.state_since is not None and msg.t >= tr.state_since and self.complete_t is None:
+            tr.state_time_s[tr.state] += msg.t - tr.state_since
+        tr.state_since = msg.t
         tr.state = msg.state
         if msg.plans > tr.plans:
             tr.plans = msg.plans
@@ -214,6 +220,7 @@ class Monitor:
             "mean_distance_m": float(np.mean([tr.odometry_m for tr in self.tracks.values()])),
             "overlap_ratio": aor,
             "explored_m2_by_robot": {r: n * res for r, n in per_robot.items()},
+            "state_time_s": {r: dict(tr.state_time_s) for r, tr in self.tracks.items()},
             "center_plans": len(self.center_plan_ms),
             "center_plan_ms": _summary(self.center_plan_ms),
             "client_plan_ms": _summary([v for tr in self.tracks.values() for v in tr.plan_ms]),

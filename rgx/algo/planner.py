@@ -137,24 +137,31 @@ def plan(
     update = graph_rrg.update(grid, robots, rng)
     timings["rrg"] = clock() - t
 
-    t = clock()
-    frontiers = cluster_frontiers(
-        grid, detect_frontier_cells(grid, roi), s.sensor_range_m, s.min_frontier_cells
-    )
-    timings["frontiers"] = clock() - t
-
-    t = clock()
-    selection = select_viewpoints(
-        grid,
-        frontiers,
-        graph_rrg,
-        rng,
-        sensor_range_m=s.sensor_range_m,
-        samples=s.viewpoint_samples,
-        fov_threshold=s.fov_threshold,
-        probe_cells=s.fov_probe_cells,
-    )
-    timings["viewpoints"] = clock() - t
+    # Frontiers no wider than r; while there are fewer viewpoints than robots (early on,
+    # when little is known), split the clusters finer so that no robot is left idle.
+    frontier_cells = detect_frontier_cells(grid, roi)
+    width = s.sensor_range_m
+    timings["frontiers"] = timings["viewpoints"] = 0.0
+    while True:
+        t = clock()
+        frontiers = cluster_frontiers(grid, frontier_cells, width, s.min_frontier_cells)
+        timings["frontiers"] += clock() - t
+        t = clock()
+        selection = select_viewpoints(
+            grid,
+            frontiers,
+            graph_rrg,
+            rng,
+            sensor_range_m=s.sensor_range_m,
+            samples=s.viewpoint_samples,
+            fov_threshold=s.fov_threshold,
+            probe_cells=s.fov_probe_cells,
+        )
+        timings["viewpoints"] += clock() - t
+        enough = len(selection.viewpoints) >= robots.shape[0]
+        if enough or width / 2 < s.min_split_width_m or len(frontiers) == 0:
+            break
+        width /= 2
 
     t = clock()
     vps = selection.viewpoints
@@ -192,6 +199,7 @@ def plan(
         region_graph,
         robot_distance[:, region_labels],
         count_end_workloads=s.count_end_workloads,
+        idle_cost_m=s.idle_robot_cost_m,
     )
     routes = solve_open_vrp(
         problem,

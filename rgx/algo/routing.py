@@ -48,6 +48,9 @@ class RoutingProblem:
     """(k, n) robot -> region."""
     end_cost_m: FloatArray
     """(n,) region -> route end."""
+    idle_cost_m: float = 0.0
+    """Charged in the objective (not in any route's cost) for each robot with no region:
+    a robot left idle until the next plan wastes time the plan's makespan does not see."""
 
     @property
     def n_regions(self) -> int:
@@ -99,7 +102,11 @@ def makespan_lower_bound(problem: RoutingProblem) -> float:
 
 
 def build_routing_problem(
-    graph: RegionGraph, robot_distance_m: FloatArray, *, count_end_workloads: bool = True
+    graph: RegionGraph,
+    robot_distance_m: FloatArray,
+    *,
+    count_end_workloads: bool = True,
+    idle_cost_m: float = 0.0,
 ) -> RoutingProblem:
     """Cost matrices of the open VRP from the graph and robot -> viewpoint distances (k, n)."""
     w = graph.workload_m
@@ -113,7 +120,7 @@ def build_routing_problem(
     if count_end_workloads:
         start = start + w[None, :] / 2.0
         end = w / 2.0
-    return RoutingProblem(region_cost, start, end)
+    return RoutingProblem(region_cost, start, end, idle_cost_m)
 
 
 @dataclass(frozen=True)
@@ -207,7 +214,14 @@ class OrToolsSolver:
         manager = pywrapcp.RoutingIndexManager(size, k, [n + v for v in range(k)], [end] * k)
         routing = pywrapcp.RoutingModel(manager)
         transit = routing.RegisterTransitMatrix(cm.tolist())
-        routing.SetArcCostEvaluatorOfAllVehicles(transit)
+        if problem.idle_cost_m > 0:
+            # The arc cost (the objective) charges an empty route start -> end; the
+            # dimension (the makespan) keeps the true, zero cost.
+            arc = cm.copy()
+            arc[n:end, end] = round(problem.idle_cost_m * CENTIMETRES_PER_METRE)
+            routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitMatrix(arc.tolist()))
+        else:
+            routing.SetArcCostEvaluatorOfAllVehicles(transit)
         if objective == "makespan" and k > 1:
             routing.AddDimension(transit, 0, 2**62, True, "cost")
             routing.GetDimensionOrDie("cost").SetGlobalSpanCostCoefficient(self.span_coefficient)
@@ -284,6 +298,7 @@ def solve_open_vrp(
             problem.region_cost_m[np.ix_(keep, keep)],
             problem.start_cost_m[:, keep],
             problem.end_cost_m[keep],
+            problem.idle_cost_m,
         )
         local = solver.solve(
             sub, objective=objective, time_limit_s=time_limit_s, solution_limit=solution_limit

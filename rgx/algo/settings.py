@@ -27,6 +27,9 @@ class PlannerSettings:
     """Clearance every RRG node and edge keeps from occupied cells."""
     min_frontier_cells: int = 4
     """Frontier clusters with fewer cells are ignored (sensor noise, slivers)."""
+    min_split_width_m: float = 1.5
+    """With fewer viewpoints than robots, frontier clusters are halved in width (r/2,
+    r/4, ...) down to this width, so that every robot can get a region."""
     viewpoint_samples: int = 30
     """N: random candidate viewpoints drawn within r of each frontier cluster."""
     fov_threshold: float = 0.2
@@ -52,6 +55,9 @@ class PlannerSettings:
     """Charge w/2 on a route's first and last arcs so that a route's cost is its travel
     plus the whole workload of its regions. False gives DESIGN.md's literal d* costs,
     where the two end regions of a route count half."""
+    idle_robot_cost_m: float = 30.0
+    """Objective charge for each robot the plan leaves without a region (metres), so that
+    among plans with the same makespan the one that keeps robots busy wins. 0 disables."""
     objective: Objective = "makespan"
     """'makespan': minimise the longest route (then the total); 'sum': the total."""
     solver: SolverName = "ortools"
@@ -69,11 +75,14 @@ class PlannerSettings:
             "rrg_min_spacing_m",
             "travel_per_area_prior_m_per_m2",
             "solver_time_limit_s",
+            "min_split_width_m",
         )
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise SettingsError(f"{name} must be a positive finite number, got {value!r}")
+        if not (math.isfinite(self.idle_robot_cost_m) and self.idle_robot_cost_m >= 0):
+            raise SettingsError(f"idle_robot_cost_m must be >= 0, got {self.idle_robot_cost_m!r}")
         if not (math.isfinite(self.robot_radius_m) and self.robot_radius_m >= 0):
             raise SettingsError(f"robot_radius_m must be >= 0, got {self.robot_radius_m!r}")
         if not 0.0 < self.fov_threshold < 1.0:

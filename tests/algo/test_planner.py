@@ -113,3 +113,18 @@ def test_plan_properties_on_random_maps(seed, k, fraction):
     known = partially_explored(truth, starts, fraction)
     p = plan(known, starts, rng=np.random.default_rng(seed), settings=FAST)
     check_plan(p, known)
+
+
+def test_frontiers_are_split_finer_when_there_are_more_robots_than_regions():
+    # A 12 m x 8 m room known up to x = 4 m: one straight 8 m frontier.
+    d = np.full((80, 120), -1, np.int8)
+    d[:, :40] = 0
+    d[:2, :] = d[-2:, :] = d[:, :2] = d[:, -2:] = OCCUPIED
+    g = OccupancyGrid(d, 0.1)
+    one = plan(g, [[1.0, 4.0]], rng=np.random.default_rng(0), settings=FAST)
+    starts = [[1.0, 1.5 + i] for i in range(4)]
+    four = plan(g, starts, rng=np.random.default_rng(0), settings=FAST)
+    assert one.graph.size == 2, "8 m of frontier at r = 6 m: two clusters"
+    assert four.graph.size >= 4
+    assert all(f.width_m <= 6.0 / 2 for f in four.frontiers)
+    check_plan(four, g)

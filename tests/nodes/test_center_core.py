@@ -143,3 +143,15 @@ def test_stop_command(kind):
     core.on_command(Command(kind="start"), 0.0)
     core.on_command(Command(kind=kind), 0.0)
     assert core.state == "stopped" and core.plan_request(0.0) is None
+
+
+def test_an_idle_robot_asks_for_a_plan_every_idle_replan_s():
+    core = ready_core(idle_replan_s=10.0)
+    core.on_command(Command(kind="start"), 0.0)
+    subs = plan_round(core, 0.0, regions=(2, 0))
+    idle = next(s for s in subs if s.regions == 0)
+    core.on_progress(progress(idle.robot, idle.subtask_id, seq=1, state="idle"), 5.0)
+    assert core.plan_request(5.0) is None, "not within idle_replan_s of the plan"
+    core.on_progress(progress(idle.robot, idle.subtask_id, seq=2, state="idle"), 10.5)
+    assert core.plan_request(10.5) is not None
+    assert [r for _, r in core.triggers][-1] == f"{idle.robot} idle"
