@@ -25,14 +25,14 @@ from pydantic import Field
 
 from rgx.algo.grid import OCCUPIED, UNKNOWN, OccupancyGrid
 from rgx.algo.region_graph import ExplorationStats
+from rgx.algo.rrg import RRG
 from rgx.bus import Bus
-from rgx.node import NodePlanning, PlanFn, publish_all, serve_core
+from rgx.node import NodePlanning, PlanFn, SimClock, publish_all, serve_core
 from rgx.planjob import PlanOutcome, PlanRequest, run_plan
 from rgx.protocol import (
     GLOBAL,
     CenterState,
     CenterStatus,
-    Clock,
     Command,
     DropCounter,
     GridPayload,
@@ -108,7 +108,7 @@ class CenterCore:
     last_plan_t: float = -math.inf
     _in_flight_reasons: tuple[str, ...] = ()
     _in_flight_t: float = 0.0
-    _rrg: object | None = None
+    _rrg: RRG | None = None
     _map_seq: int = 0
     _status_seq: int = 0
     _next_map_t: float = 0.0
@@ -219,7 +219,7 @@ class CenterCore:
             robots_xy=xy,
             settings=self.settings.planner(),
             seed=self.settings.seed + self.plan_id,
-            rrg=self._rrg,  # type: ignore[arg-type]
+            rrg=self._rrg,
             stats=ExplorationStats(odometry, self.merged.known_area_m2()),
         )
 
@@ -248,7 +248,7 @@ class CenterCore:
                 else f"no reachable frontier left ({outcome.unassigned} unreachable regions)"
             )
             log.info("exploration complete at t=%.1f: %s", now, self.reason)
-            return [self._status(now)]
+            return [self.status_message(now)]
         out: list[Out] = []
         for robot, part in zip(self.views, outcome.parts, strict=True):
             self.subtask_id += 1
@@ -300,10 +300,10 @@ class CenterCore:
             out.append((Keys.MAPS_GLOBAL, grid_msg))
         if now >= self._next_status_t:
             self._next_status_t = now + 1.0 / self.settings.status_hz
-            out.append(self._status(now))
+            out.append(self.status_message(now))
         return out
 
-    def _status(self, now: float) -> Out:
+    def status_message(self, now: float) -> Out:
         self._status_seq += 1
         last = self.history[-1] if self.history else None
         msg = CenterStatus(
@@ -339,7 +339,7 @@ async def run_center(
     """
     drops = drops or DropCounter(log)
     bus.declare_liveliness(Keys.alive("center"))
-    clock = {"t": 0.0}
+    clock = SimClock()
     maps = bus.subscribe(Keys.MAPS_ALL, policy="latest", depth=32)
     poses = bus.subscribe(Keys.POSE_ALL, policy="latest", depth=64)
     progress = bus.subscribe(Keys.PROGRESS_ALL, policy="fifo", depth=256)
@@ -357,7 +357,7 @@ async def run_center(
             if msg is None:
                 continue
             if mine(s.key, msg.source):
-                core.on_map(msg, clock["t"])
+                core.on_map(msg, clock.t)
 
     def mine(key: str, robot: str) -> bool:
         """A message about a robot must come on that robot's key."""
@@ -370,35 +370,35 @@ async def run_center(
         async for s in poses:
             msg = drops.parse(s.key, s.payload, Pose)
             if msg is not None and mine(s.key, msg.robot):
-                core.on_pose(msg, clock["t"])
+                core.on_pose(msg, clock.t)
 
     async def read_progress() -> None:
         async for s in progress:
             msg = drops.parse(s.key, s.payload, Progress)
             if msg is not None and mine(s.key, msg.robot):
-                core.on_progress(msg, clock["t"])
+                core.on_progress(msg, clock.t)
 
     async def read_commands() -> None:
         async for s in commands:
             msg = drops.parse(s.key, s.payload, Command)
             if msg is not None:
-                core.on_command(msg, clock["t"])
+                core.on_command(msg, clock.t)
                 if core.state == "stopped":
-                    send([core._status(clock["t"])])
+                    send([core.status_message(clock.t)])
                     stop.set()
-
-    async def read_clock() -> None:
-        async for s in clocks:
-            msg = drops.parse(s.key, s.payload, Clock)
-            if msg is not None:
-                clock["t"] = max(clock["t"], msg.t)
 
     await serve_core(
         core,
         bus,
-        readers=(read_maps, read_poses, read_progress, read_commands, read_clock),
+        readers=(
+            read_maps,
+            read_poses,
+            read_progress,
+            read_commands,
+            lambda: clock.follow(clocks, drops),
+        ),
         subscriptions=(maps, poses, progress, commands, clocks),
-        now=lambda: clock["t"],
+        now=lambda: clock.t,
         stop=stop,
         executor=executor,
         plan_fn=plan_fn,

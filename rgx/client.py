@@ -24,12 +24,11 @@ from rgx.algo.partition import open_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.bus import Bus, Subscription
-from rgx.node import NodePlanning, PlanFn, publish_all, serve_core
+from rgx.node import NodePlanning, PlanFn, SimClock, publish_all, serve_core
 from rgx.planjob import PlanOutcome, PlanRequest, run_plan
 from rgx.protocol import (
     GLOBAL,
     ClientState,
-    Clock,
     Command,
     DropCounter,
     Keys,
@@ -288,7 +287,7 @@ async def run_client(
     drops = drops or DropCounter(log)
     me = core.robot
     bus.declare_liveliness(Keys.alive("client", me))
-    clock = {"t": 0.0}
+    clock = SimClock()
     subtasks = bus.subscribe(Keys.subtask(me), policy="fifo", depth=16)
     global_maps = bus.subscribe(Keys.MAPS_GLOBAL, policy="latest", depth=1)
     own_maps = bus.subscribe(Keys.maps(me), policy="latest", depth=1)
@@ -304,37 +303,31 @@ async def run_client(
         async for s in subtasks:
             msg = drops.parse(s.key, s.payload, Subtask)
             if msg is not None:
-                send(core.on_subtask(msg, clock["t"]))
+                send(core.on_subtask(msg, clock.t))
 
     async def read_maps(sub_: Subscription, source: str) -> None:
         async for s in sub_:
             msg = drops.parse(s.key, s.payload, MapUpdate)
             if msg is not None and msg.source == source:
-                core.on_map(msg, clock["t"])
+                core.on_map(msg, clock.t)
 
     async def read_poses() -> None:
         async for s in poses:
             msg = drops.parse(s.key, s.payload, Pose)
             if msg is not None:
-                core.on_pose(msg, clock["t"])
+                core.on_pose(msg, clock.t)
 
     async def read_results() -> None:
         async for s in results:
             msg = drops.parse(s.key, s.payload, NavResult)
             if msg is not None:
-                send(core.on_nav_result(msg, clock["t"]))
+                send(core.on_nav_result(msg, clock.t))
 
     async def read_commands() -> None:
         async for s in commands:
             msg = drops.parse(s.key, s.payload, Command)
             if msg is not None and msg.kind == "stop":
                 stop.set()
-
-    async def read_clock() -> None:
-        async for s in clocks:
-            msg = drops.parse(s.key, s.payload, Clock)
-            if msg is not None:
-                clock["t"] = max(clock["t"], msg.t)
 
     await serve_core(
         core,
@@ -346,10 +339,10 @@ async def run_client(
             read_poses,
             read_results,
             read_commands,
-            read_clock,
+            lambda: clock.follow(clocks, drops),
         ),
         subscriptions=(subtasks, global_maps, own_maps, poses, results, commands, clocks),
-        now=lambda: clock["t"],
+        now=lambda: clock.t,
         stop=stop,
         executor=executor,
         plan_fn=plan_fn,

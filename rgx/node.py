@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 from collections.abc import Callable, Coroutine, Iterable, Sequence
 from concurrent.futures import Executor
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -19,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from rgx.algo.settings import Objective, PlannerSettings
 from rgx.bus import Bus, Subscription
 from rgx.planjob import PlanOutcome, PlanRequest
-from rgx.protocol import Message, encode
+from rgx.protocol import Clock, DropCounter, Message, encode
 
 Out = tuple[str, Message]
 PlanFn = Callable[[PlanRequest], PlanOutcome]
@@ -43,6 +44,19 @@ class NodePlanning(BaseModel):
             solver_time_limit_s=self.solver_time_limit_ms / 1000.0,
             objective=self.objective,
         )
+
+
+@dataclass
+class SimClock:
+    """The latest simulated time seen on the bus; it never goes back."""
+
+    t: float = 0.0
+
+    async def follow(self, sub: Subscription, drops: DropCounter) -> None:
+        async for s in sub:
+            msg = drops.parse(s.key, s.payload, Clock)
+            if msg is not None:
+                self.t = max(self.t, msg.t)
 
 
 class PlanningCore(Protocol):

@@ -29,7 +29,7 @@ import numpy as np
 
 from rgx.algo.grid import OccupancyGrid
 from rgx.algo.sensor import partially_explored
-from rgx.bus import Sample, ZenohBus, ZenohConfig
+from rgx.bus import Sample, Subscription, ZenohBus, ZenohConfig
 from rgx.maps import resolve_map, save_map
 from rgx.protocol import (
     GLOBAL,
@@ -411,17 +411,14 @@ async def run_team(opts: TeamOptions) -> TeamReport:
 async def _supervise(
     opts: TeamOptions,
     bus: ZenohBus,
-    live: object,
-    everything: object,
+    live: Subscription,
+    everything: Subscription,
     needed: set[str],
     monitor: Monitor,
     children: list[Child],
     interrupted: asyncio.Event,
     started: float,
 ) -> str:
-    from rgx.bus import Subscription
-
-    assert isinstance(live, Subscription) and isinstance(everything, Subscription)
     alive: set[str] = set()
     deadline = started + opts.timeout_s
     display = _Display(opts.progress, monitor)
