@@ -105,11 +105,19 @@ class ClientCore:
             return []
         if self.subtask is not None and msg.subtask_id <= self.subtask.subtask_id:
             return []  # late or repeated: the current subtask stands
+        previous, was_exploring = self.goal, self.state == "exploring"
         self.subtask = msg
         self.roi = msg.roi.to_mask()
         self.failures = 0
         self.goal = None
         self.odometry_at_start = self.pose.odometry_m if self.pose else 0.0
+        if msg.regions > 0 and was_exploring and self._still_inside(previous, self.roi):
+            # Already heading for work the new ROI keeps: drive on rather than re-route
+            # along the new guide path (every center plan re-issues every subtask).
+            self.goal = previous
+            self.state = "exploring"
+            self.need_plan = False
+            return [self._progress(now)]
         if msg.regions == 0:
             self.state = "idle"
             self.need_plan = False
@@ -122,6 +130,14 @@ class ClientCore:
         self.state = "exploring"
         self.need_plan = True
         return [self._progress(now)]
+
+    @staticmethod
+    def _still_inside(goal: Goal | None, roi: BoolArray) -> bool:
+        """Whether most of the region ``goal`` heads for lies in ``roi``."""
+        if goal is None or goal.region is None or goal.region.shape != roi.shape:
+            return False
+        cells = int(goal.region.sum())
+        return cells > 0 and int((goal.region & roi).sum()) >= 0.5 * cells
 
     def on_map(self, msg: MapUpdate, now: float) -> None:
         grid = msg.grid.to_grid()

@@ -111,3 +111,19 @@ def test_progress_reports_workloads():
     assert msg.subtask_id == 3 and msg.explored_workload_m == 4.5
     assert msg.expected_workload_m == 12.0
     assert msg.remaining_workload_m > 0
+
+
+def test_a_new_subtask_that_keeps_the_target_region_does_not_reroute():
+    core = ready()
+    core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
+    req = core.plan_request(0.0)
+    (g,) = goals(core.on_plan_done(fake_outcome(req, [1]), 0.1))  # heads for rows 35-39
+    out = core.on_subtask(subtask(2), 1.0)  # the same ROI (rows 25-39), a new guide path
+    assert goals(out) == [] and core.goal is not None and core.goal.goal_id == g.goal_id
+    assert core.state == "exploring" and core.subtask.subtask_id == 2
+    # A subtask elsewhere re-routes along its guide path.
+    roi = np.zeros((40, 60), bool)
+    roi[25:30, :] = True
+    elsewhere = subtask(3).model_copy(update={"roi": MaskPayload.from_mask(roi)})
+    (g3,) = goals(core.on_subtask(elsewhere, 2.0))
+    assert core.state == "guiding" and g3.goal_id > g.goal_id
