@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import sys
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, NoReturn
@@ -592,11 +591,3 @@ def _first_error(exc: Exception) -> str:
         where = ".".join(str(p) for p in e.get("loc", ()))
         return f"{where}: {e.get('msg', 'invalid')}"
     return str(exc)
-
-
-def main() -> None:  # pragma: no cover - console entry point
-    app()
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())

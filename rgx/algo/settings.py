@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Literal
 
 Objective = Literal["makespan", "sum"]
@@ -102,7 +102,3 @@ class PlannerSettings:
             raise SettingsError(f"solver must be 'ortools', got {self.solver!r}")
         if self.solver_solution_limit is not None and self.solver_solution_limit < 1:
             raise SettingsError("solver_solution_limit must be >= 1 or None")
-
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in fields(cls))

@@ -428,6 +428,7 @@ def test_navigation_uses_the_shared_team_map_but_sensing_stays_own():
     own_before = sim.known("r1").data.copy()
     assert sim.handle_goal(goal("r1", 2, far), 0.0).decision == "accepted"
     assert np.array_equal(sim.known("r1").data, own_before), "sharing does not change what r1 saw"
+    assert sim.nav_map("r1").free.sum() == corridor.free.sum(), "navigation sees the team map"
     results, _ = run_until_result(sim)
     assert [(r.goal_id, r.status) for r in results] == [(2, "reached")]
     assert known_is_truth_or_unknown(sim, "r1")
