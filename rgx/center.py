@@ -9,6 +9,11 @@ Replanning triggers: the start command or a ``replan`` command; a robot's curren
 reported done or failed; abnormal progress, ``explored + remaining - expected >=
 abnormal_threshold_m`` (workloads in metres, see :class:`rgx.protocol.Progress`).
 Triggers that arrive while a plan is running are merged into one plan after it.
+
+``method`` chooses the framework. "rgx" is the hierarchy above. The centralized baselines
+("ctr": the same RegionGraph plan, "mtsp", "gre") send each robot its navigation goal as a
+"goal" subtask and replan, for the whole team, whenever any robot reaches or fails its
+goal; a robot that has reached its goal waits for that plan.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import Field
 
+from rgx.algo.baselines import Method
 from rgx.algo.grid import OCCUPIED, UNKNOWN, OccupancyGrid
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
@@ -55,15 +61,28 @@ Out = tuple[str, Message]
 class CenterSettings(NodePlanning):
     """Center parameters (simulated seconds, metres)."""
 
+    method: Method = "rgx"
+    """The planning framework: "rgx" (hierarchical) or a centralized baseline."""
     abnormal_threshold_m: float = Field(20.0, gt=0)
     """Replan when a subtask looks this many metres longer than the center expected."""
-    min_replan_interval_s: float = Field(1.0, ge=0)
-    """Simulated seconds between two plans (triggers in between are merged)."""
+    min_replan_interval_s: float | None = Field(None, ge=0)
+    """Simulated seconds between two plans (triggers in between are merged). Default: 1 s
+    for rgx; 0 for the centralized baselines, which replan at every goal reached."""
     map_publish_hz: float = Field(1.0, gt=0)
     """Merged map rate, per simulated second."""
     status_hz: float = Field(1.0, gt=0)
     idle_replan_s: float = Field(10.0, gt=0)
     """A robot left without a region asks for a new plan this often (simulated s)."""
+
+    @property
+    def centralized(self) -> bool:
+        return self.method != "rgx"
+
+    @property
+    def replan_interval_s(self) -> float:
+        if self.min_replan_interval_s is not None:
+            return self.min_replan_interval_s
+        return 0.0 if self.centralized else 1.0
 
 
 @dataclass
@@ -171,6 +190,8 @@ class CenterCore:
                 view.finish_reported = True
                 self._trigger(now, f"{msg.robot} subtask {msg.subtask_id} {msg.state}")
             return
+        if current.mode == "goal":
+            return  # a goal has no workload to watch: its end triggers the next plan
         excess = msg.explored_workload_m + msg.remaining_workload_m - msg.expected_workload_m
         if excess >= self.settings.abnormal_threshold_m and not view.abnormal_reported:
             view.abnormal_reported = True
@@ -201,7 +222,7 @@ class CenterCore:
         """A plan to run now, if one is due and possible (one at a time)."""
         if self.state != "exploring" or not self.pending or self.in_flight is not None:
             return None
-        if now - self.last_plan_t < self.settings.min_replan_interval_s:
+        if now - self.last_plan_t < self.settings.replan_interval_s:
             return None
         if self.merged is None or any(v.pose is None for v in self.views.values()):
             return None
@@ -221,6 +242,7 @@ class CenterCore:
             seed=self.settings.seed + self.plan_id,
             rrg=self._rrg,
             stats=ExplorationStats(odometry, self.merged.known_area_m2()),
+            method=self.settings.method,
         )
 
     def on_plan_done(self, outcome: PlanOutcome, now: float) -> list[Out]:
@@ -250,6 +272,7 @@ class CenterCore:
             log.info("exploration complete at t=%.1f: %s", now, self.reason)
             return [self.status_message(now)]
         out: list[Out] = []
+        goal_mode = self.settings.centralized
         for robot, part in zip(self.views, outcome.parts, strict=True):
             self.subtask_id += 1
             msg = Subtask(
@@ -257,11 +280,13 @@ class CenterCore:
                 subtask_id=self.subtask_id,
                 plan_id=outcome.plan_id,
                 t=now,
-                roi=MaskPayload.from_mask(part.roi),
+                # A goal's ROI is only its target region (for pictures and the record).
+                roi=MaskPayload.from_mask(part.first_region if goal_mode else part.roi),
                 guide_path=path_to_wire(part.guide_path_xy),
                 expected_workload_m=part.cost_m,
-                regions=part.regions,
+                regions=min(part.regions, 1) if goal_mode else part.regions,
                 travel_per_area_m_per_m2=outcome.travel_per_area_m_per_m2,
+                mode="goal" if goal_mode else "region",
             )
             view = self.views[robot]
             view.subtask = msg

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, NoReturn
@@ -591,3 +592,162 @@ def _first_error(exc: Exception) -> str:
         where = ".".join(str(p) for p in e.get("loc", ()))
         return f"{where}: {e.get('msg', 'invalid')}"
     return str(exc)
+
+
+def _csv(option: str, value: str, allowed: tuple[str, ...] | None = None) -> list[str]:
+    items = [v.strip() for v in value.split(",") if v.strip()]
+    if not items:
+        fail(f"{option} needs at least one value")
+    if allowed is not None:
+        bad = [v for v in items if v not in allowed]
+        if bad:
+            fail(f"{option}: unknown {', '.join(bad)} (choose from {', '.join(allowed)})")
+    return list(dict.fromkeys(items))
+
+
+def _ints(option: str, value: str, low: int, high: int) -> list[int]:
+    try:
+        out = [int(v) for v in _csv(option, value)]
+    except ValueError:
+        fail(f"{option} must be integers separated by commas, got {value!r}")
+    if any(not low <= v <= high for v in out):
+        fail(f"{option} values must be in [{low}, {high}], got {value!r}")
+    return out
+
+
+@app.command("bench")
+def bench_cmd(
+    methods: Annotated[
+        str, typer.Option(help="Methods, comma-separated: rgx (ours), ctr, mtsp, gre.")
+    ] = "rgx,ctr,mtsp,gre",
+    maps: Annotated[
+        str,
+        typer.Option(
+            "--maps",
+            "-m",
+            help="Comma-separated built-in names, map_server YAML files or folders of them.",
+        ),
+    ] = "empty,grid,random,campus",
+    robots: Annotated[str, typer.Option("--robots", "-n", help="Team sizes, comma-separated.")] = (
+        "1,2,4"
+    ),
+    trials: Annotated[int, typer.Option(min=1, max=1000, help="Seeds 0..trials-1 per case.")] = 5,
+    compute_time: Annotated[
+        str,
+        typer.Option(
+            help="measured (plan time is charged to the simulated clock), ignored, or both "
+            "(comma-separated)."
+        ),
+    ] = "measured",
+    workers: Annotated[
+        int, typer.Option(min=1, max=256, help="Parallel runs (default: one per core).")
+    ] = max(1, os.cpu_count() or 1),
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Results folder (must not exist).")
+    ] = None,
+    time_cap_s: Annotated[
+        float, typer.Option(help="Simulated seconds before a run counts as failed.")
+    ] = 3600.0,
+    coverage: Annotated[
+        float, typer.Option(help="Share of the observable area that counts as explored.")
+    ] = 0.99,
+    solver_solutions: Annotated[
+        int,
+        typer.Option(
+            help="Routing search budget in solutions (reproducible); 0: the live team's time "
+            "limits (50 ms center, 20 ms client)."
+        ),
+    ] = 50,
+    pictures: Annotated[bool, typer.Option(help="Overlap pictures for the first seed.")] = True,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar on stderr.")] = True,
+) -> None:
+    """Compare rgx with the baselines in the simulated-clock benchmark; write a report."""
+    import shlex
+    import sys
+    import time
+
+    from rgx.evaluation.bench import BenchError, BenchOptions, expand_maps, run_bench
+    from rgx.evaluation.records import COMPUTE_TIMES, METHODS
+    from rgx.evaluation.simrun import RunSpec
+
+    chosen = _csv("--methods", methods, METHODS)
+    modes = _csv("--compute-time", compute_time.replace("both", "measured,ignored"), COMPUTE_TIMES)
+    sizes = _ints("--robots", robots, 1, 64)
+    if not 0.0 < coverage <= 1.0:
+        fail(f"--coverage must be in (0, 1], got {coverage}")
+    if not time_cap_s > 0:
+        fail(f"--time-cap-s must be positive, got {time_cap_s}")
+    if solver_solutions < 0:
+        fail(f"--solver-solutions must be >= 0, got {solver_solutions}")
+    try:
+        names = expand_maps(_csv("--maps", maps))
+    except BenchError as exc:
+        fail(str(exc))
+    for name in names:
+        _, starts = load_truth(name)
+        if max(sizes) > len(starts):
+            fail(f"{name} has start poses for {len(starts)} robots, not {max(sizes)}")
+    folder = out or Path("results") / time.strftime("bench-%Y%m%d-%H%M%S")
+    if folder.exists():
+        fail(f"results folder {folder} exists; choose another --out")
+    opts = BenchOptions(
+        methods=tuple(chosen),  # type: ignore[arg-type]
+        maps=tuple(names),
+        robots=tuple(sizes),
+        seeds=tuple(range(trials)),
+        compute_times=tuple(modes),  # type: ignore[arg-type]
+        out=folder,
+        workers=workers,
+        base=RunSpec(
+            time_cap_s=time_cap_s,
+            coverage_goal=coverage,
+            solver_solutions=solver_solutions or None,
+        ),
+        pictures=pictures,
+    )
+    total = len(opts.specs())
+    command = "rgx bench " + shlex.join(sys.argv[2:]) if len(sys.argv) > 1 else "rgx bench"
+    bar = None
+    if progress and sys.stderr.isatty():
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        bar = Progress(
+            TextColumn("bench"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+            TimeRemainingColumn(), TextColumn("{task.fields[last]}"),
+        )  # fmt: skip
+        task = bar.add_task("bench", total=total, last="")
+        bar.start()
+
+    def on_done(rec: object, n: int, of: int) -> None:
+        from rgx.evaluation.records import RunRecord
+
+        assert isinstance(rec, RunRecord)
+        aet = f"{rec.aet_s:.0f} s" if rec.aet_s is not None else rec.outcome
+        line = f"{rec.method} {rec.map} {rec.robots}r s{rec.seed} {rec.compute_time}: {aet}"
+        if bar is not None:
+            bar.update(task, completed=n, last=line)
+        elif progress:
+            typer.echo(f"[{n}/{of}] {line}", err=True)
+
+    typer.echo(f"{total} runs on {workers} workers; results in {folder}", err=True)
+    try:
+        result = run_bench(opts, command=command, on_done=on_done)
+    except BenchError as exc:
+        fail(str(exc))
+    finally:
+        if bar is not None:
+            bar.stop()
+    failed = sum(r.outcome != "complete" for r in result.records)
+    typer.echo(
+        f"{len(result.records)}/{total} runs in {result.wall_time_s:.0f} s "
+        f"({failed} did not complete); summary: {folder / 'summary.md'}"
+    )
+    if result.interrupted:
+        raise typer.Exit(130)

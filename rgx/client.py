@@ -7,6 +7,9 @@ it) as the navigation goal, and plans again when the goal is reached or fails, o
 when the region it is heading for is already mostly known (rolling horizon). It keeps
 working on its subtask while the center replans, and switches as soon as a newer subtask
 arrives; late or repeated subtasks (an id not above the current one) change nothing.
+
+A "goal" subtask (the centralized baselines) is simpler: drive the guide path, report
+the subtask done when the goal is reached (failed when it fails), and wait for the next.
 """
 
 from __future__ import annotations
@@ -123,6 +126,13 @@ class ClientCore:
             self.need_plan = False
             return [self._progress(now)]
         path = path_from_wire(msg.guide_path)
+        if msg.mode == "goal":
+            self.need_plan = False
+            if path.shape[0] < 2:  # already there
+                self.state = "done"
+                return [self._progress(now)]
+            self.state = "guiding"
+            return [self._send_goal(path, None, now), self._progress(now)]
         if path.shape[0] >= 2:
             self.state = "guiding"
             self.need_plan = False
@@ -181,6 +191,11 @@ class ClientCore:
         if msg.robot != self.robot or g is None or msg.goal_id != g.goal_id:
             return []  # a result for an old goal
         self.goal = None
+        if self.subtask is not None and self.subtask.mode == "goal":
+            if msg.status == "cancelled":
+                return []  # pre-empted: a newer subtask is on its way or here
+            self.state = "done" if msg.status == "reached" else "failed"
+            return [self._progress(now)]
         if msg.status == "reached":
             self.failures = 0
         elif msg.status != "cancelled":

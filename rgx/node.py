@@ -33,6 +33,8 @@ class NodePlanning(BaseModel):
     sensor_range_m: float = Field(6.0, gt=0)
     robot_radius_m: float = Field(0.3, ge=0)
     solver_time_limit_ms: float = Field(50.0, gt=0)
+    solver_solution_limit: int | None = Field(None, ge=1)
+    """Stop the routing search after this many solutions (deterministic; the benchmark)."""
     objective: Objective = "makespan"
     seed: int = 0
 
@@ -42,6 +44,7 @@ class NodePlanning(BaseModel):
             sensor_range_m=self.sensor_range_m,
             robot_radius_m=self.robot_radius_m,
             solver_time_limit_s=self.solver_time_limit_ms / 1000.0,
+            solver_solution_limit=self.solver_solution_limit,
             objective=self.objective,
         )
 

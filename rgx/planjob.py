@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rgx.algo.baselines import Method, plan_method
 from rgx.algo.grid import BoolArray, FloatArray, OccupancyGrid
-from rgx.algo.planner import plan
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.algo.settings import PlannerSettings
@@ -34,6 +34,8 @@ class PlanRequest:
     roi: BoolArray | None = None
     rrg: RRG | None = None
     stats: ExplorationStats | None = None
+    method: Method = "rgx"
+    """The planner behind the seam (:func:`rgx.algo.baselines.plan_method`)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,9 +71,10 @@ class PlanOutcome:
 
 
 def run_plan(request: PlanRequest) -> PlanOutcome:
-    """Run :func:`rgx.algo.planner.plan` and keep what a node needs (picklable)."""
+    """Run the request's planner and keep what a node needs (picklable)."""
     t0 = time.perf_counter()
-    p = plan(
+    p = plan_method(
+        request.method,
         request.grid,
         request.robots_xy,
         rng=np.random.default_rng(request.seed),

@@ -257,8 +257,17 @@ class NavResult(Message):
     detail: str = Field(default="", max_length=500)
 
 
+SubtaskMode = Literal["region", "goal"]
+
+
 class Subtask(Message):
-    """The center's assignment to one robot: an ROI and a guide path to its first region."""
+    """The center's assignment to one robot: an ROI and a guide path to its first region.
+
+    ``mode`` "region" (rgx): the client explores the ROI on its own after the guide path.
+    ``mode`` "goal" (the centralized baselines): the end of the guide path is the robot's
+    navigation goal; the client drives there and reports the subtask done, and plans
+    nothing itself.
+    """
 
     TYPE: ClassVar[str] = "subtask"
     robot: RobotId
@@ -273,6 +282,7 @@ class Subtask(Message):
     regions: int = Field(ge=0)
     travel_per_area_m_per_m2: NonNegative = 1.0 / 12.0
     """The center's workload ratio, so that clients report workloads in the same unit."""
+    mode: SubtaskMode = "region"
 
 
 ClientState = Literal["idle", "guiding", "exploring", "done", "failed"]

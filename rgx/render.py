@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from PIL import Image, ImageDraw, ImageFont
 
-from rgx.algo.grid import FloatArray, OccupancyGrid
+from rgx.algo.grid import BoolArray, FloatArray, OccupancyGrid
 from rgx.algo.planner import Plan
 from rgx.fileio import atomic_write
 
@@ -165,6 +165,100 @@ def render_plan(
     )
     _caption(draw, caption, font)
     return img
+
+
+OVERLAP_RGB = (230, 0, 0)
+"""Cells known by two or more robots in :func:`overlap_image`."""
+OVERLAP_ROBOT_RGB = (*ROBOT_RGB[1:], (188, 189, 34))
+"""Robot colours for :func:`overlap_image`: :data:`ROBOT_RGB` without its red, so that red
+only ever means overlap there."""
+
+
+def overlap_image(
+    truth: OccupancyGrid,
+    known_by_robot: Sequence[BoolArray],
+    scale: int = 2,
+    *,
+    title: str | None = None,
+) -> Image.Image:
+    """Who explored what (like the paper's Fig. 10), with a legend strip below the map.
+
+    ``known_by_robot[i]`` is True where robot ``i`` has observed the cell. A free cell known
+    by exactly one robot gets that robot's colour (:data:`OVERLAP_ROBOT_RGB`), one known by
+    two or more robots :data:`OVERLAP_RGB`; known walls get a dark shade of the same colour.
+    Cells no robot knows are grey with the true map showing through faintly. The map part
+    has the geometry of :func:`map_image` (the strip is added at the bottom); the caption
+    (``title``, or the known and overlapping shares) is drawn at the top left.
+    """
+    masks = [np.asarray(k, dtype=bool) for k in known_by_robot]
+    for i, m in enumerate(masks):
+        if m.shape != truth.shape:
+            raise ValueError(
+                f"known_by_robot[{i}] has shape {m.shape}, the map has shape {truth.shape}"
+            )
+    count = np.zeros(truth.shape, dtype=np.intp)
+    owner = np.full(truth.shape, -1, dtype=np.intp)
+    for i, m in enumerate(masks):
+        count += m
+        owner[m] = i
+    # Faint truth under grey where nobody looked.
+    faint = np.empty((*truth.shape, 3), dtype=np.float64)
+    faint[...] = FREE_RGB
+    faint[truth.occupied] = OCCUPIED_RGB
+    faint[truth.unknown] = UNKNOWN_RGB
+    rgb = 0.3 * faint + 0.7 * np.asarray(UNKNOWN_RGB, dtype=np.float64)
+    palette = np.asarray(OVERLAP_ROBOT_RGB, dtype=np.float64)
+    single = count == 1
+    rgb[single] = palette[owner[single] % len(palette)]
+    rgb[count >= 2] = OVERLAP_RGB
+    walls = (count >= 1) & truth.occupied
+    rgb[walls] *= 0.45
+    out = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+    img = _to_image(out, scale)
+    font = _font(max(10, 6 * scale))
+    known_any = count >= 1
+    n_known = int(known_any.sum())
+    caption = title or (
+        f"{len(masks)} robots: {n_known} cells known, "
+        f"{100.0 * int((count >= 2).sum()) / max(n_known, 1):.0f}% of them by 2+ robots"
+    )
+    _caption(ImageDraw.Draw(img), caption, font)
+    items = [
+        (f"r{i + 1}", OVERLAP_ROBOT_RGB[i % len(OVERLAP_ROBOT_RGB)]) for i in range(len(masks))
+    ]
+    nobody = tuple(round(0.3 * f + 0.7 * u) for f, u in zip(FREE_RGB, UNKNOWN_RGB, strict=True))
+    items += [("known by 2+", OVERLAP_RGB), ("known by none", (nobody[0], nobody[1], nobody[2]))]
+    return _with_legend(img, items, font)
+
+
+def _with_legend(
+    img: Image.Image,
+    items: Sequence[tuple[str, tuple[int, int, int]]],
+    font: ImageFont.ImageFont | ImageFont.FreeTypeFont,
+) -> Image.Image:
+    """``img`` with a white strip below it: a colour swatch and a label per item, wrapped."""
+    measure = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    _, top, _, bottom = measure.textbbox((0, 0), "Hg", font=font)
+    line_h = int(bottom - top) + 8
+    sw = line_h - 8
+    pad = 6
+    placed: list[tuple[int, int, str, tuple[int, int, int]]] = []
+    x, line = pad, 0
+    for label, colour in items:
+        w = sw + 4 + round(measure.textlength(label, font=font)) + 12
+        if x > pad and x + w > img.width:
+            x, line = pad, line + 1
+        placed.append((x, line, label, colour))
+        x += w
+    strip_h = (line + 1) * line_h + 4
+    out = Image.new("RGB", (img.width, img.height + strip_h), (255, 255, 255))
+    out.paste(img, (0, 0))
+    draw = ImageDraw.Draw(out)
+    for x, line, label, colour in placed:
+        y = img.height + 4 + line * line_h
+        draw.rectangle([x, y, x + sw, y + sw], fill=colour, outline=(0, 0, 0))
+        draw.text((x + sw + 4, y + sw / 2), label, fill=(0, 0, 0), font=font, anchor="lm")
+    return out
 
 
 def _caption(

@@ -98,7 +98,64 @@ class Plan:
         return self.graph.size == 0
 
 
-def plan(
+@dataclass(frozen=True, eq=False)
+class PlanBasis:
+    """The shared front half of a plan: everything before the assignment.
+
+    :func:`plan` and the baselines in :mod:`rgx.algo.baselines` start from the same basis
+    (RRG, frontiers, viewpoints, partition, RRG travel distances, RegionGraph), so that
+    only the assignment of regions to robots differs between them.
+
+    ``robot_distance_m`` (k, L) and ``viewpoint_distance_m`` (L, L) are indexed by
+    viewpoint (label); ``region_labels[i]`` is the label of region ``graph.regions[i]``.
+    ``timings_s`` holds the front-half stages of :data:`STAGES`.
+    """
+
+    robots_xy: FloatArray
+    frontiers: tuple[Frontier, ...]
+    viewpoints: ViewpointSelection
+    labels: npt.NDArray[np.int32]
+    graph: RegionGraph
+    region_labels: IntArray
+    robot_attached: BoolArray
+    viewpoint_distance_m: FloatArray
+    robot_distance_m: FloatArray
+    rrg: RRG
+    rrg_update: RRGUpdate
+    timings_s: dict[str, float]
+    predecessors: IntArray
+    """Dijkstra predecessor rows, one per source (robots first, then viewpoints)."""
+    sources: IntArray
+    """Node index of each source (robot v: ``sources[v]``; viewpoint l: ``sources[k + l]``)."""
+    node_xy: FloatArray
+    """World position of every node of the distance graph (RRG nodes, robots, viewpoints)."""
+
+    @property
+    def n_robots(self) -> int:
+        return int(self.robots_xy.shape[0])
+
+    @property
+    def region_robot_distance_m(self) -> FloatArray:
+        """(k, n) RRG travel distance from each robot to each region's viewpoint."""
+        return self.robot_distance_m[:, self.region_labels]
+
+    @property
+    def region_viewpoint_distance_m(self) -> FloatArray:
+        """(n, n) RRG travel distance between region viewpoints (touching regions not 0)."""
+        return self.viewpoint_distance_m[np.ix_(self.region_labels, self.region_labels)]
+
+    def guide_path(self, robot: int, region: int) -> FloatArray:
+        """(m, 2) RRG shortest path from ``robot`` to the viewpoint of region ``region``."""
+        label = int(self.region_labels[region])
+        return _walk(
+            self.predecessors[robot],
+            int(self.sources[robot]),
+            int(self.sources[self.n_robots + label]),
+            self.node_xy,
+        )
+
+
+def plan_basis(
     grid: OccupancyGrid,
     robots_xy: npt.ArrayLike,
     *,
@@ -107,21 +164,8 @@ def plan(
     roi: BoolArray | None = None,
     rrg: RRG | None = None,
     stats: ExplorationStats | None = None,
-    solver: RoutingSolver | None = None,
-) -> Plan:
-    """Plan the exploration of the unknown cells of ``grid`` inside ``roi``.
-
-    Args:
-        grid: the (merged) map.
-        robots_xy: (k, 2) robot positions, world metres.
-        rng: the only source of randomness (RRG growth, viewpoint samples).
-        settings: planner parameters (defaults: :class:`PlannerSettings`).
-        roi: region of interest mask (None: the whole map).
-        rrg: the graph from the previous plan on the same map geometry, to grow
-            incrementally; it is updated in place and returned in ``Plan.rrg``.
-        stats: distance travelled and area explored so far, for the workload ratio.
-        solver: routing back end (default: the one named in ``settings``).
-    """
+) -> PlanBasis:
+    """The front half of :func:`plan` (same arguments): stages 'rrg' to 'graph'."""
     s = settings or PlannerSettings()
     stats = stats or ExplorationStats()
     robots = np.asarray(robots_xy, dtype=np.float64).reshape(-1, 2)
@@ -193,11 +237,98 @@ def plan(
     )
     timings["graph"] = clock() - t
 
-    t = clock()
-    region_labels = np.array([r.label for r in region_graph.regions], dtype=np.intp)
+    return PlanBasis(
+        robots_xy=robots,
+        frontiers=tuple(frontiers),
+        viewpoints=selection,
+        labels=labels,
+        graph=region_graph,
+        region_labels=np.array([r.label for r in region_graph.regions], dtype=np.intp),
+        robot_attached=attached,
+        viewpoint_distance_m=vp_distance,
+        robot_distance_m=robot_distance,
+        rrg=graph_rrg,
+        rrg_update=update,
+        timings_s=timings,
+        predecessors=pred,
+        sources=sources,
+        node_xy=np.vstack([graph_rrg.nodes, robots, vp_xy]),
+    )
+
+
+def assemble_plan(
+    basis: PlanBasis,
+    problem: RoutingProblem,
+    routes: Routes,
+    timings_s: dict[str, float],
+) -> Plan:
+    """The plan of ``routes`` on ``basis``: per robot, its regions' cells (the ROI), the
+    guide path to its first region and its cost (``routes.costs_m``); stage 'paths'.
+
+    ``timings_s`` are the stages so far (the basis's plus 'routing').
+    """
+    t = time.perf_counter()
+    assignments = []
+    for v, seq in enumerate(routes.sequences):
+        if seq:
+            path = basis.guide_path(v, seq[0])
+            roi_mask = np.isin(basis.labels, basis.region_labels[list(seq)])
+        else:
+            path = np.zeros((0, 2))
+            roi_mask = np.zeros(basis.labels.shape, dtype=bool)
+        assignments.append(RobotAssignment(v, seq, roi_mask, path, routes.costs_m[v]))
+    timings = dict(timings_s)
+    timings["paths"] = time.perf_counter() - t
+    return Plan(
+        robots_xy=basis.robots_xy,
+        frontiers=basis.frontiers,
+        viewpoints=basis.viewpoints,
+        labels=basis.labels,
+        graph=basis.graph,
+        problem=problem,
+        routes=routes,
+        assignments=tuple(assignments),
+        robot_attached=basis.robot_attached,
+        viewpoint_distance_m=basis.viewpoint_distance_m,
+        robot_distance_m=basis.robot_distance_m,
+        rrg=basis.rrg,
+        rrg_update=basis.rrg_update,
+        timings_s=timings,
+    )
+
+
+def plan(
+    grid: OccupancyGrid,
+    robots_xy: npt.ArrayLike,
+    *,
+    rng: np.random.Generator,
+    settings: PlannerSettings | None = None,
+    roi: BoolArray | None = None,
+    rrg: RRG | None = None,
+    stats: ExplorationStats | None = None,
+    solver: RoutingSolver | None = None,
+) -> Plan:
+    """Plan the exploration of the unknown cells of ``grid`` inside ``roi``.
+
+    Args:
+        grid: the (merged) map.
+        robots_xy: (k, 2) robot positions, world metres.
+        rng: the only source of randomness (RRG growth, viewpoint samples).
+        settings: planner parameters (defaults: :class:`PlannerSettings`).
+        roi: region of interest mask (None: the whole map).
+        rrg: the graph from the previous plan on the same map geometry, to grow
+            incrementally; it is updated in place and returned in ``Plan.rrg``.
+        stats: distance travelled and area explored so far, for the workload ratio.
+        solver: routing back end (default: the one named in ``settings``).
+    """
+    s = settings or PlannerSettings()
+    basis = plan_basis(grid, robots_xy, rng=rng, settings=s, roi=roi, rrg=rrg, stats=stats)
+    timings = dict(basis.timings_s)
+
+    t = time.perf_counter()
     problem = build_routing_problem(
-        region_graph,
-        robot_distance[:, region_labels],
+        basis.graph,
+        basis.region_robot_distance_m,
         count_end_workloads=s.count_end_workloads,
         idle_cost_m=s.idle_robot_cost_m,
     )
@@ -208,38 +339,9 @@ def plan(
         time_limit_s=s.solver_time_limit_s,
         solution_limit=s.solver_solution_limit,
     )
-    timings["routing"] = clock() - t
+    timings["routing"] = time.perf_counter() - t
 
-    t = clock()
-    assignments = []
-    coords = np.vstack([graph_rrg.nodes, robots, vp_xy])
-    for v, seq in enumerate(routes.sequences):
-        if seq:
-            first_label = int(region_labels[seq[0]])
-            path = _walk(pred[v], int(sources[v]), int(sources[k + first_label]), coords)
-            roi_mask = np.isin(labels, region_labels[list(seq)])
-        else:
-            path = np.zeros((0, 2))
-            roi_mask = np.zeros(grid.shape, dtype=bool)
-        assignments.append(RobotAssignment(v, seq, roi_mask, path, routes.costs_m[v]))
-    timings["paths"] = clock() - t
-
-    return Plan(
-        robots_xy=robots,
-        frontiers=tuple(frontiers),
-        viewpoints=selection,
-        labels=labels,
-        graph=region_graph,
-        problem=problem,
-        routes=routes,
-        assignments=tuple(assignments),
-        robot_attached=attached,
-        viewpoint_distance_m=vp_distance,
-        robot_distance_m=robot_distance,
-        rrg=graph_rrg,
-        rrg_update=update,
-        timings_s=timings,
-    )
+    return assemble_plan(basis, problem, routes, timings)
 
 
 def _walk(pred: IntArray, source: int, target: int, coords: FloatArray) -> FloatArray:

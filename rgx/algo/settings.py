@@ -16,7 +16,7 @@ class SettingsError(ValueError):
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    """Every parameter of the RegionGraph planner.
+    """Every parameter of the RegionGraph planner (and of the baselines that share it).
 
     Distances are metres, times seconds, areas square metres; counts are plain integers.
     """
@@ -66,6 +66,16 @@ class PlannerSettings:
     """Wall-clock budget of the routing solver per plan."""
     solver_solution_limit: int | None = None
     """Stop the OR-Tools search after this many solutions (reproducible tests); None = time."""
+    greedy_distance_weight_m2_per_m: float = 12.0
+    """GRE baseline (:func:`rgx.algo.baselines.plan_greedy`): beta in the utility
+    U(robot, p) = gain(p) - beta * travel(robot, p), square metres of gain per metre of
+    travel. The default is the sensor diameter 2 r (r = 6 m): a moving robot sweeps a band
+    2 r wide, so one metre of travel is worth about 2 r square metres of newly seen area
+    (the same figure as the workload prior 1 / (2 r)). It does not follow sensor_range_m."""
+    greedy_spread_radius_m: float = 6.0
+    """GRE baseline: once a viewpoint is assigned, the gain of every viewpoint within this
+    (Euclidean) distance of it is scaled by distance / radius, so robots spread out.
+    Default: the sensor range r (what one scan from there would also see)."""
 
     def __post_init__(self) -> None:
         positive = (
@@ -76,6 +86,8 @@ class PlannerSettings:
             "travel_per_area_prior_m_per_m2",
             "solver_time_limit_s",
             "min_split_width_m",
+            "greedy_distance_weight_m2_per_m",
+            "greedy_spread_radius_m",
         )
         for name in positive:
             value = getattr(self, name)

@@ -155,3 +155,33 @@ def test_an_idle_robot_asks_for_a_plan_every_idle_replan_s():
     core.on_progress(progress(idle.robot, idle.subtask_id, seq=2, state="idle"), 10.5)
     assert core.plan_request(10.5) is not None
     assert [r for _, r in core.triggers][-1] == f"{idle.robot} idle"
+
+
+@pytest.mark.parametrize("method", ["ctr", "mtsp", "gre"])
+def test_centralized_methods_send_goals_and_replan_at_once_when_a_goal_is_reached(method):
+    core = CenterCore(CenterSettings(method=method), ROBOTS)
+    core.on_map(map_msg("r1", open_room()), 0.0)
+    core.on_pose(pose("r1", 1.0, 1.0), 0.0)
+    core.on_pose(pose("r2", 2.0, 1.0), 0.0)
+    core.on_command(Command(kind="start"), 0.0)
+    req = core.plan_request(0.0)
+    assert req is not None and req.method == method
+    out = core.on_plan_done(fake_outcome(req, [3, 0]), 0.0)
+    subs = [m for _, m in out if isinstance(m, Subtask)]
+    assert [s.mode for s in subs] == ["goal", "goal"]
+    assert [s.regions for s in subs] == [1, 0], "a goal is one region"
+    # Huge excess is no trigger for a goal; its end is, without the 1 s interval.
+    core.on_progress(progress("r1", subs[0].subtask_id, seq=1, explored=99.0), 0.1)
+    assert core.plan_request(0.1) is None
+    core.on_progress(progress("r1", subs[0].subtask_id, seq=2, state="done"), 0.2)
+    assert core.plan_request(0.2) is not None
+
+
+def test_rgx_sends_region_subtasks_and_keeps_its_replan_interval():
+    core = CenterCore(CenterSettings(), ROBOTS)
+    assert core.settings.replan_interval_s == 1.0
+    assert CenterSettings(method="gre").replan_interval_s == 0.0
+    assert CenterSettings(method="gre", min_replan_interval_s=2.0).replan_interval_s == 2.0
+    core = ready_core()
+    core.on_command(Command(kind="start"), 0.0)
+    assert {s.mode for s in plan_round(core, 0.0)} == {"region"}

@@ -127,3 +127,37 @@ def test_a_new_subtask_that_keeps_the_target_region_does_not_reroute():
     elsewhere = subtask(3).model_copy(update={"roi": MaskPayload.from_mask(roi)})
     (g3,) = goals(core.on_subtask(elsewhere, 2.0))
     assert core.state == "guiding" and g3.goal_id > g.goal_id
+
+
+def goal_subtask(sid: int, guide=((1.0, 1.0), (2.0, 1.0)), regions: int = 1) -> Subtask:
+    return subtask(sid, regions=regions, guide=guide).model_copy(update={"mode": "goal"})
+
+
+def test_a_goal_subtask_is_driven_reported_done_and_never_planned_locally():
+    core = ready()
+    (g,) = goals(core.on_subtask(goal_subtask(3), 0.0))
+    assert g.path == [(1.0, 1.0), (2.0, 1.0)]
+    assert core.plan_request(0.0) is None
+    cancelled = NavResult(robot="r1", goal_id=g.goal_id, t=0.5, status="cancelled")
+    assert core.on_nav_result(cancelled, 0.5) == [] and core.state == "guiding"
+    # A newer goal pre-empts; its reach ends the subtask at once.
+    (g2,) = goals(core.on_subtask(goal_subtask(4, guide=((1.0, 1.0), (3.0, 1.0))), 1.0))
+    out = core.on_nav_result(
+        NavResult(robot="r1", goal_id=g2.goal_id, t=2.0, status="reached"), 2.0
+    )
+    (report,) = [m for _, m in out if isinstance(m, Progress)]
+    assert report.state == "done" and report.subtask_id == 4
+    assert core.plan_request(2.0) is None, "a goal subtask never plans locally"
+
+
+def test_a_failed_goal_fails_the_goal_subtask_at_once():
+    core = ready()
+    (g,) = goals(core.on_subtask(goal_subtask(3), 0.0))
+    out = core.on_nav_result(NavResult(robot="r1", goal_id=g.goal_id, t=1.0, status="blocked"), 1.0)
+    assert [m.state for _, m in out if isinstance(m, Progress)] == ["failed"]
+
+
+def test_a_goal_subtask_at_the_robot_is_done_without_a_goal():
+    core = ready()
+    out = core.on_subtask(goal_subtask(3, guide=((1.0, 1.0),)), 0.0)
+    assert goals(out) == [] and core.state == "done"

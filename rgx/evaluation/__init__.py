@@ -1,0 +1,1 @@
+"""Evaluation: the baselines' framework, the simulated-clock benchmark and its report."""

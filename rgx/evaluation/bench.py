@@ -1,0 +1,219 @@
+"""``rgx bench``: methods x maps x team sizes x seeds x compute-time modes, in parallel.
+
+Every run is one :class:`~rgx.evaluation.simrun.TeamRun` in a worker process (spawned;
+one per core by default). Each finished run is appended to ``runs.jsonl`` at once, so an
+interrupted benchmark loses nothing that finished; the report (tables, charts, curves,
+overlap pictures) is written from the runs at the end, also after Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from pathlib import Path
+
+from rgx.evaluation.records import ComputeTime, Method, RunRecord
+from rgx.evaluation.simrun import Arena, RunSpec, TeamRun, make_arena
+from rgx.maps import BUILTIN_MAPS, resolve_map
+
+log = logging.getLogger("rgx.bench")
+
+
+class BenchError(ValueError):
+    """A benchmark that cannot start: a bad map, folder or option (the message says)."""
+
+
+def expand_maps(items: Sequence[str]) -> list[str]:
+    """Built-in names, map_server YAML files and folders of them (every ``*.yaml`` inside,
+    sorted), in the order given, each once. Every map is loaded here, so a broken file
+    stops the benchmark before it starts."""
+    out: list[str] = []
+    for item in items:
+        path = Path(item)
+        if item in BUILTIN_MAPS:
+            names = [item]
+        elif path.is_dir():
+            names = [str(p) for p in sorted(path.glob("*.yaml"))]
+            if not names:
+                raise BenchError(f"folder {item} has no map_server YAML files")
+        else:
+            names = [item]
+        for name in names:
+            try:
+                resolve_map(name)
+            except Exception as exc:  # MapFormatError, UnknownMapError: a clean message
+                raise BenchError(str(exc)) from None
+            if name not in out:
+                out.append(name)
+    return out
+
+
+def map_label(name: str) -> str:
+    """A map's short name in tables: the built-in name or the file's stem."""
+    return name if name in BUILTIN_MAPS else Path(name).stem
+
+
+@dataclass(frozen=True)
+class BenchOptions:
+    methods: tuple[Method, ...]
+    maps: tuple[str, ...]
+    robots: tuple[int, ...]
+    seeds: tuple[int, ...]
+    compute_times: tuple[ComputeTime, ...]
+    out: Path
+    workers: int = max(1, os.cpu_count() or 1)
+    base: RunSpec = field(default_factory=RunSpec)
+    """Everything else about a run (time cap, coverage goal, sensor, speed, budgets)."""
+    pictures: bool = True
+    """Overlap pictures for the first seed of every method, map, size and mode."""
+
+    def specs(self) -> list[RunSpec]:
+        return [
+            replace(
+                self.base,
+                method=m,
+                map_name=mp,
+                robots=k,
+                seed=s,
+                compute_time=ct,
+            )
+            for mp in self.maps
+            for k in self.robots
+            for s in self.seeds
+            for ct in self.compute_times
+            for m in self.methods
+        ]
+
+
+@lru_cache(maxsize=8)
+def _arena(key: tuple[str, int, int, float, float, float]) -> Arena:
+    name, robots, seed, sensor, radius, speed = key
+    return make_arena(
+        RunSpec(
+            map_name=name, robots=robots, seed=seed, sensor_range_m=sensor,
+            robot_radius_m=radius, speed_mps=speed,
+        )
+    )  # fmt: skip
+
+
+def _arena_key(spec: RunSpec) -> tuple[str, int, int, float, float, float]:
+    # Only the generated "random" map changes with the seed.
+    seed = spec.seed if spec.map_name == "random" else 0
+    return (
+        spec.map_name, spec.robots, seed, spec.sensor_range_m, spec.robot_radius_m,
+        spec.speed_mps,
+    )  # fmt: skip
+
+
+def run_spec(spec: RunSpec, picture: Path | None) -> RunRecord:
+    """One run, in a worker (picklable in, picklable out), with its overlap picture saved
+    to ``picture`` if given. Never raises for a bad run: :meth:`TeamRun.run` turns a
+    failure into an "error" record."""
+    from rgx.render import overlap_image, save_png
+
+    arena = _arena(_arena_key(spec))
+    result = TeamRun(spec, arena).run()
+    record = replace(result.record, map=map_label(spec.map_name))
+    if picture is not None:
+        title = (
+            f"{record.method} {record.map} {record.robots} robots seed {record.seed} "
+            f"({record.compute_time}): AOR {record.aor or 0:.2f}"
+        )
+        save_png(overlap_image(arena.truth, result.known_by_robot, title=title), picture)
+    return record
+
+
+def failed_record(spec: RunSpec, reason: str) -> RunRecord:
+    """The record of a run that produced nothing (its worker died)."""
+    log.error("%s: %s", spec.label, reason)
+    return RunRecord(
+        method=spec.method, map=map_label(spec.map_name), robots=spec.robots, seed=spec.seed,
+        compute_time=spec.compute_time, outcome="error", aet_s=None, adt_m=0.0, aor=None,
+        coverage=0.0, coverage_goal=spec.coverage_goal, observable_m2=0.0, lower_bound_s=0.0,
+        time_cap_s=spec.time_cap_s, sim_time_s=0.0, wall_time_s=0.0, center_plans=0,
+        client_plans=0, center_latency=None, client_latency=None, reason=reason,
+    )  # fmt: skip
+
+
+def _init_worker() -> None:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+
+
+@dataclass
+class BenchResult:
+    records: list[RunRecord]
+    folder: Path
+    wall_time_s: float
+    interrupted: bool
+    paths: list[Path]
+
+
+def run_bench(
+    opts: BenchOptions,
+    *,
+    command: str,
+    on_done: Callable[[RunRecord, int, int], None] | None = None,
+) -> BenchResult:
+    """Run every spec (``opts.workers`` processes) and write the results folder."""
+    from rgx.evaluation.report import write_report
+
+    specs = opts.specs()
+    if opts.out.exists():
+        raise BenchError(f"results folder {opts.out} exists; choose another --out")
+    opts.out.mkdir(parents=True)
+    (opts.out / "overlap").mkdir()
+    first_seed = opts.seeds[0]
+    started = time.monotonic()
+    records: list[RunRecord] = []
+    interrupted = False
+    ctx = multiprocessing.get_context("spawn")
+    jsonl = (opts.out / "runs.jsonl").open("a", encoding="utf-8")
+    pool = ProcessPoolExecutor(max_workers=opts.workers, mp_context=ctx, initializer=_init_worker)
+    try:
+        pending: dict[Future[RunRecord], RunSpec] = {}
+        queue = list(reversed(specs))
+
+        def submit() -> None:
+            while queue and len(pending) < 2 * opts.workers:
+                spec = queue.pop()
+                picture = None
+                if opts.pictures and spec.seed == first_seed:
+                    name = (
+                        f"{map_label(spec.map_name)}-{spec.robots}r-{spec.method}-"
+                        f"{spec.compute_time}.png"
+                    )
+                    picture = opts.out / "overlap" / name
+                pending[pool.submit(run_spec, spec, picture)] = spec
+
+        submit()
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                spec = pending.pop(fut)
+                try:
+                    record = fut.result()
+                except Exception as exc:  # the worker itself died
+                    record = failed_record(spec, f"worker failed: {type(exc).__name__}: {exc}")
+                records.append(record)
+                jsonl.write(json.dumps(record.to_json()) + "\n")
+                jsonl.flush()
+                if on_done is not None:
+                    on_done(record, len(records), len(specs))
+            submit()
+    except KeyboardInterrupt:
+        interrupted = True
+        log.warning("interrupted: writing the report for the %d finished runs", len(records))
+    finally:
+        pool.shutdown(wait=not interrupted, cancel_futures=True)
+        jsonl.close()
+    wall = time.monotonic() - started
+    note = command + (" (interrupted)" if interrupted else "")
+    paths = write_report(records, opts.out, command=note, wall_time_s=wall)
+    return BenchResult(records, opts.out, wall, interrupted, paths)

@@ -1,0 +1,114 @@
+"""What one benchmark run produces: its key, its metrics and its curves (plain data).
+
+A :class:`RunRecord` is written to ``runs.json`` (every field) and ``runs.csv`` (the
+scalar fields, one row a run); the report reads them back, so a summary can be made again
+from a results folder without rerunning anything.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Literal
+
+from rgx.algo.baselines import PLANNER_METHODS as METHODS
+from rgx.algo.baselines import Method
+
+__all__ = [
+    "BASELINES",
+    "COMPUTE_TIMES",
+    "METHODS",
+    "ComputeTime",
+    "Latency",
+    "Method",
+    "Outcome",
+    "RunRecord",
+]
+
+BASELINES: tuple[Method, ...] = ("ctr", "mtsp", "gre")
+ComputeTime = Literal["measured", "ignored"]
+COMPUTE_TIMES: tuple[ComputeTime, ...] = ("measured", "ignored")
+Outcome = Literal["complete", "time cap", "stopped early", "error"]
+
+
+@dataclass(frozen=True)
+class Latency:
+    """Planning latency over a run's plans, milliseconds."""
+
+    count: int
+    median_ms: float
+    p95_ms: float
+    max_ms: float
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """One run: method x map x team size x seed x compute-time mode.
+
+    Times are simulated seconds from the start command; distances metres; areas m2.
+    ``aet_s`` is None unless the run succeeded (``outcome == "complete"``): the known share
+    of the observable area reached ``coverage_goal`` before ``time_cap_s``.
+    """
+
+    method: Method
+    map: str
+    robots: int
+    seed: int
+    compute_time: ComputeTime
+    outcome: Outcome
+    aet_s: float | None
+    """Exploration time: first simulated second at which coverage >= coverage_goal."""
+    adt_m: float
+    """Mean distance driven per robot, at completion (or at the end of the run)."""
+    aor: float | None
+    """Sum of per-robot explored areas / area of their union, at the same moment."""
+    coverage: float
+    """Known share of the observable area at the end of the run (0..1)."""
+    coverage_goal: float
+    observable_m2: float
+    lower_bound_s: float
+    """No team of this size from these starts can reach coverage 1 sooner (see metrics)."""
+    time_cap_s: float
+    sim_time_s: float
+    wall_time_s: float
+    center_plans: int
+    client_plans: int
+    center_latency: Latency | None
+    client_latency: Latency | None
+    reason: str = ""
+    """Why the run ended as it did (the center's reason, the error, the cap)."""
+    curve: list[tuple[float, float]] = field(default_factory=list)
+    """(t [s], known share of the observable area), one sample per simulated second."""
+
+    @property
+    def aet_over_lower_bound(self) -> float | None:
+        if self.aet_s is None or self.lower_bound_s <= 0:
+            return None
+        return self.aet_s / self.lower_bound_s
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> RunRecord:
+        data = dict(data)
+        for name in ("center_latency", "client_latency"):
+            if data.get(name) is not None:
+                data[name] = Latency(**data[name])
+        data["curve"] = [(float(t), float(s)) for t, s in data.get("curve", [])]
+        return cls(**data)
+
+    def csv_row(self) -> dict[str, Any]:
+        """The scalar fields, flattened (latencies as ``center_median_ms`` etc.)."""
+        row: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "curve":
+                continue
+            if f.name in ("center_latency", "client_latency"):
+                prefix = f.name.split("_")[0]
+                for part in ("median_ms", "p95_ms", "max_ms"):
+                    row[f"{prefix}_{part}"] = getattr(value, part) if value else None
+                continue
+            row[f.name] = value
+        row["aet_over_lower_bound"] = self.aet_over_lower_bound
+        return row

@@ -1,0 +1,420 @@
+"""The fast, deterministic benchmark mode: a whole team in one process on a simulated clock.
+
+The same :class:`~rgx.center.CenterCore`, :class:`~rgx.client.ClientCore`, planner
+(:func:`rgx.planjob.run_plan`) and :class:`~rgx.sim_world.WorldSim` as the live team; only
+the transport and the clock differ. Messages go from core to core directly and at once
+(the live team's runners only parse them and check their keys), and simulated time
+advances in steps of ``step_s``, or to the moment a plan's result is due, whichever comes
+first.
+
+A plan is computed when a core asks for it, on the inputs of that moment. Its result is
+handed back ``compute_s * compute_scale`` simulated seconds later (``compute_time
+"measured"``: the robots keep moving meanwhile, as they do while a real computer thinks),
+or at once (``"ignored"``). Every robot and the center count as computers of their own:
+the center's plan and a client's plan may be in flight together.
+
+Reproducibility: the world, the cores and the planner take every random number from the
+spec's seed; the routing search stops after a number of solutions rather than a time
+(``solver_solutions``), so its answer does not depend on the machine. With
+``"ignored"`` a run is a pure function of its spec. With ``"measured"`` the decisions are
+the same given the same timing, but timing varies between runs by the machine's noise.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import logging
+import time
+import traceback
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rgx.algo.bounds import LowerBound, exploration_lower_bound, observable_mask
+from rgx.algo.grid import BoolArray, OccupancyGrid
+from rgx.center import CenterCore, CenterSettings
+from rgx.client import ClientCore, ClientSettings
+from rgx.evaluation.records import ComputeTime, Latency, Method, Outcome, RunRecord
+from rgx.maps import resolve_map
+from rgx.planjob import PlanOutcome, PlanRequest, run_plan
+from rgx.protocol import (
+    GLOBAL,
+    CenterStatus,
+    Command,
+    GridPayload,
+    MapUpdate,
+    Message,
+    NavGoal,
+    NavResult,
+    Progress,
+    Subtask,
+)
+from rgx.sim_world import SimSettings, WorldSim
+
+log = logging.getLogger("rgx.bench")
+
+Out = tuple[str, Message]
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One benchmark run. Times in simulated seconds, distances in metres."""
+
+    method: Method = "rgx"
+    map_name: str = "campus"
+    """A built-in map name or a map_server YAML path."""
+    robots: int = 4
+    seed: int = 0
+    compute_time: ComputeTime = "measured"
+    compute_scale: float = 1.0
+    """Simulated seconds charged per second of measured compute (1: real time)."""
+    time_cap_s: float = 3600.0
+    coverage_goal: float = 0.99
+    """Share of the observable area that counts as explored."""
+    sensor_range_m: float = 6.0
+    robot_radius_m: float = 0.3
+    speed_mps: float = 1.0
+    step_s: float = 0.25
+    pose_hz: float = 10.0
+    map_hz: float = 2.0
+    """Rate of each robot's local map, per simulated second (the live simulator's rates
+    are per real second: at --speed 10 its maps come 10 times less often per simulated
+    second)."""
+    solver_solutions: int | None = 50
+    """Routing search budget in solutions (None: the live team's time limits)."""
+    center_solver_ms: float = 50.0
+    client_solver_ms: float = 20.0
+    """Time limits: the budget when ``solver_solutions`` is None, else a guard."""
+
+    def __post_init__(self) -> None:
+        if self.robots < 1:
+            raise ValueError("a team needs at least one robot")
+        for name in ("compute_scale", "time_cap_s", "step_s", "pose_hz", "map_hz"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive")
+        if not 0.0 < self.coverage_goal <= 1.0:
+            raise ValueError("coverage_goal must be in (0, 1]")
+
+    @property
+    def label(self) -> str:
+        return f"{self.method} {self.map_name} {self.robots}r seed {self.seed} {self.compute_time}"
+
+
+@dataclass(frozen=True)
+class Arena:
+    """What a map and a team size fix for every run on them (computed once, shared)."""
+
+    truth: OccupancyGrid
+    starts: dict[str, tuple[float, float, float]]
+    observable: BoolArray
+    bound: LowerBound
+
+
+def make_arena(spec: RunSpec) -> Arena:
+    truth, poses = resolve_map(spec.map_name, seed=spec.seed)
+    if spec.robots > len(poses):
+        raise ValueError(
+            f"{spec.map_name} has start poses for {len(poses)} robots, not {spec.robots}"
+        )
+    starts = {
+        f"r{i + 1}": (float(p[0]), float(p[1]), float(p[2]) if len(p) > 2 else 0.0)
+        for i, p in enumerate(poses[: spec.robots])
+    }
+    xy = np.array([s[:2] for s in starts.values()])
+    obs = observable_mask(truth, xy, spec.sensor_range_m, spec.robot_radius_m)
+    bound = exploration_lower_bound(
+        truth, xy, obs, sensor_range_m=spec.sensor_range_m, speed_mps=spec.speed_mps
+    )
+    return Arena(truth, starts, obs, bound)
+
+
+@dataclass
+class RunResult:
+    """A run's record, and what the pictures need."""
+
+    record: RunRecord
+    known_by_robot: list[BoolArray]
+    trajectories: dict[str, list[tuple[float, float, float]]]
+    final_map: OccupancyGrid
+
+
+@dataclass(order=True)
+class _Due:
+    t: float
+    order: int
+    deliver: Callable[[], list[Out]] = field(compare=False)
+
+
+class _Rate:
+    """Due once per period of simulated time."""
+
+    def __init__(self, hz: float) -> None:
+        self.period = 1.0 / hz
+        self.next = 0.0
+
+    def due(self, now: float) -> bool:
+        if now + 1e-9 < self.next:
+            return False
+        self.next = max(self.next + self.period, now)
+        return True
+
+
+class TeamRun:
+    """A team run on a simulated clock (see the module docstring)."""
+
+    def __init__(
+        self,
+        spec: RunSpec,
+        arena: Arena,
+        *,
+        plan_fn: Callable[[PlanRequest], PlanOutcome] = run_plan,
+    ) -> None:
+        self.spec = spec
+        self.arena = arena
+        self.plan_fn = plan_fn
+        robots = list(arena.starts)
+        self.robots = robots
+        self.sim = WorldSim(
+            arena.truth,
+            arena.starts,
+            SimSettings(
+                speed_mps=spec.speed_mps,
+                sensor_range_m=spec.sensor_range_m,
+                robot_radius_m=spec.robot_radius_m,
+            ),
+        )
+        common = {
+            "sensor_range_m": spec.sensor_range_m,
+            "robot_radius_m": spec.robot_radius_m,
+            "solver_solution_limit": spec.solver_solutions,
+            "seed": spec.seed,
+        }
+        guard = 20.0 if spec.solver_solutions is not None else 1.0
+        self.center = CenterCore(
+            CenterSettings(
+                method=spec.method, solver_time_limit_ms=spec.center_solver_ms * guard, **common
+            ),
+            robots,
+        )
+        self.clients = {
+            r: ClientCore(
+                ClientSettings(
+                    robot=r, solver_time_limit_ms=spec.client_solver_ms * guard, **common
+                )
+            )
+            for r in robots
+        }
+        self.t = 0.0
+        self._queue: list[_Due] = []
+        self._order = itertools.count()
+        self._pose_rate = _Rate(spec.pose_hz)
+        self._map_rate = _Rate(spec.map_hz)
+        self._pose_seq = 0
+        self._map_seq = 0
+        self._map_cache: dict[str, tuple[int, GridPayload]] = {}
+        self.status: CenterStatus | None = None
+        self.center_ms: list[float] = []
+        self.client_ms: list[float] = []
+        self.curve: list[tuple[float, float]] = []
+        self._observable_cells = max(1, int(arena.observable.sum()))
+
+    # -- message routing ------------------------------------------------------------------
+    def _route(self, out: Iterable[Out]) -> None:
+        todo = list(out)
+        while todo:
+            _key, msg = todo.pop(0)
+            todo.extend(self._deliver(msg))
+
+    def _deliver(self, msg: Message) -> list[Out]:
+        t = self.t
+        if isinstance(msg, Subtask):
+            return self.clients[msg.robot].on_subtask(msg, t)
+        if isinstance(msg, NavGoal):
+            outcome = self.sim.handle_goal(msg, t)
+            return [o for res in outcome.results for o in self._nav_result(res)]
+        if isinstance(msg, Progress):
+            self.center.on_progress(msg, t)
+        elif isinstance(msg, MapUpdate) and msg.source == GLOBAL:
+            for c in self.clients.values():
+                c.on_map(msg, t)
+            self.sim.share_map(msg.grid.to_grid())
+        elif isinstance(msg, CenterStatus):
+            self.status = msg
+        return []
+
+    def _nav_result(self, res: NavResult) -> list[Out]:
+        return self.clients[res.robot].on_nav_result(res, self.t)
+
+    # -- planning -------------------------------------------------------------------------
+    def _plans(self) -> None:
+        """Start every plan the cores ask for; hand back those due by now."""
+        while True:
+            started = False
+            request = self.center.plan_request(self.t)
+            if request is not None:
+                self._start(request, self.center.on_plan_done, self.center_ms)
+                started = True
+            for core in self.clients.values():
+                request = core.plan_request(self.t)
+                if request is not None:
+                    self._start(request, core.on_plan_done, self.client_ms)
+                    started = True
+            delivered = False
+            while self._queue and self._queue[0].t <= self.t + 1e-9:
+                due = heapq.heappop(self._queue)
+                self._route(due.deliver())
+                delivered = True
+            if not started and not delivered:
+                return
+
+    def _start(
+        self,
+        request: PlanRequest,
+        done: Callable[[PlanOutcome, float], list[Out]],
+        latencies: list[float],
+    ) -> None:
+        outcome = self.plan_fn(request)
+        latencies.append(outcome.compute_s * 1000.0)
+        delay = 0.0
+        if self.spec.compute_time == "measured":
+            delay = outcome.compute_s * self.spec.compute_scale
+        item = _Due(self.t + delay, next(self._order), lambda: done(outcome, self.t))
+        heapq.heappush(self._queue, item)
+
+    # -- the world ------------------------------------------------------------------------
+    def _publish_world(self) -> None:
+        t = self.t
+        if self._pose_rate.due(t):
+            for r in self.robots:
+                pose = self.sim.pose_message(r, self._pose_seq, t)
+                self.center.on_pose(pose, t)
+                self.clients[r].on_pose(pose, t)
+            self._pose_seq += 1
+        if self._map_rate.due(t):
+            for r in self.robots:
+                version = self.sim.map_version(r)
+                cached = self._map_cache.get(r)
+                if cached is None or cached[0] != version:
+                    cached = (version, GridPayload.from_grid(self.sim.known(r)))
+                    self._map_cache[r] = cached
+                msg = MapUpdate(source=r, seq=self._map_seq, t=t, grid=cached[1])
+                self.center.on_map(msg, t)
+                self.clients[r].on_map(msg, t)
+            self._map_seq += 1
+
+    def _ticks(self) -> None:
+        self._route(self.center.tick(self.t))
+        for c in self.clients.values():
+            self._route(c.tick(self.t))
+
+    def _known(self) -> list[BoolArray]:
+        return [np.asarray(~self.sim.known(r).unknown, dtype=bool) for r in self.robots]
+
+    def coverage(self) -> float:
+        union = np.logical_or.reduce(self._known())
+        return int(np.count_nonzero(union & self.arena.observable)) / self._observable_cells
+
+    # -- the run --------------------------------------------------------------------------
+    def run(self) -> RunResult:
+        wall0 = time.perf_counter()
+        spec = self.spec
+        outcome: Outcome = "time cap"
+        reason = f"time cap of {spec.time_cap_s:g} s reached"
+        aet: float | None = None
+        try:
+            self._publish_world()
+            self.center.on_command(Command(kind="start", issued_by="bench"), self.t)
+            next_sample = 0.0
+            while True:
+                self._ticks()
+                self._plans()
+                if self.t + 1e-9 >= next_sample:
+                    share = self.coverage()
+                    self.curve.append((round(self.t, 3), share))
+                    next_sample += 1.0
+                    if share >= spec.coverage_goal:
+                        outcome, aet, reason = "complete", self.t, ""
+                        break
+                if self.center.state == "complete":
+                    share = self.coverage()
+                    if share >= spec.coverage_goal:
+                        outcome, aet, reason = "complete", self.t, ""
+                    else:
+                        outcome = "stopped early"
+                        reason = (
+                            f"{self.center.reason} at {100 * share:.1f}% of the observable area"
+                        )
+                    self.curve.append((round(self.t, 3), share))
+                    break
+                if self.t >= spec.time_cap_s:
+                    break
+                target = self.t + spec.step_s
+                if self._queue:
+                    target = min(target, self._queue[0].t)
+                dt = max(0.0, target - self.t)
+                self.t = target
+                for res in self.sim.step(self.t, dt):
+                    self._route(self._nav_result(res))
+                self._publish_world()
+        except Exception as exc:  # a broken run is a result, not a crashed benchmark
+            outcome = "error"
+            reason = f"{type(exc).__name__}: {exc}"
+            log.error("%s failed at t=%.1f s:\n%s", spec.label, self.t, traceback.format_exc())
+        return self._result(outcome, aet, reason, time.perf_counter() - wall0)
+
+    def _result(self, outcome: Outcome, aet: float | None, reason: str, wall_s: float) -> RunResult:
+        known = self._known()
+        union = np.logical_or.reduce(known)
+        total = sum(int(k.sum()) for k in known)
+        aor = total / int(union.sum()) if union.any() else None
+        res = self.arena.truth.cell_area_m2
+        record = RunRecord(
+            method=self.spec.method,
+            map=self.spec.map_name,
+            robots=self.spec.robots,
+            seed=self.spec.seed,
+            compute_time=self.spec.compute_time,
+            outcome=outcome,
+            aet_s=aet,
+            adt_m=float(np.mean([self.sim.odometry(r) for r in self.robots])),
+            aor=aor,
+            coverage=self.coverage(),
+            coverage_goal=self.spec.coverage_goal,
+            observable_m2=self._observable_cells * res,
+            lower_bound_s=self.arena.bound.time_s,
+            time_cap_s=self.spec.time_cap_s,
+            sim_time_s=self.t,
+            wall_time_s=wall_s,
+            center_plans=len(self.center_ms),
+            client_plans=len(self.client_ms),
+            center_latency=latency(self.center_ms),
+            client_latency=latency(self.client_ms),
+            reason=reason,
+            curve=self.curve,
+        )
+        merged = self.center.merged or OccupancyGrid.unknown_like(self.arena.truth)
+        return RunResult(
+            record,
+            known,
+            {r: self.sim.trajectory(r) for r in self.robots},
+            merged,
+        )
+
+
+def latency(values_ms: list[float]) -> Latency | None:
+    if not values_ms:
+        return None
+    v = np.asarray(values_ms)
+    return Latency(
+        count=len(values_ms),
+        median_ms=float(np.median(v)),
+        p95_ms=float(np.percentile(v, 95)),
+        max_ms=float(v.max()),
+    )
+
+
+def run_once(spec: RunSpec, arena: Arena | None = None) -> RunResult:
+    """Run ``spec`` (building its arena unless given)."""
+    return TeamRun(spec, arena or make_arena(spec)).run()

@@ -1,0 +1,107 @@
+"""``rgx bench``: map expansion, the parallel runner and its results folder, the CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from rgx.algo.grid import OccupancyGrid
+from rgx.cli import app
+from rgx.evaluation.bench import BenchError, BenchOptions, expand_maps, map_label, run_bench
+from rgx.evaluation.report import read_runs
+from rgx.evaluation.simrun import RunSpec
+from rgx.maps import save_map
+from rgx.maps.mapserver import start_pose_comment
+
+
+def small_room(folder: Path, name: str = "room") -> Path:
+    d = np.full((42, 62), 100, np.int8)
+    d[1:-1, 1:-1] = 0
+    d[10:32, 30] = 100  # a half wall
+    path = folder / f"{name}.yaml"
+    poses = [start_pose_comment((1.0, 2.0, 0.0)), start_pose_comment((1.0, 3.0, 0.0))]
+    save_map(OccupancyGrid(d, 0.1), path, comments=poses)
+    return path
+
+
+def test_expand_maps_takes_names_files_and_folders_once_each(tmp_path: Path) -> None:
+    a = small_room(tmp_path, "a")
+    b = small_room(tmp_path, "b")
+    assert expand_maps(["empty", str(tmp_path), str(a), "empty"]) == ["empty", str(a), str(b)]
+    assert map_label(str(a)) == "a" and map_label("grid") == "grid"
+    (tmp_path / "broken.yaml").write_text("image: nowhere.pgm\nresolution: 0.1\n")
+    with pytest.raises(BenchError, match=r"broken\.yaml"):
+        expand_maps([str(tmp_path)])
+    with pytest.raises(BenchError, match="unknown map"):
+        expand_maps(["atlantis"])
+    empty = tmp_path / "none"
+    empty.mkdir()
+    with pytest.raises(BenchError, match="no map_server YAML"):
+        expand_maps([str(empty)])
+
+
+def test_run_bench_writes_every_run_and_the_report(tmp_path: Path) -> None:
+    room = str(small_room(tmp_path))
+    out = tmp_path / "results"
+    opts = BenchOptions(
+        methods=("rgx", "gre"),
+        maps=(room,),
+        robots=(1, 2),
+        seeds=(0,),
+        compute_times=("measured", "ignored"),
+        out=out,
+        workers=2,
+        base=RunSpec(time_cap_s=600.0),
+    )
+    seen: list[int] = []
+    result = run_bench(opts, command="rgx bench (test)", on_done=lambda r, n, of: seen.append(n))
+    assert seen == list(range(1, 9)) and len(result.records) == 8
+    assert {r.outcome for r in result.records} == {"complete"}
+    assert sorted(r.to_json()["method"] for r in read_runs(out)) == ["gre"] * 4 + ["rgx"] * 4
+    lines = (out / "runs.jsonl").read_text().splitlines()
+    assert len(lines) == 8 and json.loads(lines[0])["map"] == "room"
+    summary = (out / "summary.md").read_text()
+    assert "rgx bench (test)" in summary and "### room, 2 robots, compute measured" in summary
+    assert "## Headline" in summary
+    for name in ("runs.csv", "bars_aet_measured.png", "curves_ignored.png"):
+        assert (out / name).stat().st_size > 0
+    assert len(list((out / "overlap").glob("room-*r-*.png"))) == 8
+    with pytest.raises(BenchError, match="exists"):
+        run_bench(opts, command="again")
+
+
+def test_cli_rejects_bad_options_before_running(tmp_path: Path) -> None:
+    runner = CliRunner()
+    cases = [
+        (["--methods", "rgx,magic"], "unknown magic"),
+        (["--robots", "1,x"], "integers"),
+        (["--robots", "0"], "must be in"),
+        (["--maps", "atlantis"], "unknown map"),
+        (["--compute-time", "sometimes"], "unknown sometimes"),
+        (["--coverage", "1.5"], "--coverage"),
+        (["--robots", "9"], "start poses for 8 robots"),
+    ]
+    for args, message in cases:
+        res = runner.invoke(app, ["bench", *args, "--out", str(tmp_path / "x")])
+        assert res.exit_code == 2, (args, res.output)
+        assert message in res.output, (args, res.output)
+        assert not (tmp_path / "x").exists()
+
+
+def test_cli_runs_a_tiny_benchmark(tmp_path: Path) -> None:
+    room = small_room(tmp_path)
+    out = tmp_path / "r"
+    res = CliRunner().invoke(
+        app,
+        ["bench", "--maps", str(room), "--robots", "1", "--trials", "1", "--methods", "rgx",
+         "--workers", "1", "--no-pictures", "--out", str(out)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "1/1 runs" in res.output and (out / "summary.md").exists()
+    assert not (out / "overlap").exists() or not any((out / "overlap").iterdir())
+    shutil.rmtree(out)

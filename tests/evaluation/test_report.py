@@ -1,0 +1,322 @@
+import csv
+import math
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from rgx.algo.grid import OCCUPIED, OccupancyGrid
+from rgx.evaluation.records import Latency, RunRecord
+from rgx.evaluation.report import (
+    METHOD_COLOURS,
+    ReportError,
+    headlines,
+    plot_bars,
+    plot_curves,
+    read_runs,
+    resample_curve,
+    summarise,
+    summary_markdown,
+    table_row,
+    write_report,
+    write_runs,
+)
+from rgx.render import OVERLAP_RGB, OVERLAP_ROBOT_RGB, ROBOT_RGB, UNKNOWN_RGB, overlap_image
+
+
+def rec(
+    method="rgx",
+    map="m1",
+    robots=2,
+    seed=0,
+    compute_time="measured",
+    *,
+    aet=100.0,
+    adt=50.0,
+    aor=1.2,
+    outcome="complete",
+    lb=50.0,
+    center=(5.0, 9.0),
+    curve=None,
+):
+    """A synthetic run; ``aet=None`` or a non-complete outcome is a failure."""
+    if outcome != "complete":
+        aet = None
+    end = aet if aet is not None else 300.0
+    top = 1.0 if aet is not None else 0.8  # a failed run stalls below the goal
+    if curve is None:
+        curve = [(float(t), min(top, 0.1 + 0.9 * t / end)) for t in range(int(end) + 1)]
+    return RunRecord(
+        method=method,
+        map=map,
+        robots=robots,
+        seed=seed,
+        compute_time=compute_time,
+        outcome=outcome,
+        aet_s=aet,
+        adt_m=adt,
+        aor=aor,
+        coverage=curve[-1][1] if curve else 0.0,
+        coverage_goal=0.95,
+        observable_m2=400.0,
+        lower_bound_s=lb,
+        time_cap_s=300.0,
+        sim_time_s=end,
+        wall_time_s=1.5,
+        center_plans=10 if center else 0,
+        client_plans=20,
+        center_latency=Latency(10, center[0], center[0], center[1]) if center else None,
+        client_latency=Latency(20, 1.0, 2.0, 3.0),
+        reason="" if outcome == "complete" else "reached the cap",
+        curve=curve,
+    )
+
+
+def one_group():
+    return [
+        rec("rgx", seed=0, aet=100.0, adt=50.0, aor=1.1, center=(5.0, 9.0)),
+        rec("rgx", seed=1, aet=110.0, adt=60.0, aor=1.2, center=(7.0, 40.0)),
+        rec("rgx", seed=2, aet=120.0, adt=70.0, aor=1.3, center=(30.0, 31.0)),
+        rec("ctr", seed=0, aet=220.0, adt=90.0, aor=1.5, lb=100.0),
+        rec("ctr", seed=1, aet=220.0, adt=150.0, aor=1.5, lb=100.0),
+        rec("ctr", seed=2, outcome="time cap", adt=999.0, aor=9.0, lb=100.0),
+    ]
+
+
+def test_json_round_trip_and_csv(tmp_path):
+    runs = [*one_group(), rec("gre", robots=4, compute_time="ignored", center=None, aor=None)]
+    paths = write_runs(runs, tmp_path / "out")
+    assert [p.name for p in paths] == ["runs.json", "runs.csv"]
+    assert read_runs(tmp_path / "out") == runs
+    with (tmp_path / "out" / "runs.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == len(runs)
+    assert list(rows[0])[:3] == ["method", "map", "robots"]
+    assert "center_median_ms" in rows[0]
+    assert "curve" not in rows[0]
+    assert "aet_over_lower_bound" in rows[0]
+    assert rows[5]["outcome"] == "time cap"
+    assert rows[5]["aet_s"] == ""
+    assert rows[6]["center_max_ms"] == ""
+    assert float(rows[1]["aet_s"]) == 110.0
+
+
+def test_read_runs_names_the_file_when_missing_or_broken(tmp_path):
+    with pytest.raises(ReportError, match=r"runs\.json.*no such file"):
+        read_runs(tmp_path)
+    (tmp_path / "runs.json").write_text("[{")
+    with pytest.raises(ReportError, match=r"runs\.json"):
+        read_runs(tmp_path)
+    (tmp_path / "runs.json").write_text('[{"method": "rgx"}]')
+    with pytest.raises(ReportError, match=r"runs\.json: run 0"):
+        read_runs(tmp_path)
+
+
+def test_summarise_means_std_ratios_and_failures():
+    (g,) = summarise(one_group())
+    assert (g.map, g.robots, g.compute_time) == ("m1", 2, "measured")
+    assert list(g.methods) == ["rgx", "ctr"]
+    ours, ctr = g.methods["rgx"], g.methods["ctr"]
+    assert (ours.runs, ours.successes, ours.all_succeeded) == (3, 3, True)
+    assert ours.aet is not None and ours.adt is not None and ours.aor is not None
+    assert ours.aet.mean == pytest.approx(110.0)
+    assert ours.aet.std == pytest.approx(10.0)  # sample std, ddof=1
+    assert ours.adt.mean == pytest.approx(60.0)
+    assert ours.adt.std == pytest.approx(10.0)
+    assert ours.aor.mean == pytest.approx(1.2)
+    assert ours.aor.std == pytest.approx(0.1)
+    assert ours.aet_over_lb is not None
+    assert ours.aet_over_lb.mean == pytest.approx(2.2)
+    assert ours.center_plan_median_ms == pytest.approx(7.0)  # median of 5, 7, 30
+    assert ours.center_plan_max_ms == pytest.approx(40.0)
+    # The failed ctr run is counted but not averaged in.
+    assert (ctr.runs, ctr.successes, ctr.succeeded, ctr.all_succeeded) == (3, 2, "2/3", False)
+    assert ctr.aet is not None and ctr.adt is not None and ctr.aor is not None
+    assert ctr.aet.mean == pytest.approx(220.0)
+    assert ctr.aet.std == 0.0
+    assert ctr.adt.mean == pytest.approx(120.0)
+    assert ctr.aor.mean == pytest.approx(1.5)
+    assert g.flagged
+    assert [(f.method, f.seed, f.outcome) for f in g.failed] == [("ctr", 2, "time cap")]
+    assert g.ratio("ctr", "aet") == pytest.approx(2.0)
+    assert g.ratio("ctr", "adt") == pytest.approx(2.0)
+    assert g.ratio("ctr", "aor") == pytest.approx(1.25)
+    assert g.ratio("gre", "aet") is None
+
+
+def test_single_run_has_zero_std_and_no_success_gives_none():
+    (g,) = summarise(
+        [rec("rgx", aet=80.0), rec("mtsp", outcome="error"), rec("mtsp", seed=1, outcome="error")]
+    )
+    assert g.methods["rgx"].aet is not None
+    assert g.methods["rgx"].aet.std == 0.0
+    m = g.methods["mtsp"]
+    assert (m.successes, m.aet, m.adt, m.aor) == (0, None, None, None)
+    assert g.ratio("mtsp") is None
+
+
+def headline_runs():
+    return [
+        # map a: best baseline gre (150), rgx 100 -> 2/3, rgx fastest.
+        rec("rgx", "a", aet=100.0),
+        rec("ctr", "a", aet=200.0),
+        rec("gre", "a", aet=150.0),
+        rec("mtsp", "a", outcome="error"),
+        # map b: only ctr (40; mtsp failed everywhere), rgx 80 -> 2, rgx slower.
+        rec("rgx", "b", aet=80.0),
+        rec("ctr", "b", aet=40.0),
+        rec("mtsp", "b", outcome="time cap"),
+        # map c: rgx never succeeded -> left out.
+        rec("rgx", "c", outcome="time cap"),
+        rec("ctr", "c", aet=10.0),
+        # another team size on map a.
+        rec("rgx", "a", robots=4, aet=50.0),
+        rec("ctr", "a", robots=4, aet=100.0),
+    ]
+
+
+def test_headline_geometric_mean_over_maps():
+    h2, h4 = headlines(summarise(headline_runs()))
+    assert (h2.robots, h2.compute_time, h4.robots) == (2, "measured", 4)
+    assert [v.map for v in h2.maps] == ["a", "b"]
+    assert [v.best_baseline for v in h2.maps] == ["gre", "ctr"]
+    assert h2.geomean_ratio == pytest.approx(math.sqrt(2 / 3 * 2))
+    assert h2.rgx_fastest == 1
+    assert h2.left_out == ("c",)
+    line = h2.line()
+    assert line.startswith(
+        "2 robots, compute measured: rgx AET = 1.15 x best baseline "
+        "(geometric mean over 2 maps; rgx fastest on 1/2)"
+    )
+    assert "1 map left out" in line
+    assert "c" in line.split("left out")[1]
+    assert h4.geomean_ratio == pytest.approx(0.5)
+    assert h4.line() == (
+        "4 robots, compute measured: rgx AET = 0.50 x best baseline "
+        "(geometric mean over 1 map; rgx fastest on 1/1)"
+    )
+
+
+def test_summary_markdown_has_tables_failures_and_headline():
+    groups = summarise(one_group() + headline_runs())
+    md = summary_markdown(groups, command="rgx bench --maps m1", wall_time_s=125.0)
+    assert "rgx bench --maps m1" in md
+    assert "125.0 s (2.1 min)" in md
+    assert "### m1, 2 robots, compute measured" in md
+    g = next(g for g in groups if g.map == "m1")
+    rgx_row = (
+        "| **rgx** (ours) | 3/3 | 110.0 ± 10.0 | 2.20 | 60.0 ± 10.0 | 1.20 ± 0.10 "
+        "| 7.0 / 40.0 | — | — | — |"
+    )
+    ctr_row = (
+        "| ctr | **2/3** ⚠ | 220.0 ± 0.0 | 2.20 | 120.0 ± 42.4 | 1.50 ± 0.00 "
+        "| 5.0 / 9.0 | 2.00 | 2.00 | 1.25 |"
+    )
+    assert table_row(g, "rgx") == rgx_row
+    assert table_row(g, "ctr") == ctr_row
+    assert rgx_row in md and ctr_row in md
+    assert md.index(rgx_row) < md.index(ctr_row)
+    assert "- ctr seed 2: time cap" in md
+    assert "## Headline" in md
+    assert md.index("## Headline") > md.index(ctr_row)
+    assert "- 2 robots, compute measured: rgx AET = " in md
+    assert "- 4 robots, compute measured: rgx AET = 0.50 x best baseline" in md
+
+
+def _rgb(hex_colour):
+    return tuple(int(hex_colour[i : i + 2], 16) for i in (1, 3, 5))
+
+
+def _colours(path):
+    img = Image.open(path)
+    img.load()
+    return img, {tuple(int(v) for v in p) for p in np.asarray(img.convert("RGB")).reshape(-1, 3)}
+
+
+def test_plot_bars_and_curves(tmp_path):
+    runs = [
+        *one_group(),
+        *(
+            rec(m, "m2", n, s, aet=a + 10 * s)
+            for m, a in (("rgx", 90.0), ("gre", 130.0))
+            for n in (2, 4)
+            for s in range(2)
+        ),
+    ]
+    paths = plot_bars(summarise(runs), tmp_path, "measured")
+    assert [p.name for p in paths] == [
+        "bars_aet_measured.png",
+        "bars_adt_measured.png",
+        "bars_aor_measured.png",
+    ]
+    for p in paths:
+        img, colours = _colours(p)
+        assert img.format == "PNG"
+        assert 600 <= img.width <= 1200 and 300 <= img.height <= 700
+        assert {_rgb(METHOD_COLOURS[m]) for m in ("rgx", "ctr", "gre")} <= colours
+    curves = plot_curves(runs, tmp_path, "measured")
+    assert curves.name == "curves_measured.png"
+    img, colours = _colours(curves)
+    # rows = maps (2), columns = team sizes (2)
+    assert 600 <= img.width <= 1200 and 500 <= img.height <= 900
+    assert _rgb(METHOD_COLOURS["rgx"]) in colours
+    with pytest.raises(ReportError, match="ignored"):
+        plot_curves(runs, tmp_path, "ignored")
+
+
+def test_resample_holds_last_value():
+    times = np.array([0.0, 0.5, 2.0, 10.0])
+    got = resample_curve([(0.0, 0.2), (1.0, 0.4), (2.0, 0.9)], times)
+    assert got.tolist() == pytest.approx([0.2, 0.3, 0.9, 0.9])
+
+
+def test_write_report_writes_everything(tmp_path):
+    runs = [*one_group(), rec("rgx", compute_time="ignored"), rec("gre", compute_time="ignored")]
+    paths = write_report(runs, tmp_path / "r", command="rgx bench", wall_time_s=3.0)
+    names = sorted(p.name for p in paths)
+    assert names == sorted(
+        [
+            "runs.json",
+            "runs.csv",
+            "summary.md",
+            *(f"bars_{m}_{c}.png" for m in ("aet", "adt", "aor") for c in ("measured", "ignored")),
+            "curves_measured.png",
+            "curves_ignored.png",
+        ]
+    )
+    assert all(p.stat().st_size > 0 for p in paths)
+    assert read_runs(tmp_path / "r") == runs
+    assert not list((tmp_path / "r").glob(".*"))
+
+
+def test_overlap_image_colours():
+    d = np.zeros((60, 100), np.int8)
+    d[0, :] = d[-1, :] = d[:, 0] = d[:, -1] = OCCUPIED
+    truth = OccupancyGrid(d, 0.1)
+    a = np.zeros(truth.shape, bool)
+    b = np.zeros(truth.shape, bool)
+    a[1:20, 1:60] = True
+    b[1:20, 40:99] = True  # overlap: rows 1..19, cols 40..59
+    scale = 3
+    img = overlap_image(truth, [a, b], scale=scale)
+    assert img.width == 100 * scale
+    assert img.height > 60 * scale  # legend strip below the map
+
+    def px(row, col):
+        return img.getpixel((col * scale + 1, (59 - row) * scale + 1))
+
+    assert OVERLAP_ROBOT_RGB[0] != ROBOT_RGB[0], "robot 0 must not be red here"
+    assert OVERLAP_RGB not in OVERLAP_ROBOT_RGB
+    assert px(10, 50) == OVERLAP_RGB
+    assert px(10, 10) == OVERLAP_ROBOT_RGB[0]
+    assert px(10, 80) == OVERLAP_ROBOT_RGB[1]
+    r, g, bl = px(40, 50)  # nobody knows it: grey
+    assert r == g == bl
+    assert px(40, 50) != px(0, 50)  # ...with the true wall showing through faintly
+    assert abs(r - UNKNOWN_RGB[0]) < 40
+    # Red only where two robots overlap: count it in the map part (the caption is at the top).
+    arr = np.asarray(img.convert("RGB"))[: 60 * scale]
+    red = np.all(arr == OVERLAP_RGB, axis=-1)
+    assert int(red.sum()) == 19 * 20 * scale * scale
+    with pytest.raises(ValueError, match="shape"):
+        overlap_image(truth, [a[:10]])

@@ -1,0 +1,104 @@
+"""The simulated-clock benchmark mode: real cores, real planner, a small map."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rgx.algo.grid import OccupancyGrid
+from rgx.evaluation.simrun import RunSpec, TeamRun, make_arena, run_once
+from rgx.maps import save_map
+from rgx.maps.mapserver import start_pose_comment
+from rgx.planjob import PlanOutcome, PlanRequest, run_plan
+
+
+@pytest.fixture(scope="module")
+def rooms(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """Two 6 x 5 m rooms joined by a 1.2 m door: explored in well under a minute."""
+    d = np.full((52, 122), 100, np.int8)
+    d[1:-1, 1:60] = 0
+    d[1:-1, 62:-1] = 0
+    d[20:32, 60:62] = 0  # the door
+    folder = tmp_path_factory.mktemp("maps")
+    path = folder / "rooms.yaml"
+    comments = [start_pose_comment((1.0, 2.5, 0.0)), start_pose_comment((1.6, 2.5, 0.0))]
+    save_map(OccupancyGrid(d, 0.1), path, comments=comments)
+    return str(path)
+
+
+@pytest.mark.parametrize("method", ["rgx", "ctr", "mtsp", "gre"])
+def test_every_method_explores_two_rooms(rooms: str, method: str) -> None:
+    rec = run_once(RunSpec(method=method, map_name=rooms, robots=2, compute_time="ignored")).record
+    assert rec.outcome == "complete", rec.reason
+    assert rec.aet_s is not None and rec.coverage >= 0.99
+    assert rec.lower_bound_s <= rec.aet_s, "nothing beats the lower bound"
+    assert rec.adt_m > 0 and rec.aor is not None and 1.0 <= rec.aor <= 2.0
+    assert rec.center_plans >= 1
+    assert (rec.client_plans > 0) == (method == "rgx"), "only rgx clients plan locally"
+    shares = [s for _, s in rec.curve]
+    assert shares == sorted(shares), "known area never shrinks"
+    assert rec.curve[-1][0] == pytest.approx(rec.aet_s)
+
+
+def test_compute_time_ignored_is_reproducible_from_the_seed(rooms: str) -> None:
+    spec = RunSpec(map_name=rooms, robots=2, compute_time="ignored", seed=3)
+    a, b = run_once(spec).record, run_once(spec).record
+    timing = {"wall_time_s": 0.0, "center_latency": None, "client_latency": None}
+    assert replace(a, **timing) == replace(b, **timing), "only the timing may differ"
+    c = run_once(replace(spec, seed=4)).record
+    assert (c.aet_s, c.adt_m) != (a.aet_s, a.adt_m), "another seed, another run"
+
+
+def slow_planner(seconds: float):
+    def plan_fn(request: PlanRequest) -> PlanOutcome:
+        out = run_plan(request)
+        return replace(out, compute_s=seconds)
+
+    return plan_fn
+
+
+@pytest.mark.parametrize("method", ["rgx", "gre"])
+def test_measured_compute_time_is_charged_to_the_simulated_clock(rooms: str, method: str) -> None:
+    spec = RunSpec(method=method, map_name=rooms, robots=1, seed=1)
+    arena = make_arena(spec)
+    fast = TeamRun(spec, arena, plan_fn=slow_planner(0.0)).run().record
+    slow = TeamRun(spec, arena, plan_fn=slow_planner(2.0)).run().record
+    ignored = (
+        TeamRun(replace(spec, compute_time="ignored"), arena, plan_fn=slow_planner(2.0))
+        .run()
+        .record
+    )
+    assert fast.aet_s is not None and slow.aet_s is not None
+    # Every plan stalls a lone robot; 2 s a plan adds at least 2 s per plan it waited for.
+    assert slow.aet_s >= fast.aet_s + 2.0 * 0.5 * (slow.center_plans + slow.client_plans) - 1
+    # Ignored: as if every plan took no time, whatever it reports.
+    assert (ignored.aet_s, ignored.adt_m, ignored.curve) == (fast.aet_s, fast.adt_m, fast.curve)
+    assert slow.center_latency is not None and slow.center_latency.median_ms == 2000.0
+
+
+def test_a_failing_planner_makes_an_error_record_not_a_crash(rooms: str) -> None:
+    def broken(request: PlanRequest) -> PlanOutcome:
+        raise RuntimeError("solver exploded")
+
+    spec = RunSpec(map_name=rooms, robots=2)
+    rec = TeamRun(spec, make_arena(spec), plan_fn=broken).run().record
+    assert rec.outcome == "error" and "solver exploded" in rec.reason and rec.aet_s is None
+
+
+def test_a_time_cap_is_a_failure_with_its_coverage(rooms: str) -> None:
+    rec = run_once(RunSpec(map_name=rooms, robots=1, time_cap_s=5.0)).record
+    assert rec.outcome == "time cap" and rec.aet_s is None
+    assert 0.0 < rec.coverage < 0.99 and rec.sim_time_s == pytest.approx(5.0, abs=0.3)
+
+
+def test_spec_validation(rooms: str) -> None:
+    with pytest.raises(ValueError, match="robot"):
+        RunSpec(robots=0)
+    with pytest.raises(ValueError, match="coverage_goal"):
+        RunSpec(coverage_goal=1.5)
+    with pytest.raises(ValueError, match="start poses"):
+        make_arena(RunSpec(map_name=rooms, robots=9))
+    assert Path(rooms).exists()
