@@ -33,6 +33,24 @@ class ObjectiveOpt(StrEnum):
     sum = "sum"
 
 
+class MethodOpt(StrEnum):
+    """rgx: the hierarchy; the others are the centralized baselines."""
+
+    rgx = "rgx"
+    ctr = "ctr"
+    mtsp = "mtsp"
+    gre = "gre"
+
+
+MethodArg = Annotated[
+    MethodOpt,
+    typer.Option(
+        help="Planning framework: rgx (hierarchical) or a centralized baseline: ctr "
+        "(RegionGraph without the hierarchy), mtsp (Voronoi + TSP), gre (greedy)."
+    ),
+]
+
+
 def fail(message: str) -> NoReturn:
     """Print a one-line error and exit with status 2 (bad input), no traceback."""
     typer.echo(f"rgx: error: {message}", err=True)
@@ -392,6 +410,7 @@ def center_cmd(
         float, typer.Option(help="Replan when a subtask runs this many metres over.")
     ] = 20.0,
     seed: Annotated[int, typer.Option(help="Seed of the planner.")] = 0,
+    method: MethodArg = MethodOpt.rgx,
     connect: ConnectOpt = None,
     listen: ListenOpt = None,
     config_file: ZenohFileOpt = None,
@@ -415,6 +434,7 @@ def center_cmd(
             objective=objective.value,
             abnormal_threshold_m=abnormal_threshold_m,
             seed=seed,
+            method=method.value,
         )
         settings.planner()
     except (ValidationError, SettingsError) as exc:
@@ -529,6 +549,7 @@ def team_cmd(
         str | None,
         typer.Option(help="Router endpoint to listen on (default: a free port on 127.0.0.1)."),
     ] = None,
+    method: MethodArg = MethodOpt.rgx,
     log_level: LogOpt = "INFO",
 ) -> None:
     """Run a whole local team (router, simulator, center, clients; one process each)."""
@@ -551,6 +572,7 @@ def team_cmd(
         progress=progress,
         log_level=log_level,
         router=router,
+        method=method.value,
     )
     try:
         report = asyncio.run(run_team(opts))

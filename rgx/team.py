@@ -27,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
+from rgx.algo.baselines import Method
+from rgx.algo.bounds import observable_mask
 from rgx.algo.grid import OccupancyGrid
-from rgx.algo.sensor import partially_explored
 from rgx.bus import Sample, Subscription, ZenohBus, ZenohConfig
 from rgx.maps import resolve_map, save_map
 from rgx.protocol import (
@@ -46,6 +47,9 @@ from rgx.protocol import (
 )
 
 log = logging.getLogger("rgx.team")
+
+COVERAGE_MARKS = (0.9, 0.95, 0.99)
+"""Shares of the observable area whose first times the metrics report."""
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,8 @@ class TeamOptions:
     """Endpoint of the team's router (default: a free TCP port on 127.0.0.1)."""
     python: str = sys.executable
     log_level: str = "INFO"
+    method: Method = "rgx"
+    """The center's framework: rgx or a centralized baseline (see ``rgx center``)."""
 
 
 @dataclass
@@ -187,6 +193,14 @@ class Monitor:
         elif msg.source in self.tracks and robot_of(key) == msg.source:
             self.tracks[msg.source].local_map = grid
 
+    def time_to_share(self, share: float) -> float | None:
+        """Simulated seconds from the start until the team map first held ``share`` of the
+        observable area (the benchmark's AET at that coverage goal), or None."""
+        for t, _, s in self.explored:
+            if s >= share:
+                return t - (self.start_t or 0.0)
+        return None
+
     @property
     def explored_share(self) -> float:
         return self.explored[-1][2] if self.explored else 0.0
@@ -214,6 +228,7 @@ class Monitor:
         return {
             "complete": self.complete_t is not None,
             "exploration_time_s": duration,
+            "started_at_s": self.start_t,
             "explored_share_of_observable": self.explored_share,
             "observable_area_m2": self.observable_cells * res,
             "distance_m": {r: tr.odometry_m for r, tr in self.tracks.items()},
@@ -225,6 +240,9 @@ class Monitor:
             "center_plan_ms": _summary(self.center_plan_ms),
             "client_plan_ms": _summary([v for tr in self.tracks.values() for v in tr.plan_ms]),
             "first_motion_after_s": self.first_motion_real_s,
+            "time_to_coverage_s": {
+                f"{share:.2f}": self.time_to_share(share) for share in COVERAGE_MARKS
+            },
             "explored_over_time": [
                 {"t_s": t - (self.start_t or 0.0), "area_m2": a, "share": s}
                 for t, a, s in self.explored
@@ -253,16 +271,6 @@ def _key_kind(key: str) -> str:
     if parts[0] == "maps" and len(parts) > 1 and parts[1] == GLOBAL:
         return "maps/global"
     return parts[0]
-
-
-def observable(
-    truth: OccupancyGrid, starts_xy: np.ndarray, sensor_range_m: float, robot_radius_m: float
-) -> np.ndarray:
-    """Cells (free or occupied) a robot of this radius could see from somewhere reachable."""
-    seen = partially_explored(
-        truth, starts_xy, 1.0, range_m=sensor_range_m, robot_radius_m=robot_radius_m
-    )
-    return np.asarray(~seen.unknown, dtype=bool)
 
 
 def free_port() -> int:
@@ -338,7 +346,7 @@ async def run_team(opts: TeamOptions) -> TeamReport:
     work = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
     logs = work / "logs"
     logs.mkdir()
-    obs = observable(truth, starts[:, :2], opts.sensor_range_m, opts.robot_radius_m)
+    obs = observable_mask(truth, starts[:, :2], opts.sensor_range_m, opts.robot_radius_m)
     started = time.monotonic()
     monitor = Monitor(robots, obs, truth, started)
 
@@ -367,7 +375,7 @@ async def run_team(opts: TeamOptions) -> TeamReport:
         launch = [
             ("sim", ["sim", "--map", opts.map_name, "--robots", str(opts.robots),
                      "--speed", str(opts.time_scale), "--speed-mps", str(opts.speed_mps)]),
-            ("center", ["center", "--robots", ",".join(robots)]),
+            ("center", ["center", "--robots", ",".join(robots), "--method", opts.method]),
             *((f"client-{r}", ["client", "--robot", r]) for r in robots),
         ]  # fmt: skip
         for name, args in launch:
@@ -398,6 +406,7 @@ async def run_team(opts: TeamOptions) -> TeamReport:
             "outcome": outcome,
             "map": opts.map_name,
             "robots": opts.robots,
+            "method": opts.method,
             "time_scale": opts.time_scale,
             "seed": opts.seed,
             "exit_codes": {c.name: c.proc.returncode for c in children},

@@ -5,13 +5,14 @@ Used by the world simulator and by benchmarks that need a partly explored map.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 import numpy.typing as npt
 
 from rgx.algo.geodesic import geodesic_distance
-from rgx.algo.grid import UNKNOWN, BoolArray, OccupancyGrid
+from rgx.algo.grid import UNKNOWN, BoolArray, FloatArray, OccupancyGrid
 from rgx.algo.rrg import traversable_mask
 
 
@@ -26,25 +27,45 @@ def scan(
     res = truth.resolution
     n_beams = beams or max(8, math.ceil(2 * math.pi * range_m / res))
     steps = max(2, math.ceil(range_m / (0.5 * res)) + 1)
-    ang = np.linspace(0.0, 2 * math.pi, n_beams, endpoint=False)
-    dist = np.linspace(0.0, range_m, steps)
     p = np.asarray(xy, dtype=np.float64)
-    pts = (
-        p[None, None, :]
-        + dist[None, :, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)[:, None, :]
-    )
-    rc = truth.world_to_cell(pts)
-    inside = truth.in_bounds(rc)
-    rows = np.clip(rc[..., 0], 0, truth.shape[0] - 1)
-    cols = np.clip(rc[..., 1], 0, truth.shape[1] - 1)
-    blocked = ~inside | truth.occupied[rows, cols]
+    if truth.origin[2] == 0.0:
+        # Beam samples as offsets in cells from the sensor (cached): the same cells as
+        # converting every sample point, without building the points.
+        off_x, off_y = _beam_offsets(range_m, res, n_beams, steps)
+        inv = 1.0 / res
+        rr = np.floor((p[1] - truth.origin[1]) * inv + off_y).astype(np.intp)
+        cc = np.floor((p[0] - truth.origin[0]) * inv + off_x).astype(np.intp)
+    else:
+        ang = np.linspace(0.0, 2 * math.pi, n_beams, endpoint=False)
+        dist = np.linspace(0.0, range_m, steps)
+        dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        rc = truth.world_to_cell(p[None, None, :] + dist[None, :, None] * dirs[:, None, :])
+        rr, cc = rc[..., 0], rc[..., 1]
+    n_rows, n_cols = truth.shape
+    inside = (rr >= 0) & (rr < n_rows) & (cc >= 0) & (cc < n_cols)
+    flat = np.clip(rr, 0, n_rows - 1) * n_cols + np.clip(cc, 0, n_cols - 1)
+    blocked = ~inside | truth.occupied.reshape(-1)[flat]
     # Index of the first blocking sample per beam (steps if none).
     first = np.where(blocked.any(axis=1), blocked.argmax(axis=1), steps)
     upto = np.arange(steps)[None, :] <= first[:, None]
     seen = upto & inside
-    mask = np.zeros(truth.shape, dtype=bool)
-    mask[rows[seen], cols[seen]] = True
-    return mask
+    mask = np.zeros(n_rows * n_cols, dtype=bool)
+    mask[flat[seen]] = True
+    return mask.reshape(n_rows, n_cols)
+
+
+@functools.lru_cache(maxsize=16)
+def _beam_offsets(
+    range_m: float, res: float, n_beams: int, steps: int
+) -> tuple[FloatArray, FloatArray]:
+    """(beams, steps) x and y offsets of the beam samples, in cells."""
+    ang = np.linspace(0.0, 2 * math.pi, n_beams, endpoint=False)
+    dist = np.linspace(0.0, range_m, steps) / res
+    off_x = np.cos(ang)[:, None] * dist[None, :]
+    off_y = np.sin(ang)[:, None] * dist[None, :]
+    off_x.flags.writeable = False
+    off_y.flags.writeable = False
+    return off_x, off_y
 
 
 def reveal(known: OccupancyGrid, truth: OccupancyGrid, seen: BoolArray) -> OccupancyGrid:

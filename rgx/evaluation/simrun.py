@@ -28,7 +28,7 @@ import logging
 import time
 import traceback
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -401,6 +401,24 @@ class TeamRun:
             {r: self.sim.trajectory(r) for r in self.robots},
             merged,
         )
+
+
+def live_like(spec: RunSpec, time_scale: float, sim: SimSettings | None = None) -> RunSpec:
+    """``spec`` with the conditions of a live team at ``rgx team --speed time_scale``: plan
+    time charged at the effective speed, the live simulator's map and pose rates (per real
+    second there), and the live solver time limits. Its runs are what the live team should
+    reproduce (see bench/agreement.py)."""
+    s = sim or SimSettings()
+    speed = min(time_scale, s.max_step_s * s.tick_hz)  # the live sim's steps are capped
+    return replace(
+        spec,
+        compute_time="measured",
+        compute_scale=speed,
+        map_hz=s.map_hz / speed,
+        pose_hz=s.pose_hz / speed,
+        step_s=min(s.max_step_s, speed / s.tick_hz),
+        solver_solutions=None,
+    )
 
 
 def latency(values_ms: list[float]) -> Latency | None:
