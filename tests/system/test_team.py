@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from rgx.evaluation.simrun import RunSpec, TeamRun, live_like, make_arena
+
 pytestmark = pytest.mark.slow
 
 
@@ -66,6 +68,25 @@ def test_a_two_robot_team_explores_the_empty_map(tmp_path):
     assert set(m["distance_m"]) == {"r1", "r2"} and min(m["distance_m"].values()) > 5
     for name in ("map.yaml", "map.pgm", "final.png", "trajectories.json", "logs/center.log"):
         assert (out / name).is_file(), name
+    assert no_rgx_processes_left(str(out))
+
+    # The benchmark mode, under the live team's conditions, takes about as long: the same
+    # cores and planner; they differ in message latency and the live team's map lag.
+    live = m["time_to_coverage_s"]["0.99"]
+    spec = live_like(RunSpec(map_name="empty", robots=2, seed=0), 25.0)
+    bench = TeamRun(spec, make_arena(spec)).run().record
+    assert live is not None and bench.aet_s is not None
+    assert 0.6 < live / bench.aet_s < 1.6, (live, bench.aet_s)
+
+
+def test_a_live_team_runs_a_centralized_baseline(tmp_path):
+    out = tmp_path / "gre"
+    r = run_team(out, "--method", "gre")
+    assert r.returncode == 0, r.stderr[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["outcome"] == "complete" and m["method"] == "gre"
+    assert m["explored_share_of_observable"] >= 0.95
+    assert "goal" in (out / "logs" / "center.log").read_text() or m["center_plans"] > 5
     assert no_rgx_processes_left(str(out))
 
 
