@@ -306,8 +306,8 @@ class CenterCore:
         return out
 
     def on_plan_failed(self, plan_id: int, error: str, now: float) -> None:
-        if plan_id != self.in_flight:
-            return
+        if plan_id != self.plan_id:
+            return  # an older plan: a newer one has been asked for since
         self.in_flight = None
         log.error("plan %d failed: %s; will retry", plan_id, error)
         self.pending.append(f"retry after failed plan {plan_id}")

@@ -256,7 +256,7 @@ class ClientCore:
         return [self._send_goal(path, part.first_region, now)]
 
     def on_plan_failed(self, plan_id: int, error: str, now: float) -> None:
-        if plan_id == self.in_flight:
+        if plan_id == self.plan_seq:  # the latest plan (in flight, or just delivered)
             self.in_flight = None
             self.need_plan = self.state == "exploring"
             log.error("%s: local plan failed: %s", self.robot, error)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 from collections.abc import Callable, Coroutine, Iterable, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
@@ -21,6 +22,8 @@ from rgx.algo.settings import Objective, PlannerSettings
 from rgx.bus import Bus, Subscription
 from rgx.planjob import PlanOutcome, PlanRequest
 from rgx.protocol import Clock, DropCounter, Message, encode
+
+log = logging.getLogger("rgx.node")
 
 Out = tuple[str, Message]
 PlanFn = Callable[[PlanRequest], PlanOutcome]
@@ -72,6 +75,17 @@ class PlanningCore(Protocol):
     def on_plan_failed(self, plan_id: int, error: str, now: float) -> None: ...
 
 
+def deliver_plan(core: PlanningCore, outcome: PlanOutcome, now: float) -> list[Out]:
+    """Hand ``outcome`` to ``core``; a plan the core cannot turn into messages (a value the
+    protocol rejects) counts as a failed plan, so the node plans again rather than dies."""
+    try:
+        return core.on_plan_done(outcome, now)
+    except Exception as exc:
+        log.exception("plan %d could not be used", outcome.plan_id)
+        core.on_plan_failed(outcome.plan_id, f"unusable plan: {type(exc).__name__}: {exc}", now)
+        return []
+
+
 def publish_all(bus: Bus, out: Iterable[Out]) -> None:
     for key, msg in out:
         bus.publish(key, encode(msg))
@@ -98,7 +112,7 @@ async def serve_core(
         except Exception as exc:  # a failed plan must never take the node down
             core.on_plan_failed(request.plan_id, f"{type(exc).__name__}: {exc}", now())
             return
-        publish_all(bus, core.on_plan_done(outcome, now()))
+        publish_all(bus, deliver_plan(core, outcome, now()))
 
     async def ticker(tg: asyncio.TaskGroup) -> None:
         while not stop.is_set():

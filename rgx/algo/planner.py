@@ -223,7 +223,14 @@ def plan_basis(
     dist, pred = dijkstra(adjacency, directed=True, indices=sources, return_predecessors=True)
     between = dist[:, sources]
     robot_distance = between[:k, k:]
-    vp_distance = between[k:, k:]
+    # Shortest paths never pass through a robot's position (so none runs through another
+    # robot), but a robot may drive back through where it stands: a robot that joins two
+    # parts of the graph otherwise leaves viewpoints on either side "unreachable" from
+    # each other, and a route that must link them gets an infinite cost.
+    via_robot = (robot_distance[:, :, None] + robot_distance[:, None, :]).min(
+        axis=0, initial=np.inf
+    )
+    vp_distance = np.minimum(between[k:, k:], via_robot)
     timings["distances"] = clock() - t
 
     t = clock()

@@ -84,9 +84,10 @@ class BenchOptions:
                 seed=s,
                 compute_time=ct,
             )
+            # Seeds outermost: a benchmark stopped early has whole seeds for every case.
+            for s in self.seeds
             for mp in self.maps
             for k in self.robots
-            for s in self.seeds
             for ct in self.compute_times
             for m in self.methods
         ]

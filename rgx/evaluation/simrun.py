@@ -38,6 +38,7 @@ from rgx.center import CenterCore, CenterSettings
 from rgx.client import ClientCore, ClientSettings
 from rgx.evaluation.records import ComputeTime, Latency, Method, Outcome, RunRecord
 from rgx.maps import resolve_map
+from rgx.node import PlanningCore, deliver_plan
 from rgx.planjob import PlanOutcome, PlanRequest, run_plan
 from rgx.protocol import (
     GLOBAL,
@@ -254,12 +255,12 @@ class TeamRun:
             started = False
             request = self.center.plan_request(self.t)
             if request is not None:
-                self._start(request, self.center.on_plan_done, self.center_ms)
+                self._start(request, self.center, self.center_ms)
                 started = True
             for core in self.clients.values():
                 request = core.plan_request(self.t)
                 if request is not None:
-                    self._start(request, core.on_plan_done, self.client_ms)
+                    self._start(request, core, self.client_ms)
                     started = True
             delivered = False
             while self._queue and self._queue[0].t <= self.t + 1e-9:
@@ -269,18 +270,13 @@ class TeamRun:
             if not started and not delivered:
                 return
 
-    def _start(
-        self,
-        request: PlanRequest,
-        done: Callable[[PlanOutcome, float], list[Out]],
-        latencies: list[float],
-    ) -> None:
+    def _start(self, request: PlanRequest, core: PlanningCore, latencies: list[float]) -> None:
         outcome = self.plan_fn(request)
         latencies.append(outcome.compute_s * 1000.0)
         delay = 0.0
         if self.spec.compute_time == "measured":
             delay = outcome.compute_s * self.spec.compute_scale
-        item = _Due(self.t + delay, next(self._order), lambda: done(outcome, self.t))
+        item = _Due(self.t + delay, next(self._order), lambda: deliver_plan(core, outcome, self.t))
         heapq.heappush(self._queue, item)
 
     # -- the world ------------------------------------------------------------------------

@@ -14,7 +14,7 @@ from rgx.algo.baselines import (
     voronoi_owner,
 )
 from rgx.algo.grid import OCCUPIED, OccupancyGrid
-from rgx.algo.planner import STAGES, plan
+from rgx.algo.planner import STAGES, plan, plan_basis
 from rgx.algo.rrg import segments_free
 from rgx.algo.sensor import partially_explored
 from rgx.algo.settings import PlannerSettings, SettingsError
@@ -309,3 +309,21 @@ def test_nothing_left_means_complete_for_every_method():
     for method in PLANNER_METHODS:
         p = plan_method(method, truth, [[1.0, 1.0]], rng=np.random.default_rng(0), settings=FAST)
         assert p.complete and p.assignments[0].regions == ()
+
+
+@EXAMPLES
+@given(seed=st.integers(0, 10_000), k=st.integers(1, 3))
+def test_viewpoints_a_robot_reaches_are_linked_through_it(seed: int, k: int) -> None:
+    """A robot may drive back through where it stands, so two viewpoints it reaches are
+    never further apart than its distances to them added (never infinite)."""
+    grid = rooms(seed)
+    known = partially_explored(grid, [[1.0, 1.0]], 0.4)
+    rng = np.random.default_rng(seed)
+    free = np.argwhere(known.free & (np.arange(known.shape[1])[None, :] < 40))
+    robots = known.cell_to_world(free[rng.choice(len(free), k, replace=False)])
+    basis = plan_basis(known, robots, rng=rng, settings=FAST)
+    d, vp = basis.robot_distance_m, basis.viewpoint_distance_m
+    for v in range(k):
+        ok = np.flatnonzero(np.isfinite(d[v]))
+        bound = d[v, ok][:, None] + d[v, ok][None, :]
+        assert (vp[np.ix_(ok, ok)] <= bound + 1e-9).all()

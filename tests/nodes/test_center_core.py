@@ -185,3 +185,24 @@ def test_rgx_sends_region_subtasks_and_keeps_its_replan_interval():
     core = ready_core()
     core.on_command(Command(kind="start"), 0.0)
     assert {s.mode for s in plan_round(core, 0.0)} == {"region"}
+
+
+def test_a_plan_the_protocol_rejects_is_retried_not_fatal():
+    from dataclasses import replace
+
+    from rgx.node import deliver_plan
+
+    core = ready_core()
+    core.on_command(Command(kind="start"), 0.0)
+    req = core.plan_request(0.0)
+    assert req is not None
+    bad = fake_outcome(req, [1, 1])
+    bad = replace(bad, parts=(replace(bad.parts[0], cost_m=float("inf")), bad.parts[1]))
+    assert deliver_plan(core, bad, 0.5) == []  # a Subtask cannot carry an infinite cost
+    retry = core.plan_request(1.0)
+    assert retry is not None and retry.plan_id == req.plan_id + 1
+    assert any("retry" in r for r in retry_reasons(core))
+
+
+def retry_reasons(core: CenterCore) -> list[str]:
+    return list(core._in_flight_reasons)
