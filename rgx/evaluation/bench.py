@@ -12,6 +12,7 @@ import json
 import logging
 import multiprocessing
 import os
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -143,8 +144,17 @@ def failed_record(spec: RunSpec, reason: str) -> RunRecord:
     )  # fmt: skip
 
 
-def _init_worker() -> None:
+def _init_worker(parent_pid: int) -> None:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
+
+
+def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
+    """End this worker once its benchmark process is gone (killed, even by SIGKILL): a
+    run nobody will read must not keep a core busy."""
+    while os.getppid() == parent_pid:
+        time.sleep(period_s)
+    os._exit(1)
 
 
 @dataclass
@@ -176,7 +186,12 @@ def run_bench(
     interrupted = False
     ctx = multiprocessing.get_context("spawn")
     jsonl = (opts.out / "runs.jsonl").open("a", encoding="utf-8")
-    pool = ProcessPoolExecutor(max_workers=opts.workers, mp_context=ctx, initializer=_init_worker)
+    pool = ProcessPoolExecutor(
+        max_workers=opts.workers,
+        mp_context=ctx,
+        initializer=_init_worker,
+        initargs=(os.getpid(),),
+    )
     try:
         pending: dict[Future[RunRecord], RunSpec] = {}
         queue = list(reversed(specs))

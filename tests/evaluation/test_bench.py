@@ -105,3 +105,41 @@ def test_cli_runs_a_tiny_benchmark(tmp_path: Path) -> None:
     assert "1/1 runs" in res.output and (out / "summary.md").exists()
     assert not (out / "overlap").exists() or not any((out / "overlap").iterdir())
     shutil.rmtree(out)
+
+
+@pytest.mark.slow
+def test_workers_end_when_the_benchmark_process_is_killed(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rgx", "bench", "--maps", "campus", "--robots", "1",
+         "--trials", "2", "--methods", "rgx", "--workers", "2", "--out", str(out),
+         "--no-progress"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+
+    def workers() -> list[str]:
+        ps = subprocess.run(
+            ["ps", "-ww", "-eo", "ppid,args"], capture_output=True, text=True
+        ).stdout
+        return [line for line in ps.splitlines() if "spawn_main" in line and str(proc.pid) in line]
+
+    deadline = time.monotonic() + 60
+    while len(workers()) < 2 and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert workers(), "the benchmark started no workers"
+    pids = [int(p) for p in subprocess.run(
+        ["pgrep", "-P", str(proc.pid), "-f", "spawn_main"], capture_output=True, text=True
+    ).stdout.split()]  # fmt: skip
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+    deadline = time.monotonic() + 10
+    while any(os.path.exists(f"/proc/{p}") for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    alive = [p for p in pids if os.path.exists(f"/proc/{p}")]
+    assert not alive, f"orphaned workers {alive}"
