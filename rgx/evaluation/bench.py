@@ -94,7 +94,7 @@ class BenchOptions:
         ]
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=64)
 def _arena(key: tuple[str, int, int, float, float, float]) -> Arena:
     name, robots, seed, sensor, radius, speed = key
     return make_arena(
@@ -210,7 +210,8 @@ def run_bench(
 
         submit()
         while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            # A timeout, so that a signal (Ctrl-C, SIGTERM) is handled promptly.
+            done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
             for fut in done:
                 spec = pending.pop(fut)
                 try:

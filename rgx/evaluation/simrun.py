@@ -250,17 +250,24 @@ class TeamRun:
 
     # -- planning -------------------------------------------------------------------------
     def _plans(self) -> None:
-        """Start every plan the cores ask for; hand back those due by now."""
+        """Start every plan the cores ask for; hand back those due by now.
+
+        A core starts at most one plan per simulated instant: with compute time ignored, a
+        plan whose goals fail at once (unreachable) would otherwise be followed by another
+        at the same instant, for ever, and the clock would never move.
+        """
+        planned: set[int] = set()
+        cores: list[tuple[PlanningCore, list[float]]] = [(self.center, self.center_ms)]
+        cores += [(c, self.client_ms) for c in self.clients.values()]
         while True:
             started = False
-            request = self.center.plan_request(self.t)
-            if request is not None:
-                self._start(request, self.center, self.center_ms)
-                started = True
-            for core in self.clients.values():
+            for core, latencies in cores:
+                if id(core) in planned:
+                    continue
                 request = core.plan_request(self.t)
                 if request is not None:
-                    self._start(request, core, self.client_ms)
+                    self._start(request, core, latencies)
+                    planned.add(id(core))
                     started = True
             delivered = False
             while self._queue and self._queue[0].t <= self.t + 1e-9:

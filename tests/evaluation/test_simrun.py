@@ -102,3 +102,28 @@ def test_spec_validation(rooms: str) -> None:
     with pytest.raises(ValueError, match="start poses"):
         make_arena(RunSpec(map_name=rooms, robots=9))
     assert Path(rooms).exists()
+
+
+def test_goals_that_fail_at_once_do_not_stop_the_clock(rooms: str) -> None:
+    """Ignored compute time and goals that fail at once: at most one plan per core per
+    simulated instant, so the clock moves on (an endless replan at t=0 before)."""
+    calls = 0
+
+    def unreachable(request: PlanRequest) -> PlanOutcome:
+        nonlocal calls
+        calls += 1
+        if calls > 10_000:
+            raise RuntimeError("the clock is stuck")
+        out = run_plan(request)
+        parts = []
+        for p in out.parts:
+            if p.regions:
+                far = np.array([[request.robots_xy[0][0], request.robots_xy[0][1]], [99.0, 99.0]])
+                p = replace(p, guide_path_xy=far)
+            parts.append(p)
+        return replace(out, parts=tuple(parts))
+
+    spec = RunSpec(method="gre", map_name=rooms, robots=2, compute_time="ignored", time_cap_s=5)
+    rec = TeamRun(spec, make_arena(spec), plan_fn=unreachable).run().record
+    assert rec.outcome == "time cap", rec.reason
+    assert 5 <= rec.center_plans <= 5 / spec.step_s + 2
