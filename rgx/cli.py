@@ -773,3 +773,21 @@ def bench_cmd(
     )
     if result.interrupted:
         raise typer.Exit(130)
+
+
+@app.command("bench-report")
+def bench_report_cmd(
+    folder: Annotated[Path, typer.Argument(help="A results folder of rgx bench.")],
+) -> None:
+    """Write a benchmark's report again from its runs.jsonl (for example after Ctrl-C)."""
+    from rgx.evaluation.report import ReportError, read_jsonl, write_report
+
+    try:
+        records = read_jsonl(folder)
+    except ReportError as exc:
+        fail(str(exc))
+    if not records:
+        fail(f"{folder / 'runs.jsonl'} holds no runs")
+    command = f"rgx bench-report {folder} (from {len(records)} runs in runs.jsonl)"
+    write_report(records, folder, command=command, wall_time_s=None)
+    typer.echo(f"{len(records)} runs; summary: {folder / 'summary.md'}")

@@ -120,6 +120,32 @@ def read_runs(folder: str | os.PathLike[str]) -> list[RunRecord]:
     return records
 
 
+def read_jsonl(folder: str | os.PathLike[str]) -> list[RunRecord]:
+    """The runs of ``folder/runs.jsonl`` (one JSON record a line, appended as runs finish).
+    A last line cut short (the benchmark was killed mid-write) is left out; any other bad
+    line is a :class:`ReportError` naming the file and the line."""
+    path = Path(folder) / "runs.jsonl"
+    try:
+        lines = path.read_text().splitlines()
+    except FileNotFoundError:
+        raise ReportError(f"{path}: no such file (not a results folder?)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ReportError(f"{path}: cannot read runs: {exc}") from exc
+    records = []
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            records.append(RunRecord.from_json(json.loads(line)))
+        except json.JSONDecodeError:
+            if i == len(lines) - 1:
+                break  # cut short by a kill
+            raise ReportError(f"{path}: line {i + 1} is not JSON") from None
+        except (TypeError, ValueError, KeyError) as exc:
+            raise ReportError(f"{path}: line {i + 1} is not a valid run record: {exc}") from exc
+    return records
+
+
 # -- summary -------------------------------------------------------------------------------
 
 
@@ -430,7 +456,7 @@ _TABLE_HEAD = (
 )
 
 
-def summary_markdown(groups: Sequence[Group], *, command: str, wall_time_s: float) -> str:
+def summary_markdown(groups: Sequence[Group], *, command: str, wall_time_s: float | None) -> str:
     """The benchmark summary as Markdown: header, one table per group, then the headline."""
     n_runs = sum(s.runs for g in groups for s in g.methods.values())
     n_ok = sum(s.successes for g in groups for s in g.methods.values())
@@ -443,8 +469,12 @@ def summary_markdown(groups: Sequence[Group], *, command: str, wall_time_s: floa
         command,
         "```",
         "",
-        f"Wall-clock cost: {wall_time_s:.1f} s ({wall_time_s / 60:.1f} min). "
-        f"Runs: {n_runs}, {n_ok} succeeded"
+        (
+            f"Wall-clock cost: {wall_time_s:.1f} s ({wall_time_s / 60:.1f} min). "
+            if wall_time_s is not None
+            else "Wall-clock cost: not recorded (report made again from the runs). "
+        )
+        + f"Runs: {n_runs}, {n_ok} succeeded"
         + (f", **{n_runs - n_ok} failed** (see below each table)." if n_ok < n_runs else "."),
         "",
         "Means ± sample standard deviations are over the *successful* runs only (column "
@@ -650,7 +680,7 @@ def write_report(
     folder: str | os.PathLike[str],
     *,
     command: str,
-    wall_time_s: float,
+    wall_time_s: float | None,
 ) -> list[Path]:
     """Write runs.json/csv, summary.md and the plots of every compute-time mode present;
     return the paths written."""

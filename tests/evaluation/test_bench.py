@@ -143,3 +143,27 @@ def test_workers_end_when_the_benchmark_process_is_killed(tmp_path: Path) -> Non
         time.sleep(0.2)
     alive = [p for p in pids if os.path.exists(f"/proc/{p}")]
     assert not alive, f"orphaned workers {alive}"
+
+
+def test_bench_report_rebuilds_the_report_from_runs_jsonl(tmp_path: Path) -> None:
+    room = str(small_room(tmp_path))
+    out = tmp_path / "r"
+    opts = BenchOptions(
+        methods=("rgx",), maps=(room,), robots=(1,), seeds=(0, 1), compute_times=("ignored",),
+        out=out, workers=1, pictures=False,
+    )  # fmt: skip
+    run_bench(opts, command="first")
+    (out / "summary.md").unlink()
+    (out / "runs.json").unlink()
+    with (out / "runs.jsonl").open("a") as fh:
+        fh.write('{"method": "rgx", "map"')  # a kill in mid-write
+    res = CliRunner().invoke(app, ["bench-report", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "2 runs" in res.output
+    assert "not recorded" in (out / "summary.md").read_text()
+    assert len(read_runs(out)) == 2
+    (out / "runs.jsonl").write_text("garbage\n{}\n")
+    res = CliRunner().invoke(app, ["bench-report", str(out)])
+    assert res.exit_code == 2 and "line 1 is not JSON" in res.output
+    res = CliRunner().invoke(app, ["bench-report", str(tmp_path / "nowhere")])
+    assert res.exit_code == 2 and "no such file" in res.output
