@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from rgx.algo.grid import OCCUPIED, OccupancyGrid
+from rgx.algo.grid import OCCUPIED, FloatArray, OccupancyGrid
+from rgx.algo.planner import Plan, RobotAssignment
+from rgx.algo.rrg import segments_free
 
 
 def rooms(seed: int, rows: int = 80, cols: int = 120) -> OccupancyGrid:
@@ -16,3 +18,16 @@ def rooms(seed: int, rows: int = 80, cols: int = 120) -> OccupancyGrid:
         r, c = rng.integers(2, rows - 10), rng.integers(15, cols - 10)
         d[r : r + rng.integers(3, 15), c : c + rng.integers(3, 15)] = OCCUPIED
     return OccupancyGrid(d, 0.1)
+
+
+def check_guide_path(p: Plan, a: RobotAssignment, grid: OccupancyGrid) -> FloatArray | None:
+    """The assignment's guide path, checked: empty without a region, else from the robot
+    to its first region's viewpoint through free cells only (None when empty)."""
+    if not a.regions:
+        assert a.guide_path_xy.shape == (0, 2)
+        return None
+    path = a.guide_path_xy
+    assert np.allclose(path[0], p.robots_xy[a.robot])
+    assert np.allclose(path[-1], p.graph.regions[a.regions[0]].viewpoint_xy)
+    assert segments_free(grid, grid.free, path[:-1], path[1:]).all()
+    return path

@@ -15,12 +15,11 @@ from rgx.algo.baselines import (
 )
 from rgx.algo.grid import OCCUPIED, OccupancyGrid
 from rgx.algo.planner import STAGES, plan, plan_basis
-from rgx.algo.rrg import segments_free
 from rgx.algo.sensor import partially_explored
 from rgx.algo.settings import PlannerSettings, SettingsError
 from rgx.maps.builtin import resolve_map
 
-from .helpers import rooms
+from .helpers import check_guide_path, rooms
 
 FAST = PlannerSettings(solver_solution_limit=20)
 EXAMPLES = settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -62,13 +61,9 @@ def check_common(p, grid):
         labels = [p.graph.regions[r].label for r in a.regions]
         assert (a.roi == np.isin(p.labels, labels)).all()
         assert a.cost_m == pytest.approx(p.problem.route_cost(a.robot, list(a.regions)))
-        if not a.regions:
-            assert a.guide_path_xy.shape == (0, 2)
+        path = check_guide_path(p, a, grid)
+        if path is None:
             continue
-        path = a.guide_path_xy
-        assert np.allclose(path[0], p.robots_xy[a.robot])
-        assert np.allclose(path[-1], p.graph.regions[a.regions[0]].viewpoint_xy)
-        assert segments_free(grid, grid.free, path[:-1], path[1:]).all()
         length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
         assert length == pytest.approx(d[a.robot, a.regions[0]], abs=1e-3)
     # Travel only: the first arc costs the RRG distance, the route end nothing.

@@ -6,11 +6,10 @@ from hypothesis import strategies as st
 from rgx.algo.grid import OCCUPIED, OccupancyGrid
 from rgx.algo.partition import NO_REGION, open_unknown
 from rgx.algo.planner import STAGES, plan
-from rgx.algo.rrg import segments_free
 from rgx.algo.sensor import partially_explored
 from rgx.algo.settings import PlannerSettings, SettingsError
 
-from .helpers import rooms
+from .helpers import check_guide_path, rooms
 
 FAST = PlannerSettings(solver_solution_limit=20)
 
@@ -34,14 +33,8 @@ def check_plan(p, grid):
         assert p.rrg.traversable[rc[0], rc[1]]
     # Guide paths: from the robot to its first viewpoint, through free cells only.
     for a in p.assignments:
-        if not a.regions:
-            assert a.guide_path_xy.shape == (0, 2)
-            continue
-        path = a.guide_path_xy
-        assert np.allclose(path[0], p.robots_xy[a.robot])
-        assert np.allclose(path[-1], p.graph.regions[a.regions[0]].viewpoint_xy)
-        assert segments_free(grid, grid.free, path[:-1], path[1:]).all()
         assert a.cost_m == pytest.approx(p.problem.route_cost(a.robot, list(a.regions)))
+        check_guide_path(p, a, grid)
     assert set(p.timings_s) == set(STAGES)
 
 

@@ -201,8 +201,4 @@ def test_a_plan_the_protocol_rejects_is_retried_not_fatal():
     assert deliver_plan(core, bad, 0.5) == []  # a Subtask cannot carry an infinite cost
     retry = core.plan_request(1.0)
     assert retry is not None and retry.plan_id == req.plan_id + 1
-    assert any("retry" in r for r in retry_reasons(core))
-
-
-def retry_reasons(core: CenterCore) -> list[str]:
-    return list(core._in_flight_reasons)
+    assert any("retry" in r for r in core._in_flight_reasons)
