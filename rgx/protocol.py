@@ -53,6 +53,11 @@ MAX_PAYLOAD_BYTES: Final = 16 * 1024 * 1024
 MAX_GRID_CELLS: Final = 25_000_000
 """Largest grid accepted from the wire (5000 x 5000 cells)."""
 MAX_PATH_POINTS: Final = 10_000
+MAX_STRUCTURE_BYTES: Final = 512 * 1024
+"""Most bytes a payload may hold outside the binary values (grid and mask data) of its map
+and of the maps in it. The rest unpacks into Python objects of up to 70 times its size:
+16 MiB of empty arrays would be a gigabyte of lists and 20 s of garbage collection. A
+longest path takes about 190 kB."""
 
 GLOBAL: Final = "global"
 _ROBOT_PATTERN = r"^[a-z][a-z0-9_]{0,31}$"
@@ -309,6 +314,8 @@ class Progress(Message):
     expected_workload_m: NonNegative
     plans: int = Field(default=0, ge=0)
     last_plan_ms: NonNegative = 0.0
+    autonomous: bool = False
+    """Exploring on its own (the whole map as ROI) because no center is up."""
 
 
 CommandKind = Literal["start", "stop", "replan"]
@@ -334,6 +341,8 @@ class CenterStatus(Message):
     """Regions left in the last plan."""
     last_plan_ms: NonNegative = 0.0
     reason: str = Field(default="", max_length=200)
+    robots: list[RobotId] = Field(default_factory=list, max_length=256)
+    """The robots taking part in plans (whose clients are up)."""
 
 
 MESSAGE_TYPES: Final[dict[str, type[Message]]] = {
@@ -368,9 +377,15 @@ def decode(payload: bytes, expected: type[M]) -> M:
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise ProtocolError(kind, f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
     try:
+        if len(payload) > MAX_STRUCTURE_BYTES and _structure_bytes(payload) > MAX_STRUCTURE_BYTES:
+            raise ProtocolError(
+                kind, f"more than {MAX_STRUCTURE_BYTES} bytes outside binary values"
+            )
         body = msgpack.unpackb(
             payload, raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD_BYTES
         )
+    except ProtocolError:
+        raise
     except Exception as exc:  # msgpack raises several unrelated types
         raise ProtocolError(kind, f"not msgpack ({type(exc).__name__})") from None
     if not isinstance(body, dict):
@@ -387,6 +402,44 @@ def decode(payload: bytes, expected: type[M]) -> M:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first.get("loc", ()))
         raise ProtocolError(kind, f"{where or 'message'}: {first.get('msg', 'invalid')}") from None
+
+
+_BIN_HEADER_BYTES: Final = {0xC4: 2, 0xC5: 3, 0xC6: 5}
+"""msgpack bin 8, 16 and 32: the bytes of the header before the data."""
+_MAX_MAP_ENTRIES: Final = 64
+
+
+def _structure_bytes(payload: bytes) -> int:
+    """The bytes of ``payload`` outside the bin values of its top-level map and of the maps
+    directly in it, measured without unpacking anything (msgpack's ``skip``); counting stops
+    once past :data:`MAX_STRUCTURE_BYTES`. Raises ValueError (or another msgpack error) on a
+    map of more than 64 entries or a malformed payload."""
+    unpacker = msgpack.Unpacker(max_buffer_size=len(payload))
+    unpacker.feed(payload)
+    total = 0
+
+    def walk(depth: int) -> None:
+        nonlocal total
+        start = unpacker.tell()
+        head = payload[start]
+        if head in _BIN_HEADER_BYTES:
+            unpacker.skip()
+            total += _BIN_HEADER_BYTES[head]
+        elif depth < 2 and (0x80 <= head <= 0x8F or head in (0xDE, 0xDF)):
+            entries = unpacker.read_map_header()
+            if entries > _MAX_MAP_ENTRIES:
+                raise ValueError(f"a map of {entries} entries")
+            total += unpacker.tell() - start
+            for _ in range(2 * entries):
+                if total > MAX_STRUCTURE_BYTES:
+                    return
+                walk(depth + 1)
+        else:
+            unpacker.skip()
+            total += unpacker.tell() - start
+
+    walk(0)
+    return total
 
 
 # -- key expressions -----------------------------------------------------------------------
@@ -445,9 +498,19 @@ def robot_of(key: str) -> str | None:
 # -- dropping bad input --------------------------------------------------------------------
 
 
+MAX_DROP_KINDS: Final = 64
+"""Kinds a :class:`DropCounter` tells apart; later new kinds count as "other problems"."""
+_MAX_PROBLEM_CHARS: Final = 200
+
+
 class DropCounter:
     """Counts refused messages per (key, problem kind) and logs each kind once per
-    ``log_every_s`` seconds, so a flood of garbage costs one log line, not thousands."""
+    ``log_every_s`` seconds, so a flood of garbage costs one log line, not thousands.
+
+    A problem can quote the sender (a type tag, a field name), so kinds are cut to 200
+    characters and at most :data:`MAX_DROP_KINDS` of them are kept apart: random tags
+    cannot grow the counts or the log without bound.
+    """
 
     def __init__(self, logger: logging.Logger | None = None, log_every_s: float = 10.0) -> None:
         self.counts: dict[str, int] = {}
@@ -460,15 +523,18 @@ class DropCounter:
         return sum(self.counts.values())
 
     def drop(self, key: str, problem: str) -> None:
-        kind = f"{key.split('/', 1)[0]}: {problem.split(':', 1)[0]}"
+        prefix = key.split("/", 1)[0][:_MAX_PROBLEM_CHARS]
+        kind = f"{prefix}: {problem.split(':', 1)[0]}"[:_MAX_PROBLEM_CHARS]
+        if kind not in self.counts and len(self.counts) >= MAX_DROP_KINDS:
+            kind = f"{prefix}: other problems"
         self.counts[kind] = self.counts.get(kind, 0) + 1
         now = time.monotonic()
         if now - self._last_log.get(kind, -math.inf) >= self._every:
             self._last_log[kind] = now
             self._log.warning(
                 "dropped message on %s (%s); %d of this kind so far",
-                key,
-                problem,
+                key[:_MAX_PROBLEM_CHARS],
+                problem[:_MAX_PROBLEM_CHARS],
                 self.counts[kind],
             )
 

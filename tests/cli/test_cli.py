@@ -1,6 +1,7 @@
 import json
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from rgx.cli import app
@@ -89,3 +90,151 @@ def test_node_commands_refuse_bad_options_with_one_line():
     assert r.exit_code == 2 and "proto/address" in r.stderr
     r = runner.invoke(app, ["team", "--map", "empty", "--speed", "0"])
     assert r.exit_code == 2 and "--speed" in r.stderr
+
+
+# -- rgx rogue, and bad files and options of the node commands -----------------------------
+
+
+def one_error_line(r) -> str:
+    """The single ``rgx: error:`` line of a refused command (exit status 2, no traceback)."""
+    assert r.exit_code == 2, r.output
+    assert not r.exception or isinstance(r.exception, SystemExit), r.exception
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rgx: error: "), r.stderr
+    return lines[0]
+
+
+def test_rogue_refuses_bad_options_with_one_line(tmp_path):
+    cases = [
+        (["--hz", "-1"], "--hz must be"),
+        (["--hz", "nan"], "--hz must be"),
+        (["--flood-hz", "inf", "--flood-key", "pose/r1"], "--flood-hz must be"),
+        (["--flood-hz", "100"], "--flood-hz needs --flood-key"),
+        (["--flood-key", "pose/r9", "--flood-hz", "100"], "not a key of this team"),
+        (["--flood-key", "alive/center", "--flood-hz", "100"], "not a key of this team"),
+        (["--hz", "0"], "nothing to send"),
+        (["--duration-s", "-2"], "--duration-s must be"),
+        (["--robots", "r1,R2"], "--robots"),
+        (["--robots", "r1,r1"], "--robots"),
+        (["--robots", ""], "--robots"),
+        (["--connect", "localhost:7447"], "proto/address"),
+        (["--zenoh-config", str(tmp_path / "none.json5")], "is not a file"),
+    ]
+    for args, problem in cases:
+        line = one_error_line(runner.invoke(app, ["rogue", *args]))
+        assert problem in line, (args, line)
+
+
+def test_a_corrupt_zenoh_config_is_one_line_for_every_node_command(tmp_path):
+    broken = tmp_path / "broken.json5"
+    broken.write_text('{"mode": ')
+    for cmd in (
+        ["sim", "--map", "empty"],
+        ["center"],
+        ["client"],
+        ["router"],
+        ["rogue"],
+        ["stop"],
+        ["replan"],
+    ):
+        line = one_error_line(runner.invoke(app, [*cmd, "--zenoh-config", str(broken)]))
+        assert "broken.json5" in line, cmd
+
+
+def test_a_router_that_cannot_listen_is_one_line():
+    # 192.0.2.1 is TEST-NET-1: no machine has it, so the listener cannot bind.
+    line = one_error_line(runner.invoke(app, ["router", "--listen", "tcp/192.0.2.1:7447"]))
+    assert "192.0.2.1" in line
+
+
+def test_bad_map_files_are_one_line_for_every_map_command(tmp_path):
+    not_png = tmp_path / "map.png"
+    not_png.write_bytes(b"\x89PNG\r\n\x1a\n but not really an image")
+    yaml_of = tmp_path / "fake.yaml"
+    yaml_of.write_text(
+        "image: map.png\nresolution: 0.1\norigin: [0, 0, 0]\nnegate: 0\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    )
+    corrupt = tmp_path / "corrupt.yaml"
+    corrupt.write_text("image: map.pgm\nresolution: [0.1\n")
+    for path, problem in [
+        (tmp_path / "missing.yaml", "not found"),
+        (corrupt, "YAML syntax error"),
+        (yaml_of, "cannot decode image"),
+        (not_png, "not UTF-8"),
+    ]:
+        for cmd in (
+            ["plan", "--map", str(path), "-o", str(tmp_path / "p.png")],
+            ["sim", "--map", str(path)],
+            ["export-map", str(path), str(tmp_path / "out" / "x.yaml")],
+            ["team", "--map", str(path), "--out", str(tmp_path / "team")],
+            ["bench", "--maps", str(path), "--out", str(tmp_path / "bench")],
+        ):
+            line = one_error_line(runner.invoke(app, cmd))
+            assert problem in line, (cmd, line)
+
+
+def test_bad_option_values_are_one_line():
+    for cmd, problem in [
+        (["sim", "--map", "empty", "--speed", "-1"], "time_scale"),
+        (["sim", "--map", "empty", "--speed-mps", "nan"], "speed_mps"),
+        (["center", "--abnormal-threshold-m", "-5"], "abnormal_threshold_m"),
+        (["client", "--robot-radius-m", "-1"], "robot_radius_m"),
+        (["team", "--map", "empty", "--speed", "-3"], "--speed"),
+        (["team", "--map", "empty", "--router", "tcp/127.0.0.1"], "needs a port"),
+        (["bench", "--methods", "foo"], "unknown foo"),
+        (["bench", "--time-cap-s", "-1"], "--time-cap-s"),
+        (["stop", "--connect", "nonsense"], "proto/address"),
+    ]:
+        assert problem in one_error_line(runner.invoke(app, cmd)), cmd
+
+
+@pytest.mark.slow
+def test_stop_without_a_router_is_one_line():
+    """The client session waits 10 s for a router, then the command gives up cleanly."""
+    line = one_error_line(runner.invoke(app, ["stop", "--connect", "tcp/127.0.0.1:1"]))
+    assert "cannot open a Zenoh client session" in line
+
+
+@pytest.mark.slow
+@pytest.mark.asyncio
+async def test_rogue_publishes_over_zenoh_and_prints_a_summary(tmp_path):
+    import asyncio
+    import sys
+    import tempfile
+
+    from rgx.bus import ZenohBus, ZenohConfig
+
+    with tempfile.TemporaryDirectory(prefix="rgx-") as short:  # a socket path is short
+        endpoint = f"unixsock-stream/{short}/router.sock"
+        router = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "rgx", "router", "--listen", endpoint, "--log-level", "WARNING"
+        )
+        try:
+            async with asyncio.timeout(60):
+                bus = await ZenohBus.open(ZenohConfig(connect=(endpoint,)))
+                got = bus.subscribe("**", policy="fifo", depth=1 << 16)
+                rogue = await asyncio.create_subprocess_exec(
+                    *[sys.executable, "-m", "rgx", "rogue", "--connect", endpoint],
+                    *["--robots", "r1,r2", "--hz", "300", "--duration-s", "1.5", "--seed", "4"],
+                    *["--flood-key", "pose/r2", "--flood-hz", "200", "--log-level", "WARNING"],
+                    stdout=asyncio.subprocess.PIPE,
+                )
+                out, _ = await rogue.communicate()
+                await asyncio.sleep(0.5)
+                received = []
+                while (s := got.get_nowait()) is not None:
+                    received.append(s)
+                await bus.aclose()
+        finally:
+            router.terminate()
+            await router.wait()
+    assert rogue.returncode == 0
+    lines = out.decode().splitlines()
+    assert len(lines) == 1
+    summary = json.loads(lines[0])
+    assert 0.7 * 500 * 1.5 <= summary["sent"] <= 1.1 * 500 * 1.5
+    assert summary["flood"]["key"] == "pose/r2" and summary["flood"]["sent"] > 0.7 * 200 * 1.5
+    assert summary["sent"] == sum(summary["kinds"].values()) == sum(summary["keys"].values())
+    assert len(received) >= 0.9 * (summary["sent"] - summary["kinds"]["oversized"])
+    assert {s.key for s in received} == set(summary["keys"])
