@@ -10,6 +10,16 @@ reported done or failed; abnormal progress, ``explored + remaining - expected >=
 abnormal_threshold_m`` (workloads in metres, see :class:`rgx.protocol.Progress`).
 Triggers that arrive while a plan is running are merged into one plan after it.
 
+Faults. A robot takes part in plans while its client's liveliness token
+(``alive/client/<robot>``) exists: when the token goes (the client was killed, hung past
+the Zenoh lease, or lost its network) the center replans without the robot, so the others
+take over its regions; when it comes back the center replans with it. A subtask that a
+robot's progress reports have not acknowledged within ``subtask_resend_s`` is sent again
+(a repeated subtask is harmless: clients ignore ids they have seen). A center that starts
+while clients already report subtasks (it was restarted) takes the exploration over:
+subtask ids continue above every id the clients report, and the first plan waits for a
+map from every robot (robots publish full maps, so one of each is the whole picture).
+
 ``method`` chooses the framework. "rgx" is the hierarchy above. The centralized baselines
 ("ctr": the same RegionGraph plan, "mtsp", "gre") send each robot its navigation goal as a
 "goal" subtask and replan, for the whole team, whenever any robot reaches or fails its
@@ -73,6 +83,8 @@ class CenterSettings(NodePlanning):
     status_hz: float = Field(1.0, gt=0)
     idle_replan_s: float = Field(10.0, gt=0)
     """A robot left without a region asks for a new plan this often (simulated s)."""
+    subtask_resend_s: float = Field(3.0, gt=0)
+    """Send a subtask again when no progress report acknowledged it this long (simulated s)."""
 
     @property
     def centralized(self) -> bool:
@@ -96,6 +108,10 @@ class RobotView:
     finish_reported: bool = False
     """Whether this subtask's done/failed report has triggered a plan already."""
     idle_trigger_t: float = -math.inf
+    alive: bool = True
+    """Whether the robot's client is up (its liveliness token exists)."""
+    sent_t: float = -math.inf
+    """When its current subtask was last sent (simulated s)."""
 
 
 @dataclass(frozen=True)
@@ -133,15 +149,57 @@ class CenterCore:
     _next_map_t: float = 0.0
     _next_status_t: float = 0.0
     _map_dirty: bool = False
+    _in_flight_robots: tuple[str, ...] = ()
+    _map_seqs: dict[str, int] = field(default_factory=dict)
+    taking_over: bool = False
+    """Started while the clients were already exploring (a restarted center)."""
+    membership_changes: list[tuple[float, str, bool]] = field(default_factory=list)
+    """(simulated s, robot, alive) for every liveliness change seen."""
     reason: str = ""
 
     def __post_init__(self) -> None:
         self.views = {r: RobotView() for r in self.robots}
 
     # -- inputs ---------------------------------------------------------------------------
+    def track_liveliness(self) -> None:
+        """From now on, robots take part only while their client's token is seen."""
+        for view in self.views.values():
+            view.alive = False
+
+    @property
+    def active(self) -> list[str]:
+        """The robots that take part in plans (in team order)."""
+        return [r for r, v in self.views.items() if v.alive]
+
+    def on_robot_alive(self, robot: str, alive: bool, now: float) -> None:
+        """The client of ``robot`` appeared or disappeared."""
+        view = self.views.get(robot)
+        if view is None or view.alive == alive:
+            return
+        view.alive = alive
+        self.membership_changes.append((now, robot, alive))
+        if not alive:
+            view.subtask = None  # it may come back with a fresh client: a new subtask then
+            view.progress = None
+        if self.state == "exploring":
+            what = "rejoined" if alive else "lost"
+            log.warning(
+                "robot %s %s (client liveliness) at t=%.1f; replanning with %s",
+                robot,
+                what,
+                now,
+                ", ".join(self.active) or "no robot",
+            )
+            self._trigger(now, f"{robot} {what}")
+        else:
+            log.info("robot %s %s", robot, "up" if alive else "down")
+
     def on_map(self, msg: MapUpdate, now: float) -> None:
         if msg.source not in self.views:
             return
+        if msg.seq < self._map_seqs.get(msg.source, -1):
+            return  # older than one already merged (reordered); the newer one holds it all
+        self._map_seqs[msg.source] = msg.seq
         grid = msg.grid.to_grid()
         if self.merged is not None and (
             grid.shape != self.merged.shape
@@ -175,6 +233,19 @@ class CenterCore:
         if view.progress is not None and msg.seq <= view.progress.seq and msg.t <= view.progress.t:
             return  # stale or repeated
         view.progress = msg
+        if msg.subtask_id > self.subtask_id:
+            # A restarted center: go on numbering above every subtask the robots hold, or
+            # they would ignore ours as old.
+            self.subtask_id = msg.subtask_id
+        if self.state == "waiting" and msg.subtask_id >= 0:
+            self.state = "exploring"
+            self.taking_over = True
+            log.warning(
+                "%s reports subtask %d: taking over a running exploration",
+                msg.robot,
+                msg.subtask_id,
+            )
+            self._trigger(now, "taking over a running exploration")
         current = view.subtask
         if self.state != "exploring" or current is None or msg.subtask_id != current.subtask_id:
             return  # a report on an old subtask changes nothing
@@ -224,15 +295,22 @@ class CenterCore:
             return None
         if now - self.last_plan_t < self.settings.replan_interval_s:
             return None
-        if self.merged is None or any(v.pose is None for v in self.views.values()):
+        robots = self.active
+        if not robots or self.merged is None:
             return None
+        if any(self.views[r].pose is None for r in robots):
+            return None
+        if self.taking_over and any(r not in self.local_maps for r in robots):
+            return None  # a restarted center: wait for the whole picture
         self.plan_id += 1
         self.in_flight = self.plan_id
         self._in_flight_reasons = tuple(self.pending)
         self._in_flight_t = now
         self.pending.clear()
         self.last_plan_t = now
-        xy = np.array([[v.pose.x, v.pose.y] for v in self.views.values() if v.pose is not None])
+        self._in_flight_robots = tuple(robots)
+        poses = [self.views[r].pose for r in robots]
+        xy = np.array([[p.x, p.y] for p in poses if p is not None])
         odometry = sum(v.pose.odometry_m for v in self.views.values() if v.pose is not None)
         return PlanRequest(
             plan_id=self.plan_id,
@@ -273,7 +351,10 @@ class CenterCore:
             return [self.status_message(now)]
         out: list[Out] = []
         goal_mode = self.settings.centralized
-        for robot, part in zip(self.views, outcome.parts, strict=True):
+        for robot, part in zip(self._in_flight_robots, outcome.parts, strict=True):
+            view = self.views[robot]
+            if not view.alive:
+                continue  # lost while the plan ran; a replan without it is pending
             self.subtask_id += 1
             msg = Subtask(
                 robot=robot,
@@ -288,8 +369,8 @@ class CenterCore:
                 travel_per_area_m_per_m2=outcome.travel_per_area_m_per_m2,
                 mode="goal" if goal_mode else "region",
             )
-            view = self.views[robot]
             view.subtask = msg
+            view.sent_t = now
             view.abnormal_reported = False
             view.finish_reported = False
             if part.regions == 0:
@@ -314,7 +395,7 @@ class CenterCore:
 
     # -- periodic output ------------------------------------------------------------------
     def tick(self, now: float) -> list[Out]:
-        out: list[Out] = []
+        out: list[Out] = self._resend(now)
         if self.merged is not None and self._map_dirty and now >= self._next_map_t:
             self._map_dirty = False
             self._next_map_t = now + 1.0 / self.settings.map_publish_hz
@@ -326,6 +407,22 @@ class CenterCore:
         if now >= self._next_status_t:
             self._next_status_t = now + 1.0 / self.settings.status_hz
             out.append(self.status_message(now))
+        return out
+
+    def _resend(self, now: float) -> list[Out]:
+        """Subtasks the robots have not acknowledged in time, sent again (same id)."""
+        out: list[Out] = []
+        if self.state != "exploring":
+            return out
+        for robot, view in self.views.items():
+            sub = view.subtask
+            if sub is None or not view.alive or now - view.sent_t < self.settings.subtask_resend_s:
+                continue
+            if view.progress is not None and view.progress.subtask_id >= sub.subtask_id:
+                continue
+            view.sent_t = now
+            log.info("subtask %d to %s not acknowledged; sent again", sub.subtask_id, robot)
+            out.append((Keys.subtask(robot), sub))
         return out
 
     def status_message(self, now: float) -> Out:
@@ -340,11 +437,19 @@ class CenterCore:
             regions=last.regions if last else 0,
             last_plan_ms=last.compute_s * 1000 if last else 0.0,
             reason=self.reason,
+            robots=self.active,
         )
         return (Keys.STATUS, msg)
 
 
 # -- runner -------------------------------------------------------------------------------
+
+
+def on_map(grid: OccupancyGrid, x: float, y: float) -> bool:
+    """Whether the point (world metres) lies on ``grid``."""
+    ((row, col),) = grid.world_to_continuous([[x, y]])  # floats: no overflow for 1e300
+    rows, cols = grid.shape
+    return bool(0.0 <= row < rows and 0.0 <= col < cols)
 
 
 async def run_center(
@@ -370,9 +475,20 @@ async def run_center(
     progress = bus.subscribe(Keys.PROGRESS_ALL, policy="fifo", depth=256)
     commands = bus.subscribe(Keys.CMD, policy="fifo", depth=64)
     clocks = bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
+    core.track_liveliness()
+    clients = bus.watch_liveliness(Keys.alive("client", "*"))
 
     def send(out: list[Out]) -> None:
         publish_all(bus, out)
+
+    async def read_liveliness() -> None:
+        async for s in clients:
+            robot = robot_of(s.key)
+            if robot is None or robot not in core.views:
+                drops.drop(s.key, "liveliness token of a robot not in the team")
+                continue
+            core.on_robot_alive(robot, s.payload == b"1", clock.t)
+            send([core.status_message(clock.t)])  # who takes part, at once
 
     async def read_maps() -> None:
         async for s in maps:
@@ -394,8 +510,12 @@ async def run_center(
     async def read_poses() -> None:
         async for s in poses:
             msg = drops.parse(s.key, s.payload, Pose)
-            if msg is not None and mine(s.key, msg.robot):
-                core.on_pose(msg, clock.t)
+            if msg is None or not mine(s.key, msg.robot):
+                continue
+            if core.merged is not None and not on_map(core.merged, msg.x, msg.y):
+                drops.drop(s.key, f"pose outside the map: ({msg.x:.1f}, {msg.y:.1f})")
+                continue
+            core.on_pose(msg, clock.t)
 
     async def read_progress() -> None:
         async for s in progress:
@@ -420,9 +540,10 @@ async def run_center(
             read_poses,
             read_progress,
             read_commands,
+            read_liveliness,
             lambda: clock.follow(clocks, drops),
         ),
-        subscriptions=(maps, poses, progress, commands, clocks),
+        subscriptions=(maps, poses, progress, commands, clocks, clients),
         now=lambda: clock.t,
         stop=stop,
         executor=executor,

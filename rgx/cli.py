@@ -282,14 +282,17 @@ def zenoh_config(
     if config_file is not None and not config_file.is_file():
         fail(f"--zenoh-config {config_file} is not a file")
     try:
-        return ZenohConfig(
+        cfg = ZenohConfig(
             mode=mode,  # type: ignore[arg-type]
             connect=tuple(connect or ()),
             listen=tuple(listen or ()),
             config_file=str(config_file) if config_file else None,
         )
+        if config_file is not None:
+            cfg.to_zenoh()  # a file Zenoh cannot parse fails here, not once the node runs
     except ValueError as exc:
-        fail(str(exc))
+        fail(" ".join(str(exc).split()))  # Zenoh's parse errors span several lines
+    return cfg
 
 
 def parse_robots(value: str) -> list[str]:
@@ -336,7 +339,15 @@ def router_cmd(
             tg.create_task(watch_parent(exit_with_parent, stop))
             tg.create_task(serve_router(cfg, stop))
 
-    asyncio.run(main())
+    from rgx.bus import ZenohOpenError
+
+    problem = None
+    try:
+        asyncio.run(main())
+    except* ZenohOpenError as group:  # e.g. an address it cannot listen on
+        problem = " ".join(str(group.exceptions[0]).split())
+    if problem is not None:
+        fail(problem)
 
 
 @app.command("sim")
@@ -530,7 +541,12 @@ def _send_command(kind: str, connect: list[str] | None, config_file: Path | None
         finally:
             await bus.aclose()
 
-    asyncio.run(main())
+    from rgx.bus import ZenohOpenError
+
+    try:
+        asyncio.run(main())
+    except ZenohOpenError as exc:  # no router answered
+        fail(" ".join(str(exc).split()))
     typer.echo(f"sent {kind}")
 
 
@@ -550,10 +566,34 @@ def team_cmd(
         typer.Option(help="Router endpoint to listen on (default: a free port on 127.0.0.1)."),
     ] = None,
     method: MethodArg = MethodOpt.rgx,
+    fault: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Inject a failure (repeatable): ACTION:TARGET@T[+D], ACTION kill, stop "
+            "(SIGSTOP, SIGCONT after D) or restart (after D), TARGET center or rN, T and D "
+            "simulated seconds from the start; e.g. kill:r2@60, restart:center@60+10."
+        ),
+    ] = None,
+    checkpoint_s: Annotated[
+        float,
+        typer.Option(min=0.1, help="Real seconds between checkpoints of the results."),
+    ] = 10.0,
+    secure: Annotated[
+        bool,
+        typer.Option(
+            help="TLS links, client certificates, passwords and per-robot access rules at "
+            "the router, with throwaway credentials (see deploy/README.md)."
+        ),
+    ] = False,
     log_level: LogOpt = "INFO",
 ) -> None:
     """Run a whole local team (router, simulator, center, clients; one process each)."""
-    from rgx.team import TeamOptions, run_team
+    from rgx.team import Fault, TeamOptions, run_team
+
+    try:
+        faults = tuple(Fault.parse(f) for f in fault or ())
+    except ValueError as exc:
+        fail(f"--fault: {exc}")
 
     if out is not None and out.exists():
         fail(f"results folder {out} exists; choose another --out")
@@ -562,6 +602,8 @@ def team_cmd(
     load_truth(map_name, seed=seed)  # a bad map fails here, before any process starts
     if router is not None:
         zenoh_config(None, [router], None, mode="router")  # a bad endpoint fails here too
+        if secure and not router.startswith("tls/"):
+            fail(f"--secure needs a tls/host:port --router, not {router!r}")
     opts = TeamOptions(
         map_name=map_name,
         robots=robots,
@@ -573,6 +615,9 @@ def team_cmd(
         log_level=log_level,
         router=router,
         method=method.value,
+        faults=faults,
+        checkpoint_s=checkpoint_s,
+        secure=secure,
     )
     try:
         report = asyncio.run(run_team(opts))
@@ -791,3 +836,68 @@ def bench_report_cmd(
     command = f"rgx bench-report {folder} (from {len(records)} runs in runs.jsonl)"
     write_report(records, folder, command=command, wall_time_s=None)
     typer.echo(f"{len(records)} runs; summary: {folder / 'summary.md'}")
+
+
+@app.command("rogue")
+def rogue_cmd(
+    robots: Annotated[
+        str, typer.Option(help="The team's robot ids, comma-separated.")
+    ] = "r1,r2,r3,r4",
+    hz: Annotated[
+        float, typer.Option(help="Garbage messages per second, every key in turn.")
+    ] = 200.0,
+    flood_key: Annotated[
+        str | None, typer.Option(help="A key to flood as well, e.g. pose/r1.")
+    ] = None,
+    flood_hz: Annotated[float, typer.Option(help="Messages per second on --flood-key.")] = 0.0,
+    duration_s: Annotated[
+        float | None, typer.Option(help="Stop after this many seconds (default: at Ctrl-C).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the garbage.")] = 0,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    config_file: ZenohFileOpt = None,
+    exit_with_parent: ParentOpt = None,
+    log_level: LogOpt = "INFO",
+) -> None:
+    """Publish garbage on every key of a running team, to test that it copes (never a valid
+    message, never a command); print what was sent as one JSON line."""
+    import math
+
+    from rgx.rogue import RogueStats, rogue_keys, run_rogue
+    from rgx.runtime import run_node, setup_logging
+
+    setup_logging("rogue", log_level)
+    names = parse_robots(robots)
+    keys = rogue_keys(names)
+    for option, rate in (("--hz", hz), ("--flood-hz", flood_hz)):
+        if not (math.isfinite(rate) and rate >= 0):
+            fail(f"{option} must be a finite rate >= 0, got {rate}")
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s >= 0):
+        fail(f"--duration-s must be a finite number >= 0, got {duration_s}")
+    if flood_key is not None and flood_key not in keys:
+        fail(f"--flood-key {flood_key!r} is not a key of this team ({', '.join(keys)})")
+    if flood_hz > 0 and flood_key is None:
+        fail("--flood-hz needs --flood-key")
+    if hz == 0 and flood_hz == 0:
+        fail("nothing to send: --hz and --flood-hz are both 0")
+    cfg = zenoh_config(connect, listen, config_file)
+    sent: list[RogueStats] = []
+
+    async def body(bus: Bus, stop: asyncio.Event) -> None:
+        stats = await run_rogue(
+            bus,
+            names,
+            hz=hz,
+            flood_key=flood_key,
+            flood_hz=flood_hz,
+            seed=seed,
+            stop=stop,
+            duration_s=duration_s,
+        )
+        sent.append(stats)
+
+    status = run_node(cfg, body, name="rogue", parent_pid=exit_with_parent)
+    if sent:
+        typer.echo(json.dumps(sent[0].summary()))
+    raise typer.Exit(status)

@@ -10,6 +10,15 @@ arrives; late or repeated subtasks (an id not above the current one) change noth
 
 A "goal" subtask (the centralized baselines) is simpler: drive the guide path, report
 the subtask done when the goal is reached (failed when it fails), and wait for the next.
+
+Without a center. A client watches the center's liveliness token. Once the exploration
+has started (a subtask or a start command was seen) and the center is gone, the client
+finishes its current subtask and then explores on its own: its ROI is the whole map minus
+a disc around every other robot's announced navigation goal (``nav/goal/*``), and its map
+merges every robot's map (``maps/*``), since nobody publishes the merged one. When
+nothing is left outside the others' discs it tries the whole map; when nothing is left at
+all it reports "done" (with ``autonomous`` set) and looks again every
+``autonomous_retry_s``. A subtask from a (restarted) center ends the autonomy.
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ from rgx.algo.partition import open_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.bus import Bus, Subscription
+from rgx.center import on_map
 from rgx.node import NodePlanning, PlanFn, SimClock, publish_all, serve_core
 from rgx.planjob import PlanOutcome, PlanRequest, run_plan
 from rgx.protocol import (
@@ -44,6 +54,7 @@ from rgx.protocol import (
     Subtask,
     path_from_wire,
     path_to_wire,
+    robot_of,
 )
 
 log = logging.getLogger("rgx.client")
@@ -63,6 +74,14 @@ class ClientSettings(NodePlanning):
     """Failed goals in a row before the subtask is reported failed."""
     region_known_replan: float = Field(0.9, gt=0, le=1)
     """Plan again early once this share of the target region is known."""
+    avoid_radius_m: float | None = Field(None, gt=0)
+    """Without a center: keep out of this radius around the others' goals (default: the
+    sensor range)."""
+    goal_resend_s: float = Field(3.0, gt=0)
+    """Send a goal again when the robot's pose has not shown it (or its result has not
+    come) this long (simulated s): the goal or its result was lost."""
+    autonomous_retry_s: float = Field(10.0, gt=0)
+    """Without a center: look for work again this often once none is left (simulated s)."""
 
 
 @dataclass
@@ -72,6 +91,8 @@ class Goal:
     region: BoolArray | None
     """Unknown cells of the region this goal is for (None for a guide path)."""
     sent_t: float
+    msg: NavGoal | None = None
+    """The message, to send again if the robot does not take it up."""
 
 
 @dataclass
@@ -97,10 +118,75 @@ class ClientCore:
     _next_progress_t: float = 0.0
     _rrg: RRG | None = None
     _plan_subtask: int = -1
+    center_alive: bool = True
+    started: bool = False
+    """The exploration has begun (a subtask or a start command was seen)."""
+    autonomous: bool = False
+    others_goals: dict[str, np.ndarray] = field(default_factory=dict)
+    others_maps: dict[str, OccupancyGrid] = field(default_factory=dict)
+    _avoiding: bool = True
+    _idle_since: float = 0.0
 
     @property
     def robot(self) -> str:
         return self.settings.robot
+
+    @property
+    def subtask_id(self) -> int:
+        return self.subtask.subtask_id if self.subtask is not None else -1
+
+    @property
+    def goal_mode(self) -> bool:
+        """Driving a centralized baseline's goal (not exploring a region)."""
+        return self.subtask is not None and self.subtask.mode == "goal" and not self.autonomous
+
+    # -- the center's presence ------------------------------------------------------------
+    def track_center(self) -> None:
+        """From now on, the center counts as up only while its token is seen."""
+        self.center_alive = False
+
+    def on_center_alive(self, alive: bool, now: float) -> None:
+        if alive == self.center_alive:
+            return
+        self.center_alive = alive
+        if alive:
+            log.info("%s: a center is up", self.robot)
+        else:
+            log.warning("%s: the center is gone at t=%.1f", self.robot, now)
+
+    def on_start(self, now: float) -> None:
+        self.started = True
+
+    def on_other_goal(self, msg: NavGoal, now: float) -> None:
+        if msg.robot != self.robot and msg.path:
+            self.others_goals[msg.robot] = np.asarray(msg.path[-1], dtype=np.float64)
+
+    def _go_autonomous(self, now: float) -> list[Out]:
+        if not self.autonomous:
+            log.warning("%s: no center; exploring on my own", self.robot)
+        self.autonomous = True
+        self._avoiding = True
+        self.failures = 0
+        self.state = "exploring"
+        self.need_plan = True
+        self.view = self._merge()
+        return [self._progress(now)]
+
+    def _autonomous_roi(self) -> BoolArray | None:
+        """The whole map, minus the discs around the other robots' goals (if avoiding)."""
+        if self.view is None:
+            return None
+        roi = np.ones(self.view.shape, dtype=bool)
+        if not self._avoiding or not self.others_goals:
+            return roi
+        radius = self.settings.avoid_radius_m or self.settings.sensor_range_m
+        rows, cols = self.view.shape
+        centers = self.view.world_to_continuous(np.array(list(self.others_goals.values())))
+        rr, cc = np.ogrid[:rows, :cols]
+        r_cells = radius / self.view.resolution
+        for row, col in centers:
+            roi &= (rr + 0.5 - row) ** 2 + (cc + 0.5 - col) ** 2 > r_cells**2
+        return roi
 
     # -- inputs ---------------------------------------------------------------------------
     def on_subtask(self, msg: Subtask, now: float) -> list[Out]:
@@ -108,6 +194,11 @@ class ClientCore:
             return []
         if self.subtask is not None and msg.subtask_id <= self.subtask.subtask_id:
             return []  # late or repeated: the current subtask stands
+        self.started = True
+        if self.autonomous:
+            log.info("%s: subtask %d from a center; autonomy ends", self.robot, msg.subtask_id)
+            self.autonomous = False
+            self.view = self._merge()
         previous, was_exploring = self.goal, self.state == "exploring"
         self.subtask = msg
         self.roi = msg.roi.to_mask()
@@ -156,7 +247,9 @@ class ClientCore:
         elif msg.source == self.robot:
             self.own_map = grid
         else:
-            return
+            self.others_maps[msg.source] = grid
+            if not self.autonomous:
+                return  # the center's merged map holds it
         self.view = self._merge()
         g = self.goal
         if (
@@ -173,14 +266,20 @@ class ClientCore:
 
     def _merge(self) -> OccupancyGrid | None:
         maps = [m for m in (self.global_map, self.own_map) if m is not None]
+        if self.autonomous:
+            maps += list(self.others_maps.values())
         if not maps:
             return None
-        if len(maps) == 1 or maps[0].shape != maps[1].shape:
-            return maps[-1]
-        a, b = maps[0].data, maps[1].data
-        merged = np.where(a == UNKNOWN, b, a)
-        merged[b == OCCUPIED] = OCCUPIED
-        return maps[0].with_data(merged.astype(np.int8))
+        base = maps[-1] if self.own_map is None else self.own_map
+        maps = [m for m in maps if m.shape == base.shape]
+        if len(maps) == 1:
+            return maps[0]
+        merged = maps[0].data.copy()
+        for m in maps[1:]:
+            unknown = merged == UNKNOWN
+            merged[unknown] = m.data[unknown]
+            merged[m.data == OCCUPIED] = OCCUPIED
+        return maps[0].with_data(merged)
 
     def on_pose(self, msg: Pose, now: float) -> None:
         if msg.robot == self.robot and (self.pose is None or msg.seq > self.pose.seq):
@@ -191,7 +290,7 @@ class ClientCore:
         if msg.robot != self.robot or g is None or msg.goal_id != g.goal_id:
             return []  # a result for an old goal
         self.goal = None
-        if self.subtask is not None and self.subtask.mode == "goal":
+        if self.goal_mode:
             if msg.status == "cancelled":
                 return []  # pre-empted: a newer subtask is on its way or here
             self.state = "done" if msg.status == "reached" else "failed"
@@ -203,6 +302,7 @@ class ClientCore:
             log.info("%s: goal %d failed (%s)", self.robot, msg.goal_id, msg.status)
             if self.failures >= self.settings.max_goal_failures:
                 self.state = "failed"
+                self._idle_since = now
                 self.need_plan = False
                 return [self._progress(now)]
         if self.state in ("guiding", "exploring"):
@@ -214,7 +314,11 @@ class ClientCore:
     def plan_request(self, now: float) -> PlanRequest | None:
         if not self.need_plan or self.in_flight is not None or self.state != "exploring":
             return None
-        if self.view is None or self.pose is None or self.subtask is None or self.roi is None:
+        if self.autonomous:
+            self.roi = self._autonomous_roi()
+        elif self.subtask is None:
+            return None
+        if self.view is None or self.pose is None or self.roi is None:
             return None
         if self.roi.shape != self.view.shape:
             log.warning("%s: subtask ROI does not match the map; waiting", self.robot)
@@ -222,8 +326,8 @@ class ClientCore:
         self.need_plan = False
         self.plan_seq += 1
         self.in_flight = self.plan_seq
-        self._plan_subtask = self.subtask.subtask_id
-        ratio = self.subtask.travel_per_area_m_per_m2
+        self._plan_subtask = self.subtask_id
+        ratio = self._ratio()
         area = self.view.known_area_m2()
         return PlanRequest(
             plan_id=self.plan_seq,
@@ -243,14 +347,19 @@ class ClientCore:
         self._rrg = outcome.rrg
         self.plans += 1
         self.plan_ms.append(outcome.compute_s * 1000)
-        if self.subtask is None or self._plan_subtask != self.subtask.subtask_id:
+        if self._plan_subtask != self.subtask_id:
             self.need_plan = self.state == "exploring"  # planned for an old subtask
             return []
         if self.state != "exploring":
             return []
         part = outcome.parts[0]
         if part.regions == 0:
+            if self.autonomous and self._avoiding and self.others_goals:
+                self._avoiding = False  # nothing away from the others: try everywhere
+                self.need_plan = True
+                return []
             self.state = "done"
+            self._idle_since = now
             return [self._progress(now)]
         path = part.guide_path_xy
         return [self._send_goal(path, part.first_region, now)]
@@ -263,23 +372,46 @@ class ClientCore:
 
     def _send_goal(self, path: np.ndarray, region: BoolArray | None, now: float) -> Out:
         self.goal_seq += 1
-        self.goal = Goal(self.goal_seq, path[-1], region, now)
         msg = NavGoal(robot=self.robot, goal_id=self.goal_seq, t=now, path=path_to_wire(path))
+        self.goal = Goal(self.goal_seq, path[-1], region, now, msg)
         return (Keys.nav_goal(self.robot), msg)
+
+    def _resend_goal(self, now: float) -> list[Out]:
+        g, p = self.goal, self.pose
+        if g is None or g.msg is None or p is None or p.goal_id == g.goal_id:
+            return []
+        if now - g.sent_t < self.settings.goal_resend_s or p.t < g.sent_t:
+            return []
+        g.sent_t = now
+        log.info("%s: goal %d not taken up (or its result lost); sent again", self.robot, g.goal_id)
+        return [(Keys.nav_goal(self.robot), g.msg)]
 
     # -- reports --------------------------------------------------------------------------
     def tick(self, now: float) -> list[Out]:
+        finished = self.state in ("idle", "done", "failed")
+        if finished and not self.center_alive and self.started:
+            if not self.autonomous:
+                return self._go_autonomous(now)
+            if now - self._idle_since >= self.settings.autonomous_retry_s:
+                self._idle_since = now
+                return self._go_autonomous(now)  # the others' maps may have grown
+        out = self._resend_goal(now)
         if now >= self._next_progress_t:
-            return [self._progress(now)]
-        return []
+            out.append(self._progress(now))
+        return out
+
+    def _ratio(self) -> float:
+        if self.subtask is not None:
+            return self.subtask.travel_per_area_m_per_m2
+        return float(Subtask.model_fields["travel_per_area_m_per_m2"].default)
 
     def remaining_workload_m(self) -> float:
-        if self.subtask is None or self.roi is None or self.view is None:
+        if self.roi is None or self.view is None or (self.subtask is None and not self.autonomous):
             return 0.0
         if self.roi.shape != self.view.shape:
             return 0.0
         cells = int(open_unknown(self.view, self.roi).sum())
-        return self.subtask.travel_per_area_m_per_m2 * cells * self.view.cell_area_m2
+        return self._ratio() * cells * self.view.cell_area_m2
 
     def _progress(self, now: float) -> Out:
         self._next_progress_t = now + 1.0 / self.settings.progress_hz
@@ -297,6 +429,7 @@ class ClientCore:
             expected_workload_m=sub.expected_workload_m if sub else 0.0,
             plans=self.plans,
             last_plan_ms=self.plan_ms[-1] if self.plan_ms else 0.0,
+            autonomous=self.autonomous,
         )
         return (Keys.progress(self.robot), msg)
 
@@ -326,9 +459,36 @@ async def run_client(
     results = bus.subscribe(Keys.nav_result(me), policy="fifo", depth=64)
     commands = bus.subscribe(Keys.CMD, policy="fifo", depth=16)
     clocks = bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
+    # For exploring without a center: the others' maps and goals.
+    all_maps = bus.subscribe(Keys.MAPS_ALL, policy="latest", depth=64)
+    goals = bus.subscribe(Keys.NAV_GOAL_ALL, policy="latest", depth=64)
+    core.track_center()
+    center = bus.watch_liveliness(Keys.alive("center"))
 
     def send(out: list[Out]) -> None:
         publish_all(bus, out)
+
+    async def read_center() -> None:
+        async for s in center:
+            core.on_center_alive(s.payload == b"1", clock.t)
+
+    async def read_others() -> None:
+        async for s in all_maps:
+            source = robot_of(s.key)
+            if source is None or source == me:
+                continue  # the merged map and our own come on their own subscriptions
+            msg = drops.parse(s.key, s.payload, MapUpdate)
+            if msg is not None and msg.source == source:
+                core.on_map(msg, clock.t)
+
+    async def read_goals() -> None:
+        async for s in goals:
+            robot = robot_of(s.key)
+            if robot is None or robot == me:
+                continue
+            msg = drops.parse(s.key, s.payload, NavGoal)
+            if msg is not None and msg.robot == robot:
+                core.on_other_goal(msg, clock.t)
 
     async def read_subtasks() -> None:
         async for s in subtasks:
@@ -345,8 +505,12 @@ async def run_client(
     async def read_poses() -> None:
         async for s in poses:
             msg = drops.parse(s.key, s.payload, Pose)
-            if msg is not None:
-                core.on_pose(msg, clock.t)
+            if msg is None:
+                continue
+            if core.view is not None and not on_map(core.view, msg.x, msg.y):
+                drops.drop(s.key, f"pose outside the map: ({msg.x:.1f}, {msg.y:.1f})")
+                continue
+            core.on_pose(msg, clock.t)
 
     async def read_results() -> None:
         async for s in results:
@@ -357,8 +521,12 @@ async def run_client(
     async def read_commands() -> None:
         async for s in commands:
             msg = drops.parse(s.key, s.payload, Command)
-            if msg is not None and msg.kind == "stop":
+            if msg is None:
+                continue
+            if msg.kind == "stop":
                 stop.set()
+            elif msg.kind == "start":
+                core.on_start(clock.t)
 
     await serve_core(
         core,
@@ -370,9 +538,23 @@ async def run_client(
             read_poses,
             read_results,
             read_commands,
+            read_center,
+            read_others,
+            read_goals,
             lambda: clock.follow(clocks, drops),
         ),
-        subscriptions=(subtasks, global_maps, own_maps, poses, results, commands, clocks),
+        subscriptions=(
+            subtasks,
+            global_maps,
+            own_maps,
+            poses,
+            results,
+            commands,
+            clocks,
+            all_maps,
+            goals,
+            center,
+        ),
         now=lambda: clock.t,
         stop=stop,
         executor=executor,

@@ -146,7 +146,7 @@ class PlannedPath:
     window_cells: int
 
 
-GoalDecision = Literal["accepted", "unreachable", "unknown_robot"]
+GoalDecision = Literal["accepted", "unreachable", "unknown_robot", "stale"]
 
 
 @dataclass(frozen=True)
@@ -155,7 +155,8 @@ class GoalOutcome:
 
     Attributes:
         decision: ``accepted`` (the robot now drives), ``unreachable`` (a NavResult says
-            so) or ``unknown_robot`` (the goal was ignored; the caller counts it).
+            so), ``unknown_robot`` (the goal was ignored; the caller counts it) or
+            ``stale`` (older than a goal already taken: a late, reordered message; ignored).
         results: messages to publish: the pre-empted goal's "cancelled" and/or the new
             goal's "unreachable".
         route: how the path was made (``None`` unless accepted).
@@ -423,6 +424,8 @@ class _Robot:
     map_version: int = 0
     goal: _Goal | None = None
     trajectory: list[tuple[float, float, float]] = field(default_factory=list)
+    last_goal: tuple[float, int] = (-math.inf, -1)
+    """(t, goal_id) of the newest goal taken: an older one arriving late is ignored."""
 
 
 class WorldSim:
@@ -545,6 +548,11 @@ class WorldSim:
         robot = self._robots.get(goal.robot)
         if robot is None:
             return GoalOutcome("unknown_robot")
+        # Goals are ordered by their time, then id (a restarted client counts ids from 1
+        # again, at a later time); a goal sent again has the same (t, id) and is taken.
+        if (goal.t, goal.goal_id) < robot.last_goal:
+            return GoalOutcome("stale")
+        robot.last_goal = (goal.t, goal.goal_id)
         results: list[NavResult] = []
         old = robot.goal
         if old is not None and old.goal_id != goal.goal_id:
@@ -778,7 +786,7 @@ class _SimRunner:
         self.t = 0.0
         self.ticks = 0
         self.published = {"clock": 0, "pose": 0, "maps": 0, "nav_result": 0}
-        self.goals = {"accepted": 0, "unreachable": 0, "unknown_robot": 0}
+        self.goals = {"accepted": 0, "unreachable": 0, "unknown_robot": 0, "stale": 0}
         self.max_plan_ms = 0.0
         self.max_step_ms = 0.0
         self.stopped_by: StopReason = "event"

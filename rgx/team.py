@@ -3,9 +3,19 @@
 The team process starts a Zenoh router, the world simulator, the center and one client
 per robot (``python -m rgx ...``), waits for every node's liveliness token, sends the
 start command, shows progress, and stops everything when the center announces that the
-exploration is complete (or on Ctrl-C, a time limit, or a node dying). It then writes a
-results folder: the final merged map (map_server format), trajectories, metrics and a
-picture. Nothing is left running: children get SIGTERM, then SIGKILL.
+exploration is complete (or on Ctrl-C, a time limit, or the router or simulator dying). It
+then writes a results folder: the final merged map (map_server format), trajectories,
+metrics and a picture. Nothing is left running: children get SIGTERM, then SIGKILL.
+
+A center or client that dies does not end the run: the rest of the team is built to carry
+on (see :mod:`rgx.center` and :mod:`rgx.client`), and the run completes when the center
+says so or, with no center up, when every client left reports that it found nothing more
+to explore on its own. ``faults`` injects failures on a schedule (``kill:client-r2@60``:
+SIGKILL at 60 simulated seconds; ``stop:client-r2@60+30``: SIGSTOP, SIGCONT 30 s later;
+``restart:center@60+10``: SIGKILL, start again 10 s later) and the metrics record when the
+team noticed. The results are checkpointed while the team runs (every
+``checkpoint_s``), into a ``<folder>.partial-*`` folder renamed to the results folder at
+the end, so even a killed team process leaves what was explored.
 """
 
 from __future__ import annotations
@@ -16,6 +26,8 @@ import json
 import logging
 import math
 import os
+import re
+import shutil
 import signal
 import socket
 import sys
@@ -24,6 +36,7 @@ import time
 from collections import defaultdict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -32,6 +45,9 @@ from rgx.algo.bounds import observable_mask
 from rgx.algo.grid import OccupancyGrid
 from rgx.bus import Sample, Subscription, ZenohBus, ZenohConfig
 from rgx.maps import resolve_map, save_map
+
+if TYPE_CHECKING:
+    from rgx.secure import SecureSetup
 from rgx.protocol import (
     GLOBAL,
     CenterStatus,
@@ -50,6 +66,48 @@ log = logging.getLogger("rgx.team")
 
 COVERAGE_MARKS = (0.9, 0.95, 0.99)
 """Shares of the observable area whose first times the metrics report."""
+
+
+FaultAction = Literal["kill", "stop", "restart"]
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A failure to inject: ``action`` on the process ``target`` (``center`` or
+    ``client-rN``) at ``at_s`` simulated seconds after the start; ``for_s``: how long a
+    stopped process stays stopped, or a killed one dead before its restart."""
+
+    action: FaultAction
+    target: str
+    at_s: float
+    for_s: float | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> Fault:
+        """``ACTION:TARGET@T[+D]``, e.g. ``kill:client-r2@60`` or ``restart:center@60+10``;
+        ValueError (one line) if malformed."""
+        form = "ACTION:TARGET@T[+D], e.g. 'kill:client-r2@60' or 'restart:center@60+10'"
+        m = re.fullmatch(r"(kill|stop|restart):([a-z][a-z0-9_-]*)@([0-9.]+)(?:\+([0-9.]+))?", text)
+        if m is None:
+            raise ValueError(f"fault {text!r} must look like {form}")
+        action, target, at, dur = m.groups()
+        if re.fullmatch(r"r[0-9]+", target):
+            target = f"client-{target}"
+        if target != "center" and not re.fullmatch(r"client-[a-z][a-z0-9_]*", target):
+            raise ValueError(f"fault {text!r}: the target must be 'center' or 'client-rN'")
+        try:
+            at_s, for_s = float(at), (float(dur) if dur is not None else None)
+        except ValueError:
+            raise ValueError(f"fault {text!r} must look like {form}") from None
+        if action == "restart" and for_s is None:
+            for_s = 0.0
+        if action == "kill" and for_s is not None:
+            raise ValueError(f"fault {text!r}: a kill has no duration (use restart:...)")
+        return cls(action, target, at_s, for_s)  # type: ignore[arg-type]
+
+    def __str__(self) -> str:
+        tail = f"+{self.for_s:g}" if self.for_s is not None else ""
+        return f"{self.action}:{self.target}@{self.at_s:g}{tail}"
 
 
 @dataclass(frozen=True)
@@ -77,6 +135,12 @@ class TeamOptions:
     log_level: str = "INFO"
     method: Method = "rgx"
     """The center's framework: rgx or a centralized baseline (see ``rgx center``)."""
+    faults: tuple[Fault, ...] = ()
+    checkpoint_s: float = 10.0
+    """Real seconds between two checkpoints of the results."""
+    secure: bool = False
+    """Run on TLS with client certificates, passwords and the router's access rules
+    (throwaway credentials, see :mod:`rgx.secure`); deleted at the end."""
 
 
 @dataclass
@@ -87,6 +151,7 @@ class RobotTrack:
     plans: int = 0
     plan_ms: list[float] = field(default_factory=list)
     local_map: OccupancyGrid | None = None
+    autonomous: bool = False
     state_since: float | None = None
     state_time_s: dict[str, float] = field(default_factory=lambda: defaultdict(float))
     """Simulated seconds spent in each client state (from progress reports)."""
@@ -119,6 +184,8 @@ class Monitor:
     center_plan_ms: list[float] = field(default_factory=list)
     first_motion_real_s: float | None = None
     drops: DropCounter = field(default_factory=lambda: DropCounter(log))
+    events: list[dict[str, object]] = field(default_factory=list)
+    """Faults injected and what the team noticed (real and simulated times)."""
 
     def __post_init__(self) -> None:
         self.tracks = {r: RobotTrack() for r in self.robots}
@@ -175,6 +242,7 @@ class Monitor:
             tr.state_time_s[tr.state] += msg.t - tr.state_since
         tr.state_since = msg.t
         tr.state = msg.state
+        tr.autonomous = msg.autonomous
         if msg.plans > tr.plans:
             tr.plans = msg.plans
             tr.plan_ms.append(msg.last_plan_ms)
@@ -187,11 +255,45 @@ class Monitor:
             return
         if msg.source == GLOBAL:
             self.global_map = grid
-            known = int(np.count_nonzero(~grid.unknown & self.observable))
-            area = known * grid.cell_area_m2
-            self.explored.append((msg.t, area, known / max(1, self.observable_cells)))
         elif msg.source in self.tracks and robot_of(key) == msg.source:
             self.tracks[msg.source].local_map = grid
+        else:
+            return
+        # What the team knows: the merged map and every robot's own (there may be no center).
+        known = self.team_known()
+        cells = int(np.count_nonzero(known & self.observable))
+        share = cells / max(1, self.observable_cells)
+        if not self.explored or share > self.explored[-1][2]:
+            self.explored.append((msg.t, cells * grid.cell_area_m2, share))
+
+    def team_known(self) -> np.ndarray:
+        known = np.zeros(self.truth.shape, dtype=bool)
+        for m in [self.global_map, *(tr.local_map for tr in self.tracks.values())]:
+            if m is not None:
+                known |= ~m.unknown
+        return known
+
+    def team_map(self) -> OccupancyGrid:
+        """The merged map, with every robot's own map merged in (cells known anywhere)."""
+        data = np.full(self.truth.shape, -1, dtype=np.int8)
+        for m in [self.global_map, *(tr.local_map for tr in self.tracks.values())]:
+            if m is None:
+                continue
+            unknown = data == -1
+            data[unknown] = m.data[unknown]
+            data[m.data == 100] = 100
+        return self.truth.with_data(data)
+
+    def explored_alone(self, alive: set[str]) -> bool:
+        """No center, and every client that is up explores alone and found nothing left."""
+        up = [r for r in self.robots if Keys.alive("client", r) in alive]
+        return (
+            Keys.alive("center") not in alive
+            and bool(up)
+            and all(
+                self.tracks[r].autonomous and self.tracks[r].state in ("done", "failed") for r in up
+            )
+        )
 
     def time_to_share(self, share: float) -> float | None:
         """Simulated seconds from the start until the team map first held ``share`` of the
@@ -249,6 +351,7 @@ class Monitor:
             ],
             "messages": {k: asdict(v) for k, v in sorted(self.keys.items())},
             "dropped_messages": dict(self.drops.counts),
+            "faults": list(self.events),
         }
 
 
@@ -286,8 +389,10 @@ class Child:
     log_path: Path
 
 
-async def spawn(name: str, args: list[str], logs: Path, python: str) -> Child:
-    path = logs / f"{name}.log"
+async def spawn(name: str, args: list[str], logs: Path, python: str, run: int = 0) -> Child:
+    """Start ``python -m rgx ARGS`` in its own session, logging to ``logs/NAME.log``
+    (``NAME.RUN.log`` for a restart)."""
+    path = logs / (f"{name}.{run}.log" if run else f"{name}.log")
     fh = path.open("wb")
     try:
         proc = await asyncio.create_subprocess_exec(
@@ -337,127 +442,322 @@ async def run_team(opts: TeamOptions) -> TeamReport:
     if opts.robots > len(poses):
         raise ValueError(f"the map has start poses for {len(poses)} robots, not {opts.robots}")
     robots = [f"r{i + 1}" for i in range(opts.robots)]
+    for fault in opts.faults:
+        if fault.target != "center" and fault.target.removeprefix("client-") not in robots:
+            raise ValueError(f"fault {fault}: no such process in a team of {robots}")
     starts = np.asarray(poses, dtype=np.float64)[: opts.robots]
     stamp = time.strftime("%Y%m%d-%H%M%S")
     final = opts.out or Path("results") / f"{Path(opts.map_name).stem}-{opts.robots}r-{stamp}"
     if final.exists():
         raise FileExistsError(f"results folder {final} exists; choose another --out")
     final.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
+    work = Path(tempfile.mkdtemp(prefix=f"{final.name}.partial-", dir=final.parent))
     logs = work / "logs"
     logs.mkdir()
     obs = observable_mask(truth, starts[:, :2], opts.sensor_range_m, opts.robot_radius_m)
     started = time.monotonic()
     monitor = Monitor(robots, obs, truth, started)
-
-    endpoint = opts.router or f"tcp/127.0.0.1:{free_port()}"
-    connect = ["--connect", endpoint]
-    children: list[Child] = []
-    outcome = "running"
-    interrupted = asyncio.Event()
+    team = _Team(opts, robots, logs, monitor, work, truth, started)
+    outcome = "failed to start"
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, interrupted.set)
-    bus: ZenohBus | None = None
+        loop.add_signal_handler(sig, team.interrupted.set)
     try:
-        children.append(await spawn("router", ["router", "--listen", endpoint], logs, opts.python))
-        bus = await ZenohBus.open(ZenohConfig(mode="client", connect=(endpoint,)))
-        live = bus.watch_liveliness(Keys.ALIVE_ALL)
-        everything = bus.subscribe("**", policy="fifo", depth=1 << 14)
+        outcome = await team.run()
+    except Exception as exc:  # a bug here must not lose what was explored
+        log.exception("the team supervisor failed")
+        outcome = f"supervisor failed: {type(exc).__name__}: {exc}"
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+        await team.shutdown()
+        metrics = team.final_metrics(outcome)
+        _write_results(work, monitor, metrics, truth)
+        os.replace(work, final)
+    return TeamReport(final, metrics, outcome)
+
+
+class _Team:
+    """The supervisor of one local team: launches, watches, injects faults, checkpoints."""
+
+    def __init__(
+        self,
+        opts: TeamOptions,
+        robots: list[str],
+        logs: Path,
+        monitor: Monitor,
+        work: Path,
+        truth: OccupancyGrid,
+        started: float,
+    ) -> None:
+        self.opts = opts
+        self.robots = robots
+        self.logs = logs
+        self.monitor = monitor
+        self.work = work
+        self.truth = truth
+        self.started = started
+        self.endpoint = opts.router or f"tcp/127.0.0.1:{free_port()}"
+        self.children: list[Child] = []
+        self.args: dict[str, list[str]] = {}
+        self.retired: list[Child] = []
+        """Processes killed on purpose (faults), kept for their exit codes."""
+        self.interrupted = asyncio.Event()
+        self.bus: ZenohBus | None = None
+        self.alive: set[str] = set()
+        self.pending = sorted(opts.faults, key=lambda f: f.at_s)
+        self.timers: list[tuple[float, str, str]] = []
+        """(simulated s, action, target): SIGCONTs and restarts to come."""
+        self.watch: list[dict[str, object]] = []
+        """Injected faults whose detection is awaited."""
+        self.reported_dead: set[str] = set()
+        self.secure: SecureSetup | None = None
+        self.creds: Path | None = None
+
+    def _identity_config(self, name: str) -> list[str]:
+        """``--zenoh-config`` of process ``name`` (its identity) on a secure team."""
+        if self.secure is None:
+            return []
+        if name == "router":
+            return ["--zenoh-config", str(self.secure.router_config)]
+        identity = name.removeprefix("client-")
+        return ["--zenoh-config", str(self.secure.config_for(identity))]
+
+    def _node_args(self) -> list[tuple[str, list[str]]]:
+        opts = self.opts
         # Every node gets the same sensor and robot model, the endpoint and the log level.
         shared = [
             "--sensor-range-m", str(opts.sensor_range_m),
             "--robot-radius-m", str(opts.robot_radius_m),
             "--seed", str(opts.seed),
-            *connect,
+            "--connect", self.endpoint,
             "--log-level", opts.log_level,
         ]  # fmt: skip
         launch = [
             ("sim", ["sim", "--map", opts.map_name, "--robots", str(opts.robots),
                      "--speed", str(opts.time_scale), "--speed-mps", str(opts.speed_mps)]),
-            ("center", ["center", "--robots", ",".join(robots), "--method", opts.method]),
-            *((f"client-{r}", ["client", "--robot", r]) for r in robots),
+            ("center", ["center", "--robots", ",".join(self.robots), "--method", opts.method]),
+            *((f"client-{r}", ["client", "--robot", r]) for r in self.robots),
         ]  # fmt: skip
-        for name, args in launch:
-            children.append(await spawn(name, [*args, *shared], logs, opts.python))
+        return [(name, [*args, *shared, *self._identity_config(name)]) for name, args in launch]
+
+    async def run(self) -> str:
+        opts = self.opts
+        team_config: str | None = None
+        if opts.secure:
+            from rgx.secure import make_secure_setup
+
+            # Outside the results folder: the secrets must not end up among the results.
+            self.creds = Path(tempfile.mkdtemp(prefix="rgx-secure-"))
+            host, _, port = self.endpoint.partition("/")[2].rpartition(":")
+            self.secure = make_secure_setup(self.creds / "creds", self.robots, int(port), host)
+            self.endpoint = self.secure.endpoint
+            team_config = str(self.secure.config_for("team"))
+        router_args = ["router", "--listen", self.endpoint, *self._identity_config("router")]
+        self.children.append(await spawn("router", router_args, self.logs, opts.python))
+        self.bus = await ZenohBus.open(
+            ZenohConfig(mode="client", connect=(self.endpoint,), config_file=team_config)
+        )
+        live = self.bus.watch_liveliness(Keys.ALIVE_ALL)
+        everything = self.bus.subscribe("**", policy="fifo", depth=1 << 14)
+        for name, args in self._node_args():
+            self.args[name] = args
+            self.children.append(await spawn(name, args, self.logs, opts.python))
         needed = {
             Keys.alive("sim"),
             Keys.alive("center"),
-            *(Keys.alive("client", r) for r in robots),
+            *(Keys.alive("client", r) for r in self.robots),
         }
-        outcome = await _supervise(
-            opts, bus, live, everything, needed, monitor, children, interrupted, started
-        )
-    finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.remove_signal_handler(sig)
-        if bus is not None:
-            with contextlib.suppress(Exception):
-                bus.publish(Keys.CMD, encode(Command(kind="stop", issued_by="team")))
-        nodes = [c for c in children if c.name != "router"]
-        await stop_children(nodes)
-        if bus is not None:
-            await bus.aclose()
-        await stop_children([c for c in children if c.name == "router"], grace_s=0.0)
-    metrics = monitor.metrics()
-    metrics["wall_time_s"] = time.monotonic() - started
-    metrics.update(
-        {
-            "outcome": outcome,
-            "map": opts.map_name,
-            "robots": opts.robots,
-            "method": opts.method,
-            "time_scale": opts.time_scale,
-            "seed": opts.seed,
-            "exit_codes": {c.name: c.proc.returncode for c in children},
-        }
-    )
-    _write_results(work, monitor, metrics, truth)
-    os.replace(work, final)
-    return TeamReport(final, metrics, outcome)
+        display = _Display(opts.progress, self.monitor)
+        try:
+            return await self._supervise(live, everything, needed, display)
+        finally:
+            display.close()
 
-
-async def _supervise(
-    opts: TeamOptions,
-    bus: ZenohBus,
-    live: Subscription,
-    everything: Subscription,
-    needed: set[str],
-    monitor: Monitor,
-    children: list[Child],
-    interrupted: asyncio.Event,
-    started: float,
-) -> str:
-    alive: set[str] = set()
-    deadline = started + opts.timeout_s
-    display = _Display(opts.progress, monitor)
-    start_sent = 0.0
-    try:
+    async def _supervise(
+        self, live: Subscription, everything: Subscription, needed: set[str], display: _Display
+    ) -> str:
+        opts, monitor = self.opts, self.monitor
+        assert self.bus is not None
+        deadline = self.started + opts.timeout_s
+        start_sent = 0.0
+        next_checkpoint = time.monotonic() + opts.checkpoint_s
         while True:
-            if interrupted.is_set():
+            if self.interrupted.is_set():
                 return "interrupted"
             if time.monotonic() > deadline:
                 return "timeout"
-            dead = [c.name for c in children if c.proc.returncode is not None]
-            if dead:
-                return f"process exited early: {', '.join(dead)}"
+            for c in self.children:
+                if c.proc.returncode is None:
+                    continue
+                if c.name in ("router", "sim"):
+                    return f"process exited early: {c.name}"
+                if c.name not in self.reported_dead:
+                    self.reported_dead.add(c.name)
+                    log.warning("%s exited (%s); the team goes on", c.name, c.proc.returncode)
+                    self._event("exited", c.name, code=c.proc.returncode)
             while (ev := live.get_nowait()) is not None:
-                (alive.add if ev.payload == b"1" else alive.discard)(ev.key)
+                self._liveliness(ev.key, ev.payload == b"1")
+            started = monitor.start_t is not None
             waiting = monitor.center is None or monitor.center.state == "waiting"
-            if needed <= alive and waiting and time.monotonic() - start_sent > 1.0:
-                bus.publish(Keys.CMD, encode(Command(kind="start", issued_by="team")))
+            late = time.monotonic() - start_sent > 1.0
+            if needed <= self.alive and waiting and not started and late:
+                self.bus.publish(Keys.CMD, encode(Command(kind="start", issued_by="team")))
                 start_sent = time.monotonic()
             s = await everything.get(wait_s=0.1)
             while s is not None:
                 monitor.feed(s)
+                if s.key == Keys.STATUS:
+                    self._status_seen()
                 s = everything.get_nowait()
             display.update()
+            if started:
+                await self._faults(monitor.sim_t - (monitor.start_t or 0.0))
             if monitor.center is not None and monitor.center.state == "complete":
+                return "complete"
+            if started and monitor.explored_alone(self.alive):
+                if monitor.complete_t is None:
+                    monitor.complete_t = monitor.sim_t
+                log.info("no center, and every client found nothing left: complete")
                 return "complete"
             if monitor.start_t is not None and monitor.sim_t - monitor.start_t > opts.max_sim_s:
                 return "simulated time limit"
-    finally:
-        display.close()
+            if time.monotonic() >= next_checkpoint:
+                next_checkpoint = time.monotonic() + opts.checkpoint_s
+                self.checkpoint()
+
+    # -- faults ---------------------------------------------------------------------------
+    def _child(self, name: str) -> Child | None:
+        return next((c for c in self.children if c.name == name), None)
+
+    def _event(self, what: str, target: str, **extra: object) -> dict[str, object]:
+        m = self.monitor
+        ev: dict[str, object] = {
+            "event": what,
+            "target": target,
+            "real_s": round(time.monotonic() - self.started, 3),
+            "sim_s": round(m.sim_t - (m.start_t or m.sim_t), 2),
+            **extra,
+        }
+        m.events.append(ev)
+        return ev
+
+    def _signal(self, c: Child, sig: signal.Signals) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(c.proc.pid, sig)
+
+    async def _faults(self, t: float) -> None:
+        while self.pending and self.pending[0].at_s <= t:
+            f = self.pending.pop(0)
+            c = self._child(f.target)
+            if c is None or c.proc.returncode is not None:
+                self._event("skipped", f.target, fault=str(f), why="not running")
+                continue
+            sig = signal.SIGSTOP if f.action == "stop" else signal.SIGKILL
+            self._signal(c, sig)
+            log.warning("fault %s injected at t=%.1f", f, t)
+            ev = self._event(f.action, f.target, fault=str(f))
+            if f.action != "stop":
+                self.reported_dead.add(c.name)  # on purpose: no warning for it
+            self.watch.append(ev)
+            if f.for_s is not None:
+                follow = "cont" if f.action == "stop" else "start"
+                self.timers.append((f.at_s + f.for_s, follow, f.target))
+        for item in sorted(self.timers):
+            at, action, target = item
+            if at > t:
+                continue
+            self.timers.remove(item)
+            c = self._child(target)
+            if action == "cont" and c is not None:
+                self._signal(c, signal.SIGCONT)
+                self._event("resumed", target)
+            elif action == "start":
+                if c is not None:
+                    with contextlib.suppress(TimeoutError):
+                        async with asyncio.timeout(3.0):
+                            await c.proc.wait()
+                    self.children.remove(c)
+                    c.name = f"{c.name}#{len(self.retired) + 1}"
+                    self.retired.append(c)
+                    self.reported_dead.add(c.name)
+                n = len(self.retired)
+                self.children.append(
+                    await spawn(target, self.args[target], self.logs, self.opts.python, run=n)
+                )
+                self._event("restarted", target)
+
+    def _token(self, target: str) -> str:
+        if target == "center":
+            return Keys.alive("center")
+        return Keys.alive("client", target.removeprefix("client-"))
+
+    def _liveliness(self, key: str, alive: bool) -> None:
+        if alive:
+            self.alive.add(key)
+        else:
+            self.alive.discard(key)
+        now = time.monotonic() - self.started
+        for ev in self.watch:
+            if self._token(str(ev["target"])) != key:
+                continue
+            if not alive and "token_gone_after_s" not in ev:
+                ev["token_gone_after_s"] = round(now - float(ev["real_s"]), 3)  # type: ignore[arg-type]
+            elif alive and "token_back_after_s" not in ev:
+                ev["token_back_after_s"] = round(now - float(ev["real_s"]), 3)  # type: ignore[arg-type]
+
+    def _status_seen(self) -> None:
+        """The center's status lists who takes part: when did it drop a failed robot?"""
+        status = self.monitor.center
+        if status is None:
+            return
+        now = time.monotonic() - self.started
+        for ev in self.watch:
+            target = str(ev["target"])
+            if target == "center" or "center_noticed_after_s" in ev:
+                continue
+            if target.removeprefix("client-") not in status.robots:
+                ev["center_noticed_after_s"] = round(now - float(ev["real_s"]), 3)  # type: ignore[arg-type]
+
+    # -- the end --------------------------------------------------------------------------
+    async def shutdown(self) -> None:
+        if self.bus is not None:
+            with contextlib.suppress(Exception):
+                self.bus.publish(Keys.CMD, encode(Command(kind="stop", issued_by="team")))
+        for c in self.children:
+            if c.proc.returncode is None:
+                self._signal(c, signal.SIGCONT)  # a stopped process cannot stop itself
+        await stop_children([c for c in self.children if c.name != "router"])
+        if self.bus is not None:
+            await self.bus.aclose()
+        await stop_children([c for c in self.children if c.name == "router"], grace_s=0.0)
+        if self.creds is not None:
+            shutil.rmtree(self.creds, ignore_errors=True)
+
+    def final_metrics(self, outcome: str) -> dict[str, object]:
+        opts = self.opts
+        metrics = self.monitor.metrics()
+        metrics["wall_time_s"] = time.monotonic() - self.started
+        metrics.update(
+            {
+                "outcome": outcome,
+                "map": opts.map_name,
+                "robots": opts.robots,
+                "method": opts.method,
+                "time_scale": opts.time_scale,
+                "seed": opts.seed,
+                "fault_plan": [str(f) for f in opts.faults],
+                "exit_codes": {c.name: c.proc.returncode for c in self.children + self.retired},
+            }
+        )
+        return metrics
+
+    def checkpoint(self) -> None:
+        """The results so far, into the work folder (atomically, file by file)."""
+        try:
+            _write_results(self.work, self.monitor, self.final_metrics("running"), self.truth)
+        except Exception:
+            log.exception("checkpoint failed")
 
 
 class _Display:
@@ -510,7 +810,7 @@ def _write_results(
     from rgx.fileio import atomic_write
     from rgx.render import ROBOT_RGB, map_image, save_png
 
-    grid = monitor.global_map or OccupancyGrid.unknown_like(truth)
+    grid = monitor.team_map()
     save_map(grid, folder / "map.yaml")
     trajectories = {r: tr.trajectory for r, tr in monitor.tracks.items()}
     atomic_write(folder / "trajectories.json", json.dumps(trajectories).encode())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 
 import pytest
 
@@ -45,6 +46,8 @@ async def test_center_runner_replans_on_each_trigger_only():
         tg.create_task(run_center(center_bus, core, stop=stop, plan_fn=plan_fn, drops=drops))
         async with asyncio.timeout(5):
             assert (await live.get()) is not None  # the center's token: its subscriptions exist
+        for robot in ("r1", "r2"):  # the clients are up: both robots take part
+            test_bus.declare_liveliness(Keys.alive("client", robot))
         pub = test_bus.publish
         pub(Keys.maps("r1"), encode(map_msg("r1", open_room())))
         pub(Keys.pose("r1"), encode(pose("r1", 1.0, 1.0)))
@@ -68,5 +71,37 @@ async def test_center_runner_replans_on_each_trigger_only():
         stop.set()
     assert drops.total >= 2  # the bad bytes and the key/robot mismatch are both dropped
     assert [r for _, r in core.triggers] == ["start", "r2 abnormal progress (+6.0 m)"]
+    await center_bus.aclose()
+    await test_bus.aclose()
+
+
+async def until(condition: Callable[[], bool], within_s: float = 5.0) -> None:
+    """Poll ``condition`` (the core is fed on the loop) until it holds."""
+    async with asyncio.timeout(within_s):
+        while not condition():  # noqa: ASYNC110 (the core has no event to wait on)
+            await asyncio.sleep(0.01)
+
+
+@pytest.mark.asyncio
+async def test_poses_off_the_map_are_dropped():
+    hub = InMemoryHub()
+    center_bus, test_bus = hub.bus(), hub.bus()
+    core = CenterCore(CenterSettings(), ["r1"])
+    drops = DropCounter()
+    stop = asyncio.Event()
+    live = test_bus.watch_liveliness(Keys.alive("center"))
+    async with asyncio.TaskGroup() as tg:
+        tg.create_task(run_center(center_bus, core, stop=stop, drops=drops))
+        async with asyncio.timeout(5):
+            assert (await live.get()) is not None
+        test_bus.publish(Keys.maps("r1"), encode(map_msg("r1", open_room())))
+        await until(lambda: core.merged is not None)
+        for x in (1e300, -0.5, 6.0):  # the room is 6 m x 4 m from the origin
+            test_bus.publish(Keys.pose("r1"), encode(pose("r1", x, 1.0)))
+        test_bus.publish(Keys.pose("r1"), encode(pose("r1", 5.5, 3.5, seq=9)))
+        await until(lambda: core.views["r1"].pose is not None)
+        stop.set()
+    assert drops.counts == {"pose: pose outside the map": 3}
+    assert core.views["r1"].pose is not None and core.views["r1"].pose.x == 5.5
     await center_bus.aclose()
     await test_bus.aclose()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 
 import numpy as np
@@ -29,10 +30,11 @@ async def test_the_client_keeps_moving_while_the_center_replans_slowly():
     in_slow_plan: dict[str, float] = {}
     loop = asyncio.get_running_loop()
     slow_done = asyncio.Event()
+    replan_sent = threading.Event()
 
     def center_plan(req: PlanRequest) -> PlanOutcome:
         out = run_plan(req)
-        if req.plan_id >= 2:  # every replan after the first is deliberately slow
+        if replan_sent.is_set():  # the replan asked for below (and any later) is slow
             in_slow_plan["start_odo"] = sim.odometry("r1")
             time.sleep(2.0)
             in_slow_plan["end_odo"] = sim.odometry("r1")
@@ -62,6 +64,7 @@ async def test_the_client_keeps_moving_while_the_center_replans_slowly():
             async for sample in poses:
                 if decode(sample.payload, Pose).odometry_m >= 1.0:
                     break
+            replan_sent.set()
             control.publish(Keys.CMD, encode(Command(kind="replan", issued_by="test")))
             await slow_done.wait()
             stop.set()

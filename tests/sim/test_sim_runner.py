@@ -191,7 +191,7 @@ async def test_garbage_is_counted_and_the_sim_keeps_running():
             stats = await sim.task
     assert stats.stopped_by == "command"
     assert sum(stats.dropped.values()) == 5
-    assert stats.goals == {"accepted": 1, "unreachable": 0, "unknown_robot": 1}
+    assert stats.goals == {"accepted": 1, "unreachable": 0, "unknown_robot": 1, "stale": 0}
     assert only_this_task_left()
 
 

@@ -203,6 +203,8 @@ def _start_and_wait_for_progress(out: Path) -> subprocess.Popen[str]:
         str(out),
         "--timeout-s",
         "120",
+        "--checkpoint-s",
+        "1",
     ]
     proc = subprocess.Popen(
         cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True
@@ -253,6 +255,11 @@ def test_a_killed_team_leaves_no_orphaned_nodes(tmp_path):
         proc.kill()
         proc.communicate(timeout=10)
         assert _wait_gone(proc.pid, 10.0) == []
+        # Nothing lost: the last checkpoint is in the work folder.
+        (partial,) = tmp_path.glob("run.partial-*")
+        m = json.loads((partial / "metrics.json").read_text())
+        assert m["outcome"] == "running" and m["explored_share_of_observable"] > 0
+        assert (partial / "map.yaml").is_file() and (partial / "final.png").is_file()
     finally:
         for line in _children_of(proc.pid):
             os.kill(int(line.split()[0]), 9)

@@ -1,0 +1,78 @@
+"""Faults as users meet them: real processes on a real Zenoh router, killed, hung and
+restarted by ``rgx team --fault`` while the team explores (slow)."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from .test_team import run_team
+
+pytestmark = pytest.mark.slow
+
+TEAM = ("--map", "grid", "--robots", "3", "--speed", "10", "--no-progress")
+
+
+def faulty_team(out: Path, *faults: str, extra: tuple[str, ...] = ()) -> dict[str, Any]:
+    args = [*TEAM, *extra]
+    for f in faults:
+        args += ["--fault", f]
+    r = run_team(out, *args, timeout=300.0)
+    assert r.returncode == 0, r.stderr[-3000:]
+    m: dict[str, Any] = json.loads((out / "metrics.json").read_text())
+    assert m["outcome"] == "complete"
+    assert m["explored_share_of_observable"] >= 0.99, m["explored_share_of_observable"]
+    return m
+
+
+def log(out: Path, name: str) -> str:
+    return (out / "logs" / f"{name}.log").read_text()
+
+
+def replans_after_loss(center_log: str, robot: str) -> list[str]:
+    return re.findall(rf"plan \d+: .*\({robot} lost[;)]", center_log)
+
+
+@pytest.mark.parametrize("action", ["kill", "stop"])
+def test_a_dead_or_hung_client_is_dropped_and_the_others_finish_the_map(tmp_path, action):
+    out = tmp_path / "run"
+    m = faulty_team(out, f"{action}:r2@25")
+    (ev,) = [e for e in m["faults"] if e["event"] == action]
+    # SIGKILL: the token goes at once; SIGSTOP: at the 1 s Zenoh lease.
+    assert ev["center_noticed_after_s"] <= 2.0, ev
+    center = log(out, "center")
+    assert "robot r2 lost (client liveliness)" in center
+    assert replans_after_loss(center, "r2"), "a plan without r2 follows"
+    assert m["exit_codes"]["client-r2"] == (-9 if action == "kill" else 0)
+    assert all(code == 0 for name, code in m["exit_codes"].items() if name != "client-r2")
+
+
+def test_a_restarted_center_takes_over_and_the_exploration_completes(tmp_path):
+    out = tmp_path / "run"
+    m = faulty_team(out, "restart:center@25+10")
+    restarted = log(out, "center.1")
+    assert "taking over a running exploration" in restarted
+    plans = re.findall(r"plan \d+: (\d+) regions", restarted)
+    assert plans, "the new center plans"
+    assert re.search(r"exploration complete at t=", restarted)
+    assert m["exit_codes"]["center#1"] == -9 and m["exit_codes"]["center"] == 0
+
+
+def test_without_a_center_the_clients_explore_on_their_own_to_the_end(tmp_path):
+    out = tmp_path / "run"
+    m = faulty_team(out, "kill:center@25")
+    for r in ("r1", "r2", "r3"):
+        client = log(out, f"client-{r}")
+        assert "the center is gone" in client and "exploring on my own" in client
+    assert m["exploration_time_s"] is not None
+
+
+def test_a_secure_team_explores(tmp_path):
+    out = tmp_path / "run"
+    m = faulty_team(out, extra=("--secure",))
+    assert all(code == 0 for code in m["exit_codes"].values()), m["exit_codes"]
+    assert not any(p.name.endswith((".pem", ".key")) for p in out.rglob("*")), "no secrets"
