@@ -681,6 +681,13 @@ def bench_cmd(
         ),
     ] = 50,
     pictures: Annotated[bool, typer.Option(help="Overlap pictures for the first seed.")] = True,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            help="Continue the interrupted benchmark in --out (same options): keep its "
+            "finished runs, run the rest."
+        ),
+    ] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar on stderr.")] = True,
 ) -> None:
     """Compare rgx with the baselines in the simulated-clock benchmark; write a report."""
@@ -710,8 +717,10 @@ def bench_cmd(
         if max(sizes) > len(starts):
             fail(f"{name} has start poses for {len(starts)} robots, not {max(sizes)}")
     folder = out or Path("results") / time.strftime("bench-%Y%m%d-%H%M%S")
-    if folder.exists():
-        fail(f"results folder {folder} exists; choose another --out")
+    if resume and out is None:
+        fail("--resume needs --out: the folder of the benchmark to continue")
+    if folder.exists() and not resume:
+        fail(f"results folder {folder} exists; choose another --out (or --resume)")
     opts = BenchOptions(
         methods=tuple(chosen),  # type: ignore[arg-type]
         maps=tuple(names),
@@ -726,6 +735,7 @@ def bench_cmd(
             solver_solutions=solver_solutions or None,
         ),
         pictures=pictures,
+        resume=resume,
     )
     total = len(opts.specs())
     command = "rgx bench " + shlex.join(sys.argv[2:]) if len(sys.argv) > 1 else "rgx bench"

@@ -3,7 +3,10 @@
 Every run is one :class:`~rgx.evaluation.simrun.TeamRun` in a worker process (spawned;
 one per core by default). Each finished run is appended to ``runs.jsonl`` at once, so an
 interrupted benchmark loses nothing that finished; the report (tables, charts, curves,
-overlap pictures) is written from the runs at the end, also after Ctrl-C.
+overlap pictures) is written from the runs at the end, also after Ctrl-C (which stops the
+runs in progress at once). ``resume`` continues an interrupted benchmark in its folder:
+the runs already in ``runs.jsonl`` are kept and only the missing ones (and those that
+ended in an error) are run.
 """
 
 from __future__ import annotations
@@ -74,6 +77,8 @@ class BenchOptions:
     """Everything else about a run (time cap, coverage goal, sensor, speed, budgets)."""
     pictures: bool = True
     """Overlap pictures for the first seed of every method, map, size and mode."""
+    resume: bool = False
+    """Continue the benchmark in ``out`` (it must hold a ``runs.jsonl``)."""
 
     def specs(self) -> list[RunSpec]:
         return [
@@ -112,6 +117,39 @@ def _arena_key(spec: RunSpec) -> tuple[str, int, int, float, float, float]:
         spec.map_name, spec.robots, seed, spec.sensor_range_m, spec.robot_radius_m,
         spec.speed_mps,
     )  # fmt: skip
+
+
+def run_key(method: str, map_name: str, robots: int, seed: int, compute_time: str) -> str:
+    return f"{method}|{map_label(map_name)}|{robots}|{seed}|{compute_time}"
+
+
+def _previous_runs(opts: BenchOptions) -> list[RunRecord]:
+    """The finished runs of the benchmark to resume (errors are run again); runs.jsonl is
+    rewritten without a line cut short by a kill, so appending to it is safe."""
+    from rgx.evaluation.report import ReportError, read_jsonl
+
+    if not (opts.out / "runs.jsonl").is_file():
+        raise BenchError(f"cannot resume: {opts.out / 'runs.jsonl'} does not exist")
+    try:
+        records = [r for r in read_jsonl(opts.out) if r.outcome != "error"]
+    except ReportError as exc:
+        raise BenchError(f"cannot resume: {exc}") from None
+    wanted = {run_key(s.method, s.map_name, s.robots, s.seed, s.compute_time) for s in opts.specs()}
+    stray = [
+        r for r in records
+        if run_key(r.method, r.map, r.robots, r.seed, r.compute_time) not in wanted
+    ]  # fmt: skip
+    if stray:
+        r = stray[0]
+        raise BenchError(
+            f"cannot resume: {opts.out} holds runs of another benchmark (e.g. {r.method} "
+            f"{r.map} {r.robots}r seed {r.seed} {r.compute_time}); use the same options"
+        )
+    from rgx.fileio import atomic_write
+
+    text = "".join(json.dumps(r.to_json()) + "\n" for r in records)
+    atomic_write(opts.out / "runs.jsonl", text.encode())
+    return records
 
 
 def run_spec(spec: RunSpec, picture: Path | None) -> RunRecord:
@@ -176,13 +214,24 @@ def run_bench(
     from rgx.evaluation.report import write_report
 
     specs = opts.specs()
-    if opts.out.exists():
-        raise BenchError(f"results folder {opts.out} exists; choose another --out")
-    opts.out.mkdir(parents=True)
-    (opts.out / "overlap").mkdir()
+    records: list[RunRecord] = []
+    if opts.resume:
+        records = _previous_runs(opts)
+        finished = {run_key(r.method, r.map, r.robots, r.seed, r.compute_time) for r in records}
+        specs = [
+            s for s in specs
+            if run_key(s.method, s.map_name, s.robots, s.seed, s.compute_time) not in finished
+        ]  # fmt: skip
+        log.warning("resuming %s: %d runs done, %d to go", opts.out, len(records), len(specs))
+        (opts.out / "overlap").mkdir(exist_ok=True)
+    else:
+        if opts.out.exists():
+            raise BenchError(f"results folder {opts.out} exists; choose another --out")
+        opts.out.mkdir(parents=True)
+        (opts.out / "overlap").mkdir()
+    total = len(records) + len(specs)
     first_seed = opts.seeds[0]
     started = time.monotonic()
-    records: list[RunRecord] = []
     interrupted = False
     ctx = multiprocessing.get_context("spawn")
     jsonl = (opts.out / "runs.jsonl").open("a", encoding="utf-8")
@@ -222,11 +271,15 @@ def run_bench(
                 jsonl.write(json.dumps(record.to_json()) + "\n")
                 jsonl.flush()
                 if on_done is not None:
-                    on_done(record, len(records), len(specs))
+                    on_done(record, len(records), total)
             submit()
     except KeyboardInterrupt:
         interrupted = True
         log.warning("interrupted: writing the report for the %d finished runs", len(records))
+        # Runs in progress would otherwise finish first (minutes on a large map): the
+        # executor's exit handler waits for them.
+        for child in multiprocessing.active_children():
+            child.terminate()
     finally:
         pool.shutdown(wait=not interrupted, cancel_futures=True)
         jsonl.close()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -167,3 +168,61 @@ def test_bench_report_rebuilds_the_report_from_runs_jsonl(tmp_path: Path) -> Non
     assert res.exit_code == 2 and "line 1 is not JSON" in res.output
     res = CliRunner().invoke(app, ["bench-report", str(tmp_path / "nowhere")])
     assert res.exit_code == 2 and "no such file" in res.output
+
+
+def test_resume_keeps_finished_runs_and_runs_only_the_rest(tmp_path: Path) -> None:
+    room = str(small_room(tmp_path))
+    out = tmp_path / "r"
+    first = BenchOptions(
+        methods=("rgx", "gre"), maps=(room,), robots=(1,), seeds=(0,),
+        compute_times=("ignored",), out=out, workers=1, pictures=False,
+    )  # fmt: skip
+    run_bench(first, command="first")
+    before = (out / "runs.jsonl").read_text()
+    with open(out / "runs.jsonl", "a") as fh:
+        fh.write('{"method": "rgx", "ma')  # a line cut short by a kill
+    more = replace(first, seeds=(0, 1), resume=True)
+    seen: list[tuple[int, int]] = []
+    result = run_bench(more, command="resumed", on_done=lambda r, n, of: seen.append((n, of)))
+    assert seen == [(3, 4), (4, 4)], "only seed 1 runs; the counts include the kept runs"
+    assert sorted((r.method, r.seed) for r in result.records) == [
+        ("gre", 0),
+        ("gre", 1),
+        ("rgx", 0),
+        ("rgx", 1),
+    ]
+    lines = (out / "runs.jsonl").read_text().splitlines()
+    assert len(lines) == 4 and "\n".join(lines[:2]) + "\n" == before
+    assert len(read_runs(out)) == 4
+    with pytest.raises(BenchError, match="another benchmark"):
+        run_bench(replace(first, methods=("mtsp",), resume=True), command="x")
+    with pytest.raises(BenchError, match="does not exist"):
+        run_bench(replace(first, out=tmp_path / "none", resume=True), command="x")
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_runs_in_progress_and_writes_the_report(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rgx", "bench", "--maps", "empty,campus", "--robots", "1",
+         "--trials", "1", "--methods", "rgx", "--compute-time", "ignored", "--workers", "1",
+         "--out", str(out), "--no-progress", "--no-pictures"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    jsonl = out / "runs.jsonl"
+    while time.monotonic() < deadline and not (jsonl.exists() and jsonl.read_text()):
+        time.sleep(0.2)
+    assert jsonl.read_text(), "the first run (empty) finished"
+    time.sleep(1.0)  # campus runs now: about 10 s more
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert time.monotonic() - sent < 8.0, "the run in progress was stopped, not awaited"
+    assert proc.returncode == 130, err[-2000:]
+    assert len(read_runs(out)) == 1 and (out / "summary.md").is_file()
