@@ -1,5 +1,5 @@
 """``python -m rgx``: the same command line as the ``rgx`` script."""
 
-from rgx.cli import app
+from rgx.cli import main
 
-app()
+main()

@@ -28,6 +28,29 @@ app = typer.Typer(
 )
 
 
+def main(argv: list[str] | None = None) -> None:
+    """The ``rgx`` script: ``app``, with a bad option or argument reported in one line
+    (``rgx team: error: Invalid value for '--robots' ...``) and exit status 2, rather
+    than typer's boxed usage screen."""
+    # typer >= 0.16 vendors click (typer._click); the usage error is BadParameter's base.
+    usage_error: type[Exception] = typer.BadParameter.__mro__[1]
+    try:
+        code = app(args=argv, standalone_mode=False)
+    except usage_error as exc:
+        ctx = getattr(exc, "ctx", None)
+        if type(exc).__name__ == "NoArgsIsHelpError" and ctx is not None:
+            typer.echo(ctx.get_help())  # plain "rgx": the help, as typer would show it
+            raise SystemExit(2) from None
+        where = ctx.command_path if ctx is not None else "rgx"
+        message = " ".join(str(exc.format_message()).split())  # type: ignore[attr-defined]
+        typer.echo(f"{where}: error: {message} (see {where} --help)", err=True)
+        raise SystemExit(2) from None
+    except typer.Abort:
+        typer.echo("aborted", err=True)
+        raise SystemExit(130) from None
+    raise SystemExit(code if isinstance(code, int) else 0)
+
+
 class ObjectiveOpt(StrEnum):
     makespan = "makespan"
     sum = "sum"
@@ -599,6 +622,8 @@ def team_cmd(
         fail(f"results folder {out} exists; choose another --out")
     if not (0 < speed <= 1000):
         fail(f"--speed must be in (0, 1000], got {speed}")
+    if not timeout_s > 0:
+        fail(f"--timeout-s must be positive, got {timeout_s}")
     load_truth(map_name, seed=seed)  # a bad map fails here, before any process starts
     if router is not None:
         zenoh_config(None, [router], None, mode="router")  # a bad endpoint fails here too

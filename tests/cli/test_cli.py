@@ -238,3 +238,28 @@ async def test_rogue_publishes_over_zenoh_and_prints_a_summary(tmp_path):
     assert summary["sent"] == sum(summary["kinds"].values()) == sum(summary["keys"].values())
     assert len(received) >= 0.9 * (summary["sent"] - summary["kinds"]["oversized"])
     assert {s.key for s in received} == set(summary["keys"])
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["team", "--robots", "0"],
+        ["team", "--method", "foo"],
+        ["bench", "--workers", "-1"],
+        ["sim", "--speed", "abc"],
+        ["nosuch"],
+        ["team", "--timeout-s", "-1"],
+        ["team", "--fault", "kill:r2"],
+    ],
+)
+def test_the_script_reports_a_bad_option_in_one_line_with_status_2(args):
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, "-m", "rgx", *args], capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "error:" in lines[0], r.stderr
+    assert "Traceback" not in r.stderr and "╭" not in r.stderr

@@ -51,6 +51,19 @@ def test_a_dead_or_hung_client_is_dropped_and_the_others_finish_the_map(tmp_path
     assert all(code == 0 for name, code in m["exit_codes"].items() if name != "client-r2")
 
 
+@pytest.mark.parametrize("fault", ["stop:r2@25+40", "restart:r2@25+10"])
+def test_a_client_that_comes_back_rejoins_and_is_planned_for(tmp_path, fault):
+    out = tmp_path / "run"
+    m = faulty_team(out, fault)
+    center = log(out, "center")
+    lost = center.index("robot r2 lost")
+    back = center.index("robot r2 rejoined (client liveliness)", lost)
+    assert "replanning with r1, r2, r3" in center[back : back + 200]
+    assert re.search(r"plan \d+: .*\(.*r2 rejoined", center[back:]), "a plan with r2 again"
+    (ev,) = [e for e in m["faults"] if e["event"] in ("stop", "restart")]
+    assert ev["token_back_after_s"] > ev["token_gone_after_s"]
+
+
 def test_a_restarted_center_takes_over_and_the_exploration_completes(tmp_path):
     out = tmp_path / "run"
     m = faulty_team(out, "restart:center@25+10")

@@ -91,93 +91,32 @@ def test_a_live_team_runs_a_centralized_baseline(tmp_path):
 
 
 def test_garbage_on_every_key_leaves_the_team_exploring(tmp_path):
-    """A rogue session floods every key with garbage while the team runs."""
-    import asyncio
-    import threading
+    """``rgx rogue`` publishes invalid messages on every key and floods pose/r1 while the
+    team runs (the rogue retries until the team's router is up)."""
+    import signal
 
-    from rgx.bus import ZenohBus, ZenohConfig
     from rgx.team import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "run"
-    keys = [
-        "clock",
-        "cmd",
-        "status/center",
-        "maps/global",
-        "maps/r1",
-        "maps/r9",
-        "pose/r1",
-        "pose/r2",
-        "pose/zz",
-        "subtask/r1",
-        "subtask/r2",
-        "progress/r1",
-        "progress/r2",
-        "nav/goal/r1",
-        "nav/goal/r2",
-        "nav/result/r1",
-        "nav/result/r2",
-        "alive/client/r1",
-    ]
-    stop = threading.Event()
-    sent = {"n": 0}
-
-    def rogue() -> None:
-        async def main() -> None:
-            import msgpack
-            import numpy as np
-
-            rng = np.random.default_rng(0)
-            bus = await ZenohBus.open(ZenohConfig(mode="client", connect=(endpoint,)))
-            payloads = [
-                b"",
-                b"\xff" * 7,
-                msgpack.packb({"type": "pose", "v": 1, "robot": "r1"}),
-                msgpack.packb({"type": "subtask", "v": 1, "robot": "r1", "subtask_id": 10**9}),
-                msgpack.packb(
-                    {
-                        "type": "map",
-                        "v": 1,
-                        "source": "r1",
-                        "seq": 1,
-                        "t": 0.0,
-                        "grid": {
-                            "rows": 5000,
-                            "cols": 5000,
-                            "resolution": 0.1,
-                            "origin": [0, 0, 0],
-                            "data": b"x" * 100,
-                        },
-                    }
-                ),
-                msgpack.packb([1, 2, 3]),
-                msgpack.packb({"type": "command", "v": 2, "kind": "stop"}),
-                rng.bytes(2_000_000),
-            ]
-            try:
-                while not stop.is_set():
-                    for k in keys:
-                        bus.publish(k, payloads[sent["n"] % len(payloads)])
-                        sent["n"] += 1
-                    await asyncio.sleep(0.01)
-            finally:
-                await bus.aclose()
-
-        asyncio.run(main())
-
-    # The rogue needs the router: start the team first, then the rogue (it retries).
-    t = threading.Thread(target=rogue, daemon=True)
-    t.start()
+    rogue = subprocess.Popen(
+        [sys.executable, "-m", "rgx", "rogue", "--connect", endpoint, "--robots", "r1,r2",
+         "--hz", "500", "--flood-key", "pose/r1", "--flood-hz", "1500", "--log-level",
+         "ERROR"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
     try:
         r = run_team(out, "--router", endpoint)
     finally:
-        stop.set()
-        t.join(timeout=20)
+        rogue.send_signal(signal.SIGINT)
+        rogue_out, _ = rogue.communicate(timeout=30)
     assert r.returncode == 0, r.stderr[-3000:]
     m = json.loads((out / "metrics.json").read_text())
     assert m["outcome"] == "complete" and m["explored_share_of_observable"] >= 0.95
-    assert sent["n"] > 1000
+    sent = json.loads(rogue_out.strip().splitlines()[-1])
+    assert sent["sent"] > 5000 and sent["flood"]["sent"] > 2000, sent
+    assert sum(m["dropped_messages"].values()) > 1000, "the garbage reached the team"
+    assert all(code == 0 for code in m["exit_codes"].values()), m["exit_codes"]
 
 
 def _children_of(pid: int) -> list[str]:
