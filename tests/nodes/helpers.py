@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from rgx.algo.grid import OccupancyGrid
 from rgx.algo.rrg import RRG, RRGParams
+from rgx.bus import Bus
 from rgx.planjob import PlanOutcome, PlanRequest, RobotPart
-from rgx.protocol import GridPayload, MapUpdate, Pose, Progress
+from rgx.protocol import Command, GridPayload, Keys, MapUpdate, Pose, Progress, encode
 
 
 def open_room(rows: int = 40, cols: int = 60) -> OccupancyGrid:
@@ -70,3 +73,18 @@ def fake_outcome(request: PlanRequest, regions_per_robot: list[int]) -> PlanOutc
         compute_s=0.001,
         stages_ms={},
     )
+
+
+async def start_when_up(control: Bus, robots: Sequence[str]) -> None:
+    """Wait for the simulator's, the center's and every client's liveliness token (each
+    node declares it once its subscriptions exist), then send the start command."""
+    live = control.watch_liveliness(Keys.ALIVE_ALL)
+    needed = {Keys.alive("sim"), Keys.alive("center")}
+    needed |= {Keys.alive("client", r) for r in robots}
+    seen: set[str] = set()
+    async for ev in live:
+        seen.add(ev.key)
+        if needed <= seen:
+            break
+    live.close()
+    control.publish(Keys.CMD, encode(Command(kind="start", issued_by="test")))

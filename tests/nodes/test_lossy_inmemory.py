@@ -20,8 +20,10 @@ from rgx.bus import InMemoryBus, InMemoryHub, QueuePolicy, Subscription
 from rgx.center import CenterCore, CenterSettings, run_center
 from rgx.client import ClientCore, ClientSettings, run_client
 from rgx.maps import builtin_map
-from rgx.protocol import CenterStatus, Command, DropCounter, Keys, decode, encode
+from rgx.protocol import CenterStatus, DropCounter, Keys, decode
 from rgx.sim_world import SimSettings, WorldSim, run_sim
+
+from .helpers import start_when_up
 
 pytestmark = pytest.mark.slow
 
@@ -95,16 +97,7 @@ async def test_a_team_on_a_lossy_reordering_bus_completes_the_map(caplog):
             tg.create_task(run_center(buses[1], center, stop=stop, drops=drops))
             for bus, client in zip(buses[2:], clients, strict=True):
                 tg.create_task(run_client(bus, client, stop=stop))
-            live = control.watch_liveliness(Keys.ALIVE_ALL)
-            needed = {Keys.alive("sim"), Keys.alive("center")}
-            needed |= {Keys.alive("client", r) for r in robots}
-            seen: set[str] = set()
-            async for ev in live:
-                seen.add(ev.key)
-                if needed <= seen:
-                    break
-            live.close()
-            control.publish(Keys.CMD, encode(Command(kind="start", issued_by="test")))
+            await start_when_up(control, robots)
             async for s in status:
                 final = decode(s.payload, CenterStatus)
                 if final.state == "complete":

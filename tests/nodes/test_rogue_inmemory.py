@@ -16,9 +16,11 @@ from rgx.bus import InMemoryHub
 from rgx.center import CenterCore, CenterSettings, run_center
 from rgx.client import ClientCore, ClientSettings, run_client
 from rgx.maps import builtin_map
-from rgx.protocol import CenterStatus, Command, DropCounter, Keys, ProtocolError, decode, encode
+from rgx.protocol import CenterStatus, DropCounter, Keys, ProtocolError, decode
 from rgx.rogue import KINDS, RogueStats, run_rogue
 from rgx.sim_world import SimSettings, SimStats, WorldSim, run_sim
+
+from .helpers import start_when_up
 
 ROBOTS = ["r1", "r2"]
 LOG_EVERY_S = 2.0
@@ -82,16 +84,7 @@ async def test_the_team_completes_its_exploration_under_a_garbage_flood(
                 )
                 control = buses[-2]
                 statuses = control.subscribe(Keys.STATUS, policy="fifo", depth=1024)
-                live = control.watch_liveliness(Keys.ALIVE_ALL)
-                needed = {Keys.alive("sim"), Keys.alive("center")}
-                needed |= {Keys.alive("client", r) for r in ROBOTS}
-                seen: set[str] = set()
-                async for ev in live:
-                    seen.add(ev.key)
-                    if needed <= seen:
-                        break
-                live.close()
-                control.publish(Keys.CMD, encode(Command(kind="start", issued_by="test")))
+                await start_when_up(control, ROBOTS)
                 async for sample in statuses:  # garbage comes on this key too
                     try:
                         status = decode(sample.payload, CenterStatus)

@@ -17,6 +17,8 @@ from rgx.planjob import PlanOutcome, PlanRequest, run_plan
 from rgx.protocol import Command, Keys, Pose, decode, encode
 from rgx.sim_world import SimSettings, WorldSim, run_sim
 
+from .helpers import start_when_up
+
 
 @pytest.mark.asyncio
 async def test_the_client_keeps_moving_while_the_center_replans_slowly():
@@ -50,17 +52,8 @@ async def test_the_client_keeps_moving_while_the_center_replans_slowly():
             tg.create_task(run_client(buses[2], client, stop=stop))
             control = buses[3]
             poses = control.subscribe(Keys.pose("r1"), policy="latest", depth=1)
-            # A node's liveliness token is declared with its subscriptions: once all three
-            # are up, start; ask for a replan once the robot has driven a metre.
-            live = control.watch_liveliness(Keys.ALIVE_ALL)
-            needed = {Keys.alive("sim"), Keys.alive("center"), Keys.alive("client", "r1")}
-            seen: set[str] = set()
-            async for ev in live:
-                seen.add(ev.key)
-                if needed <= seen:
-                    break
-            live.close()
-            control.publish(Keys.CMD, encode(Command(kind="start", issued_by="test")))
+            # Start once all three are up; ask for a replan once the robot has driven a metre.
+            await start_when_up(control, ["r1"])
             async for sample in poses:
                 if decode(sample.payload, Pose).odometry_m >= 1.0:
                     break
