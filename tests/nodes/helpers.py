@@ -10,7 +10,17 @@ from rgx.algo.grid import OccupancyGrid
 from rgx.algo.rrg import RRG, RRGParams
 from rgx.bus import Bus
 from rgx.planjob import PlanOutcome, PlanRequest, RobotPart
-from rgx.protocol import Command, GridPayload, Keys, MapUpdate, Pose, Progress, encode
+from rgx.protocol import (
+    Command,
+    GridPayload,
+    Keys,
+    MapUpdate,
+    MaskPayload,
+    Pose,
+    Progress,
+    Subtask,
+    encode,
+)
 
 
 def open_room(rows: int = 40, cols: int = 60) -> OccupancyGrid:
@@ -88,3 +98,21 @@ async def start_when_up(control: Bus, robots: Sequence[str]) -> None:
             break
     live.close()
     control.publish(Keys.CMD, encode(Command(kind="start", issued_by="test")))
+
+
+def region_subtask(
+    sid: int, regions: int = 2, guide: Sequence[tuple[float, float]] = ((1.0, 1.0), (2.0, 1.0))
+) -> Subtask:
+    """A region subtask for r1 on :func:`open_room`: the ROI is its lower 15 rows."""
+    roi = np.zeros((40, 60), bool)
+    roi[25:, :] = True
+    return Subtask(
+        robot="r1",
+        subtask_id=sid,
+        plan_id=1,
+        t=0.0,
+        roi=MaskPayload.from_mask(roi),
+        guide_path=list(guide),
+        expected_workload_m=12.0,
+        regions=regions,
+    )

@@ -4,21 +4,7 @@ from rgx.client import ClientCore, ClientSettings
 from rgx.protocol import GLOBAL, Keys, MaskPayload, NavGoal, NavResult, Progress, Subtask
 
 from .helpers import fake_outcome, map_msg, open_room, pose
-
-
-def subtask(sid: int, regions: int = 2, guide=((1.0, 1.0), (2.0, 1.0))) -> Subtask:
-    roi = np.zeros((40, 60), bool)
-    roi[25:, :] = True
-    return Subtask(
-        robot="r1",
-        subtask_id=sid,
-        plan_id=1,
-        t=0.0,
-        roi=MaskPayload.from_mask(roi),
-        guide_path=list(guide),
-        expected_workload_m=12.0,
-        regions=regions,
-    )
+from .helpers import region_subtask as subtask
 
 
 def ready() -> ClientCore:

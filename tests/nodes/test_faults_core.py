@@ -12,12 +12,12 @@ from rgx.protocol import (
     CenterStatus,
     Command,
     Keys,
-    MaskPayload,
     NavGoal,
     Progress,
     Subtask,
 )
 
+from . import helpers
 from .helpers import fake_outcome, map_msg, open_room, pose, progress
 
 ROBOTS = ["r1", "r2", "r3"]
@@ -139,18 +139,8 @@ def test_a_reordered_older_map_is_not_merged():
 
 
 def region_subtask(sid: int, regions: int = 1) -> Subtask:
-    roi = np.zeros((40, 60), bool)
-    roi[25:, :] = True
-    return Subtask(
-        robot="r1",
-        subtask_id=sid,
-        plan_id=1,
-        t=0.0,
-        roi=MaskPayload.from_mask(roi),
-        guide_path=[(1.0, 1.0)],
-        expected_workload_m=12.0,
-        regions=regions,
-    )
+    """A subtask whose one-point guide path means: plan inside the ROI at once."""
+    return helpers.region_subtask(sid, regions, guide=((1.0, 1.0),))
 
 
 def lone_client() -> ClientCore:
