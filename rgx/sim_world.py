@@ -799,7 +799,8 @@ class _SimRunner:
         goals = self.bus.subscribe(Keys.NAV_GOAL_ALL, policy="fifo", depth=256)
         commands = self.bus.subscribe(Keys.CMD, policy="fifo", depth=64)
         shared = self.bus.subscribe(Keys.MAPS_GLOBAL, policy="latest", depth=1)
-        self.subs = [goals, commands, shared]
+        centers = self.bus.watch_liveliness(Keys.alive("center"))
+        self.subs = [goals, commands, shared, centers]
         # Declared once the subscriptions exist: "alive" means goals will be received.
         self.bus.declare_liveliness(Keys.alive("sim"))
         try:
@@ -808,6 +809,7 @@ class _SimRunner:
                 tg.create_task(self._goals(goals), name="sim-goals")
                 tg.create_task(self._commands(commands), name="sim-commands")
                 tg.create_task(self._shared_maps(shared), name="sim-shared-maps")
+                tg.create_task(self._new_centers(centers), name="sim-new-centers")
         finally:
             self._finish()
         return SimStats(
@@ -921,6 +923,19 @@ class _SimRunner:
                 continue
             if msg.source != GLOBAL or not self.sim.share_map(msg.grid.to_grid()):
                 self.drops.drop(sample.key, "not the team map of this world")
+
+    async def _new_centers(self, sub: Subscription) -> None:
+        """A center appeared (a restarted one): every robot's whole map at once, so it
+        has the full picture without waiting for the next map period."""
+        while not self.done.is_set():
+            sample = await sub.get(wait_s=_POLL_S)
+            if sample is None or sample.payload != b"1":
+                continue
+            async with self.core:
+                for rid in self.sim.robots:
+                    self._send("maps", Keys.maps(rid), self._map_update(rid))
+                    self.map_seq[rid] += 1
+            log.info("a center is up: sent every robot's map")
 
     async def _commands(self, sub: Subscription) -> None:
         while not self.done.is_set():

@@ -265,3 +265,23 @@ async def test_publishing_rates_follow_the_injected_clock():
     assert stats.published["clock"] - 1 == pytest.approx(1 + n // 2, abs=1)
     assert stats.published["pose"] / robots == pytest.approx(1 + n // 4, abs=1)
     assert stats.published["maps"] / robots == pytest.approx(1 + n // 10, abs=1)
+
+
+@pytest.mark.asyncio
+async def test_a_new_center_gets_every_robots_map_at_once():
+    """A (restarted) center's token appears: the robots' maps go out without waiting for
+    the map period (here 0.01 Hz, i.e. never within the test)."""
+    subs: dict[str, Subscription] = {}
+
+    def subscribe(bus: InMemoryBus) -> None:
+        subs["maps"] = bus.subscribe(K.MAPS_ALL, policy="fifo", depth=1000)
+
+    rare = FAST.model_copy(update={"map_hz": 0.01})
+    async with running_sim(subscribe, settings=rare) as sim:
+        first = {(await next_message(subs["maps"], MapUpdate))[0] for _ in range(2)}
+        assert first == {K.maps("r1"), K.maps("r2")}, "the initial maps"
+        assert await subs["maps"].get(wait_s=0.3) is None, "then none for a while"
+        sim.bus.declare_liveliness(K.alive("center"))
+        again = dict([await next_message(subs["maps"], MapUpdate) for _ in range(2)])
+        assert set(again) == {K.maps("r1"), K.maps("r2")}
+        assert all(m.seq == 1 for m in again.values())
