@@ -371,6 +371,18 @@ def router_cmd(
         problem = " ".join(str(group.exceptions[0]).split())
     if problem is not None:
         fail(problem)
+    # The session is closed. Leave without the interpreter's finalization: a Zenoh thread
+    # that calls into Python during it is ended by a forced unwind, which aborts the process
+    # ("FATAL: exception not rethrown", exit -6; seen twice in 60 team shutdowns, after a
+    # client had been SIGSTOPped or restarted).
+    import logging
+    import os
+    import sys
+
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 @app.command("sim")
@@ -552,7 +564,10 @@ def _send_command(kind: str, connect: list[str] | None, config_file: Path | None
     from rgx.bus import ZenohBus
     from rgx.protocol import Command, Keys, encode
 
-    cfg = zenoh_config(connect or ["tcp/127.0.0.1:7447"], None, config_file)
+    # The local default router only when neither an endpoint nor a configuration file (which
+    # may name its own, such as a secure team's TLS endpoint) is given.
+    default = ["tcp/127.0.0.1:7447"] if config_file is None else []
+    cfg = zenoh_config(connect or default, None, config_file)
 
     async def main() -> None:
         bus = await ZenohBus.open(cfg)

@@ -477,3 +477,23 @@ async def test_the_secure_router_refuses_to_listen_on_plain_tcp(setup: SecureSet
     async with asyncio.timeout(TEST_S):
         with pytest.raises(ZenohOpenError, match="Unsupported protocol"):
             await serve_router(cfg, asyncio.Event())
+
+
+@pytest.mark.asyncio
+async def test_rgx_stop_reaches_a_secure_team_with_only_its_config_file(
+    setup: SecureSetup, team: dict[str, ZenohBus]
+) -> None:
+    """The team identity's file names the TLS endpoint: no --connect is needed (a default
+    plain-TCP endpoint must not replace it), and the center hears the command."""
+    import sys
+
+    commands = team["center"].subscribe("cmd", policy="fifo", depth=16)
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "rgx", "stop", "--zenoh-config", str(setup.config_for("team")),
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+    )  # fmt: skip
+    out, err = await asyncio.wait_for(proc.communicate(), 60)
+    assert proc.returncode == 0, err.decode()[-2000:]
+    assert out.decode().strip() == "sent stop"
+    sample = await commands.get(wait_s=5.0)
+    assert sample is not None and sample.key == "cmd"
