@@ -267,11 +267,8 @@ class Monitor:
             self.explored.append((msg.t, cells * grid.cell_area_m2, share))
 
     def team_known(self) -> np.ndarray:
-        known = np.zeros(self.truth.shape, dtype=bool)
-        for m in [self.global_map, *(tr.local_map for tr in self.tracks.values())]:
-            if m is not None:
-                known |= ~m.unknown
-        return known
+        """Cells known in the merged map or in any robot's own map."""
+        return np.asarray(~self.team_map().unknown)
 
     def team_map(self) -> OccupancyGrid:
         """The merged map, with every robot's own map merged in (cells known anywhere)."""
