@@ -39,11 +39,11 @@ import numpy as np
 from pydantic import Field
 
 from rgx.algo.baselines import Method
-from rgx.algo.grid import OCCUPIED, UNKNOWN, OccupancyGrid
+from rgx.algo.grid import OccupancyGrid
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.bus import Bus
-from rgx.node import NodePlanning, PlanFn, SimClock, publish_all, serve_core
+from rgx.node import NodePlanning, PlanFn, SimClock, logs_on_bus, publish_all, serve_core
 from rgx.planjob import PlanOutcome, PlanRequest, run_plan
 from rgx.protocol import (
     GLOBAL,
@@ -201,22 +201,11 @@ class CenterCore:
             return  # older than one already merged (reordered); the newer one holds it all
         self._map_seqs[msg.source] = msg.seq
         grid = msg.grid.to_grid()
-        if self.merged is not None and (
-            grid.shape != self.merged.shape
-            or grid.resolution != self.merged.resolution
-            or grid.origin != self.merged.origin
-        ):
+        if self.merged is not None and not grid.same_geometry(self.merged):
             log.warning("map from %s has a different geometry; ignored", msg.source)
             return
         self.local_maps[msg.source] = grid
-        if self.merged is None:
-            merged = grid.data.copy()
-        else:
-            merged = self.merged.data.copy()
-            unknown = merged == UNKNOWN
-            merged[unknown] = grid.data[unknown]
-            merged[grid.data == OCCUPIED] = OCCUPIED
-        self.merged = grid.with_data(merged)
+        self.merged = grid if self.merged is None else self.merged.merged_with(grid)
         self._map_dirty = True
 
     def on_pose(self, msg: Pose, now: float) -> None:
@@ -532,21 +521,23 @@ async def run_center(
                     send([core.status_message(clock.t)])
                     stop.set()
 
-    await serve_core(
-        core,
-        bus,
-        readers=(
-            read_maps,
-            read_poses,
-            read_progress,
-            read_commands,
-            read_liveliness,
-            lambda: clock.follow(clocks, drops),
-        ),
-        subscriptions=(maps, poses, progress, commands, clocks, clients),
-        now=lambda: clock.t,
-        stop=stop,
-        executor=executor,
-        plan_fn=plan_fn,
-        tick_s=tick_s,
-    )
+    # The center's decisions (plans, triggers, failures) go on log/center for recordings.
+    with logs_on_bus(bus, "center", lambda: clock.t, ("rgx.center", "rgx.node")):
+        await serve_core(
+            core,
+            bus,
+            readers=(
+                read_maps,
+                read_poses,
+                read_progress,
+                read_commands,
+                read_liveliness,
+                lambda: clock.follow(clocks, drops),
+            ),
+            subscriptions=(maps, poses, progress, commands, clocks, clients),
+            now=lambda: clock.t,
+            stop=stop,
+            executor=executor,
+            plan_fn=plan_fn,
+            tick_s=tick_s,
+        )

@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Callable, Coroutine, Iterable, Sequence
+from collections.abc import Callable, Coroutine, Iterable, Iterator, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from rgx.algo.settings import Objective, PlannerSettings
 from rgx.bus import Bus, Subscription
 from rgx.planjob import PlanOutcome, PlanRequest
-from rgx.protocol import Clock, DropCounter, Message, encode
+from rgx.protocol import MAX_LOG_CHARS, Clock, DropCounter, LogLine, Message, encode
 
 log = logging.getLogger("rgx.node")
 
@@ -63,6 +63,127 @@ class SimClock:
             msg = drops.parse(s.key, s.payload, Clock)
             if msg is not None:
                 self.t = max(self.t, msg.t)
+
+
+class LogForwarder(logging.Handler):
+    """Turns a node's log records into :class:`LogLine` messages for ``sink`` (the bus, or
+    a recorder), so that recordings and live views show what the node decided and why.
+
+    A record logged while one is being forwarded (the bus logging about itself) is not
+    forwarded again; a failure to forward never reaches the code that logged.
+    """
+
+    def __init__(
+        self,
+        sink: Callable[[LogLine], None],
+        node: str,
+        now: Callable[[], float],
+        level: int = logging.INFO,
+    ) -> None:
+        super().__init__(level)
+        self.sink = sink
+        self.node = node
+        self.now = now
+        self.seq = 0
+        self._busy = False
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if self._busy:
+            return
+        self._busy = True
+        try:
+            text = record.getMessage()
+            if record.exc_info and record.exc_info[1] is not None:
+                text += f" ({type(record.exc_info[1]).__name__}: {record.exc_info[1]})"
+            line = LogLine(
+                node=self.node,
+                seq=self.seq,
+                t=max(0.0, self.now()),
+                level=_LEVELS.get(record.levelno, "info"),
+                logger=record.name[:100],
+                text=text[:MAX_LOG_CHARS],
+            )
+            self.seq += 1
+            self.sink(line)
+        except Exception:
+            self.handleError(record)
+        finally:
+            self._busy = False
+
+
+_LEVELS: dict[int, Any] = {
+    logging.DEBUG: "debug",
+    logging.INFO: "info",
+    logging.WARNING: "warning",
+    logging.ERROR: "error",
+    logging.CRITICAL: "critical",
+}
+
+
+class _Relay(logging.Handler):
+    """Hands records at or above ``threshold`` on to ``parent`` (propagation with a floor)."""
+
+    def __init__(self, parent: logging.Logger, threshold: int) -> None:
+        super().__init__(logging.NOTSET)
+        self.parent = parent
+        self.threshold = threshold
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.levelno >= self.threshold:
+            self.parent.handle(record)
+
+
+@contextlib.contextmanager
+def forward_logs(
+    sink: Callable[[LogLine], None],
+    node: str,
+    now: Callable[[], float],
+    loggers: Sequence[str],
+    level: int = logging.INFO,
+) -> Iterator[LogForwarder]:
+    """Forward the records of ``loggers`` at ``level`` and up to ``sink`` while inside.
+
+    A logger set to a higher level (a quiet benchmark worker) is opened to ``level`` for
+    the sink only: what reaches the console is what reached it before.
+    """
+    handler = LogForwarder(sink, node, now, level)
+    undo: list[Callable[[], None]] = []
+    for name in loggers:
+        lg = logging.getLogger(name)
+        lg.addHandler(handler)
+        undo.append(lambda lg=lg: lg.removeHandler(handler))
+        effective = lg.getEffectiveLevel()
+        if effective > level and lg.parent is not None:
+            relay = _Relay(lg.parent, effective)
+            old_level, old_propagate = lg.level, lg.propagate
+            lg.addHandler(relay)
+            lg.setLevel(level)
+            lg.propagate = False
+
+            def restore(
+                lg: logging.Logger = lg,
+                relay: _Relay = relay,
+                lv: int = old_level,
+                prop: bool = old_propagate,
+            ) -> None:
+                lg.removeHandler(relay)
+                lg.setLevel(lv)
+                lg.propagate = prop
+
+            undo.append(restore)
+    try:
+        yield handler
+    finally:
+        for fn in reversed(undo):
+            fn()
+
+
+def logs_on_bus(
+    bus: Bus, node: str, now: Callable[[], float], loggers: Sequence[str]
+) -> contextlib.AbstractContextManager[LogForwarder]:
+    """Publish the records of ``loggers`` (INFO and up) on ``log/<node>`` while inside."""
+    key = f"log/{node}"
+    return forward_logs(lambda line: bus.publish(key, encode(line)), node, now, loggers)
 
 
 class PlanningCore(Protocol):

@@ -20,6 +20,7 @@ key                    message                     published by
 ``progress/<robot>``   :class:`Progress`           client
 ``cmd``                :class:`Command`            anyone (CLI, team)
 ``status/center``      :class:`CenterStatus`       center
+``log/<node>``         :class:`LogLine`            center (its log, for recordings)
 ``alive/<role>/<id>``  liveliness token            every process
 =====================  ==========================  ==========================
 """
@@ -345,6 +346,23 @@ class CenterStatus(Message):
     """The robots taking part in plans (whose clients are up)."""
 
 
+LogLevel = Literal["debug", "info", "warning", "error", "critical"]
+MAX_LOG_CHARS: Final = 2000
+
+
+class LogLine(Message):
+    """One record of a node's log (plans, triggers, failures), for recordings and live
+    views. ``t`` is the simulated time at which it was written."""
+
+    TYPE: ClassVar[str] = "log"
+    node: str = Field(pattern=r"^[a-z][a-z0-9_-]{0,31}$")
+    seq: int = Field(ge=0)
+    t: NonNegative
+    level: LogLevel
+    logger: str = Field(default="", max_length=100)
+    text: str = Field(max_length=MAX_LOG_CHARS)
+
+
 MESSAGE_TYPES: Final[dict[str, type[Message]]] = {
     cls.TYPE: cls
     for cls in (
@@ -357,6 +375,7 @@ MESSAGE_TYPES: Final[dict[str, type[Message]]] = {
         Progress,
         Command,
         CenterStatus,
+        LogLine,
     )
 }
 
@@ -459,6 +478,7 @@ class Keys:
     NAV_GOAL_ALL: Final = "nav/goal/*"
     NAV_RESULT_ALL: Final = "nav/result/*"
     ALIVE_ALL: Final = "alive/**"
+    LOG_ALL: Final = "log/*"
 
     @staticmethod
     def maps(robot: str) -> str:
@@ -483,6 +503,10 @@ class Keys:
     @staticmethod
     def nav_result(robot: str) -> str:
         return f"nav/result/{robot}"
+
+    @staticmethod
+    def log(node: str) -> str:
+        return f"log/{node}"
 
     @staticmethod
     def alive(role: Literal["center", "client", "sim", "team", "router"], name: str = "") -> str:

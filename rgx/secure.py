@@ -113,7 +113,7 @@ ROLE_GRANTS: Final[Mapping[str, Grant]] = MappingProxyType(
             tokens=("alive/sim",),
         ),
         "center": Grant(
-            put=("subtask/*", "maps/global", "status/center"),
+            put=("subtask/*", "maps/global", "status/center", "log/center"),
             subscribe=("maps/*", "pose/*", "progress/*", "cmd", "clock"),
             tokens=("alive/center",),
         ),

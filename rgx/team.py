@@ -251,7 +251,7 @@ class Monitor:
         if msg is None:
             return
         grid = msg.grid.to_grid()
-        if grid.shape != self.truth.shape:
+        if not grid.same_geometry(self.truth):
             return
         if msg.source == GLOBAL:
             self.global_map = grid
@@ -272,14 +272,11 @@ class Monitor:
 
     def team_map(self) -> OccupancyGrid:
         """The merged map, with every robot's own map merged in (cells known anywhere)."""
-        data = np.full(self.truth.shape, -1, dtype=np.int8)
+        merged = OccupancyGrid.unknown_like(self.truth)
         for m in [self.global_map, *(tr.local_map for tr in self.tracks.values())]:
-            if m is None:
-                continue
-            unknown = data == -1
-            data[unknown] = m.data[unknown]
-            data[m.data == 100] = 100
-        return self.truth.with_data(data)
+            if m is not None:
+                merged = merged.merged_with(m)
+        return merged
 
     def explored_alone(self, alive: set[str]) -> bool:
         """No center, and every client that is up explores alone and found nothing left."""

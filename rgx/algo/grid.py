@@ -80,6 +80,26 @@ class OccupancyGrid:
         """A grid with the same geometry and new cell states."""
         return OccupancyGrid(data, self.resolution, self.origin)
 
+    def same_geometry(self, other: OccupancyGrid) -> bool:
+        """Same shape, resolution and origin (cells of both are the same places)."""
+        return (
+            self.shape == other.shape
+            and self.resolution == other.resolution
+            and self.origin == other.origin
+        )
+
+    def merged_with(self, other: OccupancyGrid) -> OccupancyGrid:
+        """This map with what ``other`` knows added: a cell unknown here takes ``other``'s
+        state, and a cell occupied in ``other`` is occupied. GridError if the geometries
+        differ."""
+        if not self.same_geometry(other):
+            raise GridError("cannot merge grids of different shape, resolution or origin")
+        data = self.data.copy()
+        unknown = data == UNKNOWN
+        data[unknown] = other.data[unknown]
+        data[other.data == OCCUPIED] = OCCUPIED
+        return self.with_data(data)
+
     # -- geometry ---------------------------------------------------------------------
     @property
     def shape(self) -> tuple[int, int]:

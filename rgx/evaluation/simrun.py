@@ -29,6 +29,7 @@ import time
 import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -45,6 +46,7 @@ from rgx.protocol import (
     CenterStatus,
     Command,
     GridPayload,
+    Keys,
     MapUpdate,
     Message,
     NavGoal,
@@ -171,8 +173,12 @@ class TeamRun:
         arena: Arena,
         *,
         plan_fn: Callable[[PlanRequest], PlanOutcome] = run_plan,
+        observer: Callable[[str, Message], None] | None = None,
     ) -> None:
+        """``observer`` sees every message with its key, as a bus listener would (for
+        recordings); it must not change them."""
         self.spec = spec
+        self.observer = observer
         self.arena = arena
         self.plan_fn = plan_fn
         robots = list(arena.starts)
@@ -225,7 +231,9 @@ class TeamRun:
     def _route(self, out: Iterable[Out]) -> None:
         todo = list(out)
         while todo:
-            _key, msg = todo.pop(0)
+            key, msg = todo.pop(0)
+            if self.observer is not None:
+                self.observer(key, msg)
             todo.extend(self._deliver(msg))
 
     def _deliver(self, msg: Message) -> list[Out]:
@@ -292,6 +300,8 @@ class TeamRun:
         if self._pose_rate.due(t):
             for r in self.robots:
                 pose = self.sim.pose_message(r, self._pose_seq, t)
+                if self.observer is not None:
+                    self.observer(Keys.pose(r), pose)
                 self.center.on_pose(pose, t)
                 self.clients[r].on_pose(pose, t)
             self._pose_seq += 1
@@ -303,6 +313,8 @@ class TeamRun:
                     cached = (version, GridPayload.from_grid(self.sim.known(r)))
                     self._map_cache[r] = cached
                 msg = MapUpdate(source=r, seq=self._map_seq, t=t, grid=cached[1])
+                if self.observer is not None:
+                    self.observer(Keys.maps(r), msg)
                 self.center.on_map(msg, t)
                 self.clients[r].on_map(msg, t)
             self._map_seq += 1
@@ -436,6 +448,27 @@ def latency(values_ms: list[float]) -> Latency | None:
     )
 
 
-def run_once(spec: RunSpec, arena: Arena | None = None) -> RunResult:
-    """Run ``spec`` (building its arena unless given)."""
-    return TeamRun(spec, arena or make_arena(spec)).run()
+def run_once(spec: RunSpec, arena: Arena | None = None, record: Path | None = None) -> RunResult:
+    """Run ``spec`` (building its arena unless given); ``record``: write the run as an MCAP
+    file there (see :mod:`rgx.record`), with the center's log."""
+    arena = arena or make_arena(spec)
+    if record is None:
+        return TeamRun(spec, arena).run()
+    import foxglove
+
+    from rgx.node import forward_logs
+    from rgx.record import Recorder, open_recording
+
+    context = foxglove.Context()
+    with open_recording(record, context, overwrite=True):
+        recorder = Recorder(context, robots=list(arena.starts), observable=arena.observable)
+        run = TeamRun(spec, arena, observer=recorder.feed)
+        with forward_logs(
+            lambda line: recorder.feed(Keys.log("center"), line),
+            "center",
+            lambda: run.t,
+            ("rgx.center", "rgx.node"),
+        ):
+            result = run.run()
+        recorder.finish()
+    return result

@@ -1,0 +1,667 @@
+"""Recordings and live views: a team's messages as Foxglove channels.
+
+A :class:`Recorder` is fed the team's messages (decoded, with their keys) and logs them on
+Foxglove channels, stamped with simulated time. The channels go to every sink of the
+recorder's :class:`foxglove.Context`: an MCAP file (:func:`open_recording`), a Foxglove
+WebSocket server (:func:`start_live_view`), or both at once. The live team, ``rgx view``
+and the benchmark feed the same recorder, so a recording looks the same whichever made it.
+
+Every channel is in the frame ``map``; message timestamps and MCAP log times are the
+simulated time (seconds since the simulator started, as nanoseconds).
+
+=====================  =====================  ==============================================
+channel                schema                 what
+=====================  =====================  ==============================================
+``/map``               foxglove.Grid          the team's map: the merged map with every
+                                              robot's own map added; fields ``red``,
+                                              ``green``, ``blue``, ``alpha`` (its colours)
+                                              and ``occupancy`` (int8: -1, 0, 100)
+``/regions``           foxglove.Grid          each robot's current ROI (the regions it was
+                                              given) in the robot's colour; ``robot``
+                                              field: the robot's index + 1, 0 for none
+``/subtasks``          foxglove.SceneUpdate   per robot: ROI outline and guide path
+``/goals``             foxglove.SceneUpdate   per robot: navigation path and goal
+``/robots/<r>/pose``   foxglove.PoseInFrame   the robot's pose
+``/robots/<r>/path``   foxglove.PosesInFrame  its trajectory so far
+``/log``               foxglove.Log           the center's log (plans, triggers, failures)
+                                              and the team's own events
+``/stats``             JSON                   explored area and share, robot states
+=====================  =====================  ==============================================
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import re
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+import foxglove
+import numpy as np
+import numpy.typing as npt
+from foxglove.channels import (
+    GridChannel,
+    LogChannel,
+    PoseInFrameChannel,
+    PosesInFrameChannel,
+    SceneUpdateChannel,
+)
+from foxglove.messages import (
+    Color,
+    Grid,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Log,
+    LogLevel,
+    PackedElementField,
+    PackedElementFieldNumericType,
+    Point3,
+    Pose,
+    PoseInFrame,
+    PosesInFrame,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    TextPrimitive,
+    Timestamp,
+    Vector2,
+    Vector3,
+)
+
+from rgx.algo.grid import BoolArray, OccupancyGrid
+from rgx.bus import Sample
+from rgx.protocol import (
+    GLOBAL,
+    CenterStatus,
+    DropCounter,
+    LogLine,
+    MapUpdate,
+    Message,
+    NavGoal,
+    Progress,
+    Subtask,
+    robot_of,
+)
+from rgx.protocol import Pose as PoseMsg
+from rgx.render import FREE_RGB, OCCUPIED_RGB, ROBOT_RGB, UNKNOWN_RGB
+
+log = logging.getLogger("rgx.record")
+
+FRAME: Final = "map"
+TOPIC_MAP: Final = "/map"
+TOPIC_REGIONS: Final = "/regions"
+TOPIC_SUBTASKS: Final = "/subtasks"
+TOPIC_GOALS: Final = "/goals"
+TOPIC_LOG: Final = "/log"
+TOPIC_STATS: Final = "/stats"
+
+
+def pose_topic(robot: str) -> str:
+    return f"/robots/{robot}/pose"
+
+
+def path_topic(robot: str) -> str:
+    return f"/robots/{robot}/path"
+
+
+_STATS_SCHEMA: Final = {
+    "type": "object",
+    "properties": {
+        "t_s": {"type": "number"},
+        "known_m2": {"type": "number"},
+        "explored_share": {"type": ["number", "null"]},
+        "states": {"type": "object"},
+    },
+}
+_LOG_LEVELS: Final = {
+    "debug": LogLevel.Debug,
+    "info": LogLevel.Info,
+    "warning": LogLevel.Warning,
+    "error": LogLevel.Error,
+    "critical": LogLevel.Fatal,
+}
+
+
+def robot_colour(robot: str, order: Sequence[str] = ()) -> tuple[int, int, int]:
+    """The robot's colour in every picture: ``rN`` takes palette entry N - 1, another name
+    its position in ``order``."""
+    m = re.fullmatch(r"r([0-9]+)", robot)
+    if m is not None and int(m.group(1)) > 0:
+        i = int(m.group(1)) - 1
+    else:
+        i = list(order).index(robot) if robot in order else len(order)
+    return ROBOT_RGB[i % len(ROBOT_RGB)]
+
+
+def ns(t_s: float) -> int:
+    """Simulated seconds as integer nanoseconds (MCAP log time)."""
+    return max(0, round(t_s * 1e9))
+
+
+def _stamp(t_s: float) -> Timestamp:
+    n = ns(t_s)
+    return Timestamp(n // 1_000_000_000, n % 1_000_000_000)
+
+
+def _yaw_quaternion(yaw: float) -> Quaternion:
+    # The SDK's Quaternion defaults to w=0, which is no rotation at all: always set w.
+    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+
+
+def _colour(rgb: tuple[int, int, int], a: float = 1.0) -> Color:
+    return Color(r=rgb[0] / 255.0, g=rgb[1] / 255.0, b=rgb[2] / 255.0, a=a)
+
+
+def _grid_pose(grid: OccupancyGrid) -> Pose:
+    x, y, yaw = grid.origin
+    return Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_yaw_quaternion(yaw))
+
+
+_MAP_LUT: Final = np.zeros((3, 5), dtype=np.uint8)
+"""Row by cell state (unknown, free, occupied): red, green, blue, alpha, occupancy."""
+_MAP_LUT[0] = (*UNKNOWN_RGB, 255, np.uint8(np.int8(-1).view(np.uint8)))
+_MAP_LUT[1] = (*FREE_RGB, 255, 0)
+_MAP_LUT[2] = (*OCCUPIED_RGB, 255, 100)
+
+_MAP_FIELDS: Final = [
+    PackedElementField(name=n, offset=i, type=PackedElementFieldNumericType.Uint8)
+    for i, n in enumerate(("red", "green", "blue", "alpha"))
+] + [PackedElementField(name="occupancy", offset=4, type=PackedElementFieldNumericType.Int8)]
+_REGION_FIELDS: Final = [
+    PackedElementField(name=n, offset=i, type=PackedElementFieldNumericType.Uint8)
+    for i, n in enumerate(("red", "green", "blue", "alpha", "robot"))
+]
+
+
+def map_grid_message(grid: OccupancyGrid, t_s: float) -> Grid:
+    """The map as a Foxglove Grid: colours for the 3D panel, and the occupancy itself."""
+    state = np.zeros(grid.shape, dtype=np.intp)  # unknown
+    state[grid.data == 0] = 1
+    state[grid.data == 100] = 2
+    return _grid_message(grid, _MAP_LUT[state], _MAP_FIELDS, t_s)
+
+
+def regions_grid_message(
+    grid: OccupancyGrid, rois: dict[str, BoolArray], order: Sequence[str], t_s: float
+) -> Grid:
+    """Each robot's ROI in its colour (half transparent), transparent elsewhere."""
+    cells = np.zeros((*grid.shape, 5), dtype=np.uint8)
+    for robot, mask in rois.items():
+        if mask.shape != grid.shape:
+            continue
+        index = list(order).index(robot) + 1 if robot in order else 255
+        cells[mask] = (*robot_colour(robot, order), 110, min(index, 255))
+    return _grid_message(grid, cells, _REGION_FIELDS, t_s)
+
+
+def _grid_message(
+    grid: OccupancyGrid,
+    cells: npt.NDArray[np.uint8],
+    fields: list[PackedElementField],
+    t_s: float,
+) -> Grid:
+    cols = grid.shape[1]
+    stride = cells.shape[-1]
+    return Grid(
+        timestamp=_stamp(t_s),
+        frame_id=FRAME,
+        pose=_grid_pose(grid),
+        column_count=cols,
+        cell_size=Vector2(x=grid.resolution, y=grid.resolution),
+        row_stride=cols * stride,
+        cell_stride=stride,
+        fields=fields,
+        data=np.ascontiguousarray(cells).tobytes(),
+    )
+
+
+def outline_segments(mask: BoolArray, grid: OccupancyGrid) -> npt.NDArray[np.float64]:
+    """The boundary of ``mask`` as line segments in world metres, shape (n, 2, 2): the cell
+    edges between a cell inside and one outside (or the map's edge), with edges that
+    continue each other joined into one segment."""
+    m = np.pad(np.asarray(mask, dtype=bool), 1)
+    segs: list[tuple[float, float, float, float]] = []
+    # Horizontal edges: between rows i-1 and i of the padded mask (grid row boundary i-1).
+    horizontal = m[1:, 1:-1] != m[:-1, 1:-1]  # (rows + 1, cols)
+    for y, x0, x1 in _runs(horizontal):
+        segs.append((x0, y, x1, y))
+    vertical = (m[1:-1, 1:] != m[1:-1, :-1]).T  # (cols + 1, rows)
+    for x, y0, y1 in _runs(vertical):
+        segs.append((x, y0, x, y1))
+    if not segs:
+        return np.zeros((0, 2, 2))
+    local = np.asarray(segs, dtype=np.float64).reshape(-1, 2, 2) * grid.resolution
+    x, y, yaw = grid.origin
+    c, s = math.cos(yaw), math.sin(yaw)
+    world = np.empty_like(local)
+    world[..., 0] = x + c * local[..., 0] - s * local[..., 1]
+    world[..., 1] = y + s * local[..., 0] + c * local[..., 1]
+    return world
+
+
+def _runs(edges: BoolArray) -> Iterator[tuple[int, int, int]]:
+    """(line, start, end) of every run of True along each line of ``edges``."""
+    for line in np.flatnonzero(edges.any(axis=1)):
+        row = np.concatenate(([False], edges[line], [False])).astype(np.int8)
+        d = np.diff(row)
+        for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+            yield int(line), int(a), int(b)
+
+
+def _points(xy: npt.ArrayLike, z: float = 0.05) -> list[Point3]:
+    return [Point3(x=float(p[0]), y=float(p[1]), z=z) for p in np.asarray(xy).reshape(-1, 2)]
+
+
+@dataclass
+class _RobotView:
+    pose: PoseMsg | None = None
+    last_pose_t: float = -math.inf
+    path: list[tuple[float, float, float, float]] = field(default_factory=list)
+    """(t, x, y, yaw) samples at least :attr:`Recorder.path_spacing_m` apart."""
+    path_dirty: bool = False
+    local_map: OccupancyGrid | None = None
+    roi: BoolArray | None = None
+    subtask: Subtask | None = None
+    state: str = "-"
+
+
+@dataclass
+class RecordingStats:
+    """What a recorder logged, by channel (messages), and the simulated span."""
+
+    messages: dict[str, int] = field(default_factory=dict)
+    first_t: float | None = None
+    last_t: float | None = None
+
+
+class Recorder:
+    """Turns rgx messages into Foxglove channels of ``context`` (see the module docstring).
+
+    Feed it with :meth:`feed` (a decoded message and its key), :meth:`feed_sample` (bytes
+    off the bus: invalid ones are counted and dropped) and :meth:`event` (a line for the
+    log). The map and the trajectories are logged at most every ``map_period_s`` and
+    ``path_period_s`` simulated seconds, poses at most every ``pose_period_s`` per robot;
+    :meth:`finish` logs what is still pending. ``observable`` (cells a robot could see,
+    from :func:`rgx.algo.bounds.observable_mask`) makes ``/stats`` carry the explored share.
+    """
+
+    def __init__(
+        self,
+        context: foxglove.Context,
+        *,
+        robots: Sequence[str] = (),
+        observable: BoolArray | None = None,
+        map_period_s: float = 1.0,
+        path_period_s: float = 2.0,
+        pose_period_s: float = 0.1,
+        path_spacing_m: float = 0.25,
+    ) -> None:
+        self.context = context
+        self.order: list[str] = list(robots)
+        self.observable = observable
+        self.map_period_s = map_period_s
+        self.path_period_s = path_period_s
+        self.pose_period_s = pose_period_s
+        self.path_spacing_m = path_spacing_m
+        self.robots: dict[str, _RobotView] = {}
+        self.global_map: OccupancyGrid | None = None
+        self.t = 0.0
+        self._map_dirty = False
+        self._regions_dirty = False
+        self._next_map_t = 0.0
+        self._next_path_t = 0.0
+        self.drops = DropCounter(log)
+        self.stats = RecordingStats()
+        self._pose_channels: dict[str, PoseInFrameChannel] = {}
+        self._path_channels: dict[str, PosesInFrameChannel] = {}
+        ctx = context
+        self._map = GridChannel(TOPIC_MAP, context=ctx)
+        self._regions = GridChannel(TOPIC_REGIONS, context=ctx)
+        self._subtasks = SceneUpdateChannel(TOPIC_SUBTASKS, context=ctx)
+        self._goals = SceneUpdateChannel(TOPIC_GOALS, context=ctx)
+        self._log = LogChannel(TOPIC_LOG, context=ctx)
+        self._stats = foxglove.Channel(
+            TOPIC_STATS,
+            schema=foxglove.Schema(
+                name="rgx.Stats", encoding="jsonschema", data=json.dumps(_STATS_SCHEMA).encode()
+            ),
+            message_encoding="json",
+            context=ctx,
+        )
+        for r in robots:
+            self._robot(r)
+
+    # -- input ----------------------------------------------------------------------------
+    def feed_sample(self, s: Sample, decoded: Message | None = None) -> None:
+        """A sample off the bus; ``decoded``: its message if the caller decoded it already."""
+        expected = _EXPECTED.get(s.key.split("/", 1)[0])
+        if s.key.startswith("nav/"):
+            expected = NavGoal if s.key.startswith("nav/goal/") else None
+        if expected is None:
+            return
+        msg = decoded if isinstance(decoded, expected) else None
+        if msg is None:
+            msg = self.drops.parse(s.key, s.payload, expected)
+        if msg is not None:
+            self.feed(s.key, msg)
+
+    def feed(self, key: str, msg: Message) -> None:
+        """One message of the team, with the key it came on."""
+        t = float(getattr(msg, "t", self.t))
+        if isinstance(msg, PoseMsg):
+            if robot_of(key) == msg.robot:
+                self._pose(msg)
+        elif isinstance(msg, MapUpdate):
+            self._map_update(key, msg)
+        elif isinstance(msg, Subtask):
+            if robot_of(key) == msg.robot:
+                self._subtask(msg)
+        elif isinstance(msg, NavGoal):
+            if robot_of(key) == msg.robot:
+                self._goal(msg)
+        elif isinstance(msg, Progress):
+            if robot_of(key) == msg.robot:
+                self._robot(msg.robot).state = msg.state
+        elif isinstance(msg, LogLine):
+            self._log_line(t, msg.level, f"{msg.node}:{msg.logger}", msg.text)
+        elif isinstance(msg, CenterStatus):
+            pass  # its news (plans, completion) comes with the center's log
+        self.advance(t)
+
+    def event(self, t: float, text: str, level: str = "info", name: str = "team") -> None:
+        """A line for ``/log`` from outside the bus (the team's own events)."""
+        self._log_line(t, level, name, text)
+
+    def advance(self, t: float) -> None:
+        """Simulated time has reached ``t``: log the map and paths if they are due."""
+        self.t = max(self.t, t)
+        if self._map_dirty and self.t >= self._next_map_t:
+            self._log_map()
+        if self._regions_dirty:
+            self._log_regions()
+        if self.t >= self._next_path_t:
+            self._log_paths()
+
+    def finish(self) -> RecordingStats:
+        """Log everything still pending (the last map, the whole trajectories)."""
+        if self._map_dirty:
+            self._log_map()
+        if self._regions_dirty:
+            self._log_regions()
+        self._log_paths(force=True)
+        return self.stats
+
+    # -- state ----------------------------------------------------------------------------
+    def _robot(self, robot: str) -> _RobotView:
+        view = self.robots.get(robot)
+        if view is None:
+            view = self.robots[robot] = _RobotView()
+            if robot not in self.order:
+                self.order.append(robot)
+            ctx = self.context
+            self._pose_channels[robot] = PoseInFrameChannel(pose_topic(robot), context=ctx)
+            self._path_channels[robot] = PosesInFrameChannel(path_topic(robot), context=ctx)
+        return view
+
+    def team_map(self) -> OccupancyGrid | None:
+        """The merged map with every robot's own map added (what the team knows)."""
+        merged = self.global_map
+        for view in self.robots.values():
+            if view.local_map is None:
+                continue
+            if merged is None:
+                merged = view.local_map
+            elif view.local_map.same_geometry(merged):
+                merged = merged.merged_with(view.local_map)
+        return merged
+
+    def _pose(self, msg: PoseMsg) -> None:
+        view = self._robot(msg.robot)
+        if view.pose is not None and msg.t < view.pose.t:
+            return  # reordered
+        view.pose = msg
+        last = view.path[-1] if view.path else None
+        if last is None or math.hypot(msg.x - last[1], msg.y - last[2]) >= self.path_spacing_m:
+            view.path.append((msg.t, msg.x, msg.y, msg.yaw))
+            view.path_dirty = True
+        if msg.t - view.last_pose_t < self.pose_period_s - 1e-9:
+            return
+        view.last_pose_t = msg.t
+        p = PoseInFrame(
+            timestamp=_stamp(msg.t),
+            frame_id=FRAME,
+            pose=Pose(
+                position=Vector3(x=msg.x, y=msg.y, z=0.0), orientation=_yaw_quaternion(msg.yaw)
+            ),
+        )
+        self._emit(self._pose_channels[msg.robot], pose_topic(msg.robot), p, msg.t)
+
+    def _map_update(self, key: str, msg: MapUpdate) -> None:
+        grid = msg.grid.to_grid()
+        if msg.source == GLOBAL:
+            self.global_map = grid
+        elif robot_of(key) == msg.source:
+            self._robot(msg.source).local_map = grid
+        else:
+            return
+        self._map_dirty = True
+
+    def _subtask(self, msg: Subtask) -> None:
+        view = self._robot(msg.robot)
+        if view.subtask is not None and msg.subtask_id <= view.subtask.subtask_id:
+            return  # a resend, or older
+        view.subtask = msg
+        view.roi = msg.roi.to_mask()
+        self._regions_dirty = True
+        grid = self.team_map()
+        rgb = robot_colour(msg.robot, self.order)
+        lines = []
+        if grid is not None and view.roi.shape == grid.shape and view.roi.any():
+            segs = outline_segments(view.roi, grid)
+            lines.append(
+                LinePrimitive(
+                    type=LinePrimitiveLineType.LineList,
+                    thickness=0.08,
+                    points=_points(segs.reshape(-1, 2)),
+                    color=_colour(rgb),
+                )
+            )
+        if msg.guide_path:
+            lines.append(
+                LinePrimitive(
+                    type=LinePrimitiveLineType.LineStrip,
+                    thickness=0.15,
+                    points=_points(msg.guide_path, z=0.1),
+                    color=_colour(rgb, 0.6),
+                )
+            )
+        texts = []
+        if msg.guide_path:
+            x, y = msg.guide_path[-1]
+            texts.append(
+                TextPrimitive(
+                    pose=Pose(position=Vector3(x=x, y=y, z=0.3), orientation=_yaw_quaternion(0)),
+                    billboard=True,
+                    font_size=14.0,
+                    scale_invariant=True,
+                    color=_colour(rgb),
+                    text=f"{msg.robot}: subtask {msg.subtask_id} ({msg.regions} regions)",
+                )
+            )
+        entity = SceneEntity(
+            timestamp=_stamp(msg.t),
+            frame_id=FRAME,
+            id=f"subtask-{msg.robot}",
+            lines=lines,
+            texts=texts,
+            metadata=[],
+        )
+        self._emit(self._subtasks, TOPIC_SUBTASKS, SceneUpdate(entities=[entity]), msg.t)
+
+    def _goal(self, msg: NavGoal) -> None:
+        rgb = robot_colour(msg.robot, self.order)
+        x, y = msg.path[-1]
+        entity = SceneEntity(
+            timestamp=_stamp(msg.t),
+            frame_id=FRAME,
+            id=f"goal-{msg.robot}",
+            lines=[
+                LinePrimitive(
+                    type=LinePrimitiveLineType.LineStrip,
+                    thickness=0.06,
+                    points=_points(msg.path, z=0.15),
+                    color=_colour(rgb),
+                )
+            ],
+            spheres=[
+                SpherePrimitive(
+                    pose=Pose(position=Vector3(x=x, y=y, z=0.15), orientation=_yaw_quaternion(0)),
+                    size=Vector3(x=0.5, y=0.5, z=0.5),
+                    color=_colour(rgb),
+                )
+            ],
+        )
+        self._emit(self._goals, TOPIC_GOALS, SceneUpdate(entities=[entity]), msg.t)
+
+    # -- output ---------------------------------------------------------------------------
+    def _emit(self, channel: Any, topic: str, msg: Any, t: float) -> None:
+        channel.log(msg, log_time=ns(t))
+        st = self.stats
+        st.messages[topic] = st.messages.get(topic, 0) + 1
+        st.first_t = t if st.first_t is None else min(st.first_t, t)
+        st.last_t = t if st.last_t is None else max(st.last_t, t)
+
+    def _log_line(self, t: float, level: str, name: str, text: str) -> None:
+        msg = Log(
+            timestamp=_stamp(t),
+            level=_LOG_LEVELS.get(level, LogLevel.Info),
+            message=text,
+            name=name,
+        )
+        self._emit(self._log, TOPIC_LOG, msg, t)
+
+    def _log_map(self) -> None:
+        self._map_dirty = False
+        self._next_map_t = self.t + self.map_period_s
+        grid = self.team_map()
+        if grid is None:
+            return
+        self._emit(self._map, TOPIC_MAP, map_grid_message(grid, self.t), self.t)
+        known = ~grid.unknown
+        share = None
+        if self.observable is not None and self.observable.shape == grid.shape:
+            share = int(np.count_nonzero(known & self.observable)) / max(
+                1, int(self.observable.sum())
+            )
+        stats = {
+            "t_s": self.t,
+            "known_m2": float(np.count_nonzero(known)) * grid.cell_area_m2,
+            "explored_share": share,
+            "states": {r: v.state for r, v in self.robots.items()},
+        }
+        self._stats.log(json.dumps(stats).encode(), log_time=ns(self.t))
+        st = self.stats
+        st.messages[TOPIC_STATS] = st.messages.get(TOPIC_STATS, 0) + 1
+
+    def _log_regions(self) -> None:
+        self._regions_dirty = False
+        grid = self.team_map()
+        if grid is None:
+            return
+        rois = {r: v.roi for r, v in self.robots.items() if v.roi is not None}
+        msg = regions_grid_message(grid, rois, self.order, self.t)
+        self._emit(self._regions, TOPIC_REGIONS, msg, self.t)
+
+    def _log_paths(self, force: bool = False) -> None:
+        self._next_path_t = self.t + self.path_period_s
+        for robot, view in self.robots.items():
+            if not view.path or not (view.path_dirty or force):
+                continue
+            view.path_dirty = False
+            poses = [
+                Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_yaw_quaternion(yaw))
+                for _, x, y, yaw in view.path
+            ]
+            msg = PosesInFrame(timestamp=_stamp(self.t), frame_id=FRAME, poses=poses)
+            self._emit(self._path_channels[robot], path_topic(robot), msg, self.t)
+
+
+_EXPECTED: Final[dict[str, type[Message]]] = {
+    "pose": PoseMsg,
+    "maps": MapUpdate,
+    "subtask": Subtask,
+    "progress": Progress,
+    "log": LogLine,
+    "status": CenterStatus,
+}
+
+
+# -- sinks ----------------------------------------------------------------------------------
+
+
+@contextmanager
+def open_recording(
+    path: str | Path, context: foxglove.Context, *, overwrite: bool = False
+) -> Iterator[foxglove.MCAPWriter]:
+    """An MCAP file receiving every channel of ``context`` while inside; closed (and
+    complete, with its summary and index) on the way out, also after an error. It is
+    written next to its final name and moved there when closed, so ``path`` is never a
+    half-written file."""
+    target = Path(path)
+    if target.exists() and not overwrite:
+        raise FileExistsError(f"recording {target} exists; choose another name")
+    if not target.parent.is_dir():
+        raise FileNotFoundError(f"folder {target.parent} of the recording does not exist")
+    part = target.with_name(f".{target.name}.partial")
+    writer = foxglove.open_mcap(part, allow_overwrite=True, context=context)
+    try:
+        yield writer
+    finally:
+        writer.close()
+        part.replace(target)
+
+
+@dataclass
+class LiveView:
+    """A Foxglove WebSocket server serving a recorder's channels."""
+
+    server: foxglove.WebSocketServer
+    host: str
+
+    @property
+    def port(self) -> int:
+        return int(self.server.port)
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    def banner(self) -> str:
+        return (
+            f"live view: open Foxglove (app.foxglove.dev or the desktop app), "
+            f"'Open connection', Foxglove WebSocket, {self.url}"
+        )
+
+    def stop(self) -> None:
+        self.server.stop()
+
+
+def start_live_view(
+    context: foxglove.Context, host: str = "127.0.0.1", port: int = 8765
+) -> LiveView:
+    """Serve ``context``'s channels over the Foxglove WebSocket protocol (port 0: any free
+    port). OSError with the address if it cannot listen."""
+    try:
+        server = foxglove.start_server(
+            name="rgx", host=host, port=port, context=context, session_id=str(time.time_ns())
+        )
+    except Exception as exc:  # the SDK raises its own error types for bind failures
+        raise OSError(f"cannot serve the live view on {host}:{port}: {exc}") from exc
+    return LiveView(server, host)
