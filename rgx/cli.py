@@ -588,6 +588,92 @@ def _send_command(kind: str, connect: list[str] | None, config_file: Path | None
     typer.echo(f"sent {kind}")
 
 
+RecordOpt = Annotated[
+    Path | None,
+    typer.Option(
+        help="Record the run as an MCAP file (Foxglove channels: map, regions, robots, "
+        "paths, goals, subtasks, the center's log); must not exist."
+    ),
+]
+LiveHostOpt = Annotated[str, typer.Option(help="Address the live view listens on.")]
+LivePortOpt = Annotated[
+    int, typer.Option(min=0, max=65535, help="Port of the live view (0: any free port).")
+]
+
+
+def _check_record_path(record: Path | None) -> None:
+    if record is None:
+        return
+    if record.suffix != ".mcap":
+        fail(f"--record must name a .mcap file, got {record}")
+    if record.exists():
+        fail(f"recording {record} exists; choose another --record")
+    if not record.parent.is_dir():
+        fail(f"folder {record.parent} of --record does not exist")
+
+
+@app.command("view")
+def view_cmd(
+    connect: ConnectOpt = None,
+    config_file: ZenohFileOpt = None,
+    host: LiveHostOpt = "127.0.0.1",
+    port: LivePortOpt = 8765,
+    record: RecordOpt = None,
+    map_name: Annotated[
+        str | None,
+        typer.Option(
+            "--map",
+            help="The team's map (name or YAML), to show the explored share of its "
+            "observable area; the robots' starts are taken from it.",
+        ),
+    ] = None,
+    robots: Annotated[
+        int, typer.Option("--robots", "-n", min=1, max=64, help="Team size, with --map.")
+    ] = 4,
+    sensor_range_m: Annotated[float, typer.Option(help="Sensor range, with --map.")] = 6.0,
+) -> None:
+    """Watch a running team in Foxglove: serve its channels over WebSocket (and record)."""
+    import signal
+
+    from rgx.bus import ZenohBus, ZenohOpenError
+    from rgx.record import RecordSession, run_view
+
+    _check_record_path(record)
+    default = ["tcp/127.0.0.1:7447"] if config_file is None else []
+    cfg = zenoh_config(connect or default, None, config_file)
+    observable = None
+    if map_name is not None:
+        from rgx.algo.bounds import observable_mask
+
+        truth, starts = load_truth(map_name)
+        observable = observable_mask(truth, np.asarray(starts)[:robots, :2], sensor_range_m, 0.3)
+
+    async def main() -> dict[str, object]:
+        bus = await ZenohBus.open(cfg)
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        session = RecordSession(record=record, live=(host, port), observable=observable)
+        try:
+            assert session.live is not None
+            typer.echo(session.live.banner(), err=True)
+            await run_view(bus, session.recorder, stop)
+        finally:
+            summary = session.close()
+            await bus.aclose()
+        return summary
+
+    try:
+        summary = asyncio.run(main())
+    except ZenohOpenError as exc:
+        fail(" ".join(str(exc).split()))
+    except OSError as exc:
+        fail(str(exc))
+    if record is not None:
+        typer.echo(f"recorded {sum(summary.get('messages', {}).values())} messages in {record}")  # type: ignore[attr-defined]
+
+
 @app.command("team")
 def team_cmd(
     map_name: MapOpt = "campus",
@@ -623,6 +709,13 @@ def team_cmd(
             "the router, with throwaway credentials (see deploy/README.md)."
         ),
     ] = False,
+    record: RecordOpt = None,
+    live: Annotated[
+        bool,
+        typer.Option(help="Serve the run live to Foxglove (WebSocket); prints the address."),
+    ] = False,
+    live_host: LiveHostOpt = "127.0.0.1",
+    live_port: LivePortOpt = 8765,
     log_level: LogOpt = "INFO",
 ) -> None:
     """Run a whole local team (router, simulator, center, clients; one process each)."""
@@ -644,6 +737,7 @@ def team_cmd(
         zenoh_config(None, [router], None, mode="router")  # a bad endpoint fails here too
         if secure and not router.startswith("tls/"):
             fail(f"--secure needs a tls/host:port --router, not {router!r}")
+    _check_record_path(record)
     opts = TeamOptions(
         map_name=map_name,
         robots=robots,
@@ -658,10 +752,12 @@ def team_cmd(
         faults=faults,
         checkpoint_s=checkpoint_s,
         secure=secure,
+        record=record,
+        live=(live_host, live_port) if live else None,
     )
     try:
         report = asyncio.run(run_team(opts))
-    except (ValueError, FileExistsError) as exc:
+    except (ValueError, FileExistsError, OSError) as exc:
         fail(str(exc))
     m = report.metrics
     t = m.get("exploration_time_s")
@@ -773,6 +869,13 @@ def bench_cmd(
             "finished runs, run the rest."
         ),
     ] = False,
+    record: Annotated[
+        bool,
+        typer.Option(
+            help="Record every run as an MCAP file in recordings/ (about 1 MB per run on "
+            "the built-in maps; see rgx render)."
+        ),
+    ] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar on stderr.")] = True,
 ) -> None:
     """Compare rgx with the baselines in the simulated-clock benchmark; write a report."""
@@ -821,6 +924,7 @@ def bench_cmd(
         ),
         pictures=pictures,
         resume=resume,
+        record=record,
     )
     total = len(opts.specs())
     command = "rgx bench " + shlex.join(sys.argv[2:]) if len(sys.argv) > 1 else "rgx bench"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 from collections.abc import Callable, Coroutine, Iterable, Iterator, Sequence
 from concurrent.futures import Executor
@@ -151,7 +152,7 @@ def forward_logs(
     for name in loggers:
         lg = logging.getLogger(name)
         lg.addHandler(handler)
-        undo.append(lambda lg=lg: lg.removeHandler(handler))
+        undo.append(functools.partial(lg.removeHandler, handler))
         effective = lg.getEffectiveLevel()
         if effective > level and lg.parent is not None:
             relay = _Relay(lg.parent, effective)

@@ -31,13 +31,14 @@ channel                schema                 what
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import math
 import re
 import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
@@ -74,13 +75,15 @@ from foxglove.messages import (
     Vector2,
     Vector3,
 )
+from foxglove.websocket import WebSocketServer
 
 from rgx.algo.grid import BoolArray, OccupancyGrid
-from rgx.bus import Sample
+from rgx.bus import Bus, Sample
 from rgx.protocol import (
     GLOBAL,
     CenterStatus,
     DropCounter,
+    Keys,
     LogLine,
     MapUpdate,
     Message,
@@ -238,11 +241,11 @@ def outline_segments(mask: BoolArray, grid: OccupancyGrid) -> npt.NDArray[np.flo
     if not segs:
         return np.zeros((0, 2, 2))
     local = np.asarray(segs, dtype=np.float64).reshape(-1, 2, 2) * grid.resolution
-    x, y, yaw = grid.origin
+    ox, oy, yaw = grid.origin
     c, s = math.cos(yaw), math.sin(yaw)
     world = np.empty_like(local)
-    world[..., 0] = x + c * local[..., 0] - s * local[..., 1]
-    world[..., 1] = y + s * local[..., 0] + c * local[..., 1]
+    world[..., 0] = ox + c * local[..., 0] - s * local[..., 1]
+    world[..., 1] = oy + s * local[..., 0] + c * local[..., 1]
     return world
 
 
@@ -632,7 +635,7 @@ def open_recording(
 class LiveView:
     """A Foxglove WebSocket server serving a recorder's channels."""
 
-    server: foxglove.WebSocketServer
+    server: WebSocketServer
     host: str
 
     @property
@@ -665,3 +668,69 @@ def start_live_view(
     except Exception as exc:  # the SDK raises its own error types for bind failures
         raise OSError(f"cannot serve the live view on {host}:{port}: {exc}") from exc
     return LiveView(server, host)
+
+
+class RecordSession:
+    """A recorder with its sinks: an MCAP file, a live view, or both; :meth:`close` logs
+    what is pending and closes them (the file complete and in place)."""
+
+    def __init__(
+        self,
+        *,
+        record: Path | None = None,
+        live: tuple[str, int] | None = None,
+        robots: Sequence[str] = (),
+        observable: BoolArray | None = None,
+    ) -> None:
+        self.context = foxglove.Context()
+        self.path = record
+        self.live: LiveView | None = None
+        self._sinks = ExitStack()
+        try:
+            if record is not None:
+                self._sinks.enter_context(open_recording(record, self.context))
+            if live is not None:
+                self.live = start_live_view(self.context, *live)
+                self._sinks.callback(self.live.stop)
+        except BaseException:
+            self._sinks.close()
+            raise
+        self.recorder = Recorder(self.context, robots=robots, observable=observable)
+        self.closed = False
+
+    def close(self) -> dict[str, object]:
+        """Finish and close; what was recorded (for the metrics)."""
+        if self.closed:
+            return {}
+        self.closed = True
+        try:
+            stats = self.recorder.finish()
+        finally:
+            self._sinks.close()
+        out: dict[str, object] = {
+            "messages": dict(sorted(stats.messages.items())),
+            "first_t_s": stats.first_t,
+            "last_t_s": stats.last_t,
+        }
+        if self.path is not None and self.path.exists():
+            out["path"] = str(self.path)
+            out["bytes"] = self.path.stat().st_size
+        return out
+
+
+async def run_view(bus: Bus, recorder: Recorder, stop: asyncio.Event) -> None:
+    """Feed ``recorder`` with everything on ``bus`` until ``stop`` is set (``rgx view``)."""
+    everything = bus.subscribe("**", policy="fifo", depth=1 << 14)
+    live = bus.watch_liveliness(Keys.ALIVE_ALL)
+    try:
+        while not stop.is_set():
+            s = await everything.get(wait_s=0.1)
+            while s is not None:
+                recorder.feed_sample(s)
+                s = everything.get_nowait()
+            while (ev := live.get_nowait()) is not None:
+                recorder.event(recorder.t, f"{ev.key} {'up' if ev.payload == b'1' else 'gone'}")
+            recorder.advance(recorder.t)
+    finally:
+        everything.close()
+        live.close()

@@ -47,6 +47,7 @@ from rgx.bus import Sample, Subscription, ZenohBus, ZenohConfig
 from rgx.maps import resolve_map, save_map
 
 if TYPE_CHECKING:
+    from rgx.record import RecordSession
     from rgx.secure import SecureSetup
 from rgx.protocol import (
     GLOBAL,
@@ -56,6 +57,7 @@ from rgx.protocol import (
     DropCounter,
     Keys,
     MapUpdate,
+    Message,
     Pose,
     Progress,
     encode,
@@ -141,6 +143,10 @@ class TeamOptions:
     secure: bool = False
     """Run on TLS with client certificates, passwords and the router's access rules
     (throwaway credentials, see :mod:`rgx.secure`); deleted at the end."""
+    record: Path | None = None
+    """Write the run as an MCAP file here (see :mod:`rgx.record`); must not exist."""
+    live: tuple[str, int] | None = None
+    """Serve the run live over the Foxglove WebSocket protocol on (host, port)."""
 
 
 @dataclass
@@ -191,7 +197,8 @@ class Monitor:
         self.tracks = {r: RobotTrack() for r in self.robots}
         self.observable_cells = int(self.observable.sum())
 
-    def feed(self, s: Sample) -> None:
+    def feed(self, s: Sample) -> Message | None:
+        """Take in one sample; the message it decoded to, if it decoded one."""
         kind = _key_kind(s.key)
         st = self.keys[kind]
         st.messages += 1
@@ -200,14 +207,24 @@ class Monitor:
             c = self.drops.parse(s.key, s.payload, Clock)
             if c is not None:
                 self.sim_t = max(self.sim_t, c.t)
-        elif s.key == Keys.STATUS:
-            self._status(self.drops.parse(s.key, s.payload, CenterStatus))
-        elif s.key.startswith("pose/"):
-            self._pose(self.drops.parse(s.key, s.payload, Pose))
-        elif s.key.startswith("progress/"):
-            self._progress(self.drops.parse(s.key, s.payload, Progress))
-        elif s.key.startswith("maps/"):
-            self._map(s.key, self.drops.parse(s.key, s.payload, MapUpdate))
+            return c
+        if s.key == Keys.STATUS:
+            status = self.drops.parse(s.key, s.payload, CenterStatus)
+            self._status(status)
+            return status
+        if s.key.startswith("pose/"):
+            pose = self.drops.parse(s.key, s.payload, Pose)
+            self._pose(pose)
+            return pose
+        if s.key.startswith("progress/"):
+            progress = self.drops.parse(s.key, s.payload, Progress)
+            self._progress(progress)
+            return progress
+        if s.key.startswith("maps/"):
+            update = self.drops.parse(s.key, s.payload, MapUpdate)
+            self._map(s.key, update)
+            return update
+        return None
 
     def _status(self, msg: CenterStatus | None) -> None:
         if msg is None:
@@ -361,6 +378,14 @@ def _summary(values: list[float]) -> dict[str, float] | None:
     }
 
 
+def _cpu_times() -> tuple[float, float]:
+    """CPU seconds (user + system) of this process, and of its finished children."""
+    import resource
+
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time(), children.ru_utime + children.ru_stime
+
+
 def _key_kind(key: str) -> str:
     parts = key.split("/")
     if parts[0] == "nav" and len(parts) > 1:
@@ -444,6 +469,11 @@ async def run_team(opts: TeamOptions) -> TeamReport:
     final = opts.out or Path("results") / f"{Path(opts.map_name).stem}-{opts.robots}r-{stamp}"
     if final.exists():
         raise FileExistsError(f"results folder {final} exists; choose another --out")
+    if opts.record is not None:
+        if opts.record.exists():
+            raise FileExistsError(f"recording {opts.record} exists; choose another --record")
+        if not opts.record.parent.is_dir():
+            raise ValueError(f"folder {opts.record.parent} of --record does not exist")
     final.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f"{final.name}.partial-", dir=final.parent))
     logs = work / "logs"
@@ -451,7 +481,20 @@ async def run_team(opts: TeamOptions) -> TeamReport:
     obs = observable_mask(truth, starts[:, :2], opts.sensor_range_m, opts.robot_radius_m)
     started = time.monotonic()
     monitor = Monitor(robots, obs, truth, started)
-    team = _Team(opts, robots, logs, monitor, work, truth, started)
+    session = None
+    if opts.record is not None or opts.live is not None:
+        from rgx.record import RecordSession
+
+        try:
+            session = RecordSession(
+                record=opts.record, live=opts.live, robots=robots, observable=obs
+            )
+        except BaseException:
+            shutil.rmtree(work, ignore_errors=True)
+            raise
+        if session.live is not None:
+            print(session.live.banner(), file=sys.stderr, flush=True)
+    team = _Team(opts, robots, logs, monitor, work, truth, started, session)
     outcome = "failed to start"
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -466,6 +509,12 @@ async def run_team(opts: TeamOptions) -> TeamReport:
             loop.remove_signal_handler(sig)
         await team.shutdown()
         metrics = team.final_metrics(outcome)
+        if session is not None:
+            try:
+                metrics["recording"] = session.close()
+            except Exception as exc:
+                log.exception("the recording could not be completed")
+                metrics["recording"] = {"error": f"{type(exc).__name__}: {exc}"}
         _write_results(work, monitor, metrics, truth)
         os.replace(work, final)
     return TeamReport(final, metrics, outcome)
@@ -483,8 +532,11 @@ class _Team:
         work: Path,
         truth: OccupancyGrid,
         started: float,
+        session: RecordSession | None = None,
     ) -> None:
         self.opts = opts
+        self.recorder = session.recorder if session is not None else None
+        self._cpu0 = _cpu_times()
         self.robots = robots
         self.logs = logs
         self.monitor = monitor
@@ -600,10 +652,14 @@ class _Team:
                 start_sent = time.monotonic()
             s = await everything.get(wait_s=0.1)
             while s is not None:
-                monitor.feed(s)
+                msg = monitor.feed(s)
+                if self.recorder is not None:
+                    self.recorder.feed_sample(s, msg)
                 if s.key == Keys.STATUS:
                     self._status_seen()
                 s = everything.get_nowait()
+            if self.recorder is not None:
+                self.recorder.advance(monitor.sim_t)
             display.update()
             if started:
                 await self._faults(monitor.sim_t - (monitor.start_t or 0.0))
@@ -634,6 +690,9 @@ class _Team:
             **extra,
         }
         m.events.append(ev)
+        if self.recorder is not None:
+            detail = " ".join(f"{k}={v}" for k, v in extra.items())
+            self.recorder.event(m.sim_t, f"{what} {target} {detail}".strip(), level="warning")
         return ev
 
     def _signal(self, c: Child, sig: signal.Signals) -> None:
@@ -691,6 +750,8 @@ class _Team:
             self.alive.add(key)
         else:
             self.alive.discard(key)
+        if self.recorder is not None:
+            self.recorder.event(self.monitor.sim_t, f"{key} {'up' if alive else 'gone'}")
         now = time.monotonic() - self.started
         for ev in self.watch:
             if self._token(str(ev["target"])) != key:
@@ -732,6 +793,11 @@ class _Team:
         opts = self.opts
         metrics = self.monitor.metrics()
         metrics["wall_time_s"] = time.monotonic() - self.started
+        now = _cpu_times()
+        metrics["cpu_s"] = {
+            "team": round(now[0] - self._cpu0[0], 3),
+            "nodes": round(now[1] - self._cpu0[1], 3),
+        }
         metrics.update(
             {
                 "outcome": outcome,

@@ -24,7 +24,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from rgx.evaluation.records import ComputeTime, Method, RunRecord
-from rgx.evaluation.simrun import Arena, RunSpec, TeamRun, make_arena
+from rgx.evaluation.simrun import Arena, RunSpec, make_arena, run_once
 from rgx.maps import BUILTIN_MAPS, resolve_map
 
 log = logging.getLogger("rgx.bench")
@@ -79,6 +79,8 @@ class BenchOptions:
     """Overlap pictures for the first seed of every method, map, size and mode."""
     resume: bool = False
     """Continue the benchmark in ``out`` (it must hold a ``runs.jsonl``)."""
+    record: bool = False
+    """An MCAP recording of every run (see :mod:`rgx.record`), in ``out/recordings``."""
 
     def specs(self) -> list[RunSpec]:
         return [
@@ -152,14 +154,14 @@ def _previous_runs(opts: BenchOptions) -> list[RunRecord]:
     return records
 
 
-def run_spec(spec: RunSpec, picture: Path | None) -> RunRecord:
+def run_spec(spec: RunSpec, picture: Path | None, recording: Path | None = None) -> RunRecord:
     """One run, in a worker (picklable in, picklable out), with its overlap picture saved
-    to ``picture`` if given. Never raises for a bad run: :meth:`TeamRun.run` turns a
-    failure into an "error" record."""
+    to ``picture`` and its MCAP recording to ``recording`` if given. Never raises for a bad
+    run: :meth:`TeamRun.run` turns a failure into an "error" record."""
     from rgx.render import overlap_image, save_png
 
     arena = _arena(_arena_key(spec))
-    result = TeamRun(spec, arena).run()
+    result = run_once(spec, arena, record=recording)
     record = replace(result.record, map=map_label(spec.map_name))
     if picture is not None:
         title = (
@@ -224,11 +226,15 @@ def run_bench(
         ]  # fmt: skip
         log.warning("resuming %s: %d runs done, %d to go", opts.out, len(records), len(specs))
         (opts.out / "overlap").mkdir(exist_ok=True)
+        if opts.record:
+            (opts.out / "recordings").mkdir(exist_ok=True)
     else:
         if opts.out.exists():
             raise BenchError(f"results folder {opts.out} exists; choose another --out")
         opts.out.mkdir(parents=True)
         (opts.out / "overlap").mkdir()
+        if opts.record:
+            (opts.out / "recordings").mkdir()
     total = len(records) + len(specs)
     first_seed = opts.seeds[0]
     started = time.monotonic()
@@ -255,7 +261,14 @@ def run_bench(
                         f"{spec.compute_time}.png"
                     )
                     picture = opts.out / "overlap" / name
-                pending[pool.submit(run_spec, spec, picture)] = spec
+                recording = None
+                if opts.record:
+                    label = (
+                        f"{map_label(spec.map_name)}-{spec.robots}r-{spec.method}-"
+                        f"{spec.compute_time}-s{spec.seed}.mcap"
+                    )
+                    recording = opts.out / "recordings" / label
+                pending[pool.submit(run_spec, spec, picture, recording)] = spec
 
         submit()
         while pending:

@@ -1,0 +1,382 @@
+"""Recordings: what a Recorder writes is what the team said, read back with the mcap packages."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import socket
+import struct
+from collections import Counter, defaultdict
+from pathlib import Path
+from typing import Any
+
+import foxglove
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from rgx.algo.grid import OccupancyGrid
+from rgx.bus import Sample
+from rgx.evaluation.simrun import RunSpec, TeamRun, make_arena
+from rgx.node import forward_logs
+from rgx.protocol import (
+    GridPayload,
+    Keys,
+    MapUpdate,
+    Message,
+    NavGoal,
+    Pose,
+    Subtask,
+    encode,
+)
+from rgx.record import (
+    TOPIC_GOALS,
+    TOPIC_LOG,
+    TOPIC_MAP,
+    TOPIC_REGIONS,
+    TOPIC_STATS,
+    TOPIC_SUBTASKS,
+    Recorder,
+    RecordSession,
+    open_recording,
+    outline_segments,
+    path_topic,
+    pose_topic,
+    robot_colour,
+)
+
+
+def read_all(path: Path) -> tuple[Any, list[tuple[str, int, Any]]]:
+    """The summary and every (topic, log time, decoded message), in log-time order."""
+    factory = DecoderFactory()
+    decoders: dict[int, Any] = {}
+    out: list[tuple[str, int, Any]] = []
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            if channel.message_encoding == "json":
+                decoded: Any = json.loads(message.data)
+            else:
+                if channel.id not in decoders:
+                    decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+                decoded = decoders[channel.id](message.data)
+            out.append((channel.topic, message.log_time, decoded))
+    return summary, out
+
+
+class Tap:
+    """What the run sent, as a bus listener would have seen it."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder = recorder
+        self.counts: Counter[str] = Counter()
+        self.subtasks: dict[str, Subtask] = {}
+        """The latest subtask of each robot."""
+        self.all_subtasks: list[Subtask] = []
+        self.goals = 0
+        self.last_maps: dict[str, MapUpdate] = {}
+        self.poses: dict[str, list[Pose]] = defaultdict(list)
+
+    def __call__(self, key: str, msg: Message) -> None:
+        self.counts[type(msg).__name__] += 1
+        if isinstance(msg, Subtask):
+            self.all_subtasks.append(msg)
+            latest = self.subtasks.get(msg.robot)
+            if latest is None or msg.subtask_id > latest.subtask_id:
+                self.subtasks[msg.robot] = msg
+        elif isinstance(msg, NavGoal):
+            self.goals += 1
+        elif isinstance(msg, MapUpdate):
+            self.last_maps[msg.source] = msg
+        elif isinstance(msg, Pose):
+            self.poses[msg.robot].append(msg)
+        self.recorder.feed(key, msg)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """A two-robot benchmark run on the empty map, recorded with a tap on its messages."""
+    path = tmp_path_factory.mktemp("rec") / "run.mcap"
+    spec = RunSpec(method="rgx", map_name="empty", robots=2, seed=0, compute_time="ignored")
+    arena = make_arena(spec)
+    context = foxglove.Context()
+    with open_recording(path, context):
+        recorder = Recorder(context, robots=list(arena.starts), observable=arena.observable)
+        tap = Tap(recorder)
+        run = TeamRun(spec, arena, observer=tap)
+        with forward_logs(
+            lambda line: recorder.feed(Keys.log("center"), line),
+            "center",
+            lambda: run.t,
+            ("rgx.center",),
+        ):
+            result = run.run()
+        stats = recorder.finish()
+    summary, messages = read_all(path)
+    return {
+        "path": path,
+        "run": run,
+        "result": result,
+        "tap": tap,
+        "stats": stats,
+        "summary": summary,
+        "messages": messages,
+        "arena": arena,
+    }
+
+
+def test_the_recording_has_every_channel_with_its_schema(recorded: dict[str, Any]) -> None:
+    summary = recorded["summary"]
+    schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert schemas == {
+        TOPIC_MAP: "foxglove.Grid",
+        TOPIC_REGIONS: "foxglove.Grid",
+        TOPIC_SUBTASKS: "foxglove.SceneUpdate",
+        TOPIC_GOALS: "foxglove.SceneUpdate",
+        TOPIC_LOG: "foxglove.Log",
+        TOPIC_STATS: "rgx.Stats",
+        pose_topic("r1"): "foxglove.PoseInFrame",
+        pose_topic("r2"): "foxglove.PoseInFrame",
+        path_topic("r1"): "foxglove.PosesInFrame",
+        path_topic("r2"): "foxglove.PosesInFrame",
+    }
+
+
+def test_message_counts_match_what_the_run_sent(recorded: dict[str, Any]) -> None:
+    summary, tap, run = recorded["summary"], recorded["tap"], recorded["run"]
+    counts = {
+        summary.channels[cid].topic: n
+        for cid, n in summary.statistics.channel_message_counts.items()
+    }
+    assert counts == recorded["stats"].messages | {TOPIC_STATS: counts[TOPIC_STATS]}
+    # Every pose the simulator published (10 Hz simulated: none is throttled away).
+    for r in ("r1", "r2"):
+        assert counts[pose_topic(r)] == len(tap.poses[r]) == run._pose_seq
+    # One scene update per new subtask and per navigation goal.
+    assert counts[TOPIC_SUBTASKS] == len({(m.robot, m.subtask_id) for m in tap.all_subtasks})
+    assert counts[TOPIC_GOALS] == tap.goals > 0
+    # The map at most once per simulated second, and at least once per 2 s of the run.
+    assert run.t / 2 <= counts[TOPIC_MAP] <= run.t + 2
+    assert counts[TOPIC_STATS] == counts[TOPIC_MAP]
+
+
+def test_time_stamps_are_simulated_time(recorded: dict[str, Any]) -> None:
+    run, messages = recorded["run"], recorded["messages"]
+    end_ns = round(run.t * 1e9)
+    last: dict[str, int] = {}
+    for topic, log_time, msg in messages:
+        assert 0 <= log_time <= end_ns, topic
+        assert log_time >= last.get(topic, 0), f"{topic} goes back in time"
+        last[topic] = log_time
+        stamp = getattr(msg, "timestamp", None)
+        if stamp is not None and topic not in (TOPIC_SUBTASKS, TOPIC_GOALS):
+            assert stamp.seconds * 10**9 + stamp.nanos == log_time, topic
+    poses = [(lt, m) for t, lt, m in messages if t == pose_topic("r1")]
+    sent = recorded["tap"].poses["r1"]
+    assert [lt for lt, _ in poses] == [round(p.t * 1e9) for p in sent]
+    assert poses[-1][1].pose.position.x == pytest.approx(sent[-1].x)
+    assert poses[-1][1].pose.position.y == pytest.approx(sent[-1].y)
+    # The SDK's quaternion defaults to w=0; every pose must be a proper rotation.
+    q = poses[-1][1].pose.orientation
+    assert q.x**2 + q.y**2 + q.z**2 + q.w**2 == pytest.approx(1.0)
+
+
+def test_the_last_map_is_the_union_of_what_the_robots_sent(recorded: dict[str, Any]) -> None:
+    tap, messages = recorded["tap"], recorded["messages"]
+    expected = None
+    for msg in tap.last_maps.values():
+        g = msg.grid.to_grid()
+        expected = g if expected is None else expected.merged_with(g)
+    assert expected is not None
+    grid = [m for t, _, m in messages if t == TOPIC_MAP][-1]
+    rows, cols = expected.shape
+    assert (grid.column_count, grid.cell_stride, grid.row_stride) == (cols, 5, 5 * cols)
+    assert [f.name for f in grid.fields] == ["red", "green", "blue", "alpha", "occupancy"]
+    cells = np.frombuffer(grid.data, dtype=np.uint8).reshape(rows, cols, 5)
+    occupancy = cells[..., 4].view(np.int8)
+    np.testing.assert_array_equal(occupancy, expected.data)
+    assert grid.cell_size.x == expected.resolution
+    assert (grid.pose.position.x, grid.pose.position.y) == expected.origin[:2]
+    stats = [m for t, _, m in messages if t == TOPIC_STATS][-1]
+    assert stats["explored_share"] == pytest.approx(recorded["result"].record.coverage, abs=0.02)
+
+
+def test_regions_show_each_robots_last_roi_in_its_colour(recorded: dict[str, Any]) -> None:
+    tap, messages = recorded["tap"], recorded["messages"]
+    grid = [m for t, _, m in messages if t == TOPIC_REGIONS][-1]
+    rows = len(grid.data) // grid.row_stride
+    cells = np.frombuffer(grid.data, dtype=np.uint8).reshape(rows, grid.column_count, 5)
+    roi1, roi2 = (tap.subtasks[r].roi.to_mask() for r in ("r1", "r2"))
+    assert roi1.any() or roi2.any()
+    # Robots are painted in order: r2's ROI is on top where they overlap.
+    np.testing.assert_array_equal(cells[..., 4] == 1, roi1 & ~roi2)
+    np.testing.assert_array_equal(cells[..., 4] == 2, roi2)
+    np.testing.assert_array_equal(cells[..., 3] > 0, roi1 | roi2)
+    r, g, b = cells[roi2][0, :3]
+    assert (r, g, b) == robot_colour("r2")
+
+
+def test_the_log_carries_the_centers_decisions(recorded: dict[str, Any]) -> None:
+    lines = [m for t, _, m in recorded["messages"] if t == TOPIC_LOG]
+    texts = [m.message for m in lines]
+    history = recorded["run"].center.history
+    assert any(t.startswith("plan 1:") for t in texts)
+    assert sum(t.startswith("plan ") and "regions" in t for t in texts) == sum(
+        1 for h in history if h.regions > 0
+    )
+    # The benchmark ends at its coverage goal, before the center would say "complete".
+    assert any(t.startswith("replan trigger at t=0.0: start") for t in texts)
+    assert all(m.name == "center:rgx.center" for m in lines)
+
+
+def test_outline_of_a_rectangle_is_its_four_sides() -> None:
+    mask = np.zeros((5, 6), dtype=bool)
+    mask[1:3, 2:5] = True  # 2 rows x 3 cols
+    grid = OccupancyGrid(np.zeros((5, 6), np.int8), 0.5, (10.0, 20.0, 0.0))
+    segs = outline_segments(mask, grid)
+    assert segs.shape == (4, 2, 2)
+    lengths = np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1)
+    assert sorted(lengths.tolist()) == [1.0, 1.0, 1.5, 1.5]
+    assert segs[..., 0].min() == 11.0 and segs[..., 0].max() == 12.5
+    assert segs[..., 1].min() == 20.5 and segs[..., 1].max() == 21.5
+    # An L shape: six sides, perimeter 12 cell edges.
+    mask[3, 2] = True
+    segs = outline_segments(mask, grid)
+    assert len(segs) == 6
+    assert np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1).sum() == pytest.approx(12 * 0.5)
+
+
+def test_garbage_on_the_bus_is_dropped_and_counted(tmp_path: Path) -> None:
+    context = foxglove.Context()
+    with open_recording(tmp_path / "g.mcap", context):
+        rec = Recorder(context)
+        rec.feed_sample(Sample("pose/r1", b"\x00garbage"))
+        rec.feed_sample(Sample("maps/r1", encode(Pose(robot="r1", seq=0, t=0, x=0, y=0, yaw=0,
+                                                      odometry_m=0))))  # fmt: skip
+        rec.feed_sample(Sample("pose/r2", encode(Pose(robot="r1", seq=0, t=0, x=0, y=0, yaw=0,
+                                                      odometry_m=0))))  # fmt: skip
+        rec.feed_sample(Sample("nav/result/r1", b"ignored: not recorded"))
+        rec.finish()
+    assert rec.drops.total == 2
+    assert rec.stats.messages == {}  # the pose of r1 on r2's key is not r2's (nor r1's)
+
+
+def test_a_recording_is_never_left_half_written(tmp_path: Path) -> None:
+    path = tmp_path / "x.mcap"
+
+    def failing_team() -> None:
+        context = foxglove.Context()
+        with open_recording(path, context):
+            rec = Recorder(context, robots=["r1"])
+            grid = OccupancyGrid(np.zeros((4, 4), np.int8), 1.0)
+            update = MapUpdate(source="r1", seq=0, t=1.0, grid=GridPayload.from_grid(grid))
+            rec.feed("maps/r1", update)
+            raise RuntimeError("the team failed")
+
+    with pytest.raises(RuntimeError):
+        failing_team()
+    # Closed properly on the way out: a complete file with its summary, and no partial.
+    summary, messages = read_all(path)
+    assert summary is not None and summary.statistics is not None
+    assert [t for t, _, _ in messages] == [TOPIC_MAP, TOPIC_STATS]  # pending at the failure
+    assert [p.name for p in tmp_path.iterdir()] == ["x.mcap"]
+    with pytest.raises(FileExistsError, match="exists"):
+        RecordSession(record=path)
+
+
+def _ws_connect(port: int) -> tuple[socket.socket, bytes]:
+    sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+    key = base64.b64encode(os.urandom(16)).decode()
+    sock.sendall(
+        (
+            f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+            "Sec-WebSocket-Protocol: foxglove.sdk.v1, foxglove.websocket.v1\r\n\r\n"
+        ).encode()
+    )
+    buf = b""
+    while b"\r\n\r\n" not in buf:
+        buf += sock.recv(4096)
+    head, _, rest = buf.partition(b"\r\n\r\n")
+    assert head.startswith(b"HTTP/1.1 101"), head
+    return sock, rest
+
+
+class _Frames:
+    """Server-to-client WebSocket frames (unmasked), read from a socket."""
+
+    def __init__(self, sock: socket.socket, data: bytes) -> None:
+        self.sock = sock
+        self.data = data
+
+    def _need(self, n: int) -> None:
+        while len(self.data) < n:
+            chunk = self.sock.recv(65536)
+            if not chunk:
+                raise ConnectionError("the server closed the connection")
+            self.data += chunk
+
+    def next(self) -> tuple[int, bytes]:
+        """(opcode, payload); socket.timeout if none is complete in time (nothing lost)."""
+        self._need(2)
+        n, off = self.data[1] & 0x7F, 2
+        if n in (126, 127):
+            width = 2 if n == 126 else 8
+            self._need(2 + width)
+            n = int.from_bytes(self.data[2 : 2 + width], "big")
+            off = 2 + width
+        self._need(off + n)
+        op, payload = self.data[0] & 0x0F, self.data[off : off + n]
+        self.data = self.data[off + n :]
+        return op, payload
+
+
+def _ws_send_text(sock: socket.socket, text: str) -> None:
+    payload = text.encode()
+    mask = os.urandom(4)
+    assert len(payload) < 126
+    masked = bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
+    sock.sendall(bytes([0x81, 0x80 | len(payload)]) + mask + masked)
+
+
+def test_the_live_view_serves_the_channels_over_foxglove_websocket() -> None:
+    session = RecordSession(live=("127.0.0.1", 0), robots=["r1"])
+    try:
+        assert session.live is not None
+        sock, rest = _ws_connect(session.live.port)
+        frames = _Frames(sock, rest)
+        op, info = frames.next()
+        assert op == 1 and json.loads(info)["op"] == "serverInfo"
+        channels: dict[str, int] = {}
+        while TOPIC_MAP not in channels:
+            op, payload = frames.next()
+            msg = json.loads(payload)
+            if msg["op"] == "advertise":
+                channels |= {c["topic"]: c["id"] for c in msg["channels"]}
+        assert pose_topic("r1") in channels and TOPIC_LOG in channels
+        sub = {"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels[TOPIC_MAP]}]}
+        _ws_send_text(sock, json.dumps(sub))
+        grid = OccupancyGrid(np.zeros((3, 4), np.int8), 1.0)
+        update = MapUpdate(source="r1", seq=0, t=5.0, grid=GridPayload.from_grid(grid))
+        # Keep sending maps until the subscription has taken effect.
+        for i in range(100):
+            session.recorder.feed("maps/r1", update.model_copy(update={"t": 5.0 + i}))
+            sock.settimeout(0.1)
+            try:
+                op, payload = frames.next()
+            except TimeoutError:
+                continue
+            if op == 2:
+                break
+        else:
+            pytest.fail("no map message reached the subscriber")
+        # Binary message data: opcode 1, subscription id, log time (ns), the Grid.
+        assert payload[0] == 1
+        sub_id, log_time = struct.unpack_from("<IQ", payload, 1)
+        assert sub_id == 7 and log_time % 10**9 == 0 and log_time >= 5 * 10**9
+        sock.close()
+    finally:
+        session.close()
