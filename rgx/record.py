@@ -41,6 +41,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from struct import error as struct_error
 from typing import Any, Final
 
 import foxglove
@@ -734,3 +735,116 @@ async def run_view(bus: Bus, recorder: Recorder, stop: asyncio.Event) -> None:
     finally:
         everything.close()
         live.close()
+
+
+# -- reading recordings back ----------------------------------------------------------------
+
+
+class RecordingError(ValueError):
+    """A file that is not a readable rgx recording (the message says which and why)."""
+
+
+@dataclass(frozen=True)
+class RecordedMessage:
+    topic: str
+    log_time_ns: int
+    message: Any
+    """The decoded message: a foxglove protobuf object, or a dict for JSON channels."""
+
+    @property
+    def t(self) -> float:
+        return self.log_time_ns / 1e9
+
+
+def read_recording(
+    path: str | Path, topics: Sequence[str] | None = None
+) -> Iterator[RecordedMessage]:
+    """Every message of an MCAP recording (or those on ``topics``), decoded, in one pass:
+    in log-time order, or, for a file cut short (a killed team), in file order up to the
+    cut. FileNotFoundError for a missing file, :class:`RecordingError` for one that is not
+    MCAP."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"recording {p} does not exist")
+    factory = DecoderFactory()
+    decoders: dict[int, Any] = {}
+    wanted = set(topics) if topics is not None else None
+    complete = True
+    try:
+        with p.open("rb") as f:
+            complete = make_reader(f).get_summary() is not None
+    except _READ_ERRORS:
+        complete = False
+    count = 0
+    with p.open("rb") as f:
+        try:
+            if complete:
+                records = make_reader(f).iter_messages(
+                    topics=list(wanted) if wanted is not None else None, log_time_order=True
+                )
+            else:
+                records = _stream_messages(f)
+            for schema, channel, message in records:
+                if wanted is not None and channel.topic not in wanted:
+                    continue
+                if channel.message_encoding == "json":
+                    decoded: Any = json.loads(message.data)
+                else:
+                    if channel.id not in decoders:
+                        decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+                    decoded = decoders[channel.id](message.data)
+                count += 1
+                yield RecordedMessage(channel.topic, message.log_time, decoded)
+        except _READ_ERRORS as exc:
+            if complete or count == 0:
+                raise RecordingError(f"{p} is not a readable MCAP recording: {exc}") from None
+            log.warning("recording %s is cut short: read its first %d messages", p, count)
+
+
+def _stream_messages(f: Any) -> Iterator[tuple[Any, Any, Any]]:
+    """(schema, channel, message) in file order, for a file without a summary."""
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, Any] = {}
+    channels: dict[int, Any] = {}
+    for record in StreamReader(f, skip_magic=False).records:
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels[record.id] = record
+        elif isinstance(record, Message) and record.channel_id in channels:
+            channel = channels[record.channel_id]
+            yield schemas.get(channel.schema_id), channel, record
+
+
+def _read_errors() -> tuple[type[BaseException], ...]:
+    from mcap.exceptions import McapError
+
+    return (McapError, EOFError, ValueError, struct_error, KeyError)
+
+
+_READ_ERRORS: Final = _read_errors()
+
+
+def recording_counts(path: str | Path) -> dict[str, int]:
+    """Messages per topic, from the recording's summary (RecordingError without one)."""
+    from mcap.reader import make_reader
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"recording {p} does not exist")
+    with p.open("rb") as f:
+        try:
+            summary = make_reader(f).get_summary()
+        except _READ_ERRORS as exc:
+            raise RecordingError(f"{p} is not a readable MCAP recording: {exc}") from None
+    if summary is None or summary.statistics is None:
+        raise RecordingError(f"{p} has no summary (was the recording cut short?)")
+    return {
+        summary.channels[cid].topic: n
+        for cid, n in summary.statistics.channel_message_counts.items()
+    }

@@ -15,7 +15,6 @@ import foxglove
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from mcap_protobuf.decoder import DecoderFactory
 
 from rgx.algo.grid import OccupancyGrid
 from rgx.bus import Sample
@@ -39,32 +38,30 @@ from rgx.record import (
     TOPIC_STATS,
     TOPIC_SUBTASKS,
     Recorder,
+    RecordingError,
     RecordSession,
     open_recording,
     outline_segments,
     path_topic,
     pose_topic,
+    read_recording,
+    recording_counts,
     robot_colour,
 )
 
 
-def read_all(path: Path) -> tuple[Any, list[tuple[str, int, Any]]]:
-    """The summary and every (topic, log time, decoded message), in log-time order."""
-    factory = DecoderFactory()
-    decoders: dict[int, Any] = {}
-    out: list[tuple[str, int, Any]] = []
+def read_all(path: Path) -> tuple[dict[str, int], list[tuple[str, int, Any]]]:
+    """Messages per topic (the file's summary) and every (topic, log time, decoded
+    message), in log-time order."""
+    messages = [(m.topic, m.log_time_ns, m.message) for m in read_recording(path)]
+    return recording_counts(path), messages
+
+
+def schema_names(path: Path) -> dict[str, str]:
     with path.open("rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        for schema, channel, message in reader.iter_messages(log_time_order=True):
-            if channel.message_encoding == "json":
-                decoded: Any = json.loads(message.data)
-            else:
-                if channel.id not in decoders:
-                    decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
-                decoded = decoders[channel.id](message.data)
-            out.append((channel.topic, message.log_time, decoded))
-    return summary, out
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
 
 
 class Tap:
@@ -115,23 +112,21 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         ):
             result = run.run()
         stats = recorder.finish()
-    summary, messages = read_all(path)
+    counts, messages = read_all(path)
     return {
         "path": path,
         "run": run,
         "result": result,
         "tap": tap,
         "stats": stats,
-        "summary": summary,
+        "counts": counts,
         "messages": messages,
         "arena": arena,
     }
 
 
 def test_the_recording_has_every_channel_with_its_schema(recorded: dict[str, Any]) -> None:
-    summary = recorded["summary"]
-    schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
-    assert schemas == {
+    assert schema_names(recorded["path"]) == {
         TOPIC_MAP: "foxglove.Grid",
         TOPIC_REGIONS: "foxglove.Grid",
         TOPIC_SUBTASKS: "foxglove.SceneUpdate",
@@ -146,11 +141,7 @@ def test_the_recording_has_every_channel_with_its_schema(recorded: dict[str, Any
 
 
 def test_message_counts_match_what_the_run_sent(recorded: dict[str, Any]) -> None:
-    summary, tap, run = recorded["summary"], recorded["tap"], recorded["run"]
-    counts = {
-        summary.channels[cid].topic: n
-        for cid, n in summary.statistics.channel_message_counts.items()
-    }
+    counts, tap, run = recorded["counts"], recorded["tap"], recorded["run"]
     assert counts == recorded["stats"].messages | {TOPIC_STATS: counts[TOPIC_STATS]}
     # Every pose the simulator published (10 Hz simulated: none is throttled away).
     for r in ("r1", "r2"):
@@ -279,8 +270,8 @@ def test_a_recording_is_never_left_half_written(tmp_path: Path) -> None:
     with pytest.raises(RuntimeError):
         failing_team()
     # Closed properly on the way out: a complete file with its summary, and no partial.
-    summary, messages = read_all(path)
-    assert summary is not None and summary.statistics is not None
+    counts, messages = read_all(path)
+    assert counts == {TOPIC_MAP: 1, TOPIC_STATS: 1}
     assert [t for t, _, _ in messages] == [TOPIC_MAP, TOPIC_STATS]  # pending at the failure
     assert [p.name for p in tmp_path.iterdir()] == ["x.mcap"]
     with pytest.raises(FileExistsError, match="exists"):
@@ -380,3 +371,26 @@ def test_the_live_view_serves_the_channels_over_foxglove_websocket() -> None:
         sock.close()
     finally:
         session.close()
+
+
+def test_reading_bad_recordings_says_what_is_wrong(
+    recorded: dict[str, Any], tmp_path: Path
+) -> None:
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        list(read_recording(tmp_path / "none.mcap"))
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"not an mcap file" * 100)
+    with pytest.raises(RecordingError, match=r"garbage\.mcap is not a readable MCAP"):
+        list(read_recording(garbage))
+    with pytest.raises(RecordingError, match="not a readable"):
+        recording_counts(garbage)
+    # A file cut short (a team killed while recording) reads up to the cut.
+    data = recorded["path"].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    partial = list(read_recording(cut))
+    total = sum(recorded["counts"].values())
+    assert 0 < len(partial) < total
+    assert {m.topic for m in partial} >= {TOPIC_MAP, pose_topic("r1")}
+    with pytest.raises(RecordingError, match=r"not a readable|no summary"):
+        recording_counts(cut)

@@ -1,0 +1,100 @@
+"""Recordings and live views of real teams: every node a process on a real Zenoh router,
+the recording read back with the mcap packages (slow)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rgx.maps import load_map
+from rgx.record import TOPIC_LOG, TOPIC_MAP, pose_topic, read_recording, recording_counts
+from rgx.team import free_port
+
+from .test_team import run_team
+
+pytestmark = pytest.mark.slow
+
+
+def test_a_recorded_live_team_reads_back_with_every_channel(tmp_path: Path) -> None:
+    out, rec = tmp_path / "run", tmp_path / "run.mcap"
+    r = run_team(out, "--record", str(rec), "--live", "--live-port", "0", "--no-progress")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "Foxglove WebSocket, ws://127.0.0.1:" in r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    counts = recording_counts(rec)
+    messages = [(x.topic, x.log_time_ns, x.message) for x in read_recording(rec)]
+    assert counts == m["recording"]["messages"]
+    assert m["recording"]["bytes"] == rec.stat().st_size
+    assert counts[pose_topic("r1")] > 20 and counts[pose_topic("r2")] > 20
+    # The center's log came over the bus (log/center), and the team's own events too.
+    logs = [msg for t, _, msg in messages if t == TOPIC_LOG]
+    center = [x.message for x in logs if x.name == "center:rgx.center"]
+    assert any(x.startswith("plan 1:") for x in center), center[:5]
+    assert any("exploration complete" in x for x in center)
+    assert any(x.message == "alive/client/r2 up" for x in logs if x.name == "team")
+    # Stamped with simulated time: nothing after the end of the run.
+    end_s = m["started_at_s"] + m["exploration_time_s"]
+    assert max(lt for _, lt, _ in messages) <= (end_s + 5.0) * 1e9
+    # The last recorded map is the results folder's map.
+    grid = [msg for t, _, msg in messages if t == TOPIC_MAP][-1]
+    final = load_map(out / "map.yaml").grid
+    rows, cols = final.shape
+    cells = np.frombuffer(grid.data, dtype=np.uint8).reshape(rows, cols, 5)
+    np.testing.assert_array_equal(cells[..., 4].view(np.int8), final.data)
+
+
+def _wait_for_port(port: int, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+    pytest.fail(f"nothing listens on port {port}")
+
+
+def test_rgx_view_records_a_team_it_joins_over_zenoh(tmp_path: Path) -> None:
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    team = subprocess.Popen(
+        [sys.executable, "-m", "rgx", "team", "--map", "empty", "--robots", "2", "--speed",
+         "25", "--router", endpoint, "--out", str(tmp_path / "run"), "--no-progress",
+         "--timeout-s", "200"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    view = None
+    try:
+        _wait_for_port(port)
+        rec = tmp_path / "view.mcap"
+        view = subprocess.Popen(
+            [sys.executable, "-m", "rgx", "view", "--connect", endpoint, "--port", "0",
+             "--record", str(rec), "--map", "empty", "--robots", "2"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        )  # fmt: skip
+        _, team_err = team.communicate(timeout=230)
+        assert team.returncode == 0, team_err[-3000:]
+        view.send_signal(signal.SIGINT)
+        view_out, view_err = view.communicate(timeout=30)
+        assert view.returncode == 0, view_err[-3000:]
+    finally:
+        for p in (team, view):
+            if p is not None and p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.communicate()
+    assert "Foxglove WebSocket, ws://127.0.0.1:" in view_err
+    assert f"in {rec}" in view_out
+    messages = [(x.topic, x.log_time_ns, x.message) for x in read_recording(rec)]
+    topics = {t for t, _, _ in messages}
+    assert {TOPIC_MAP, TOPIC_LOG, pose_topic("r1"), pose_topic("r2")} <= topics
+    stats = [msg for t, _, msg in messages if t == "/stats"]
+    assert stats[-1]["explored_share"] > 0.95  # --map gives the observable area
+    assert any("plan" in msg.message for t, _, msg in messages if t == TOPIC_LOG)
