@@ -674,6 +674,64 @@ def view_cmd(
         typer.echo(f"recorded {sum(summary.get('messages', {}).values())} messages in {record}")  # type: ignore[attr-defined]
 
 
+@app.command("render")
+def render_cmd(
+    recording: Annotated[
+        Path,
+        typer.Argument(help="An MCAP recording, or a folder holding one (e.g. a results folder)."),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="The animation: .gif, or .mp4 (needs rgx[video]).")
+    ],
+    fps: Annotated[float, typer.Option(min=1.0, max=60.0, help="Frames per second.")] = 10.0,
+    speedup: Annotated[
+        float, typer.Option(min=0.1, help="Simulated seconds per second of animation.")
+    ] = 20.0,
+    scale: Annotated[
+        int | None, typer.Option(min=1, max=16, help="Pixels per cell (default: ~600 px wide).")
+    ] = None,
+    max_frames: Annotated[int, typer.Option(min=1, help="At most this many frames.")] = 3000,
+) -> None:
+    """Animate a recorded run: map, regions, robots, trajectories, time and explored share."""
+    from rgx.animate import find_recording, render_recording
+
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        fail(f"--out must end in .gif or .mp4, got {out}")
+    if not out.parent.is_dir():
+        fail(f"folder {out.parent} of --out does not exist")
+    try:
+        path = find_recording(recording)
+        stats = render_recording(
+            path, out, fps=fps, speedup=speedup, scale=scale, max_frames=max_frames
+        )
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+        fail(str(exc))
+    typer.echo(
+        f"wrote {stats.path}: {stats.frames} frames, {stats.width}x{stats.height}, "
+        f"{stats.sim_span_s:.0f} simulated s, in {stats.seconds:.1f} s"
+    )
+
+
+@app.command("export-ros")
+def export_ros_cmd(
+    recording: Annotated[
+        Path,
+        typer.Argument(help="An MCAP recording, or a folder holding one (e.g. a results folder)."),
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The rosbag2 folder (must not exist).")],
+) -> None:
+    """Export a recorded run as a ROS 2 bag: /map, /<robot>/pose and /<robot>/path."""
+    from rgx.animate import find_recording
+    from rgx.rosbag import export_rosbag
+
+    try:
+        stats = export_rosbag(find_recording(recording), out)
+    except (ValueError, FileNotFoundError, FileExistsError) as exc:
+        fail(str(exc))
+    counts = ", ".join(f"{t} {n}" for t, n in sorted(stats.messages.items()))
+    typer.echo(f"wrote {stats.path}: {counts}")
+
+
 @app.command("team")
 def team_cmd(
     map_name: MapOpt = "campus",

@@ -57,6 +57,7 @@ from foxglove.channels import (
 from foxglove.messages import (
     Color,
     Grid,
+    KeyValuePair,
     LinePrimitive,
     LinePrimitiveLineType,
     Log,
@@ -105,6 +106,8 @@ TOPIC_SUBTASKS: Final = "/subtasks"
 TOPIC_GOALS: Final = "/goals"
 TOPIC_LOG: Final = "/log"
 TOPIC_STATS: Final = "/stats"
+METADATA_NAME: Final = "rgx"
+"""The MCAP metadata record describing the run (robots in colour order, map, method...)."""
 
 
 def pose_topic(robot: str) -> str:
@@ -270,6 +273,7 @@ class _RobotView:
     path: list[tuple[float, float, float, float]] = field(default_factory=list)
     """(t, x, y, yaw) samples at least :attr:`Recorder.path_spacing_m` apart."""
     path_dirty: bool = False
+    next_path_t: float = 0.0
     local_map: OccupancyGrid | None = None
     roi: BoolArray | None = None
     subtask: Subtask | None = None
@@ -290,10 +294,13 @@ class Recorder:
 
     Feed it with :meth:`feed` (a decoded message and its key), :meth:`feed_sample` (bytes
     off the bus: invalid ones are counted and dropped) and :meth:`event` (a line for the
-    log). The map and the trajectories are logged at most every ``map_period_s`` and
-    ``path_period_s`` simulated seconds, poses at most every ``pose_period_s`` per robot;
-    :meth:`finish` logs what is still pending. ``observable`` (cells a robot could see,
-    from :func:`rgx.algo.bounds.observable_mask`) makes ``/stats`` carry the explored share.
+    log). The map is logged at most every ``map_period_s`` simulated seconds and poses at
+    most every ``pose_period_s`` per robot. A trajectory (the whole path so far, in one
+    message) is logged every ``path_period_s``, or every ``path_s_per_pose`` per pose in it
+    when that is longer, so that a trajectory costs a constant number of bytes per second
+    of the run, not more and more; :meth:`finish` logs what is still pending.
+    ``observable`` (cells a robot could see, from :func:`rgx.algo.bounds.observable_mask`)
+    makes ``/stats`` carry the explored share.
     """
 
     def __init__(
@@ -304,14 +311,16 @@ class Recorder:
         observable: BoolArray | None = None,
         map_period_s: float = 1.0,
         path_period_s: float = 2.0,
+        path_s_per_pose: float = 0.02,
         pose_period_s: float = 0.1,
-        path_spacing_m: float = 0.25,
+        path_spacing_m: float = 0.5,
     ) -> None:
         self.context = context
         self.order: list[str] = list(robots)
         self.observable = observable
         self.map_period_s = map_period_s
         self.path_period_s = path_period_s
+        self.path_s_per_pose = path_s_per_pose
         self.pose_period_s = pose_period_s
         self.path_spacing_m = path_spacing_m
         self.robots: dict[str, _RobotView] = {}
@@ -320,7 +329,6 @@ class Recorder:
         self._map_dirty = False
         self._regions_dirty = False
         self._next_map_t = 0.0
-        self._next_path_t = 0.0
         self.drops = DropCounter(log)
         self.stats = RecordingStats()
         self._pose_channels: dict[str, PoseInFrameChannel] = {}
@@ -390,8 +398,7 @@ class Recorder:
             self._log_map()
         if self._regions_dirty:
             self._log_regions()
-        if self.t >= self._next_path_t:
-            self._log_paths()
+        self._log_paths()
 
     def finish(self) -> RecordingStats:
         """Log everything still pending (the last map, the whole trajectories)."""
@@ -505,7 +512,12 @@ class Recorder:
             id=f"subtask-{msg.robot}",
             lines=lines,
             texts=texts,
-            metadata=[],
+            metadata=[
+                KeyValuePair(key="robot", value=msg.robot),
+                KeyValuePair(key="kind", value="subtask"),
+                KeyValuePair(key="subtask_id", value=str(msg.subtask_id)),
+                KeyValuePair(key="mode", value=msg.mode),
+            ],
         )
         self._emit(self._subtasks, TOPIC_SUBTASKS, SceneUpdate(entities=[entity]), msg.t)
 
@@ -516,6 +528,11 @@ class Recorder:
             timestamp=_stamp(msg.t),
             frame_id=FRAME,
             id=f"goal-{msg.robot}",
+            metadata=[
+                KeyValuePair(key="robot", value=msg.robot),
+                KeyValuePair(key="kind", value="goal"),
+                KeyValuePair(key="goal_id", value=str(msg.goal_id)),
+            ],
             lines=[
                 LinePrimitive(
                     type=LinePrimitiveLineType.LineStrip,
@@ -584,11 +601,12 @@ class Recorder:
         self._emit(self._regions, TOPIC_REGIONS, msg, self.t)
 
     def _log_paths(self, force: bool = False) -> None:
-        self._next_path_t = self.t + self.path_period_s
         for robot, view in self.robots.items():
-            if not view.path or not (view.path_dirty or force):
+            if not view.path or not view.path_dirty or (self.t < view.next_path_t and not force):
                 continue
             view.path_dirty = False
+            wait = max(self.path_period_s, self.path_s_per_pose * len(view.path))
+            view.next_path_t = self.t + wait
             poses = [
                 Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_yaw_quaternion(yaw))
                 for _, x, y, yaw in view.path
@@ -682,14 +700,19 @@ class RecordSession:
         live: tuple[str, int] | None = None,
         robots: Sequence[str] = (),
         observable: BoolArray | None = None,
+        metadata: dict[str, str] | None = None,
     ) -> None:
+        """``metadata``: what the run is (map, method, seed...), written into the file as
+        its ``rgx`` metadata record, with the robots in colour order."""
         self.context = foxglove.Context()
         self.path = record
         self.live: LiveView | None = None
         self._sinks = ExitStack()
         try:
             if record is not None:
-                self._sinks.enter_context(open_recording(record, self.context))
+                writer = self._sinks.enter_context(open_recording(record, self.context))
+                info = {"robots": ",".join(robots), **(metadata or {})}
+                writer.write_metadata(METADATA_NAME, {k: str(v) for k, v in info.items()})
             if live is not None:
                 self.live = start_live_view(self.context, *live)
                 self._sinks.callback(self.live.stop)

@@ -486,8 +486,10 @@ async def run_team(opts: TeamOptions) -> TeamReport:
         from rgx.record import RecordSession
 
         try:
+            info = {"map": opts.map_name, "method": opts.method, "seed": str(opts.seed),
+                    "speed": str(opts.time_scale), "mode": "team"}  # fmt: skip
             session = RecordSession(
-                record=opts.record, live=opts.live, robots=robots, observable=obs
+                record=opts.record, live=opts.live, robots=robots, observable=obs, metadata=info
             )
         except BaseException:
             shutil.rmtree(work, ignore_errors=True)

@@ -31,6 +31,7 @@ from rgx.protocol import (
     encode,
 )
 from rgx.record import (
+    METADATA_NAME,
     TOPIC_GOALS,
     TOPIC_LOG,
     TOPIC_MAP,
@@ -394,3 +395,41 @@ def test_reading_bad_recordings_says_what_is_wrong(
     assert {m.topic for m in partial} >= {TOPIC_MAP, pose_topic("r1")}
     with pytest.raises(RecordingError, match=r"not a readable|no summary"):
         recording_counts(cut)
+
+
+def test_the_file_says_what_run_it_is(tmp_path: Path) -> None:
+    path = tmp_path / "m.mcap"
+    session = RecordSession(record=path, robots=["r1", "r2"], metadata={"map": "grid", "seed": "3"})
+    session.close()
+    with path.open("rb") as f:
+        (meta,) = list(make_reader(f).iter_metadata())
+    assert meta.name == METADATA_NAME
+    assert meta.metadata == {"robots": "r1,r2", "map": "grid", "seed": "3"}
+
+
+def test_a_long_trajectory_costs_bytes_in_proportion_to_its_length(tmp_path: Path) -> None:
+    """The whole path goes out in each message, so the messages must thin out as it grows:
+    an hour at 1 m/s must not cost the square of its length."""
+    context = foxglove.Context()
+    rec = Recorder(context, robots=["r1"])
+    logged = 0
+    original = rec._emit
+
+    def count(channel: Any, topic: str, msg: Any, t: float) -> None:
+        nonlocal logged
+        if topic == path_topic("r1"):
+            logged += len(rec.robots["r1"].path)  # the SDK message hides its fields
+        original(channel, topic, msg, t)
+
+    rec._emit = count  # type: ignore[method-assign]
+    hour = 3600
+    for i in range(hour * 10):  # 10 Hz, 1 m/s along a line
+        t = i / 10
+        rec.feed("pose/r1", Pose(robot="r1", seq=i, t=t, x=t, y=0.0, yaw=0.0, odometry_m=t))
+    rec.finish()
+    poses = rec.robots["r1"].path
+    assert len(poses) == pytest.approx(hour / rec.path_spacing_m, rel=0.01)
+    # Every message costs about path_period_s / path_s_per_pose poses per period: linear.
+    per_second = 1 / rec.path_s_per_pose
+    assert logged <= 1.5 * per_second * hour, logged
+    assert rec.stats.messages[path_topic("r1")] >= 50  # still a fresh path every minute or so

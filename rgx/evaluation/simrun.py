@@ -457,11 +457,17 @@ def run_once(spec: RunSpec, arena: Arena | None = None, record: Path | None = No
     import foxglove
 
     from rgx.node import forward_logs
-    from rgx.record import Recorder, open_recording
+    from rgx.record import METADATA_NAME, Recorder, open_recording
 
     context = foxglove.Context()
-    with open_recording(record, context, overwrite=True):
-        recorder = Recorder(context, robots=list(arena.starts), observable=arena.observable)
+    with open_recording(record, context, overwrite=True) as writer:
+        robots = list(arena.starts)
+        info = {
+            "robots": ",".join(robots), "map": spec.map_name, "method": spec.method,
+            "seed": str(spec.seed), "compute_time": spec.compute_time, "mode": "benchmark",
+        }  # fmt: skip
+        writer.write_metadata(METADATA_NAME, info)
+        recorder = Recorder(context, robots=robots, observable=arena.observable)
         run = TeamRun(spec, arena, observer=recorder.feed)
         with forward_logs(
             lambda line: recorder.feed(Keys.log("center"), line),

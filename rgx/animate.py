@@ -1,0 +1,996 @@
+"""Videos of recordings: a run's MCAP file (see :mod:`rgx.record`) as a GIF or an MP4.
+
+:func:`render_recording` reads the recording once, in log-time order, and draws a frame
+every ``speedup / fps`` simulated seconds (the last one at the end of the recording): the
+team's map (``/map``), each robot's region of interest (``/regions``) tinted over it, each
+robot's trajectory so far (its ``/robots/<r>/pose`` messages) and its current pose, its
+current guide path (``/subtasks``, dotted) and a caption with the simulated time, the
+explored share (``/stats``) and the robots in their colours.
+
+Frames are drawn with numpy and Pillow only. Map and regions are decoded only when a frame
+needs them (a recording holds many more maps than a video shows), the trajectories are
+drawn incrementally into a layer of their own, so a frame costs about the same at the end
+of a long run as at its start.
+
+The picture has the geometry of the first ``/map`` (north up, ``scale`` pixels per cell);
+a later map or regions grid of another size or origin is placed by its origin. A recording
+cut short (no summary: its writer was killed) is rendered up to the cut.
+
+GIFs get a fixed palette holding the exact colours of the map, robots and tints, and are
+written one frame at a time (only the changed box of each), so memory does not grow with
+the number of frames; MP4s are H.264 from the ffmpeg binary of ``imageio-ffmpeg``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import os
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any, Final
+
+import numpy as np
+import numpy.typing as npt
+from PIL import Image, ImageDraw
+
+from rgx.record import (
+    TOPIC_MAP,
+    TOPIC_REGIONS,
+    TOPIC_STATS,
+    TOPIC_SUBTASKS,
+    RecordingError,
+    robot_colour,
+)
+from rgx.render import FREE_RGB, OCCUPIED_RGB, ROBOT_RGB, UNKNOWN_RGB, _font
+
+log = logging.getLogger("rgx.animate")
+
+Rgb = tuple[int, int, int]
+U8 = npt.NDArray[np.uint8]
+F64 = npt.NDArray[np.float64]
+
+FORMATS: Final = (".gif", ".mp4")
+TARGET_SIDE_PX: Final = 600
+"""The default ``scale`` makes the picture's longer side about this long."""
+REGION_ALPHA_MAX: Final = 70
+"""Region tints are at most this opaque (of 255), so that the map stays readable under
+them; walls are not tinted."""
+RIM_ALPHA: Final = 200
+"""Opacity of a region's colour on its rim (the cells along its border)."""
+CAPTION_VEIL: Final = 215
+"""Opacity of the caption's white box (of 255)."""
+CAPTION_RIM_RGB: Final[Rgb] = (120, 120, 120)
+OUTLINE_RGB: Final[Rgb] = (30, 30, 30)
+_POSE_PREFIX: Final = "/robots/"
+_POSE_SUFFIX: Final = "/pose"
+_SUBTASK_ID: Final = "subtask-"
+_LINE_STRIP: Final = 0  # foxglove.LinePrimitive.Type.LINE_STRIP
+_DELETE_ALL: Final = 1  # foxglove.SceneEntityDeletion.Type.ALL
+
+
+@dataclass(frozen=True)
+class RenderStats:
+    """What :func:`render_recording` made: ``frames`` frames of ``width`` x ``height``
+    pixels (an MP4's padded to even sizes) covering ``sim_span_s`` simulated seconds, in
+    ``seconds`` of wall time, written to ``path``."""
+
+    frames: int
+    width: int
+    height: int
+    sim_span_s: float
+    seconds: float
+    path: Path
+
+
+def find_recording(path: Path) -> Path:
+    """``path`` if it is an ``.mcap`` file (or the ``.mcap.partial`` of a killed writer);
+    the one ``*.mcap`` in it if it is a folder.
+
+    FileNotFoundError if it does not exist; ValueError if it is another kind of file or a
+    folder with no or several recordings (naming what it holds)."""
+    p = Path(path)
+    if p.is_dir():
+        found = sorted(q for q in p.glob("*.mcap") if q.is_file())
+        if len(found) == 1:
+            return found[0]
+        if not found:
+            raise ValueError(f"folder {p} holds no *.mcap recording")
+        names = ", ".join(q.name for q in found[:5]) + (", ..." if len(found) > 5 else "")
+        raise ValueError(f"folder {p} holds {len(found)} recordings ({names}); name one of them")
+    if not p.exists():
+        raise FileNotFoundError(f"recording {p} does not exist")
+    if p.suffix.lower() != ".mcap" and not p.name.lower().endswith(".mcap.partial"):
+        # (a killed writer leaves its recording as .NAME.mcap.partial: that one is taken)
+        raise ValueError(f"{p} is not an MCAP recording (expected a .mcap file or a folder)")
+    return p
+
+
+def render_recording(
+    recording: Path,
+    out: Path,
+    *,
+    fps: float = 10.0,
+    speedup: float = 20.0,
+    scale: int | None = None,
+    max_frames: int = 3000,
+) -> RenderStats:
+    """Render ``recording`` (an ``.mcap`` file, or a folder holding one) as a video.
+
+    ``out`` ending in ``.gif``: an animated GIF (looping); ``.mp4``: H.264 through the
+    ffmpeg of ``imageio-ffmpeg`` (``pip install 'rgx[video]'``). ``speedup``: simulated
+    seconds per second of video; ``scale``: pixels per map cell (default: the longer side
+    about :data:`TARGET_SIDE_PX`). At most ``max_frames`` frames: a longer run is shown
+    faster. The video is written next to ``out`` and moved there when complete.
+
+    ValueError for a bad argument, :class:`rgx.record.RecordingError` (a ValueError) for an
+    unusable recording (corrupt, empty, no ``/map``), FileNotFoundError for a missing one,
+    RuntimeError if ffmpeg is missing or fails.
+    """
+    started = time.perf_counter()
+    out = Path(out)
+    suffix = out.suffix.lower()
+    if suffix not in FORMATS:
+        raise ValueError(f"cannot write {out}: the video must end in .gif or .mp4")
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a positive number, not {fps}")
+    if not (math.isfinite(speedup) and speedup > 0):
+        raise ValueError(f"speedup must be a positive number, not {speedup}")
+    if scale is not None and scale < 1:
+        raise ValueError(f"scale must be at least 1 pixel per cell, not {scale}")
+    if max_frames < 1:
+        raise ValueError(f"max_frames must be at least 1, not {max_frames}")
+    ffmpeg = _ffmpeg_exe() if suffix == ".mp4" else None
+    source = find_recording(Path(recording))
+    with source.open("rb") as fh:
+        reader = _Reader(source, fh)
+        frames = _Frames(reader, fps=fps, speedup=speedup, scale=scale, max_frames=max_frames)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".partial")
+        os.close(fd)
+        tmp = Path(tmp_name)
+        try:
+            if ffmpeg is None:
+                _write_gif(frames, tmp, fps)
+            else:
+                _write_mp4(frames, tmp, fps, ffmpeg)
+            umask = os.umask(0o022)
+            os.umask(umask)
+            os.chmod(tmp, 0o644 & ~umask)
+            os.replace(tmp, out)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+    return RenderStats(
+        frames=frames.count,
+        width=frames.out_size[0],
+        height=frames.out_size[1],
+        sim_span_s=frames.span_s,
+        seconds=time.perf_counter() - started,
+        path=out,
+    )
+
+
+# -- reading ----------------------------------------------------------------------------------
+
+
+class _Reader:
+    """The recording's messages (raw, decoded on demand), with every error of the MCAP
+    library turned into a one-line RecordingError (a ValueError) naming the file.
+
+    A complete recording is read in log-time order through its summary. One cut short (a
+    killed writer leaves no summary) is read in file order up to the cut: once ahead to
+    learn its channels and time span, then for the frames."""
+
+    def __init__(self, path: Path, fh: IO[bytes]) -> None:
+        from mcap.exceptions import InvalidMagic
+        from mcap.reader import make_reader
+        from mcap_protobuf.decoder import DecoderFactory
+
+        self.path = path
+        self.fh = fh
+        if path.stat().st_size == 0:
+            raise RecordingError(f"recording {path} is empty (0 bytes)")
+        self._factory = DecoderFactory()
+        self._decoders: dict[int, Callable[[bytes], Any]] = {}
+        self.cut: str | None = None
+        """Why reading stopped early (a recording cut short), or None."""
+        summary = None
+        try:
+            self._reader = make_reader(fh, decoder_factories=[self._factory])
+            summary = self._reader.get_summary()
+        except InvalidMagic as exc:
+            raise self.error(exc) from None
+        except Exception:
+            summary = None  # no usable summary: read it in file order
+        channels: list[Any]
+        if summary is not None and (summary.statistics or summary.chunk_indexes):
+            self.complete = True
+            stats = summary.statistics
+            if stats is not None and stats.message_count > 0:
+                self.start_ns, self.end_ns = stats.message_start_time, stats.message_end_time
+            elif summary.chunk_indexes:
+                self.start_ns = min(c.message_start_time for c in summary.chunk_indexes)
+                self.end_ns = max(c.message_end_time for c in summary.chunk_indexes)
+            else:
+                raise RecordingError(f"recording {path} holds no messages")
+            channels = sorted(summary.channels.values(), key=lambda c: c.id)
+        else:
+            self.complete = False
+            channels = self._scan()
+        self.topics = [c.topic for c in channels]
+        self.robots = [
+            c.topic[len(_POSE_PREFIX) : -len(_POSE_SUFFIX)]
+            for c in channels
+            if c.topic.startswith(_POSE_PREFIX) and c.topic.endswith(_POSE_SUFFIX)
+        ]
+        if TOPIC_MAP not in self.topics:
+            have = ", ".join(sorted(set(self.topics))) or "none"
+            raise RecordingError(f"recording {path} has no {TOPIC_MAP} channel (channels: {have})")
+
+    def error(self, exc: BaseException) -> RecordingError:
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return RecordingError(f"recording {self.path} is not a readable MCAP file: {text}")
+
+    def _scan(self) -> list[Any]:
+        """Channels and time span of a recording without a summary."""
+        channels: dict[int, Any] = {}
+        n, start, end = 0, 0, 0
+        for _, _channel, message in self._stream(channels):
+            t = int(message.log_time)
+            start, end = (t, t) if n == 0 else (min(start, t), max(end, t))
+            n += 1
+        if n == 0:
+            why = f"no complete message ({self.cut})" if self.cut else "it holds no messages"
+            raise RecordingError(f"recording {self.path} is not a readable MCAP file: {why}")
+        if self.cut is not None:
+            log.warning(
+                "recording %s is cut short (%s): rendering its first %d messages, to t = %.0f s",
+                self.path,
+                self.cut,
+                n,
+                end / 1e9,
+            )
+        self.start_ns, self.end_ns = start, end
+        return sorted(channels.values(), key=lambda c: c.id)
+
+    def _stream(self, channels: dict[int, Any]) -> Iterator[tuple[Any, Any, Any]]:
+        """(schema, channel, message) in file order, up to the first unreadable record."""
+        from mcap.records import Channel, Message, Schema
+        from mcap.stream_reader import StreamReader
+
+        self.fh.seek(0)
+        schemas: dict[int, Any] = {}
+        records = iter(StreamReader(self.fh, skip_magic=False).records)
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                return
+            except Exception as exc:
+                text = str(exc).strip()
+                self.cut = text.splitlines()[0] if text else type(exc).__name__
+                return
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message) and record.channel_id in channels:
+                channel = channels[record.channel_id]
+                yield schemas.get(channel.schema_id), channel, record
+
+    def messages(self) -> Iterator[tuple[str, int, _Raw]]:
+        """(topic, log time in ns, message) of the channels a frame shows."""
+        wanted = [TOPIC_MAP, TOPIC_REGIONS, TOPIC_STATS, TOPIC_SUBTASKS] + [
+            f"{_POSE_PREFIX}{r}{_POSE_SUFFIX}" for r in self.robots
+        ]
+        if not self.complete:
+            keep = set(wanted)
+            for schema, channel, message in self._stream({}):
+                if channel.topic in keep:
+                    yield (
+                        channel.topic,
+                        int(message.log_time),
+                        _Raw(self, schema, channel, message.data),
+                    )
+            return
+        it = iter(self._reader.iter_messages(topics=wanted, log_time_order=True))
+        while True:
+            try:
+                schema, channel, message = next(it)
+            except StopIteration:
+                return
+            except Exception as exc:
+                raise self.error(exc) from None
+            yield channel.topic, int(message.log_time), _Raw(self, schema, channel, message.data)
+
+    def decode(self, raw: _Raw) -> Any:
+        try:
+            decoder = self._decoders.get(raw.channel.id)
+            if decoder is None:
+                decoder = self._factory.decoder_for(raw.channel.message_encoding, raw.schema)
+                if decoder is None:
+                    raise RecordingError(
+                        f"channel {raw.channel.topic} is {raw.channel.message_encoding}, "
+                        f"not protobuf"
+                    )
+                self._decoders[raw.channel.id] = decoder
+            return decoder(raw.data)
+        except Exception as exc:
+            raise RecordingError(
+                f"recording {self.path}: cannot decode a {raw.channel.topic} message: {exc}"
+            ) from None
+
+
+@dataclass(frozen=True)
+class _Raw:
+    reader: _Reader
+    schema: Any
+    channel: Any
+    data: bytes
+
+    def decode(self) -> Any:
+        return self.reader.decode(self)
+
+
+def _yaw(q: Any) -> float:
+    """Yaw of a quaternion message (an all-zero one counts as no rotation)."""
+    x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """Where a grid lies: its shape, cell size and pose (origin and yaw) in the world."""
+
+    rows: int
+    cols: int
+    res_x: float
+    res_y: float
+    x: float
+    y: float
+    yaw: float
+
+    def same(self, other: _Geometry) -> bool:
+        return (
+            (self.rows, self.cols) == (other.rows, other.cols)
+            and math.isclose(self.res_x, other.res_x)
+            and math.isclose(self.res_y, other.res_y)
+            and abs(self.x - other.x) < 1e-6
+            and abs(self.y - other.y) < 1e-6
+            and abs(self.yaw - other.yaw) < 1e-6
+        )
+
+    def cells(self, xy: F64) -> F64:
+        """World points (n, 2) to continuous (column, row) cell coordinates."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        dx = xy[:, 0] - self.x
+        dy = xy[:, 1] - self.y
+        return np.stack(((c * dx + s * dy) / self.res_x, (-s * dx + c * dy) / self.res_y), 1)
+
+
+def _grid(raw: _Raw) -> tuple[_Geometry, dict[str, U8]]:
+    """A foxglove.Grid message: its geometry and its uint8 fields by name, (rows, cols)."""
+    g = raw.decode()
+    cols, stride, row_stride = int(g.column_count), int(g.cell_stride), int(g.row_stride)
+    data = bytes(g.data)
+    where = f"recording {raw.reader.path}: a {raw.channel.topic} grid"
+    if cols <= 0 or stride <= 0 or row_stride < cols * stride or not data:
+        raise RecordingError(f"{where} has a bad layout ({cols} columns, {len(data)} bytes)")
+    rows = len(data) // row_stride
+    if rows == 0:
+        raise RecordingError(f"{where} holds less than one row")
+    packed = np.frombuffer(data, np.uint8, rows * row_stride).reshape(rows, row_stride)
+    cells = packed[:, : cols * stride].reshape(rows, cols, stride)
+    fields = {f.name: cells[:, :, int(f.offset)] for f in g.fields if 0 <= int(f.offset) < stride}
+    p = g.pose
+    geom = _Geometry(
+        rows,
+        cols,
+        float(g.cell_size.x) or 1.0,
+        float(g.cell_size.y) or float(g.cell_size.x) or 1.0,
+        float(p.position.x),
+        float(p.position.y),
+        _yaw(p.orientation),
+    )
+    return geom, fields
+
+
+def _place(values: U8, geom: _Geometry, canvas: _Geometry, fill: Sequence[int]) -> U8 | None:
+    """``values`` (rows, cols, k) of a grid with ``geom``, on the canvas grid: moved by
+    whole cells, cropped and padded with ``fill``; None if the grids do not line up (other
+    cell size or rotation)."""
+    if geom.same(canvas):
+        return values
+    if not (
+        math.isclose(geom.res_x, canvas.res_x, rel_tol=1e-6)
+        and math.isclose(geom.res_y, canvas.res_y, rel_tol=1e-6)
+        and abs(geom.yaw - canvas.yaw) < 1e-6
+    ):
+        return None
+    col0, row0 = canvas.cells(np.array([[geom.x, geom.y]]))[0]
+    dc, dr = round(col0), round(row0)
+    out = np.empty((canvas.rows, canvas.cols, values.shape[2]), np.uint8)
+    out[...] = np.asarray(fill, np.uint8)
+    r0, r1 = max(0, dr), min(canvas.rows, dr + geom.rows)
+    c0, c1 = max(0, dc), min(canvas.cols, dc + geom.cols)
+    if r0 < r1 and c0 < c1:
+        out[r0:r1, c0:c1] = values[r0 - dr : r1 - dr, c0 - dc : c1 - dc]
+    return out
+
+
+# -- drawing ----------------------------------------------------------------------------------
+
+
+def _blend(base: npt.ArrayLike, rgb: npt.ArrayLike, alpha: npt.ArrayLike) -> U8:
+    """``rgb`` over ``base`` with opacity ``alpha`` (0 to 255), in integers."""
+    a = np.asarray(alpha, np.uint16)
+    b = np.asarray(base, np.uint16)
+    c = np.asarray(rgb, np.uint16)
+    return ((b * (255 - a) + c * a + 127) // 255).astype(np.uint8)
+
+
+def _blend_rgb(base: Sequence[int], rgb: Sequence[int], alpha: int) -> Rgb:
+    r, g, b = (int(v) for v in _blend(base, rgb, alpha))
+    return (r, g, b)
+
+
+def _shade(rgb: Sequence[int], f: float) -> Rgb:
+    return (round(rgb[0] * f), round(rgb[1] * f), round(rgb[2] * f))
+
+
+_MAP_LUT: Final = np.zeros((256, 3), np.uint8)
+"""Occupancy (int8 read as uint8) to colour, for a map without colour fields."""
+_MAP_LUT[:] = UNKNOWN_RGB
+_MAP_LUT[0:51] = FREE_RGB
+_MAP_LUT[51:101] = OCCUPIED_RGB
+
+
+@dataclass
+class _Robot:
+    name: str
+    rgb: Rgb
+    xy: list[tuple[float, float]] = field(default_factory=list)
+    yaw: float = 0.0
+    drawn: int = 0
+    """Points of :attr:`xy` already in the trail layer."""
+    guide: F64 | None = None
+
+
+class _Scene:
+    """The state of the recording at the current time, and its picture."""
+
+    def __init__(self, reader: _Reader, scale: int | None, dt_s: float) -> None:
+        self.reader = reader
+        self.scale_arg = scale
+        self.decimals = 0 if dt_s >= 1.0 else 1 if dt_s >= 0.1 else 2
+        self.robots = {r: _Robot(r, robot_colour(r, reader.robots)) for r in reader.robots}
+        self.map_raw: _Raw | None = None
+        self.regions_raw: _Raw | None = None
+        self.dirty = False
+        self.stats: dict[str, Any] = {}
+        self.canvas: _Geometry | None = None
+        self.scale = 1
+        self.map_rgb: U8 | None = None
+        self.walls: npt.NDArray[np.bool_] | None = None
+        self.regions: U8 | None = None  # (rows, cols, 5): r, g, b, alpha, label
+        self.region_alpha: npt.NDArray[np.uint16] | None = None  # (rows, cols, 1), capped
+        self.region_rim: npt.NDArray[np.bool_] | None = None
+        self.base: U8 | None = None  # the map with its regions, in pixels
+        self.trail: Image.Image | None = None  # "L": robot index + 1 along its trajectory
+        self.trail_lut = np.zeros((256, 3), np.uint8)
+        self._warned: set[str] = set()
+        self.corner = 0
+        """Where the caption is (top left, top right, bottom left, bottom right)."""
+
+    # -- state --------------------------------------------------------------------------------
+    def take(self, topic: str, raw: _Raw) -> None:
+        if topic == TOPIC_MAP:
+            self.map_raw = raw
+            self.dirty = True
+        elif topic == TOPIC_REGIONS:
+            self.regions_raw = raw
+            self.dirty = True
+        elif topic == TOPIC_STATS:
+            try:
+                stats = json.loads(raw.data)
+            except ValueError:
+                self._warn("stats", f"{self.reader.path}: a {TOPIC_STATS} message is not JSON")
+                return
+            if isinstance(stats, dict):
+                self.stats = stats
+        elif topic == TOPIC_SUBTASKS:
+            self._subtasks(raw.decode())
+        elif topic.startswith(_POSE_PREFIX):
+            robot = self.robots.get(topic[len(_POSE_PREFIX) : -len(_POSE_SUFFIX)])
+            if robot is not None:
+                p = raw.decode().pose
+                robot.xy.append((float(p.position.x), float(p.position.y)))
+                robot.yaw = _yaw(p.orientation)
+
+    def _subtasks(self, update: Any) -> None:
+        for d in update.deletions:
+            if int(d.type) == _DELETE_ALL:
+                for robot in self.robots.values():
+                    robot.guide = None
+            elif str(d.id).startswith(_SUBTASK_ID):
+                gone = self.robots.get(str(d.id)[len(_SUBTASK_ID) :])
+                if gone is not None:
+                    gone.guide = None
+        for entity in update.entities:
+            if not str(entity.id).startswith(_SUBTASK_ID):
+                continue
+            owner = self.robots.get(str(entity.id)[len(_SUBTASK_ID) :])
+            if owner is None:
+                continue
+            owner.guide = None
+            for line in entity.lines:
+                if int(line.type) == _LINE_STRIP and len(line.points) >= 2:
+                    owner.guide = np.array([(p.x, p.y) for p in line.points], np.float64)
+
+    def _warn(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            log.warning("%s", text)
+
+    # -- picture ------------------------------------------------------------------------------
+    @property
+    def size(self) -> tuple[int, int]:
+        assert self.canvas is not None
+        return self.canvas.cols * self.scale, self.canvas.rows * self.scale
+
+    def _update_base(self) -> None:
+        if self.map_raw is not None:
+            geom, fields = _grid(self.map_raw)
+            self.map_raw = None
+            if self.canvas is None:
+                self.canvas = geom
+                side = max(geom.rows, geom.cols)
+                self.scale = self.scale_arg or max(1, round(TARGET_SIDE_PX / side))
+            self._set_map(geom, fields)
+        if self.regions_raw is not None:
+            geom, fields = _grid(self.regions_raw)
+            self.regions_raw = None
+            self._set_regions(geom, fields)
+        if self.map_rgb is None:
+            return
+        cells = self.map_rgb
+        if self.regions is not None and self.region_alpha is not None:
+            reg = self.regions[..., :3]
+            a = self.region_alpha
+            if self.walls is not None:
+                a = np.where(self.walls[..., None], np.uint16(0), a)
+            cells = _blend(cells, reg, a)
+            if self.region_rim is not None:
+                rim = self.region_rim & (a[..., 0] > 0)
+                cells = np.where(rim[..., None], _blend(cells, reg, RIM_ALPHA), cells)
+        px = np.ascontiguousarray(cells[::-1])
+        if self.scale > 1:
+            px = px.repeat(self.scale, axis=0).repeat(self.scale, axis=1)
+        self.base = px
+
+    def _set_map(self, geom: _Geometry, fields: dict[str, U8]) -> None:
+        assert self.canvas is not None
+        if all(k in fields for k in ("red", "green", "blue")):
+            rgb = np.stack((fields["red"], fields["green"], fields["blue"]), axis=-1)
+        elif "occupancy" in fields:
+            rgb = _MAP_LUT[fields["occupancy"]]
+        else:
+            raise RecordingError(
+                f"recording {self.reader.path}: its {TOPIC_MAP} grid has neither colour "
+                f"(red, green, blue) nor occupancy fields"
+            )
+        occ = fields.get("occupancy")
+        values = rgb if occ is None else np.concatenate((rgb, occ[..., None]), axis=-1)
+        placed = _place(values, geom, self.canvas, (*UNKNOWN_RGB, 255))
+        if placed is None:
+            self._warn("map", f"{self.reader.path}: skipped a {TOPIC_MAP} of another geometry")
+            return
+        self.map_rgb = np.ascontiguousarray(placed[..., :3])
+        self.walls = None if occ is None else placed[..., 3].view(np.int8) > 50
+
+    def _set_regions(self, geom: _Geometry, fields: dict[str, U8]) -> None:
+        if self.canvas is None or not all(k in fields for k in ("red", "green", "blue")):
+            return
+        alpha = fields.get("alpha", np.full((geom.rows, geom.cols), 110, np.uint8))
+        label = fields.get("robot", (alpha > 0).astype(np.uint8))
+        values = np.stack((fields["red"], fields["green"], fields["blue"], alpha, label), -1)
+        placed = _place(values, geom, self.canvas, (0, 0, 0, 0, 0))
+        if placed is None:
+            self._warn("regions", f"{self.reader.path}: skipped {TOPIC_REGIONS} of another grid")
+            return
+        self.regions = placed
+        capped = np.minimum(placed[..., 3:4], REGION_ALPHA_MAX).astype(np.uint16)
+        self.region_alpha = capped
+        # The rim: region cells next to a cell of another region or of none.
+        lab = placed[..., 4]
+        rim = np.zeros(lab.shape, bool)
+        rows, cols = lab[1:, :] != lab[:-1, :], lab[:, 1:] != lab[:, :-1]
+        rim[1:, :] |= rows
+        rim[:-1, :] |= rows
+        rim[:, 1:] |= cols
+        rim[:, :-1] |= cols
+        self.region_rim = rim & (capped[..., 0] > 0)
+
+    def _px(self, xy: F64) -> F64:
+        """World points (n, 2) to picture pixels (north up; pixel centres on integers)."""
+        assert self.canvas is not None
+        cr = self.canvas.cells(xy)
+        out = np.empty_like(cr)
+        out[:, 0] = cr[:, 0] * self.scale - 0.5
+        out[:, 1] = (self.canvas.rows - cr[:, 1]) * self.scale - 0.5
+        return out
+
+    def frame(self, t_ns: int) -> Image.Image | None:
+        """The picture at ``t_ns`` (None before the first map)."""
+        if self.dirty:
+            self.dirty = False
+            self._update_base()
+        if self.base is None:
+            return None
+        w, h = self.size
+        side = max(w, h)
+        line_w = 2 if side < 900 else 3
+        if self.trail is None:
+            self.trail = Image.new("L", (w, h), 0)
+            for i, robot in enumerate(self.robots.values()):
+                self.trail_lut[i + 1] = robot.rgb
+        trail_draw = ImageDraw.Draw(self.trail)
+        for i, robot in enumerate(self.robots.values()):
+            start = max(0, robot.drawn - 1)
+            if len(robot.xy) - start >= 2:
+                pts = self._px(np.asarray(robot.xy[start:], np.float64))
+                trail_draw.line(
+                    [(float(a), float(b)) for a, b in pts], fill=i + 1, width=line_w, joint="curve"
+                )
+            robot.drawn = len(robot.xy)
+        frame = self.base.copy()
+        trail = np.asarray(self.trail)
+        on = trail > 0
+        frame[on] = self.trail_lut[trail[on]]
+        img = Image.fromarray(frame, mode="RGB")
+        draw = ImageDraw.Draw(img)
+        radius = max(5.0, side / 75.0)
+        label_font = _font(max(10, round(side / 50)))
+        for robot in self.robots.values():
+            if robot.guide is not None:
+                self._dots(draw, self._px(robot.guide), robot.rgb, spacing=max(5.0, side / 100))
+        at = {
+            r.name: self._px(np.asarray(r.xy[-1:], np.float64))[0]
+            for r in self.robots.values()
+            if r.xy
+        }
+        self._caption(img, draw, t_ns, side, [(float(x), float(y)) for x, y in at.values()])
+        # The robots last: on top of everything, the caption included.
+        for robot in self.robots.values():
+            if robot.name not in at:
+                continue
+            (x, y) = at[robot.name]
+            draw.ellipse(
+                [x - radius, y - radius, x + radius, y + radius],
+                fill=robot.rgb,
+                outline=OUTLINE_RGB,
+                width=2,
+            )
+            # Heading: the yaw in the picture (rows grow downwards, the grid may be turned).
+            assert self.canvas is not None
+            a = robot.yaw - self.canvas.yaw
+            hx, hy = x + 0.9 * radius * math.cos(a), y - 0.9 * radius * math.sin(a)
+            draw.line([(x, y), (hx, hy)], fill=(255, 255, 255), width=2)
+            # Its name above right of it, or above left near the picture's right edge.
+            right = x + radius + 2 + draw.textlength(robot.name, font=label_font) < w
+            draw.text(
+                (x + radius + 2 if right else x - radius - 2, max(y - radius - 1, 12.0)),
+                robot.name,
+                fill=robot.rgb,
+                font=label_font,
+                anchor="lb" if right else "rb",
+                stroke_width=2,
+                stroke_fill=(255, 255, 255),
+            )
+        return img
+
+    @staticmethod
+    def _dots(draw: ImageDraw.ImageDraw, pts: F64, rgb: Rgb, spacing: float) -> None:
+        """A dotted line along ``pts`` (pixels): dots ``spacing`` pixels apart."""
+        seg = np.hypot(*np.diff(pts, axis=0).T)
+        s = np.concatenate(([0.0], np.cumsum(seg)))
+        if s[-1] <= 0:
+            return
+        at = np.arange(0.0, s[-1], spacing)
+        xs, ys = np.interp(at, s, pts[:, 0]), np.interp(at, s, pts[:, 1])
+        r = 1.5 if spacing < 8 else 2.0
+        for x, y in zip(xs.tolist(), ys.tolist(), strict=True):
+            draw.ellipse([x - r, y - r, x + r, y + r], fill=rgb)
+
+    def _caption(
+        self,
+        img: Image.Image,
+        draw: ImageDraw.ImageDraw,
+        t_ns: int,
+        side: int,
+        robots_px: Sequence[tuple[float, float]],
+    ) -> None:
+        """Time, explored share and the robots' names in their colours, in a white box in a
+        corner: the top left one, or another one while a robot is under it."""
+        size = max(11, min(24, round(side / 38)))
+        font = _font(size)
+        text = f"t = {t_ns / 1e9:.{self.decimals}f} s"
+        share = self.stats.get("explored_share")
+        known = self.stats.get("known_m2")
+        if isinstance(share, int | float):
+            text += f"  explored {100.0 * share:.1f}%"
+        elif isinstance(known, int | float):
+            text += f"  known {known:.0f} m2"  # the default font has no ²
+        pad, gap, margin = 5, round(size * 0.7), 6
+        _, top, tw, bottom = draw.textbbox((0, 0), text, font=font)
+        widths = [draw.textlength(r, font=font) for r in self.robots]
+        bw = min(round(pad + tw + sum(gap + w for w in widths) + pad), img.width - 2 * margin)
+        bh = round(pad + (bottom - top) + pad)
+        corners = [
+            (margin, margin),
+            (img.width - margin - bw, margin),
+            (margin, img.height - margin - bh),
+            (img.width - margin - bw, img.height - margin - bh),
+        ]
+        clear = 2.0 * max(5.0, side / 75.0)
+
+        def free(corner: int) -> bool:
+            x0, y0 = corners[corner]
+            return not any(
+                x0 - clear <= x <= x0 + bw + clear and y0 - clear <= y <= y0 + bh + clear
+                for x, y in robots_px
+            )
+
+        if not free(self.corner):
+            self.corner = next((c for c in range(4) if free(c)), self.corner)
+        x0, y0 = corners[self.corner]
+        box = (x0, y0, x0 + bw, y0 + bh)
+        veil = Image.new("L", (bw, bh), CAPTION_VEIL)
+        img.paste((255, 255, 255), box, mask=veil)
+        draw.rectangle(box, outline=CAPTION_RIM_RGB, width=1)
+        x: float = x0 + pad
+        y: float = y0 + pad - top
+        draw.text((x, y), text, fill=(0, 0, 0), font=font)
+        x += tw
+        for robot, w in zip(self.robots.values(), widths, strict=True):
+            x += gap
+            draw.text((x, y), robot.name, fill=_shade(robot.rgb, 0.85), font=font)
+            x += w
+
+
+class _Frames:
+    """The video's frames, drawn while reading the recording (an iterator of pictures);
+    :attr:`count` and :attr:`out_size` once it is exhausted."""
+
+    def __init__(
+        self, reader: _Reader, *, fps: float, speedup: float, scale: int | None, max_frames: int
+    ) -> None:
+        self.reader = reader
+        self.dt_ns = max(1, round(speedup / fps * 1e9))
+        self.max_frames = max_frames
+        self.scene = _Scene(reader, scale, self.dt_ns / 1e9)
+        self.count = 0
+        self.out_size = (0, 0)
+        self.span_s = 0.0
+
+    def schedule(self, first_ns: int) -> list[int]:
+        """Frame times: every ``dt`` from ``first_ns``, the last one at the recording's end."""
+        end = max(first_ns, self.reader.end_ns)
+        span = end - first_ns
+        self.span_s = span / 1e9
+        dt = self.dt_ns
+        if span == 0 or self.max_frames == 1:
+            return [end]
+        n = -(-span // dt) + 1
+        if n > self.max_frames:
+            dt = -(-span // (self.max_frames - 1))
+            n = -(-span // dt) + 1
+        return [first_ns + k * dt for k in range(n - 1)] + [end]
+
+    def __iter__(self) -> Iterator[Image.Image]:
+        times: list[int] | None = None
+        i = 0
+        for topic, t, raw in self.reader.messages():
+            if times is not None:
+                while i < len(times) and times[i] < t:
+                    yield self._frame(times[i])
+                    i += 1
+            self.scene.take(topic, raw)
+            if times is None and topic == TOPIC_MAP:
+                times = self.schedule(t)
+        if times is None:
+            raise RecordingError(f"recording {self.reader.path} has no {TOPIC_MAP} message")
+        while i < len(times):
+            yield self._frame(times[i])
+            i += 1
+
+    def _frame(self, t_ns: int) -> Image.Image:
+        img = self.scene.frame(t_ns)
+        assert img is not None, "a frame comes after the first map"
+        self.count += 1
+        self.out_size = img.size
+        return img
+
+
+# -- writing ----------------------------------------------------------------------------------
+
+
+def _gif_palette() -> U8:
+    """A fixed palette (256, 3): the map's, the robots' and the tints' exact colours, a
+    grey ramp (text) and a colour cube for everything else."""
+    white = (255, 255, 255)
+    colours: list[Rgb] = [FREE_RGB, OCCUPIED_RGB, UNKNOWN_RGB, OUTLINE_RGB, CAPTION_RIM_RGB]
+    colours += [(0, 0, 0), white]
+    for base in (FREE_RGB, OCCUPIED_RGB, UNKNOWN_RGB):
+        colours.append(_blend_rgb(base, white, CAPTION_VEIL))
+    for rgb in ROBOT_RGB:
+        colours += [rgb, _shade(rgb, 0.85)]
+        for base in (FREE_RGB, UNKNOWN_RGB):
+            tinted = _blend_rgb(base, rgb, REGION_ALPHA_MAX)
+            colours += [tinted, _blend_rgb(tinted, rgb, RIM_ALPHA)]
+            colours.append(_blend_rgb(tinted, white, CAPTION_VEIL))
+        colours += [_blend_rgb(white, rgb, a) for a in (80, 160)]
+    colours += [(v, v, v) for v in range(0, 256, 17)]
+    levels = (0, 64, 128, 192, 255)
+    colours += [(r, g, b) for r in levels for g in levels for b in levels]
+    unique = list(dict.fromkeys(colours))[:256]
+    out = np.zeros((256, 3), np.uint8)
+    out[: len(unique)] = unique
+    return out
+
+
+class _Quantizer:
+    """RGB pictures to palette indices through a table of all 2**24 colours: a palette
+    colour maps to itself, any other to the palette colour nearest to the centre of its
+    16 x 16 x 16 box. (Pillow's own mapping is approximate: it turns exact map colours into
+    neighbouring palette entries.)"""
+
+    def __init__(self, palette: U8) -> None:
+        self.palette = palette
+        n, step = 16, 16  # boxes per channel, box size
+        centres = np.arange(n, dtype=np.float32) * step + step / 2
+        box = np.stack(np.meshgrid(centres, centres, centres, indexing="ij"), -1).reshape(-1, 3)
+        pal = palette.astype(np.float32)
+        d = np.zeros((len(box), len(pal)), np.float32)
+        for k in range(3):
+            d += (box[:, k, None] - pal[None, :, k]) ** 2
+        coarse = d.argmin(axis=1).astype(np.uint8).reshape(n, n, n)
+        table = np.broadcast_to(
+            coarse[:, None, :, None, :, None], (n, step, n, step, n, step)
+        ).reshape(-1)
+        keys = self._keys(palette[None, :, :])[0]
+        # Entries that repeat a colour (the zero padding) must not shadow the first one.
+        table[keys[::-1]] = np.arange(len(keys), dtype=np.uint8)[::-1]
+        self.table = table
+        self.flat_palette = palette.reshape(-1).tolist()
+
+    @staticmethod
+    def _keys(rgb: U8) -> npt.NDArray[np.uint32]:
+        c = rgb.astype(np.uint32)
+        keys = (c[..., 0] << 16) | (c[..., 1] << 8) | c[..., 2]
+        return keys.astype(np.uint32, copy=False)
+
+    def __call__(self, img: Image.Image) -> tuple[Image.Image, U8]:
+        """The picture in the palette, and its indices (rows, columns)."""
+        idx = self.table[self._keys(np.asarray(img.convert("RGB")))]
+        out = Image.fromarray(idx, mode="P")
+        out.putpalette(self.flat_palette)
+        return out, idx
+
+
+def _write_gif(frames: _Frames, path: Path, fps: float) -> None:
+    """An animated GIF, one frame at a time (memory does not grow with the frames): the
+    fixed palette as the global colour table, and per frame only the box that changed
+    (disposal 1 keeps the rest of the previous frame)."""
+    from PIL import GifImagePlugin
+
+    quantize = _Quantizer(_gif_palette())
+    params = {"duration": max(10, round(1000.0 / fps)), "disposal": 1}
+    prev: U8 | None = None
+    with path.open("wb") as fp:
+        for img in frames:
+            pic, idx = quantize(img)
+            box = (0, 0, pic.width, pic.height)
+            if prev is None:
+                header, _ = GifImagePlugin.getheader(pic, info={"loop": 0})
+                fp.write(b"".join(header))
+            else:
+                changed = idx != prev
+                rows = np.flatnonzero(changed.any(axis=1))
+                cols = np.flatnonzero(changed.any(axis=0))
+                if rows.size:
+                    box = (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
+                else:
+                    box = (0, 0, 1, 1)  # unchanged: a one-pixel frame keeps the timing
+            part = pic if box == (0, 0, pic.width, pic.height) else pic.crop(box)
+            for chunk in GifImagePlugin.getdata(part, offset=box[:2], **params):
+                fp.write(chunk)
+            prev = idx
+        if prev is None:  # pragma: no cover - a schedule always has a frame
+            raise ValueError(f"recording {frames.reader.path} gave no frame")
+        fp.write(b";")  # trailer
+
+
+def _ffmpeg_exe() -> str:
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        raise RuntimeError(
+            "writing .mp4 needs imageio-ffmpeg: pip install 'rgx[video]' (or render a .gif)"
+        ) from None
+    try:
+        return str(imageio_ffmpeg.get_ffmpeg_exe())
+    except Exception as exc:
+        raise RuntimeError(f"no ffmpeg binary for .mp4 ({exc}); render a .gif instead") from None
+
+
+def _write_mp4(frames: _Frames, path: Path, fps: float, ffmpeg: str) -> None:
+    it = iter(frames)
+    first = next(it, None)
+    if first is None:  # pragma: no cover - a schedule always has a frame
+        raise ValueError(f"recording {frames.reader.path} gave no frame")
+    w, h = first.size
+    pw, ph = w + w % 2, h + h % 2
+    cmd = [
+        ffmpeg,
+        "-hide_banner",
+        "-loglevel",
+        "error",
+        "-y",
+        "-f",
+        "rawvideo",
+        "-pix_fmt",
+        "rgb24",
+        "-s",
+        f"{pw}x{ph}",
+        "-framerate",
+        f"{fps:g}",
+        "-i",
+        "-",
+        "-c:v",
+        "libx264",
+        "-preset",
+        "veryfast",
+        "-crf",
+        "20",
+        "-pix_fmt",
+        "yuv420p",
+        "-movflags",
+        "+faststart",
+        "-f",
+        "mp4",
+        str(path),
+    ]
+    with tempfile.TemporaryFile() as err:
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=err)
+        assert proc.stdin is not None
+        try:
+            img: Image.Image | None = first
+            while img is not None:
+                arr = np.asarray(img)
+                if (pw, ph) != (w, h):
+                    arr = np.pad(arr, ((0, ph - h), (0, pw - w), (0, 0)), mode="edge")
+                try:
+                    proc.stdin.write(arr.tobytes())
+                except BrokenPipeError:
+                    break
+                img = next(it, None)
+            with contextlib.suppress(BrokenPipeError):  # ffmpeg gone: its status says why
+                proc.stdin.close()
+            rc = proc.wait()
+        except BaseException:
+            proc.kill()
+            proc.wait()
+            raise
+        if rc != 0:
+            err.seek(0)
+            lines = err.read().decode(errors="replace").strip().splitlines()
+            raise RuntimeError(f"ffmpeg failed (exit {rc}): {lines[-1] if lines else '?'}")
+    frames.out_size = (pw, ph)
