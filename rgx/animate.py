@@ -24,17 +24,16 @@ the number of frames; MP4s are H.264 from the ffmpeg binary of ``imageio-ffmpeg`
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import math
 import os
 import subprocess
 import tempfile
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Final
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
@@ -45,9 +44,14 @@ from rgx.record import (
     TOPIC_REGIONS,
     TOPIC_STATS,
     TOPIC_SUBTASKS,
+    RecordedMessage,
     RecordingError,
+    RecordingReader,
+    pose_topic,
     robot_colour,
+    topic_robot,
 )
+from rgx.record import find_recording as find_recording  # (also rgx.animate.find_recording)
 from rgx.render import FREE_RGB, OCCUPIED_RGB, ROBOT_RGB, UNKNOWN_RGB, _font
 
 log = logging.getLogger("rgx.animate")
@@ -68,8 +72,6 @@ CAPTION_VEIL: Final = 215
 """Opacity of the caption's white box (of 255)."""
 CAPTION_RIM_RGB: Final[Rgb] = (120, 120, 120)
 OUTLINE_RGB: Final[Rgb] = (30, 30, 30)
-_POSE_PREFIX: Final = "/robots/"
-_POSE_SUFFIX: Final = "/pose"
 _SUBTASK_ID: Final = "subtask-"
 _LINE_STRIP: Final = 0  # foxglove.LinePrimitive.Type.LINE_STRIP
 _DELETE_ALL: Final = 1  # foxglove.SceneEntityDeletion.Type.ALL
@@ -87,29 +89,6 @@ class RenderStats:
     sim_span_s: float
     seconds: float
     path: Path
-
-
-def find_recording(path: Path) -> Path:
-    """``path`` if it is an ``.mcap`` file (or the ``.mcap.partial`` of a killed writer);
-    the one ``*.mcap`` in it if it is a folder.
-
-    FileNotFoundError if it does not exist; ValueError if it is another kind of file or a
-    folder with no or several recordings (naming what it holds)."""
-    p = Path(path)
-    if p.is_dir():
-        found = sorted(q for q in p.glob("*.mcap") if q.is_file())
-        if len(found) == 1:
-            return found[0]
-        if not found:
-            raise ValueError(f"folder {p} holds no *.mcap recording")
-        names = ", ".join(q.name for q in found[:5]) + (", ..." if len(found) > 5 else "")
-        raise ValueError(f"folder {p} holds {len(found)} recordings ({names}); name one of them")
-    if not p.exists():
-        raise FileNotFoundError(f"recording {p} does not exist")
-    if p.suffix.lower() != ".mcap" and not p.name.lower().endswith(".mcap.partial"):
-        # (a killed writer leaves its recording as .NAME.mcap.partial: that one is taken)
-        raise ValueError(f"{p} is not an MCAP recording (expected a .mcap file or a folder)")
-    return p
 
 
 def render_recording(
@@ -147,26 +126,29 @@ def render_recording(
     if max_frames < 1:
         raise ValueError(f"max_frames must be at least 1, not {max_frames}")
     ffmpeg = _ffmpeg_exe() if suffix == ".mp4" else None
-    source = find_recording(Path(recording))
-    with source.open("rb") as fh:
-        reader = _Reader(source, fh)
-        frames = _Frames(reader, fps=fps, speedup=speedup, scale=scale, max_frames=max_frames)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".partial")
-        os.close(fd)
-        tmp = Path(tmp_name)
-        try:
-            if ffmpeg is None:
-                _write_gif(frames, tmp, fps)
-            else:
-                _write_mp4(frames, tmp, fps, ffmpeg)
-            umask = os.umask(0o022)
-            os.umask(umask)
-            os.chmod(tmp, 0o644 & ~umask)
-            os.replace(tmp, out)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+    reader = RecordingReader(find_recording(Path(recording)))
+    if TOPIC_MAP not in reader.topics:
+        have = ", ".join(sorted(set(reader.topics))) or "none"
+        raise RecordingError(
+            f"recording {reader.path} has no {TOPIC_MAP} channel (channels: {have})"
+        )
+    frames = _Frames(reader, fps=fps, speedup=speedup, scale=scale, max_frames=max_frames)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".partial")
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        if ffmpeg is None:
+            _write_gif(frames, tmp, fps)
+        else:
+            _write_mp4(frames, tmp, fps, ffmpeg)
+        umask = os.umask(0o022)
+        os.umask(umask)
+        os.chmod(tmp, 0o644 & ~umask)
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return RenderStats(
         frames=frames.count,
         width=frames.out_size[0],
@@ -177,166 +159,7 @@ def render_recording(
     )
 
 
-# -- reading ----------------------------------------------------------------------------------
-
-
-class _Reader:
-    """The recording's messages (raw, decoded on demand), with every error of the MCAP
-    library turned into a one-line RecordingError (a ValueError) naming the file.
-
-    A complete recording is read in log-time order through its summary. One cut short (a
-    killed writer leaves no summary) is read in file order up to the cut: once ahead to
-    learn its channels and time span, then for the frames."""
-
-    def __init__(self, path: Path, fh: IO[bytes]) -> None:
-        from mcap.exceptions import InvalidMagic
-        from mcap.reader import make_reader
-        from mcap_protobuf.decoder import DecoderFactory
-
-        self.path = path
-        self.fh = fh
-        if path.stat().st_size == 0:
-            raise RecordingError(f"recording {path} is empty (0 bytes)")
-        self._factory = DecoderFactory()
-        self._decoders: dict[int, Callable[[bytes], Any]] = {}
-        self.cut: str | None = None
-        """Why reading stopped early (a recording cut short), or None."""
-        summary = None
-        try:
-            self._reader = make_reader(fh, decoder_factories=[self._factory])
-            summary = self._reader.get_summary()
-        except InvalidMagic as exc:
-            raise self.error(exc) from None
-        except Exception:
-            summary = None  # no usable summary: read it in file order
-        channels: list[Any]
-        if summary is not None and (summary.statistics or summary.chunk_indexes):
-            self.complete = True
-            stats = summary.statistics
-            if stats is not None and stats.message_count > 0:
-                self.start_ns, self.end_ns = stats.message_start_time, stats.message_end_time
-            elif summary.chunk_indexes:
-                self.start_ns = min(c.message_start_time for c in summary.chunk_indexes)
-                self.end_ns = max(c.message_end_time for c in summary.chunk_indexes)
-            else:
-                raise RecordingError(f"recording {path} holds no messages")
-            channels = sorted(summary.channels.values(), key=lambda c: c.id)
-        else:
-            self.complete = False
-            channels = self._scan()
-        self.topics = [c.topic for c in channels]
-        self.robots = [
-            c.topic[len(_POSE_PREFIX) : -len(_POSE_SUFFIX)]
-            for c in channels
-            if c.topic.startswith(_POSE_PREFIX) and c.topic.endswith(_POSE_SUFFIX)
-        ]
-        if TOPIC_MAP not in self.topics:
-            have = ", ".join(sorted(set(self.topics))) or "none"
-            raise RecordingError(f"recording {path} has no {TOPIC_MAP} channel (channels: {have})")
-
-    def error(self, exc: BaseException) -> RecordingError:
-        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        return RecordingError(f"recording {self.path} is not a readable MCAP file: {text}")
-
-    def _scan(self) -> list[Any]:
-        """Channels and time span of a recording without a summary."""
-        channels: dict[int, Any] = {}
-        n, start, end = 0, 0, 0
-        for _, _channel, message in self._stream(channels):
-            t = int(message.log_time)
-            start, end = (t, t) if n == 0 else (min(start, t), max(end, t))
-            n += 1
-        if n == 0:
-            why = f"no complete message ({self.cut})" if self.cut else "it holds no messages"
-            raise RecordingError(f"recording {self.path} is not a readable MCAP file: {why}")
-        if self.cut is not None:
-            log.warning(
-                "recording %s is cut short (%s): rendering its first %d messages, to t = %.0f s",
-                self.path,
-                self.cut,
-                n,
-                end / 1e9,
-            )
-        self.start_ns, self.end_ns = start, end
-        return sorted(channels.values(), key=lambda c: c.id)
-
-    def _stream(self, channels: dict[int, Any]) -> Iterator[tuple[Any, Any, Any]]:
-        """(schema, channel, message) in file order, up to the first unreadable record."""
-        from mcap.records import Channel, Message, Schema
-        from mcap.stream_reader import StreamReader
-
-        self.fh.seek(0)
-        schemas: dict[int, Any] = {}
-        records = iter(StreamReader(self.fh, skip_magic=False).records)
-        while True:
-            try:
-                record = next(records)
-            except StopIteration:
-                return
-            except Exception as exc:
-                text = str(exc).strip()
-                self.cut = text.splitlines()[0] if text else type(exc).__name__
-                return
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                channels[record.id] = record
-            elif isinstance(record, Message) and record.channel_id in channels:
-                channel = channels[record.channel_id]
-                yield schemas.get(channel.schema_id), channel, record
-
-    def messages(self) -> Iterator[tuple[str, int, _Raw]]:
-        """(topic, log time in ns, message) of the channels a frame shows."""
-        wanted = [TOPIC_MAP, TOPIC_REGIONS, TOPIC_STATS, TOPIC_SUBTASKS] + [
-            f"{_POSE_PREFIX}{r}{_POSE_SUFFIX}" for r in self.robots
-        ]
-        if not self.complete:
-            keep = set(wanted)
-            for schema, channel, message in self._stream({}):
-                if channel.topic in keep:
-                    yield (
-                        channel.topic,
-                        int(message.log_time),
-                        _Raw(self, schema, channel, message.data),
-                    )
-            return
-        it = iter(self._reader.iter_messages(topics=wanted, log_time_order=True))
-        while True:
-            try:
-                schema, channel, message = next(it)
-            except StopIteration:
-                return
-            except Exception as exc:
-                raise self.error(exc) from None
-            yield channel.topic, int(message.log_time), _Raw(self, schema, channel, message.data)
-
-    def decode(self, raw: _Raw) -> Any:
-        try:
-            decoder = self._decoders.get(raw.channel.id)
-            if decoder is None:
-                decoder = self._factory.decoder_for(raw.channel.message_encoding, raw.schema)
-                if decoder is None:
-                    raise RecordingError(
-                        f"channel {raw.channel.topic} is {raw.channel.message_encoding}, "
-                        f"not protobuf"
-                    )
-                self._decoders[raw.channel.id] = decoder
-            return decoder(raw.data)
-        except Exception as exc:
-            raise RecordingError(
-                f"recording {self.path}: cannot decode a {raw.channel.topic} message: {exc}"
-            ) from None
-
-
-@dataclass(frozen=True)
-class _Raw:
-    reader: _Reader
-    schema: Any
-    channel: Any
-    data: bytes
-
-    def decode(self) -> Any:
-        return self.reader.decode(self)
+# -- grids ------------------------------------------------------------------------------------
 
 
 def _yaw(q: Any) -> float:
@@ -375,12 +198,12 @@ class _Geometry:
         return np.stack(((c * dx + s * dy) / self.res_x, (-s * dx + c * dy) / self.res_y), 1)
 
 
-def _grid(raw: _Raw) -> tuple[_Geometry, dict[str, U8]]:
+def _grid(msg: RecordedMessage, path: Path) -> tuple[_Geometry, dict[str, U8]]:
     """A foxglove.Grid message: its geometry and its uint8 fields by name, (rows, cols)."""
-    g = raw.decode()
+    g = msg.message
     cols, stride, row_stride = int(g.column_count), int(g.cell_stride), int(g.row_stride)
     data = bytes(g.data)
-    where = f"recording {raw.reader.path}: a {raw.channel.topic} grid"
+    where = f"recording {path}: a {msg.topic} grid"
     if cols <= 0 or stride <= 0 or row_stride < cols * stride or not data:
         raise RecordingError(f"{where} has a bad layout ({cols} columns, {len(data)} bytes)")
     rows = len(data) // row_stride
@@ -466,13 +289,13 @@ class _Robot:
 class _Scene:
     """The state of the recording at the current time, and its picture."""
 
-    def __init__(self, reader: _Reader, scale: int | None, dt_s: float) -> None:
+    def __init__(self, reader: RecordingReader, scale: int | None, dt_s: float) -> None:
         self.reader = reader
         self.scale_arg = scale
         self.decimals = 0 if dt_s >= 1.0 else 1 if dt_s >= 0.1 else 2
         self.robots = {r: _Robot(r, robot_colour(r, reader.robots)) for r in reader.robots}
-        self.map_raw: _Raw | None = None
-        self.regions_raw: _Raw | None = None
+        self.map_msg: RecordedMessage | None = None
+        self.regions_msg: RecordedMessage | None = None
         self.dirty = False
         self.stats: dict[str, Any] = {}
         self.canvas: _Geometry | None = None
@@ -490,29 +313,28 @@ class _Scene:
         """Where the caption is (top left, top right, bottom left, bottom right)."""
 
     # -- state --------------------------------------------------------------------------------
-    def take(self, topic: str, raw: _Raw) -> None:
+    def take(self, msg: RecordedMessage) -> None:
+        topic = msg.topic
         if topic == TOPIC_MAP:
-            self.map_raw = raw
+            self.map_msg = msg
             self.dirty = True
         elif topic == TOPIC_REGIONS:
-            self.regions_raw = raw
+            self.regions_msg = msg
             self.dirty = True
         elif topic == TOPIC_STATS:
             try:
-                stats = json.loads(raw.data)
-            except ValueError:
+                stats = msg.message
+            except RecordingError:
                 self._warn("stats", f"{self.reader.path}: a {TOPIC_STATS} message is not JSON")
                 return
             if isinstance(stats, dict):
                 self.stats = stats
         elif topic == TOPIC_SUBTASKS:
-            self._subtasks(raw.decode())
-        elif topic.startswith(_POSE_PREFIX):
-            robot = self.robots.get(topic[len(_POSE_PREFIX) : -len(_POSE_SUFFIX)])
-            if robot is not None:
-                p = raw.decode().pose
-                robot.xy.append((float(p.position.x), float(p.position.y)))
-                robot.yaw = _yaw(p.orientation)
+            self._subtasks(msg.message)
+        elif (robot := self.robots.get(topic_robot(topic, pose_topic) or "")) is not None:
+            p = msg.message.pose
+            robot.xy.append((float(p.position.x), float(p.position.y)))
+            robot.yaw = _yaw(p.orientation)
 
     def _subtasks(self, update: Any) -> None:
         for d in update.deletions:
@@ -546,17 +368,17 @@ class _Scene:
         return self.canvas.cols * self.scale, self.canvas.rows * self.scale
 
     def _update_base(self) -> None:
-        if self.map_raw is not None:
-            geom, fields = _grid(self.map_raw)
-            self.map_raw = None
+        if self.map_msg is not None:
+            geom, fields = _grid(self.map_msg, self.reader.path)
+            self.map_msg = None
             if self.canvas is None:
                 self.canvas = geom
                 side = max(geom.rows, geom.cols)
                 self.scale = self.scale_arg or max(1, round(TARGET_SIDE_PX / side))
             self._set_map(geom, fields)
-        if self.regions_raw is not None:
-            geom, fields = _grid(self.regions_raw)
-            self.regions_raw = None
+        if self.regions_msg is not None:
+            geom, fields = _grid(self.regions_msg, self.reader.path)
+            self.regions_msg = None
             self._set_regions(geom, fields)
         if self.map_rgb is None:
             return
@@ -770,7 +592,13 @@ class _Frames:
     :attr:`count` and :attr:`out_size` once it is exhausted."""
 
     def __init__(
-        self, reader: _Reader, *, fps: float, speedup: float, scale: int | None, max_frames: int
+        self,
+        reader: RecordingReader,
+        *,
+        fps: float,
+        speedup: float,
+        scale: int | None,
+        max_frames: int,
     ) -> None:
         self.reader = reader
         self.dt_ns = max(1, round(speedup / fps * 1e9))
@@ -797,13 +625,15 @@ class _Frames:
     def __iter__(self) -> Iterator[Image.Image]:
         times: list[int] | None = None
         i = 0
-        for topic, t, raw in self.reader.messages():
+        shown = [TOPIC_MAP, TOPIC_REGIONS, TOPIC_STATS, TOPIC_SUBTASKS]
+        for msg in self.reader.messages(shown + [pose_topic(r) for r in self.reader.robots]):
+            t = msg.log_time_ns
             if times is not None:
                 while i < len(times) and times[i] < t:
                     yield self._frame(times[i])
                     i += 1
-            self.scene.take(topic, raw)
-            if times is None and topic == TOPIC_MAP:
+            self.scene.take(msg)
+            if times is None and msg.topic == TOPIC_MAP:
                 times = self.schedule(t)
         if times is None:
             raise RecordingError(f"recording {self.reader.path} has no {TOPIC_MAP} message")

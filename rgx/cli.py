@@ -693,7 +693,8 @@ def render_cmd(
     max_frames: Annotated[int, typer.Option(min=1, help="At most this many frames.")] = 3000,
 ) -> None:
     """Animate a recorded run: map, regions, robots, trajectories, time and explored share."""
-    from rgx.animate import find_recording, render_recording
+    from rgx.animate import render_recording
+    from rgx.record import find_recording
 
     if out.suffix.lower() not in (".gif", ".mp4"):
         fail(f"--out must end in .gif or .mp4, got {out}")
@@ -721,7 +722,7 @@ def export_ros_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="The rosbag2 folder (must not exist).")],
 ) -> None:
     """Export a recorded run as a ROS 2 bag: /map, /<robot>/pose and /<robot>/path."""
-    from rgx.animate import find_recording
+    from rgx.record import find_recording
     from rgx.rosbag import export_rosbag
 
     try:

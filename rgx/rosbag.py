@@ -36,15 +36,12 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final, Literal
 
 import numpy as np
 import numpy.typing as npt
-from mcap.reader import make_reader
-from mcap_protobuf.decoder import DecoderFactory
 from rosbags.interfaces import (
     Connection,
     Qos,
@@ -59,7 +56,15 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.stores import ros2_humble as ros2
 
 from rgx.protocol import valid_robot_id
-from rgx.record import FRAME, TOPIC_MAP, path_topic, pose_topic
+from rgx.record import (
+    FRAME,
+    TOPIC_MAP,
+    RecordingError,
+    RecordingReader,
+    path_topic,
+    pose_topic,
+    topic_robot,
+)
 
 __all__ = [
     "BAG_VERSION",
@@ -113,11 +118,13 @@ ROBOT_QOS: Final = Qos(
 )
 """What the robots' pose and path topics are offered with (the rclcpp default)."""
 
-_GRID_SCHEMA: Final = "foxglove.Grid"
-_POSE_SCHEMA: Final = "foxglove.PoseInFrame"
-_PATH_SCHEMA: Final = "foxglove.PosesInFrame"
-
 _Kind = Literal["map", "pose", "path"]
+_SCHEMAS: Final[dict[_Kind, str]] = {
+    "map": "foxglove.Grid",
+    "pose": "foxglove.PoseInFrame",
+    "path": "foxglove.PosesInFrame",
+}
+"""The schema each exported kind of channel must have."""
 
 
 def ros_pose_topic(robot: str) -> str:
@@ -159,15 +166,12 @@ def export_rosbag(recording: Path, out: Path) -> RosExportStats:
     Raises:
         FileNotFoundError: ``recording``, or the folder ``out`` goes into, does not exist.
         FileExistsError: ``out`` exists already (it is never overwritten).
-        ValueError: ``recording`` is not a readable MCAP file, has no map, pose or path
-            messages, or holds one that cannot be converted.
+        ValueError: ``recording`` is not a readable MCAP file (or is one cut short), has
+            no map, pose or path messages, or holds one that cannot be converted.
     """
     recording = Path(recording)
     out = Path(out)
-    if not recording.exists():
-        raise FileNotFoundError(f"recording {recording} not found")
-    if not recording.is_file():
-        raise ValueError(f"recording {recording} is not a file")
+    reader, exported = _open(recording)
     if out.exists() or out.is_symlink():
         raise FileExistsError(f"{out} exists; choose another name for the bag")
     if not out.parent.is_dir():
@@ -183,8 +187,9 @@ def export_rosbag(recording: Path, out: Path) -> RosExportStats:
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         with writer:
             connections: dict[str, Connection] = {}
-            for kind, robot, log_time, msg in _read_recording(recording):
-                topic, ros_msg, qos = _convert(kind, robot, msg, recording)
+            for msg in reader.messages(exported):
+                kind, robot = exported[msg.topic]
+                topic, ros_msg, qos = _convert(kind, robot, msg.message, recording)
                 conn = connections.get(topic)
                 if conn is None:
                     conn = writer.add_connection(
@@ -196,7 +201,7 @@ def export_rosbag(recording: Path, out: Path) -> RosExportStats:
                     connections[topic] = conn
                     counts[topic] = 0
                 data = typestore.serialize_cdr(ros_msg, ros_msg.__msgtype__, little_endian=True)
-                writer.write(conn, log_time, data)
+                writer.write(conn, msg.log_time_ns, data)
                 counts[topic] += 1
             if not counts:
                 raise ValueError(
@@ -214,95 +219,46 @@ def export_rosbag(recording: Path, out: Path) -> RosExportStats:
 # -- reading -------------------------------------------------------------------------------
 
 
-def _affixes(topic_of: Callable[[str], str]) -> tuple[str, str]:
-    """The text before and after the robot's name in ``topic_of(robot)``."""
-    marker = "\x00"
-    prefix, suffix = topic_of(marker).split(marker)
-    return prefix, suffix
-
-
-_ROBOT_CHANNELS: Final[tuple[tuple[_Kind, Callable[[str], str], str], ...]] = (
-    ("pose", pose_topic, _POSE_SCHEMA),
-    ("path", path_topic, _PATH_SCHEMA),
-)
-
-
-def _classify(topic: str) -> tuple[_Kind, str, str] | None:
-    """(kind, robot, expected schema) of an exported recording channel, None for the rest."""
+def _classify(topic: str) -> tuple[_Kind, str] | None:
+    """(kind, robot) of an exported recording channel, None for the rest."""
     if topic == TOPIC_MAP:
-        return "map", "", _GRID_SCHEMA
-    for kind, topic_of, schema in _ROBOT_CHANNELS:
-        prefix, suffix = _affixes(topic_of)
-        if (
-            topic.startswith(prefix)
-            and topic.endswith(suffix)
-            and len(topic) > len(prefix) + len(suffix)
-        ):
-            robot = topic[len(prefix) : len(topic) - len(suffix)]
-            if topic_of(robot) == topic:
-                return kind, robot, schema
+        return "map", ""
+    if (robot := topic_robot(topic, pose_topic)) is not None:
+        return "pose", robot
+    if (robot := topic_robot(topic, path_topic)) is not None:
+        return "path", robot
     return None
 
 
-def _read_recording(recording: Path) -> Iterator[tuple[_Kind, str, int, Any]]:
-    """(kind, robot, log time [ns], decoded Foxglove message) of every exported message,
-    in log-time order. Only those channels are decoded (``/stats`` is JSON, the others are
-    not needed)."""
-    factory = DecoderFactory()
-    wanted: dict[int, tuple[_Kind, str, Callable[[bytes], Any]] | None] = {}
-    try:
-        with recording.open("rb") as f:
-            reader = make_reader(f)
-            for schema, channel, message in reader.iter_messages(log_time_order=True):
-                if channel.id not in wanted:
-                    wanted[channel.id] = _channel_target(recording, channel, schema, factory)
-                target = wanted[channel.id]
-                if target is None:
-                    continue
-                kind, robot, decode = target
-                msg = decode(message.data)
-                yield kind, robot, message.log_time, msg
-    except _RecordingError as exc:
-        raise ValueError(str(exc)) from None
-    except Exception as exc:  # whatever the MCAP or protobuf decoder trips over
-        raise ValueError(
-            f"recording {recording} is not a readable MCAP file "
-            f"({type(exc).__name__}: {_one_line(str(exc))})"
-        ) from exc
-
-
-class _RecordingError(Exception):
-    """A well-formed MCAP file whose channels are not what rgx records."""
-
-
-def _channel_target(
-    recording: Path, channel: Any, schema: Any, factory: DecoderFactory
-) -> tuple[_Kind, str, Callable[[bytes], Any]] | None:
-    found = _classify(channel.topic)
-    if found is None:
-        return None
-    kind, robot, expected = found
-    got = schema.name if schema is not None else "none"
-    if got != expected:
-        raise _RecordingError(
-            f"recording {recording}: channel {channel.topic} has schema {got}, expected {expected}"
+def _open(recording: Path) -> tuple[RecordingReader, dict[str, tuple[_Kind, str]]]:
+    """The recording, and (kind, robot) by topic of its exported channels, once they are
+    checked. A recording cut short is refused: its bag would end at a random point."""
+    reader = RecordingReader(recording)
+    if not reader.complete:
+        raise RecordingError(
+            f"recording {recording} is not a readable MCAP file: it has no summary "
+            f"(cut short{f': {reader.cut}' if reader.cut else ''})"
         )
-    if robot and not valid_robot_id(robot):
-        raise _RecordingError(
-            f"recording {recording}: channel {channel.topic}: robot name {robot!r} cannot "
-            "be used in a ROS topic name"
-        )
-    decode = factory.decoder_for(channel.message_encoding, schema)
-    if decode is None:
-        raise _RecordingError(
-            f"recording {recording}: channel {channel.topic} is not protobuf-encoded "
-            f"({channel.message_encoding or 'no encoding'})"
-        )
-    return kind, robot, decode
-
-
-def _one_line(text: str) -> str:
-    return " ".join(text.split()) or "no details"
+    exported: dict[str, tuple[_Kind, str]] = {}
+    for channel in reader.channels:
+        found = _classify(channel.topic)
+        if found is None:
+            continue
+        kind, robot = found
+        got, expected = channel.schema_name or "none", _SCHEMAS[kind]
+        where = f"recording {recording}: channel {channel.topic}"
+        if got != expected:
+            raise RecordingError(f"{where} has schema {got}, expected {expected}")
+        if robot and not valid_robot_id(robot):
+            raise RecordingError(
+                f"{where}: robot name {robot!r} cannot be used in a ROS topic name"
+            )
+        if channel.encoding != "protobuf":
+            raise RecordingError(
+                f"{where} is not protobuf-encoded ({channel.encoding or 'no encoding'})"
+            )
+        exported[channel.topic] = found
+    return reader, exported
 
 
 # -- conversion ------------------------------------------------------------------------------

@@ -40,6 +40,7 @@ from rgx.record import (
     TOPIC_SUBTASKS,
     Recorder,
     RecordingError,
+    RecordingReader,
     RecordSession,
     open_recording,
     outline_segments,
@@ -405,6 +406,43 @@ def test_the_file_says_what_run_it_is(tmp_path: Path) -> None:
         (meta,) = list(make_reader(f).iter_metadata())
     assert meta.name == METADATA_NAME
     assert meta.metadata == {"robots": "r1,r2", "map": "grid", "seed": "3"}
+
+
+def test_the_reader_says_what_the_file_holds_before_reading_it(
+    recorded: dict[str, Any], tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    path = tmp_path / "m.mcap"
+    session = RecordSession(record=path, robots=["r1", "r2"], metadata={"map": "grid"})
+    for k in range(3):
+        for robot in ("r2", "r1"):
+            session.recorder.feed(
+                Keys.pose(robot), Pose(robot=robot, t=k + 1.0, x=k, y=0, yaw=0, seq=k, odometry_m=k)
+            )
+    session.close()
+    reader = RecordingReader(path)
+    assert reader.complete and reader.cut is None
+    assert reader.metadata == {"robots": "r1,r2", "map": "grid"}
+    assert reader.robots == ["r2", "r1"]  # channel-id order: that of their first messages
+    assert (reader.start_ns, reader.end_ns) == (10**9, 3 * 10**9)
+    assert reader.counts == recording_counts(path)
+    poses = list(reader.messages(lambda topic: topic.endswith("/pose")))
+    assert [m.topic for m in poses] == [pose_topic(r) for _ in range(3) for r in ("r2", "r1")]
+    assert [m.t for m in poses[::2]] == [1.0, 2.0, 3.0]
+    first = poses[0]
+    assert first.schema_name == "foxglove.PoseInFrame" and "message" not in vars(first)
+    assert first.message is first.message and first.message.pose.position.x == 0
+    # Cut short: the same, learnt by reading the file up to the cut.
+    data = recorded["path"].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    whole, part = RecordingReader(recorded["path"]), RecordingReader(cut)
+    assert not part.complete and part.cut and part.counts is None
+    assert part.robots == whole.robots == ["r1", "r2"]
+    assert whole.start_ns <= part.start_ns < part.end_ns < whole.end_ns
+    caplog.clear()
+    read = list(part.messages([TOPIC_MAP]))
+    assert read and {m.topic for m in read} == {TOPIC_MAP}
+    assert caplog.text.count("cut short") == 1
 
 
 def test_a_long_trajectory_costs_bytes_in_proportion_to_its_length(tmp_path: Path) -> None:
