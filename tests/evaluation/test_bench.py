@@ -6,6 +6,7 @@ import json
 import shutil
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -94,18 +95,36 @@ def test_cli_rejects_bad_options_before_running(tmp_path: Path) -> None:
         assert not (tmp_path / "x").exists()
 
 
+def tiny_bench(room: Path, out: Path, *extra: str) -> Any:
+    """``rgx bench`` of rgx alone on ``room``, one seed, no pictures."""
+    args = ["bench", "--maps", str(room), "--trials", "1", "--methods", "rgx", "--no-pictures"]
+    return CliRunner().invoke(app, [*args, *extra, "--out", str(out)])
+
+
 def test_cli_runs_a_tiny_benchmark(tmp_path: Path) -> None:
     room = small_room(tmp_path)
     out = tmp_path / "r"
-    res = CliRunner().invoke(
-        app,
-        ["bench", "--maps", str(room), "--robots", "1", "--trials", "1", "--methods", "rgx",
-         "--workers", "1", "--no-pictures", "--out", str(out)],
-    )  # fmt: skip
+    res = tiny_bench(room, out, "--robots", "1", "--workers", "1")
     assert res.exit_code == 0, res.output
     assert "1/1 runs" in res.output and (out / "summary.md").exists()
     assert not (out / "overlap").exists() or not any((out / "overlap").iterdir())
     shutil.rmtree(out)
+
+
+def test_bench_records_every_run_on_request(tmp_path: Path) -> None:
+    from rgx.record import TOPIC_MAP, pose_topic, read_recording
+
+    room = small_room(tmp_path)
+    out = tmp_path / "r"
+    res = tiny_bench(room, out, "--robots", "1,2", "--record", "--compute-time", "ignored")
+    assert res.exit_code == 0, res.output
+    files = sorted(p.name for p in (out / "recordings").iterdir())
+    assert files == ["room-1r-rgx-ignored-s0.mcap", "room-2r-rgx-ignored-s0.mcap"]
+    runs = {r.robots: r for r in read_runs(out)}
+    msgs = list(read_recording(out / "recordings" / files[1]))
+    assert {TOPIC_MAP, pose_topic("r1"), pose_topic("r2")} <= {m.topic for m in msgs}
+    # The recording spans the run: its last message is at the run's end.
+    assert max(m.t for m in msgs) == pytest.approx(runs[2].sim_time_s, abs=0.5)
 
 
 @pytest.mark.slow
