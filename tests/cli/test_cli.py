@@ -189,6 +189,41 @@ def test_bad_option_values_are_one_line():
         assert problem in one_error_line(runner.invoke(app, cmd)), cmd
 
 
+def test_bad_recording_and_view_options_are_one_line(tmp_path):
+    taken = tmp_path / "taken.mcap"
+    taken.write_bytes(b"")
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"no mcap here" * 10)
+    for cmd, problem in [
+        (["team", "--map", "empty", "--record", str(tmp_path / "run.txt")], "must name a .mcap"),
+        (["team", "--map", "empty", "--record", str(taken)], "exists"),
+        (["team", "--map", "empty", "--record", str(tmp_path / "no" / "r.mcap")], "does not exist"),
+        (["view", "--record", str(taken)], "exists"),
+        (["render", str(garbage), "--out", str(tmp_path / "a.gif")], "not a readable MCAP"),
+        (["render", str(tmp_path / "none.mcap"), "--out", str(tmp_path / "a.gif")], "none.mcap"),
+        (["render", str(garbage), "--out", str(tmp_path / "a.avi")], ".gif or .mp4"),
+        (["render", str(tmp_path), "--out", str(tmp_path / "a.gif")], "mcap"),
+        (["export-ros", str(garbage), "--out", str(tmp_path / "bag")], "not a readable MCAP"),
+    ]:
+        assert problem in one_error_line(runner.invoke(app, cmd)), cmd
+    assert not (tmp_path / "bag").exists() and not (tmp_path / "a.gif").exists()
+
+
+def test_a_live_view_port_in_use_fails_before_any_process_starts(tmp_path):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        out = tmp_path / "team"
+        r = runner.invoke(
+            app, ["team", "--map", "empty", "--live", "--live-port", str(port), "--out", str(out)]
+        )
+    assert f"cannot serve the live view on 127.0.0.1:{port}" in one_error_line(r)
+    assert list(tmp_path.iterdir()) == []  # no results folder, no partial one
+
+
 @pytest.mark.slow
 def test_stop_without_a_router_is_one_line():
     """The client session waits 10 s for a router, then the command gives up cleanly."""
@@ -250,6 +285,9 @@ async def test_rogue_publishes_over_zenoh_and_prints_a_summary(tmp_path):
         ["nosuch"],
         ["team", "--timeout-s", "-1"],
         ["team", "--fault", "kill:r2"],
+        ["team", "--live-port", "70000"],
+        ["render", "x.mcap"],
+        ["view", "--port", "-1"],
     ],
 )
 def test_the_script_reports_a_bad_option_in_one_line_with_status_2(args):
