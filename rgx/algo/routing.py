@@ -243,6 +243,14 @@ class OrToolsSolver:
             params.solution_limit = solution_limit
         solution = routing.SolveWithParameters(params)
         if solution is None:
+            # The time limit ran out before the first solution was built (a starved CPU):
+            # take the first solution alone, without a limit. Every region is reachable by
+            # some robot, so cheapest insertion always completes.
+            first = pywrapcp.DefaultRoutingSearchParameters()
+            first.first_solution_strategy = params.first_solution_strategy
+            first.solution_limit = 1
+            solution = routing.SolveWithParameters(first)
+        if solution is None:
             raise RoutingError(f"OR-Tools found no route for {n} regions and {k} robots")
         routes: list[list[int]] = []
         for v in range(k):

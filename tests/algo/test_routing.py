@@ -140,3 +140,16 @@ def test_the_makespan_lower_bound_is_below_every_solution(seed, n, k):
     assert 0 < bound <= r.makespan_m + 1e-9
     # Any other assignment too: everything on robot 0 in index order.
     assert bound <= p.route_cost(0, list(range(n))) + 1e-9
+
+
+def test_a_time_limit_too_short_for_a_first_solution_still_gives_a_route():
+    """On a starved CPU the time limit can run out before cheapest insertion has built a
+    first solution; the solver must then take that first solution rather than fail."""
+    rng = np.random.default_rng(3)
+    n, k = 400, 6
+    pts = rng.uniform(0, 100, (n, 2))
+    p = problem(pts, rng.uniform(0, 100, (k, 2)), rng.uniform(0, 5, n))
+    solver = OrToolsSolver()
+    # 1 ms: far less than building a first solution for 400 regions and 6 robots takes.
+    seqs = solver.solve(p, objective="makespan", time_limit_s=1e-6, solution_limit=None)
+    assert sorted(i for s in seqs for i in s) == list(range(n))
