@@ -20,7 +20,7 @@ key                    message                     published by
 ``progress/<robot>``   :class:`Progress`           client
 ``cmd``                :class:`Command`            anyone (CLI, team)
 ``status/center``      :class:`CenterStatus`       center
-``log/<node>``         :class:`LogLine`            center (its log, for recordings)
+``log/center``         :class:`LogLine`            center (its log, for recordings)
 ``alive/<role>/<id>``  liveliness token            every process
 =====================  ==========================  ==========================
 """

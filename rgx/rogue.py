@@ -46,11 +46,13 @@ from rgx.algo.grid import OccupancyGrid
 from rgx.bus import Bus
 from rgx.protocol import (
     GLOBAL,
+    MAX_LOG_CHARS,
     MAX_PAYLOAD_BYTES,
     CenterStatus,
     Clock,
     Command,
     GridPayload,
+    LogLine,
     MapUpdate,
     MaskPayload,
     Message,
@@ -90,6 +92,7 @@ ROGUE_KEYS: Final = (
     "clock",
     "cmd",
     "status/center",
+    "log/center",
     "maps/global",
     "maps/{robot}",
     "pose/{robot}",
@@ -105,6 +108,7 @@ _TYPE_OF_KEY: Final[dict[str, type[Message]]] = {
     "clock": Clock,
     "cmd": Command,
     "status": CenterStatus,
+    "log": LogLine,
     "maps": MapUpdate,
     "pose": Pose,
     "nav/goal": NavGoal,
@@ -219,6 +223,15 @@ def sample_message(rng: random.Random, kind: type[Message], robot: str = "r1") -
             explored_area_m2=rng.uniform(0, 5000),
             regions=rng.randint(0, 30),
         )
+    if kind is LogLine:
+        return LogLine(
+            node="center",
+            seq=seq,
+            t=t,
+            level=rng.choice(("info", "warning", "error")),
+            logger="rgx.center",
+            text=f"plan {rng.randint(1, 50)}: {rng.randint(0, 30)} regions",
+        )
     raise ValueError(f"no sample for message type {kind.TYPE!r}")
 
 
@@ -297,8 +310,9 @@ def _wrong_version(
 
 
 _BAD_FLOATS: Final = (math.nan, math.inf, -math.inf)
-_BAD_STRING: Final = "X" * 1000
-"""Fails every string field: patterns, literals and lengths (at most 500)."""
+_BAD_STRING: Final = "X" * (MAX_LOG_CHARS + 1)
+"""Fails every string field: patterns, literals and lengths (at most MAX_LOG_CHARS, the
+longest: a log line's text)."""
 
 
 def _bad_values(rng: random.Random, kind: type[Message], robot: str, team: Sequence[str]) -> bytes:
@@ -416,7 +430,7 @@ def make_garbage(
         robot = GLOBAL
     elif key.startswith(_ROBOT_KEY_PREFIXES):
         robot = robot_of(key) or "r1"
-    else:  # clock, cmd, status/center: about no robot
+    else:  # clock, cmd, status/center, log/center: about no robot
         robot = "r1"
     payload = _MAKERS[kind](rng, expected, robot, robots)
     if not checked:

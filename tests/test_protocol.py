@@ -24,6 +24,7 @@ from rgx.protocol import (
     Command,
     DropCounter,
     GridPayload,
+    LogLine,
     MapUpdate,
     MaskPayload,
     Message,
@@ -88,6 +89,9 @@ EXAMPLES: dict[type[Message], Message] = {
         regions=8,
         last_plan_ms=80.0,
         reason="new map",
+    ),
+    LogLine: LogLine(
+        node="center", seq=7, t=3.5, level="info", logger="rgx.center", text="plan 3: 8 regions"
     ),
 }
 TYPES = list(MESSAGE_TYPES.values())

@@ -33,6 +33,7 @@ from rgx.protocol import (
     Command,
     DropCounter,
     GridPayload,
+    LogLine,
     MapUpdate,
     MaskPayload,
     Message,
@@ -91,6 +92,7 @@ EXAMPLES: dict[type[Message], Message] = {
     CenterStatus: CenterStatus(
         seq=3, t=9.0, state="exploring", plans=2, explored_area_m2=40.0, regions=3
     ),
+    LogLine: LogLine(node="center", seq=4, t=9.5, level="warning", text="robot r2 lost"),
 }
 TYPES = list(MESSAGE_TYPES.values())
 """Every message type on the wire."""

@@ -64,7 +64,7 @@ def test_the_keys_are_every_data_key_of_the_protocol_table() -> None:
         for key, name in table
         if not key.startswith("alive/")
     }
-    assert len(expected) == len(ROGUE_KEYS) == 10
+    assert len(expected) == len(ROGUE_KEYS) == 11
     assert set(ROGUE_KEYS) == set(expected)
     for template, kind in expected.items():
         assert message_type(template.format(robot="r2")) is kind
@@ -72,6 +72,7 @@ def test_the_keys_are_every_data_key_of_the_protocol_table() -> None:
         Keys.CLOCK,
         Keys.CMD,
         Keys.STATUS,
+        Keys.log("center"),
         Keys.MAPS_GLOBAL,
         *(
             f(r)
@@ -86,7 +87,7 @@ def test_the_keys_are_every_data_key_of_the_protocol_table() -> None:
             )
         ),
     }
-    assert len(KEYS) == len(set(KEYS)) == 4 + 6 * len(TEAM)
+    assert len(KEYS) == len(set(KEYS)) == 5 + 6 * len(TEAM)
 
 
 @pytest.mark.parametrize("kind", KINDS)

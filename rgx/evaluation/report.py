@@ -456,8 +456,18 @@ _TABLE_HEAD = (
 )
 
 
-def summary_markdown(groups: Sequence[Group], *, command: str, wall_time_s: float | None) -> str:
-    """The benchmark summary as Markdown: header, one table per group, then the headline."""
+def summary_markdown(
+    groups: Sequence[Group],
+    *,
+    command: str,
+    wall_time_s: float | None,
+    run_time_s: float | None = None,
+) -> str:
+    """The benchmark summary as Markdown: header, one table per group, then the headline.
+
+    ``wall_time_s``: this invocation's wall time; ``run_time_s``: the sum of every run's
+    own wall time (the whole benchmark's cost in worker-seconds, also when it was run in
+    parts with ``--resume``)."""
     n_runs = sum(s.runs for g in groups for s in g.methods.values())
     n_ok = sum(s.successes for g in groups for s in g.methods.values())
     parts = [
@@ -473,6 +483,12 @@ def summary_markdown(groups: Sequence[Group], *, command: str, wall_time_s: floa
             f"Wall-clock cost: {wall_time_s:.1f} s ({wall_time_s / 60:.1f} min). "
             if wall_time_s is not None
             else "Wall-clock cost: not recorded (report made again from the runs). "
+        )
+        + (
+            f"Sum of the runs' own wall times: {run_time_s:.0f} worker-seconds "
+            f"({run_time_s / 3600:.2f} h of one core). "
+            if run_time_s is not None
+            else ""
         )
         + f"Runs: {n_runs}, {n_ok} succeeded"
         + (f", **{n_runs - n_ok} failed** (see below each table)." if n_ok < n_runs else "."),
@@ -687,7 +703,8 @@ def write_report(
     out = Path(folder)
     paths = write_runs(records, out)
     groups = summarise(records)
-    md = summary_markdown(groups, command=command, wall_time_s=wall_time_s)
+    run_time_s = sum(r.wall_time_s for r in records)
+    md = summary_markdown(groups, command=command, wall_time_s=wall_time_s, run_time_s=run_time_s)
     paths.append(atomic_write(out / "summary.md", md.encode()))
     for mode in COMPUTE_TIMES:
         if any(g.compute_time == mode for g in groups):

@@ -199,9 +199,12 @@ def test_headline_geometric_mean_over_maps():
 
 def test_summary_markdown_has_tables_failures_and_headline():
     groups = summarise(one_group() + headline_runs())
-    md = summary_markdown(groups, command="rgx bench --maps m1", wall_time_s=125.0)
+    md = summary_markdown(
+        groups, command="rgx bench --maps m1", wall_time_s=125.0, run_time_s=7200.0
+    )
     assert "rgx bench --maps m1" in md
     assert "125.0 s (2.1 min)" in md
+    assert "7200 worker-seconds (2.00 h of one core)" in md
     assert "### m1, 2 robots, compute measured" in md
     g = next(g for g in groups if g.map == "m1")
     rgx_row = (
