@@ -592,7 +592,8 @@ RecordOpt = Annotated[
     Path | None,
     typer.Option(
         help="Record the run as an MCAP file (Foxglove channels: map, regions, robots, "
-        "paths, goals, subtasks, the center's log); must not exist."
+        "paths, goals, subtasks, the center's log); must not exist. OUT/NAME.mcap is "
+        "written into the results folder."
     ),
 ]
 LiveHostOpt = Annotated[str, typer.Option(help="Address the live view listens on.")]
@@ -601,11 +602,14 @@ LivePortOpt = Annotated[
 ]
 
 
-def _check_record_path(record: Path | None) -> None:
+def _check_record_path(record: Path | None, out: Path | None = None) -> None:
+    """A new .mcap file in an existing folder, or directly in the results folder ``out``."""
     if record is None:
         return
     if record.suffix != ".mcap":
         fail(f"--record must name a .mcap file, got {record}")
+    if out is not None and record.parent.resolve() == out.resolve():
+        return  # written with the results (the folder does not exist yet)
     if record.exists():
         fail(f"recording {record} exists; choose another --record")
     if not record.parent.is_dir():
@@ -796,7 +800,7 @@ def team_cmd(
         zenoh_config(None, [router], None, mode="router")  # a bad endpoint fails here too
         if secure and not router.startswith("tls/"):
             fail(f"--secure needs a tls/host:port --router, not {router!r}")
-    _check_record_path(record)
+    _check_record_path(record, out)
     opts = TeamOptions(
         map_name=map_name,
         robots=robots,

@@ -144,7 +144,8 @@ class TeamOptions:
     """Run on TLS with client certificates, passwords and the router's access rules
     (throwaway credentials, see :mod:`rgx.secure`); deleted at the end."""
     record: Path | None = None
-    """Write the run as an MCAP file here (see :mod:`rgx.record`); must not exist."""
+    """Write the run as an MCAP file here (see :mod:`rgx.record`); must not exist. A file
+    directly in the results folder (``out/run.mcap``) is written with the results."""
     live: tuple[str, int] | None = None
     """Serve the run live over the Foxglove WebSocket protocol on (host, port)."""
 
@@ -469,27 +470,30 @@ async def run_team(opts: TeamOptions) -> TeamReport:
     final = opts.out or Path("results") / f"{Path(opts.map_name).stem}-{opts.robots}r-{stamp}"
     if final.exists():
         raise FileExistsError(f"results folder {final} exists; choose another --out")
-    if opts.record is not None:
+    # A recording named inside the results folder is written there (with the results).
+    in_results = opts.record is not None and opts.record.parent.resolve() == final.resolve()
+    if opts.record is not None and not in_results:
         if opts.record.exists():
             raise FileExistsError(f"recording {opts.record} exists; choose another --record")
         if not opts.record.parent.is_dir():
             raise ValueError(f"folder {opts.record.parent} of --record does not exist")
     final.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f"{final.name}.partial-", dir=final.parent))
+    record_to = work / opts.record.name if in_results and opts.record else opts.record
     logs = work / "logs"
     logs.mkdir()
     obs = observable_mask(truth, starts[:, :2], opts.sensor_range_m, opts.robot_radius_m)
     started = time.monotonic()
     monitor = Monitor(robots, obs, truth, started)
     session = None
-    if opts.record is not None or opts.live is not None:
+    if record_to is not None or opts.live is not None:
         from rgx.record import RecordSession
 
         try:
             info = {"map": opts.map_name, "method": opts.method, "seed": str(opts.seed),
                     "speed": str(opts.time_scale), "mode": "team"}  # fmt: skip
             session = RecordSession(
-                record=opts.record, live=opts.live, robots=robots, observable=obs, metadata=info
+                record=record_to, live=opts.live, robots=robots, observable=obs, metadata=info
             )
         except BaseException:
             shutil.rmtree(work, ignore_errors=True)
@@ -513,7 +517,10 @@ async def run_team(opts: TeamOptions) -> TeamReport:
         metrics = team.final_metrics(outcome)
         if session is not None:
             try:
-                metrics["recording"] = session.close()
+                recording = session.close()
+                if in_results and opts.record is not None:
+                    recording["path"] = str(final / opts.record.name)
+                metrics["recording"] = recording
             except Exception as exc:
                 log.exception("the recording could not be completed")
                 metrics["recording"] = {"error": f"{type(exc).__name__}: {exc}"}

@@ -25,7 +25,9 @@ pytestmark = pytest.mark.slow
 
 
 def test_a_recorded_live_team_reads_back_with_every_channel(tmp_path: Path) -> None:
-    out, rec = tmp_path / "run", tmp_path / "run.mcap"
+    # A recording named inside the results folder is written with the results.
+    out = tmp_path / "run"
+    rec = out / "run.mcap"
     r = run_team(out, "--record", str(rec), "--live", "--live-port", "0", "--no-progress")
     assert r.returncode == 0, r.stderr[-3000:]
     assert "Foxglove WebSocket, ws://127.0.0.1:" in r.stderr
@@ -34,6 +36,8 @@ def test_a_recorded_live_team_reads_back_with_every_channel(tmp_path: Path) -> N
     messages = [(x.topic, x.log_time_ns, x.message) for x in read_recording(rec)]
     assert counts == m["recording"]["messages"]
     assert m["recording"]["bytes"] == rec.stat().st_size
+    assert m["recording"]["path"] == str(rec)
+    assert not list(tmp_path.glob("*.partial*"))
     assert counts[pose_topic("r1")] > 20 and counts[pose_topic("r2")] > 20
     # The center's log came over the bus (log/center), and the team's own events too.
     logs = [msg for t, _, msg in messages if t == TOPIC_LOG]
@@ -50,6 +54,13 @@ def test_a_recorded_live_team_reads_back_with_every_channel(tmp_path: Path) -> N
     rows, cols = final.shape
     cells = np.frombuffer(grid.data, dtype=np.uint8).reshape(rows, cols, 5)
     np.testing.assert_array_equal(cells[..., 4].view(np.int8), final.data)
+    # rgx render takes the results folder itself.
+    r = subprocess.run(
+        [sys.executable, "-m", "rgx", "render", str(out), "--out", str(tmp_path / "run.gif")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "frames" in r.stdout and (tmp_path / "run.gif").stat().st_size > 10_000
 
 
 def _wait_for_port(port: int, timeout_s: float = 30.0) -> None:
