@@ -40,6 +40,7 @@ import json
 import logging
 import math
 import re
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
@@ -81,7 +82,7 @@ from foxglove.messages import (
     Vector2,
     Vector3,
 )
-from foxglove.websocket import WebSocketServer
+from foxglove.websocket import ServerListener, WebSocketServer
 
 from rgx.algo.grid import BoolArray, OccupancyGrid
 from rgx.bus import Bus, Sample
@@ -335,6 +336,10 @@ class Recorder:
         self._next_map_t = 0.0
         self.drops = DropCounter(log)
         self.stats = RecordingStats()
+        self._scene: dict[str, dict[str, SceneEntity]] = {TOPIC_SUBTASKS: {}, TOPIC_GOALS: {}}
+        """The latest entity of each robot on the scene channels (for viewers joining)."""
+        self._resend: set[str] = set()
+        self._resend_lock = threading.Lock()
         self._pose_channels: dict[str, PoseInFrameChannel] = {}
         self._path_channels: dict[str, PosesInFrameChannel] = {}
         ctx = context
@@ -395,9 +400,32 @@ class Recorder:
         """A line for ``/log`` from outside the bus (the team's own events)."""
         self._log_line(t, level, name, text)
 
+    def resend(self, topic: str) -> None:
+        """A viewer subscribed to ``topic``: send its current state again at the next
+        :meth:`advance` (the map, the regions, the subtasks and goals), since they change
+        only now and then. Safe to call from any thread (the live view's)."""
+        with self._resend_lock:
+            self._resend.add(topic)
+
+    def _resend_due(self) -> None:
+        with self._resend_lock:
+            topics, self._resend = self._resend, set()
+        for topic in topics:
+            if topic == TOPIC_MAP:
+                self._map_dirty = True
+                self._next_map_t = self.t
+            elif topic == TOPIC_REGIONS:
+                self._regions_dirty = any(v.roi is not None for v in self.robots.values())
+            elif self._scene.get(topic):
+                channel = self._subtasks if topic == TOPIC_SUBTASKS else self._goals
+                update = SceneUpdate(entities=list(self._scene[topic].values()))
+                self._emit(channel, topic, update, self.t)
+
     def advance(self, t: float) -> None:
         """Simulated time has reached ``t``: log the map and paths if they are due."""
         self.t = max(self.t, t)
+        if self._resend:
+            self._resend_due()
         if self._map_dirty and self.t >= self._next_map_t:
             self._log_map()
         if self._regions_dirty:
@@ -523,6 +551,7 @@ class Recorder:
                 KeyValuePair(key="mode", value=msg.mode),
             ],
         )
+        self._scene[TOPIC_SUBTASKS][msg.robot] = entity
         self._emit(self._subtasks, TOPIC_SUBTASKS, SceneUpdate(entities=[entity]), msg.t)
 
     def _goal(self, msg: NavGoal) -> None:
@@ -553,6 +582,7 @@ class Recorder:
                 )
             ],
         )
+        self._scene[TOPIC_GOALS][msg.robot] = entity
         self._emit(self._goals, TOPIC_GOALS, SceneUpdate(entities=[entity]), msg.t)
 
     # -- output ---------------------------------------------------------------------------
@@ -679,14 +709,33 @@ class LiveView:
         self.server.stop()
 
 
+class _Rejoin(ServerListener):
+    """Tells the recorder when a viewer subscribes, so it sends the current state."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder = recorder
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self.recorder.resend(str(channel.topic))
+
+
 def start_live_view(
-    context: foxglove.Context, host: str = "127.0.0.1", port: int = 8765
+    context: foxglove.Context,
+    host: str = "127.0.0.1",
+    port: int = 8765,
+    recorder: Recorder | None = None,
 ) -> LiveView:
     """Serve ``context``'s channels over the Foxglove WebSocket protocol (port 0: any free
-    port). OSError with the address if it cannot listen."""
+    port); with ``recorder``, a viewer that subscribes gets the current map, regions,
+    subtasks and goals at once. OSError with the address if it cannot listen."""
     try:
         server = foxglove.start_server(
-            name="rgx", host=host, port=port, context=context, session_id=str(time.time_ns())
+            name="rgx",
+            host=host,
+            port=port,
+            context=context,
+            session_id=str(time.time_ns()),
+            server_listener=_Rejoin(recorder) if recorder is not None else None,
         )
     except Exception as exc:  # the SDK raises its own error types for bind failures
         raise OSError(f"cannot serve the live view on {host}:{port}: {exc}") from exc
@@ -717,13 +766,13 @@ class RecordSession:
                 writer = self._sinks.enter_context(open_recording(record, self.context))
                 info = {"robots": ",".join(robots), **(metadata or {})}
                 writer.write_metadata(METADATA_NAME, {k: str(v) for k, v in info.items()})
+            self.recorder = Recorder(self.context, robots=robots, observable=observable)
             if live is not None:
-                self.live = start_live_view(self.context, *live)
+                self.live = start_live_view(self.context, *live, recorder=self.recorder)
                 self._sinks.callback(self.live.stop)
         except BaseException:
             self._sinks.close()
             raise
-        self.recorder = Recorder(self.context, robots=robots, observable=observable)
         self.closed = False
 
     def close(self) -> dict[str, object]:

@@ -24,6 +24,7 @@ from rgx.protocol import (
     GridPayload,
     Keys,
     MapUpdate,
+    MaskPayload,
     Message,
     NavGoal,
     Pose,
@@ -370,6 +371,54 @@ def test_the_live_view_serves_the_channels_over_foxglove_websocket() -> None:
         assert payload[0] == 1
         sub_id, log_time = struct.unpack_from("<IQ", payload, 1)
         assert sub_id == 7 and log_time % 10**9 == 0 and log_time >= 5 * 10**9
+        sock.close()
+    finally:
+        session.close()
+
+
+def test_a_viewer_that_joins_late_gets_the_current_subtasks_and_map_at_once() -> None:
+    """Subtasks change only at a plan, and the map stops changing at the end: a viewer
+    that subscribes later must get them without waiting for the next change."""
+    session = RecordSession(live=("127.0.0.1", 0), robots=["r1"])
+    rec = session.recorder
+    try:
+        grid = OccupancyGrid(np.zeros((6, 8), np.int8), 0.5)
+        rec.feed("maps/r1", MapUpdate(source="r1", seq=0, t=1.0, grid=GridPayload.from_grid(grid)))
+        roi = np.zeros((6, 8), bool)
+        roi[1:4, 2:6] = True
+        subtask = Subtask(
+            robot="r1", subtask_id=1, plan_id=1, t=2.0, roi=MaskPayload.from_mask(roi),
+            guide_path=[(0.5, 0.5), (2.0, 1.5)], expected_workload_m=3.0, regions=1,
+        )  # fmt: skip
+        rec.feed("subtask/r1", subtask)
+        rec.advance(3.0)
+        before = dict(rec.stats.messages)
+        assert before[TOPIC_SUBTASKS] == 1 and before[TOPIC_MAP] == 1
+        assert session.live is not None
+        sock, rest = _ws_connect(session.live.port)
+        frames = _Frames(sock, rest)
+        channels: dict[str, int] = {}
+        while not {TOPIC_MAP, TOPIC_SUBTASKS, TOPIC_REGIONS} <= set(channels):
+            op, payload = frames.next()
+            msg = json.loads(payload)
+            if msg["op"] == "advertise":
+                channels |= {c["topic"]: c["id"] for c in msg["channels"]}
+        wanted = {1: TOPIC_SUBTASKS, 2: TOPIC_MAP, 3: TOPIC_REGIONS}
+        subs = [{"id": i, "channelId": channels[t]} for i, t in wanted.items()]
+        _ws_send_text(sock, json.dumps({"op": "subscribe", "subscriptions": subs}))
+        got: set[int] = set()
+        sock.settimeout(0.1)
+        for i in range(100):  # nothing new is fed: only time passes
+            rec.advance(3.0 + i * 0.1)
+            try:
+                op, payload = frames.next()
+            except TimeoutError:
+                continue
+            if op == 2 and payload[0] == 1:
+                got.add(struct.unpack_from("<I", payload, 1)[0])
+            if got == set(wanted):
+                break
+        assert got == set(wanted), f"got only {[wanted[i] for i in got]}"
         sock.close()
     finally:
         session.close()
