@@ -84,7 +84,7 @@ from foxglove.messages import (
 )
 from foxglove.websocket import ServerListener, WebSocketServer
 
-from rgx.algo.grid import BoolArray, OccupancyGrid
+from rgx.algo.grid import BoolArray, OccupancyGrid, merge_grids
 from rgx.bus import Bus, Sample
 from rgx.protocol import (
     GLOBAL,
@@ -178,7 +178,7 @@ def _grid_pose(grid: OccupancyGrid) -> Pose:
 
 _MAP_LUT: Final = np.zeros((3, 5), dtype=np.uint8)
 """Row by cell state (unknown, free, occupied): red, green, blue, alpha, occupancy."""
-_MAP_LUT[0] = (*UNKNOWN_RGB, 255, np.uint8(np.int8(-1).view(np.uint8)))
+_MAP_LUT[0] = (*UNKNOWN_RGB, 255, 255)  # occupancy 255: int8 -1
 _MAP_LUT[1] = (*FREE_RGB, 255, 0)
 _MAP_LUT[2] = (*OCCUPIED_RGB, 255, 100)
 
@@ -453,17 +453,16 @@ class Recorder:
             self._path_channels[robot] = PosesInFrameChannel(path_topic(robot), context=ctx)
         return view
 
+    def _maps(self) -> list[OccupancyGrid | None]:
+        return [self.global_map, *(v.local_map for v in self.robots.values())]
+
     def team_map(self) -> OccupancyGrid | None:
         """The merged map with every robot's own map added (what the team knows)."""
-        merged = self.global_map
-        for view in self.robots.values():
-            if view.local_map is None:
-                continue
-            if merged is None:
-                merged = view.local_map
-            elif view.local_map.same_geometry(merged):
-                merged = merged.merged_with(view.local_map)
-        return merged
+        return merge_grids(self._maps())
+
+    def _geometry(self) -> OccupancyGrid | None:
+        """A map of the team's geometry (which cells are where), without merging."""
+        return next((m for m in self._maps() if m is not None), None)
 
     def _pose(self, msg: PoseMsg) -> None:
         view = self._robot(msg.robot)
@@ -503,7 +502,7 @@ class Recorder:
         view.subtask = msg
         view.roi = msg.roi.to_mask()
         self._regions_dirty = True
-        grid = self.team_map()
+        grid = self._geometry()
         rgb = robot_colour(msg.robot, self.order)
         lines = []
         if grid is not None and view.roi.shape == grid.shape and view.roi.any():
@@ -621,13 +620,11 @@ class Recorder:
             "explored_share": share,
             "states": {r: v.state for r, v in self.robots.items()},
         }
-        self._stats.log(json.dumps(stats).encode(), log_time=ns(self.t))
-        st = self.stats
-        st.messages[TOPIC_STATS] = st.messages.get(TOPIC_STATS, 0) + 1
+        self._emit(self._stats, TOPIC_STATS, json.dumps(stats).encode(), self.t)
 
     def _log_regions(self) -> None:
         self._regions_dirty = False
-        grid = self.team_map()
+        grid = self._geometry()
         if grid is None:
             return
         rois = {r: v.roi for r, v in self.robots.items() if v.roi is not None}

@@ -42,7 +42,7 @@ import numpy as np
 
 from rgx.algo.baselines import Method
 from rgx.algo.bounds import observable_mask
-from rgx.algo.grid import OccupancyGrid
+from rgx.algo.grid import OccupancyGrid, merge_grids
 from rgx.bus import Sample, Subscription, ZenohBus, ZenohConfig
 from rgx.maps import resolve_map, save_map
 
@@ -290,10 +290,9 @@ class Monitor:
 
     def team_map(self) -> OccupancyGrid:
         """The merged map, with every robot's own map merged in (cells known anywhere)."""
-        merged = OccupancyGrid.unknown_like(self.truth)
-        for m in [self.global_map, *(tr.local_map for tr in self.tracks.values())]:
-            if m is not None:
-                merged = merged.merged_with(m)
+        maps = [self.global_map, *(tr.local_map for tr in self.tracks.values())]
+        merged = merge_grids([OccupancyGrid.unknown_like(self.truth), *maps])
+        assert merged is not None
         return merged
 
     def explored_alone(self, alive: set[str]) -> bool:

@@ -13,6 +13,7 @@ Conventions (used everywhere in rgx):
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Final
 
@@ -213,6 +214,20 @@ class OccupancyGrid:
     def known_area_m2(self) -> float:
         """Area of cells that are free or occupied, in square metres."""
         return float(np.count_nonzero(~self.unknown)) * self.cell_area_m2
+
+
+def merge_grids(grids: Iterable[OccupancyGrid | None]) -> OccupancyGrid | None:
+    """What the grids know together (see :meth:`OccupancyGrid.merged_with`), in the geometry
+    of the first; None entries and grids of another geometry are left out; None if none."""
+    merged: OccupancyGrid | None = None
+    for g in grids:
+        if g is None:
+            continue
+        if merged is None:
+            merged = g
+        elif g.same_geometry(merged):
+            merged = merged.merged_with(g)
+    return merged
 
 
 def grid_from_strings(rows: list[str], resolution: float = 1.0) -> OccupancyGrid:

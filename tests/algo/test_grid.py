@@ -1,7 +1,15 @@
 import numpy as np
 import pytest
 
-from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, GridError, OccupancyGrid, grid_from_strings
+from rgx.algo.grid import (
+    FREE,
+    OCCUPIED,
+    UNKNOWN,
+    GridError,
+    OccupancyGrid,
+    grid_from_strings,
+    merge_grids,
+)
 
 
 def test_strings_put_the_first_row_on_top():
@@ -52,3 +60,15 @@ def test_state_masks_and_known_area():
     assert g.free.sum() == 2 and g.occupied.sum() == 1 and g.unknown.sum() == 3
     assert g.known_area_m2() == pytest.approx(3 * 0.25)
     assert g.data.dtype == np.int8 and int(UNKNOWN) == -1
+
+
+def test_merging_grids_keeps_what_any_knows_and_occupied_wins():
+    a = OccupancyGrid(np.array([[0, -1, -1], [0, 0, -1]], np.int8), 1.0)
+    b = OccupancyGrid(np.array([[100, 0, -1], [-1, -1, -1]], np.int8), 1.0)
+    other = OccupancyGrid(np.zeros((2, 3), np.int8), 0.5)  # another geometry: left out
+    merged = merge_grids([None, a, other, b])
+    assert merged is not None
+    np.testing.assert_array_equal(merged.data, [[100, 0, -1], [0, 0, -1]])
+    assert merge_grids([None, None]) is None
+    with pytest.raises(GridError, match="different"):
+        a.merged_with(other)
