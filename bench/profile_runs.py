@@ -1,0 +1,84 @@
+"""Profile benchmark-mode runs: where one run's wall time goes.
+
+    python bench/profile_runs.py --maps grid --robots 4 --methods rgx --top 30 \
+        --out bench/results/profile-grid-4r-rgx.txt
+
+Each run is one :class:`rgx.evaluation.simrun.TeamRun` with plan time ignored, under
+cProfile, in this process; the arena (lower bound, observable area) is built outside the
+profile, as ``rgx bench`` builds it once per map and team size. Prints, per run, the
+simulated seconds per wall-second (with the profiler's own overhead, so a lower figure
+than an unprofiled run) and the functions with the most cumulative and internal time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import pstats
+import sys
+import time
+from pathlib import Path
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--maps", default="grid")
+    ap.add_argument("--robots", default="4")
+    ap.add_argument("--methods", default="rgx")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--top", type=int, default=25)
+    ap.add_argument("--out", type=Path, help="also write the report to this file")
+    args = ap.parse_args()
+
+    from rgx.evaluation.bench import _arena, _arena_key, expand_maps
+    from rgx.evaluation.simrun import RunSpec, TeamRun
+
+    text = io.StringIO()
+    command = "python bench/profile_runs.py " + " ".join(sys.argv[1:])
+    print(f"# {command}\n", file=text)
+    for name in expand_maps(args.maps.split(",")):
+        for k in (int(v) for v in args.robots.split(",")):
+            for method in args.methods.split(","):
+                spec = RunSpec(
+                    method=method,  # type: ignore[arg-type]
+                    map_name=name,
+                    robots=k,
+                    seed=args.seed,
+                    compute_time="ignored",
+                )
+                arena = _arena(_arena_key(spec))
+                run = TeamRun(spec, arena)
+                prof = cProfile.Profile()
+                t0 = time.perf_counter()
+                prof.enable()
+                result = run.run()
+                prof.disable()
+                wall = time.perf_counter() - t0
+                rec = result.record
+                print(
+                    f"## {spec.label}: {rec.outcome}, {rec.sim_time_s:.1f} simulated s in "
+                    f"{wall:.2f} s ({rec.sim_time_s / wall:.1f}x real time, profiled); "
+                    f"AET {rec.aet_s}, {rec.center_plans} center and {rec.client_plans} "
+                    "client plans\n",
+                    file=text,
+                )
+                for order in ("cumulative", "tottime"):
+                    buf = io.StringIO()
+                    stats = pstats.Stats(prof, stream=buf)
+                    stats.strip_dirs().sort_stats(order).print_stats(args.top)
+                    body = buf.getvalue()
+                    start = body.find("   ncalls")
+                    print(f"### by {order}\n\n```\n{body[start:].rstrip()}\n```\n", file=text)
+    report = text.getvalue()
+    print(report)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(report, encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
