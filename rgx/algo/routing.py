@@ -18,6 +18,7 @@ One robot gives an open travelling-salesman path. The solver sits behind a small
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -238,7 +239,8 @@ class OrToolsSolver:
         params.local_search_metaheuristic = (
             routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
         )
-        params.time_limit.FromMilliseconds(max(1, round(time_limit_s * 1000)))
+        if math.isfinite(time_limit_s):
+            params.time_limit.FromMilliseconds(max(1, round(time_limit_s * 1000)))
         if solution_limit is not None:
             params.solution_limit = solution_limit
         solution = routing.SolveWithParameters(params)

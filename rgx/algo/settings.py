@@ -63,7 +63,10 @@ class PlannerSettings:
     solver: SolverName = "ortools"
     """Routing back end (see rgx.algo.routing.SOLVERS)."""
     solver_time_limit_s: float = 0.05
-    """Wall-clock budget of the routing solver per plan."""
+    """Wall-clock budget of the routing solver per plan. ``math.inf`` (only together with
+    ``solver_solution_limit``): no wall-clock limit at all, so that the plan is a pure
+    function of its inputs on any machine and under any load (the benchmark's "ignored"
+    mode)."""
     solver_solution_limit: int | None = None
     """Stop the OR-Tools search after this many solutions (reproducible tests); None = time."""
     greedy_distance_weight_m2_per_m: float = 12.0
@@ -84,7 +87,6 @@ class PlannerSettings:
             "rrg_connect_radius_m",
             "rrg_min_spacing_m",
             "travel_per_area_prior_m_per_m2",
-            "solver_time_limit_s",
             "min_split_width_m",
             "greedy_distance_weight_m2_per_m",
             "greedy_spread_radius_m",
@@ -93,6 +95,13 @@ class PlannerSettings:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise SettingsError(f"{name} must be a positive finite number, got {value!r}")
+        limit = self.solver_time_limit_s
+        if not (isinstance(limit, int | float) and limit > 0 and not math.isnan(limit)):
+            raise SettingsError(f"solver_time_limit_s must be a positive number, got {limit!r}")
+        if math.isinf(limit) and self.solver_solution_limit is None:
+            raise SettingsError(
+                "solver_time_limit_s may be infinite only with a solver_solution_limit"
+            )
         if not (math.isfinite(self.idle_robot_cost_m) and self.idle_robot_cost_m >= 0):
             raise SettingsError(f"idle_robot_cost_m must be >= 0, got {self.idle_robot_cost_m!r}")
         if not (math.isfinite(self.robot_radius_m) and self.robot_radius_m >= 0):

@@ -15,8 +15,9 @@ the center's plan and a client's plan may be in flight together.
 
 Reproducibility: the world, the cores and the planner take every random number from the
 spec's seed; the routing search stops after a number of solutions rather than a time
-(``solver_solutions``), so its answer does not depend on the machine. With
-``"ignored"`` a run is a pure function of its spec. With ``"measured"`` the decisions are
+(``solver_solutions``) and, with ``"ignored"``, has no wall-clock limit at all, so its
+answer does not depend on the machine or its load. With ``"ignored"`` a run is a pure
+function of its spec. With ``"measured"`` the decisions are
 the same given the same timing, but timing varies between runs by the machine's noise.
 """
 
@@ -25,6 +26,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import logging
+import math
 import time
 import traceback
 from collections.abc import Callable, Iterable
@@ -89,7 +91,9 @@ class RunSpec:
     """Routing search budget in solutions (None: the live team's time limits)."""
     center_solver_ms: float = 50.0
     client_solver_ms: float = 20.0
-    """Time limits: the budget when ``solver_solutions`` is None, else a guard."""
+    """Time limits: the budget when ``solver_solutions`` is None; with a solution budget,
+    20 times these as a guard in ``"measured"`` mode and no wall-clock limit at all in
+    ``"ignored"`` mode (see :func:`solver_time_limits_ms`)."""
 
     def __post_init__(self) -> None:
         if self.robots < 1:
@@ -103,6 +107,23 @@ class RunSpec:
     @property
     def label(self) -> str:
         return f"{self.method} {self.map_name} {self.robots}r seed {self.seed} {self.compute_time}"
+
+
+def solver_time_limits_ms(spec: RunSpec) -> tuple[float, float]:
+    """The routing solver's wall-clock limits (center, client) for ``spec``, in ms.
+
+    With a solution budget and compute time ignored there is none (``inf``): nothing
+    that depends on the machine's speed or load may decide a run that is meant to be a
+    pure function of its seed. (A guard of 20 times the live limits used to stay; on a
+    slow or loaded machine it bound, and the same run gave other results.) With compute
+    time measured the guard stays: the run depends on timing anyway, and the guard keeps
+    a starved machine from charging the clock for an endless search.
+    """
+    if spec.solver_solutions is None:
+        return spec.center_solver_ms, spec.client_solver_ms
+    if spec.compute_time == "ignored":
+        return math.inf, math.inf
+    return 20.0 * spec.center_solver_ms, 20.0 * spec.client_solver_ms
 
 
 @dataclass(frozen=True)
@@ -198,19 +219,12 @@ class TeamRun:
             "solver_solution_limit": spec.solver_solutions,
             "seed": spec.seed,
         }
-        guard = 20.0 if spec.solver_solutions is not None else 1.0
+        center_ms, client_ms = solver_time_limits_ms(spec)
         self.center = CenterCore(
-            CenterSettings(
-                method=spec.method, solver_time_limit_ms=spec.center_solver_ms * guard, **common
-            ),
-            robots,
+            CenterSettings(method=spec.method, solver_time_limit_ms=center_ms, **common), robots
         )
         self.clients = {
-            r: ClientCore(
-                ClientSettings(
-                    robot=r, solver_time_limit_ms=spec.client_solver_ms * guard, **common
-                )
-            )
+            r: ClientCore(ClientSettings(robot=r, solver_time_limit_ms=client_ms, **common))
             for r in robots
         }
         self.t = 0.0
