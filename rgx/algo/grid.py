@@ -20,6 +20,8 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
+from rgx.algo.kernels import valid_cells
+
 FREE: Final = np.int8(0)
 OCCUPIED: Final = np.int8(100)
 UNKNOWN: Final = np.int8(-1)
@@ -63,8 +65,8 @@ class OccupancyGrid:
             )
         if len(self.origin) != 3 or not all(math.isfinite(v) for v in self.origin):
             raise GridError(f"origin must be three finite numbers (x, y, yaw), got {self.origin}")
-        bad = ~((self.data == FREE) | (self.data == OCCUPIED) | (self.data == UNKNOWN))
-        if bad.any():
+        if not valid_cells(self.data):
+            bad = ~((self.data == FREE) | (self.data == OCCUPIED) | (self.data == UNKNOWN))
             values = np.unique(self.data[bad])[:5].tolist()
             raise GridError(f"grid holds values other than 0, 100 and -1: {values}")
         object.__setattr__(self, "origin", tuple(float(v) for v in self.origin))

@@ -21,6 +21,7 @@ from scipy import ndimage, sparse
 from scipy.spatial import cKDTree
 
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
+from rgx.algo.kernels import near_mask, segments_clear, within_distance
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 _STEER_TRIES = 4
@@ -32,8 +33,8 @@ def traversable_mask(grid: OccupancyGrid, robot_radius_m: float) -> BoolArray:
     occupied = grid.occupied
     if not occupied.any():
         return grid.free.copy()
-    clearance = ndimage.distance_transform_edt(~occupied) * grid.resolution
-    return np.asarray(grid.free & (clearance > robot_radius_m), dtype=bool)
+    # The same cells as ``distance_transform_edt(~occupied) * resolution > radius``.
+    return np.asarray(grid.free & ~near_mask(occupied, robot_radius_m, grid.resolution))
 
 
 def segments_free(grid: OccupancyGrid, mask: BoolArray, a: FloatArray, b: FloatArray) -> BoolArray:
@@ -41,10 +42,9 @@ def segments_free(grid: OccupancyGrid, mask: BoolArray, a: FloatArray, b: FloatA
 
     Points are sampled every half cell along each segment, ends included.
     """
-    flat, inside = grid.segment_cells(a, b)
-    if flat.shape[0] == 0:
-        return np.zeros(0, dtype=bool)
-    return np.asarray((inside & mask.ravel()[flat]).all(axis=1))
+    a_rc = grid.world_to_continuous(np.asarray(a, dtype=np.float64).reshape(-1, 2))
+    b_rc = grid.world_to_continuous(np.asarray(b, dtype=np.float64).reshape(-1, 2))
+    return segments_clear(a_rc, b_rc, mask)
 
 
 @dataclass(frozen=True)
@@ -205,16 +205,16 @@ class RRG:
         p = self.params
         res = grid.resolution
         # Only space connected to the graph can be reached by steering.
-        labels, _ = ndimage.label(trav, structure=_EIGHT)
+        labels, n_labels = ndimage.label(trav, structure=_EIGHT)
         rc = grid.world_to_cell(self.nodes)
         inb = grid.in_bounds(rc)
-        seeds = np.unique(labels[rc[inb, 0], rc[inb, 1]])
-        seeds = seeds[seeds > 0]
-        reachable = np.isin(labels, seeds)
-        node_mask = np.zeros(grid.shape, dtype=bool)
-        node_mask[rc[inb, 0], rc[inb, 1]] = True
-        cover = ndimage.distance_transform_edt(~node_mask) * res
-        candidates = reachable & (cover > p.min_spacing_m)
+        connected = np.zeros(n_labels + 1, dtype=bool)
+        connected[labels[rc[inb, 0], rc[inb, 1]]] = True
+        connected[0] = False
+        reachable = connected[labels]
+        # Cells farther than min_spacing from every node (centre to centre).
+        covered = within_distance(rc[inb], grid.shape, p.min_spacing_m, res)
+        candidates = reachable & ~covered
         added = 0
         stale = 0
         rounds = 0

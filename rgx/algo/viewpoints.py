@@ -21,6 +21,7 @@ import numpy as np
 
 from rgx.algo.frontiers import Frontier
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
+from rgx.algo.kernels import fov_counts, segments_clear
 from rgx.algo.rrg import RRG
 
 
@@ -74,27 +75,44 @@ def line_of_sight(
     a = np.asarray(a_xy, dtype=np.float64).reshape(-1, 2)
     if a.shape[0] == 0:
         return np.zeros(0, dtype=bool)
-    flat, inside = grid.segment_cells(a, grid.cell_to_world(b_cells))
+    a_rc = grid.world_to_continuous(a)
+    b_rc = grid.world_to_continuous(grid.cell_to_world(b_cells))
     target = b_cells[:, 0] * grid.shape[1] + b_cells[:, 1]
-    clear = (inside & transparent.ravel()[flat]) | (flat == target[:, None])
-    return np.asarray(clear.all(axis=1))
+    return segments_clear(a_rc, b_rc, transparent, exempt_flat=target)
 
 
 def fov_scores(
     grid: OccupancyGrid, points_xy: FloatArray, probes: IntArray, sensor_range_m: float
 ) -> FloatArray:
     """FOV(p, f) for each point: the share of ``probes`` cells within range and in sight."""
+    return fov_scores_through(grid, grid.free, points_xy, probes, sensor_range_m)
+
+
+def fov_scores_through(
+    grid: OccupancyGrid,
+    transparent: BoolArray,
+    points_xy: FloatArray,
+    probes: IntArray,
+    sensor_range_m: float,
+) -> FloatArray:
+    """:func:`fov_scores` with rays that cross only ``transparent`` cells (``grid.free``
+    there; given here so that a caller scoring many frontiers computes it once)."""
     pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
     m, q = pts.shape[0], probes.shape[0]
     if m == 0 or q == 0:
         return np.zeros(m)
-    a = np.repeat(pts, q, axis=0)
-    b = np.tile(probes, (m, 1))
-    in_range = np.linalg.norm(grid.cell_to_world(b) - a, axis=1) <= sensor_range_m
-    seen = np.zeros(m * q, dtype=bool)
-    if in_range.any():
-        seen[in_range] = line_of_sight(grid, grid.free, a[in_range], b[in_range])
-    return np.asarray(seen.reshape(m, q).mean(axis=1), dtype=np.float64)
+    probe_xy = grid.cell_to_world(probes)
+    seen = fov_counts(
+        grid.world_to_continuous(pts),
+        pts,
+        grid.world_to_continuous(probe_xy),
+        probe_xy,
+        probes[:, 0] * grid.shape[1] + probes[:, 1],
+        transparent,
+        sensor_range_m,
+    )
+    # The share of probes seen, as the mean of a boolean row would give it.
+    return np.asarray(seen / float(q), dtype=np.float64)
 
 
 def select_viewpoints(
@@ -111,6 +129,7 @@ def select_viewpoints(
     """Choose a viewpoint per frontier (``rrg`` is read, not changed)."""
     assert rrg.traversable is not None, "update() the RRG with this grid first"
     trav = rrg.traversable
+    free = grid.free
     res = grid.resolution
     r_cells = math.ceil(sensor_range_m / res)
     rows, cols = grid.shape
@@ -136,28 +155,48 @@ def select_viewpoints(
         pick = rng.choice(cand_xy.shape[0], size=min(samples, cand_xy.shape[0]), replace=False)
         cand_xy = cand_xy[np.sort(pick)]
         all_candidates.append(cand_xy)
-        fov = fov_scores(grid, cand_xy, _probe_cells(f, probe_cells), sensor_range_m)
+        fov = fov_scores_through(grid, free, cand_xy, _probe_cells(f, probe_cells), sensor_range_m)
         good = np.flatnonzero(fov > fov_threshold)
         if good.size == 0:
             dropped[f.index] = DropReason.LOW_FOV
             continue
         dist = np.linalg.norm(cand_xy[good] - f.centroid_xy, axis=1)
         order = good[np.lexsort((dist, -fov[good]))]
-        links = rrg.connections(cand_xy[order], trav)
-        winner = next((k for k, (nodes, _) in enumerate(links) if nodes.size), None)
-        if winner is None:
+        found = _first_connected(rrg, cand_xy[order], trav)
+        if found is None:
             dropped[f.index] = DropReason.NOT_CONNECTED
             continue
+        winner, (nodes, lengths) = found
         i = int(order[winner])
         viewpoints.append(
             Viewpoint(
                 frontier=f.index,
                 xy=cand_xy[i],
                 fov=float(fov[i]),
-                links=links[winner][0],
-                link_lengths_m=links[winner][1],
+                links=nodes,
+                link_lengths_m=lengths,
                 candidates=int(pick.size),
             )
         )
     cand = np.concatenate(all_candidates) if all_candidates else np.zeros((0, 2))
     return ViewpointSelection(tuple(viewpoints), dropped, cand)
+
+
+def _first_connected(
+    rrg: RRG, points_xy: FloatArray, mask: BoolArray
+) -> tuple[int, tuple[IntArray, FloatArray]] | None:
+    """The first of ``points_xy`` that can be joined to the RRG, with its links.
+
+    Each point's links do not depend on the other points, so the points are tried in
+    growing batches (the first one alone, usually the winner) rather than all at once.
+    """
+    start, batch = 0, 1
+    n = points_xy.shape[0]
+    while start < n:
+        links = rrg.connections(points_xy[start : start + batch], mask)
+        for k, link in enumerate(links):
+            if link[0].size:
+                return start + k, link
+        start += batch
+        batch *= 4
+    return None

@@ -1,0 +1,239 @@
+"""Compiled inner loops (numba) for the grid queries the planner and the simulator repeat.
+
+Each kernel computes exactly what the numpy expression it replaces computes, with the
+same float operations in the same order (numba compiles without ``fastmath``, so no
+reassociation and no fused multiply-adds), but walks one segment or one cell at a time
+and stops at the first answer. The numpy forms stay the reference in the tests
+(``tests/algo/test_kernels.py``).
+
+``cache=True`` keeps the machine code on disk beside this module (or in numba's user
+cache where that is not writable), so a process compiles a kernel only the first time
+it is ever used on the machine.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+BoolArray = npt.NDArray[np.bool_]
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+
+_JIT: dict[str, Any] = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _first_invalid_cell(flat: npt.NDArray[np.int8]) -> int:
+    for i in range(flat.shape[0]):
+        v = flat[i]
+        if v != 0 and v != 100 and v != -1:
+            return i
+    return -1
+
+
+def valid_cells(data: npt.NDArray[np.int8]) -> bool:
+    """Whether every cell of an int8 grid is 0 (free), 100 (occupied) or -1 (unknown)."""
+    return bool(_first_invalid_cell(np.ascontiguousarray(data).reshape(-1)) < 0)
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _segments_clear(
+    a: FloatArray,
+    b: FloatArray,
+    mask: BoolArray,
+    exempt: IntArray,
+    spacing: float,
+    out: BoolArray,
+) -> None:
+    rows, cols = mask.shape
+    for i in range(a.shape[0]):
+        a0, a1, b0, b1 = a[i, 0], a[i, 1], b[i, 0], b[i, 1]
+        if a0 > b0 or (a0 == b0 and a1 > b1):
+            s0, s1, e0, e1 = b0, b1, a0, a1
+        else:
+            s0, s1, e0, e1 = a0, a1, b0, b1
+        d0 = e0 - s0
+        d1 = e1 - s1
+        length = math.sqrt(d0 * d0 + d1 * d1)
+        norm = max(length, 1e-12)
+        u0 = d0 / norm
+        u1 = d1 / norm
+        steps = max(2, math.ceil(length / spacing) + 1)
+        target = exempt[i]
+        clear = True
+        for j in range(steps):
+            along = min(j * spacing, length)
+            r = math.floor(s0 + u0 * along)
+            c = math.floor(s1 + u1 * along)
+            inside = r >= 0 and r < rows and c >= 0 and c < cols
+            if inside and mask[r, c]:
+                continue
+            if target >= 0:
+                # The target cell counts as clear, also through a clipped outside sample.
+                rc = min(max(r, 0), rows - 1)
+                cc = min(max(c, 0), cols - 1)
+                if rc * cols + cc == target:
+                    continue
+            clear = False
+            break
+        out[i] = clear
+
+
+def segments_clear(
+    a_rc: FloatArray,
+    b_rc: FloatArray,
+    mask: BoolArray,
+    spacing_cells: float = 0.5,
+    exempt_flat: IntArray | None = None,
+) -> BoolArray:
+    """For segments ``a[i] -> b[i]`` in continuous cell coordinates (row, col), whether
+    every sample of :meth:`rgx.algo.grid.OccupancyGrid.segment_cells` lies inside the
+    grid on a ``mask`` cell; a sample whose (clipped) flat cell index is
+    ``exempt_flat[i]`` counts as clear (the target of a line of sight)."""
+    a = np.ascontiguousarray(a_rc, dtype=np.float64).reshape(-1, 2)
+    b = np.ascontiguousarray(b_rc, dtype=np.float64).reshape(-1, 2)
+    out = np.empty(a.shape[0], dtype=bool)
+    if a.shape[0] == 0:
+        return out
+    if exempt_flat is None:
+        exempt = np.full(a.shape[0], -1, dtype=np.intp)
+    else:
+        exempt = np.ascontiguousarray(exempt_flat, dtype=np.intp)
+    _segments_clear(a, b, np.ascontiguousarray(mask, dtype=np.bool_), exempt, spacing_cells, out)
+    return out
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _stamp(
+    cells: IntArray, off_r: IntArray, off_c: IntArray, rows: int, cols: int, out: BoolArray
+) -> None:
+    for i in range(cells.shape[0]):
+        r0, c0 = cells[i, 0], cells[i, 1]
+        for k in range(off_r.shape[0]):
+            r = r0 + off_r[k]
+            c = c0 + off_c[k]
+            if r >= 0 and r < rows and c >= 0 and c < cols:
+                out[r, c] = True
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _boundary(mask: BoolArray) -> IntArray:
+    """Cells of ``mask`` with a 4-neighbour inside the grid that is not in ``mask``."""
+    rows, cols = mask.shape
+    n = 0
+    out = np.empty((rows * cols, 2), dtype=np.intp)
+    for r in range(rows):
+        for c in range(cols):
+            if not mask[r, c]:
+                continue
+            if (
+                (r > 0 and not mask[r - 1, c])
+                or (r + 1 < rows and not mask[r + 1, c])
+                or (c > 0 and not mask[r, c - 1])
+                or (c + 1 < cols and not mask[r, c + 1])
+            ):
+                out[n, 0] = r
+                out[n, 1] = c
+                n += 1
+    return out[:n].copy()
+
+
+def disc_offsets(radius_m: float, resolution: float) -> tuple[IntArray, IntArray]:
+    """Cell offsets (dr, dc) whose centre distance is *not* farther than ``radius_m``,
+    decided as :func:`scipy.ndimage.distance_transform_edt` times ``resolution`` would
+    decide ``distance > radius_m`` (the same float operations)."""
+    reach = max(0, math.ceil(radius_m / resolution) + 1)
+    dr, dc = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+    dist = np.sqrt((dr.astype(np.float64) ** 2) + (dc.astype(np.float64) ** 2)) * resolution
+    near = ~(dist > radius_m)
+    return dr[near].astype(np.intp), dc[near].astype(np.intp)
+
+
+def within_distance(
+    cells: IntArray, shape: tuple[int, int], radius_m: float, resolution: float
+) -> BoolArray:
+    """Mask of the cells not farther than ``radius_m`` from any of ``cells`` (k, 2) (row,
+    col), centre to centre: ``~(distance_transform_edt(~mask) * resolution > radius_m)``
+    for the mask of ``cells``, without the transform."""
+    out = np.zeros(shape, dtype=bool)
+    if cells.shape[0] == 0:
+        return out
+    off_r, off_c = disc_offsets(radius_m, resolution)
+    _stamp(np.ascontiguousarray(cells, dtype=np.intp), off_r, off_c, shape[0], shape[1], out)
+    return out
+
+
+def near_mask(mask: BoolArray, radius_m: float, resolution: float) -> BoolArray:
+    """Cells not farther than ``radius_m`` from a cell of ``mask`` (centre to centre),
+    for the cells *outside* ``mask`` (inside it the answer is True anyway). Only the
+    boundary of ``mask`` is stamped: the nearest mask cell to any outside cell has a
+    4-neighbour outside the mask (the step from it towards that cell)."""
+    edge = _boundary(np.ascontiguousarray(mask, dtype=np.bool_))
+    out = within_distance(edge, (int(mask.shape[0]), int(mask.shape[1])), radius_m, resolution)
+    out |= mask
+    return out
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _fov_counts(
+    a_rc: FloatArray,
+    a_xy: FloatArray,
+    b_rc: FloatArray,
+    b_xy: FloatArray,
+    b_flat: IntArray,
+    transparent: BoolArray,
+    range_m: float,
+    spacing: float,
+    out: IntArray,
+) -> None:
+    one = np.empty(1, dtype=np.bool_)
+    for i in range(a_rc.shape[0]):
+        n = 0
+        for j in range(b_rc.shape[0]):
+            dx = b_xy[j, 0] - a_xy[i, 0]
+            dy = b_xy[j, 1] - a_xy[i, 1]
+            if not math.sqrt(dx * dx + dy * dy) <= range_m:
+                continue
+            _segments_clear(
+                a_rc[i : i + 1], b_rc[j : j + 1], transparent, b_flat[j : j + 1], spacing, one
+            )
+            if one[0]:
+                n += 1
+        out[i] = n
+
+
+def fov_counts(
+    a_rc: FloatArray,
+    a_xy: FloatArray,
+    b_rc: FloatArray,
+    b_xy: FloatArray,
+    b_flat: IntArray,
+    transparent: BoolArray,
+    range_m: float,
+    spacing_cells: float = 0.5,
+) -> IntArray:
+    """For each point ``a[i]`` (continuous cell and world coordinates), how many target
+    cells ``b[j]`` (their centres, in both coordinates, and flat indices) lie within
+    ``range_m`` of it (``sqrt(dx * dx + dy * dy) <= range_m``) and in its line of sight:
+    :func:`segments_clear` from ``a[i]`` to ``b[j]`` through ``transparent`` with the
+    target cell exempt."""
+    out = np.zeros(a_rc.shape[0], dtype=np.intp)
+    if a_rc.shape[0] == 0 or b_rc.shape[0] == 0:
+        return out
+    _fov_counts(
+        np.ascontiguousarray(a_rc, dtype=np.float64),
+        np.ascontiguousarray(a_xy, dtype=np.float64),
+        np.ascontiguousarray(b_rc, dtype=np.float64),
+        np.ascontiguousarray(b_xy, dtype=np.float64),
+        np.ascontiguousarray(b_flat, dtype=np.intp),
+        np.ascontiguousarray(transparent, dtype=np.bool_),
+        range_m,
+        spacing_cells,
+        out,
+    )
+    return out

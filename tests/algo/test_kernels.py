@@ -1,0 +1,101 @@
+"""The compiled kernels against the numpy expressions they replace (exact equality)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from rgx.algo.grid import OccupancyGrid
+from rgx.algo.kernels import fov_counts, near_mask, segments_clear, valid_cells, within_distance
+
+
+def _random_grid(rng: np.random.Generator, shape: tuple[int, int], yaw: float) -> OccupancyGrid:
+    data = rng.choice(np.array([0, 100, -1], dtype=np.int8), size=shape, p=[0.7, 0.1, 0.2])
+    return OccupancyGrid(data, 0.1, (-1.3, 2.7, yaw))
+
+
+def _reference_clear(
+    grid: OccupancyGrid, mask: np.ndarray, a: np.ndarray, b: np.ndarray, target: np.ndarray | None
+) -> np.ndarray:
+    flat, inside = grid.segment_cells(a, b)
+    ok = inside & mask.ravel()[flat]
+    if target is not None:
+        ok |= flat == target[:, None]
+    return np.asarray(ok.all(axis=1))
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.4])
+def test_segments_clear_matches_the_sampled_cells(yaw: float) -> None:
+    rng = np.random.default_rng(7)
+    grid = _random_grid(rng, (60, 80), yaw)
+    mask = grid.free | (rng.random(grid.shape) < 0.5)
+    # Short and long segments, some leaving the map, some of zero length, some on cell
+    # borders (integer and half-integer coordinates stress the floors).
+    a = rng.uniform(-3.0, 10.0, (4000, 2))
+    b = a + rng.normal(0.0, 1.5, (4000, 2))
+    b[:200] = a[:200]
+    a[200:400] = np.round(a[200:400] * 10) / 10
+    b[200:400] = np.round(b[200:400] * 20) / 20
+    got = segments_clear(grid.world_to_continuous(a), grid.world_to_continuous(b), mask)
+    assert np.array_equal(got, _reference_clear(grid, mask, a, b, None))
+    assert got.any() and not got.all()
+    # Lines of sight: the target cell is exempt, also as a clipped outside sample.
+    cells = np.stack(
+        [rng.integers(0, grid.shape[0], 4000), rng.integers(0, grid.shape[1], 4000)], axis=1
+    )
+    cells[:50, 0] = 0
+    target = cells[:, 0] * grid.shape[1] + cells[:, 1]
+    bw = grid.cell_to_world(cells)
+    got = segments_clear(
+        grid.world_to_continuous(a), grid.world_to_continuous(bw), mask, exempt_flat=target
+    )
+    assert np.array_equal(got, _reference_clear(grid, mask, a, bw, target))
+
+
+def test_fov_counts_matches_counting_pairs() -> None:
+    rng = np.random.default_rng(3)
+    grid = _random_grid(rng, (70, 70), 0.0)
+    free = grid.free
+    pts = rng.uniform(0.0, 6.0, (40, 2)) + np.array([-1.3, 2.7])
+    probes = np.stack([rng.integers(0, 70, 25), rng.integers(0, 70, 25)], axis=1)
+    probe_xy = grid.cell_to_world(probes)
+    flat = probes[:, 0] * 70 + probes[:, 1]
+    got = fov_counts(
+        grid.world_to_continuous(pts), pts, grid.world_to_continuous(probe_xy), probe_xy, flat,
+        free, 3.0,
+    )  # fmt: skip
+    a = np.repeat(pts, 25, axis=0)
+    b = np.tile(probes, (40, 1))
+    in_range = np.linalg.norm(grid.cell_to_world(b) - a, axis=1) <= 3.0
+    seen = np.zeros(a.shape[0], dtype=bool)
+    bw = grid.cell_to_world(b[in_range])
+    seen[in_range] = _reference_clear(
+        grid, free, a[in_range], bw, (b[:, 0] * 70 + b[:, 1])[in_range]
+    )
+    assert np.array_equal(got, seen.reshape(40, 25).sum(axis=1))
+    assert got.any()
+
+
+@pytest.mark.parametrize(
+    ("radius", "resolution"), [(0.3, 0.1), (0.75, 0.1), (0.25, 0.05), (0.0, 1.0)]
+)
+def test_distance_masks_match_the_distance_transform(radius: float, resolution: float) -> None:
+    rng = np.random.default_rng(11)
+    mask = rng.random((90, 110)) < 0.03
+    mask[40:60, 30:70] = True  # a block: its inside is not stamped, only its boundary
+    reference = ~(ndimage.distance_transform_edt(~mask) * resolution > radius)
+    assert np.array_equal(near_mask(mask, radius, resolution), reference)
+    cells = np.argwhere(mask)
+    assert np.array_equal(within_distance(cells, mask.shape, radius, resolution), reference)
+    assert not within_distance(
+        np.zeros((0, 2), dtype=np.intp), mask.shape, radius, resolution
+    ).any()
+
+
+def test_valid_cells() -> None:
+    data = np.array([[0, 100], [-1, 0]], dtype=np.int8)
+    assert valid_cells(data)
+    data[1, 1] = 5
+    assert not valid_cells(data)
+    assert not valid_cells(np.array([[-2]], dtype=np.int8))
