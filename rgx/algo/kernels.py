@@ -237,3 +237,73 @@ def fov_counts(
         out,
     )
     return out
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _disc_cells(
+    mask: BoolArray,
+    window: IntArray,
+    geometry: FloatArray,
+    centre_x: float,
+    centre_y: float,
+    range_m: float,
+) -> FloatArray:
+    r0, r1, c0, c1 = window[0], window[1], window[2], window[3]
+    res, ox, oy, cos, sin = geometry[0], geometry[1], geometry[2], geometry[3], geometry[4]
+    out = np.empty(((r1 - r0) * (c1 - c0), 2), dtype=np.float64)
+    n = 0
+    for r in range(r0, r1):
+        for c in range(c0, c1):
+            if not mask[r, c]:
+                continue
+            lx = (float(c) + 0.5) * res
+            ly = (float(r) + 0.5) * res
+            x = ox + cos * lx - sin * ly
+            y = oy + sin * lx + cos * ly
+            dx = x - centre_x
+            dy = y - centre_y
+            if math.sqrt(dx * dx + dy * dy) <= range_m:
+                out[n, 0] = x
+                out[n, 1] = y
+                n += 1
+    return out[:n].copy()
+
+
+def disc_cell_centres(
+    mask: BoolArray,
+    window: tuple[int, int, int, int],
+    geometry: tuple[float, float, float, float, float],
+    centre_xy: FloatArray,
+    range_m: float,
+) -> FloatArray:
+    """World centres (k, 2) of the ``mask`` cells in ``window`` (r0, r1, c0, c1) within
+    ``range_m`` of ``centre_xy``, in row-major order: what
+    ``OccupancyGrid.cell_to_world`` of the window's ``np.nonzero`` cells, kept where
+    ``np.linalg.norm(xy - centre_xy, axis=1) <= range_m``, gives. ``geometry`` is
+    (resolution, origin x, origin y, cos yaw, sin yaw)."""
+    return np.asarray(
+        _disc_cells(
+            np.ascontiguousarray(mask, dtype=np.bool_),
+            np.asarray(window, dtype=np.intp),
+            np.asarray(geometry, dtype=np.float64),
+            float(centre_xy[0]),
+            float(centre_xy[1]),
+            range_m,
+        )
+    )
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _drop_later(pairs: IntArray, keep: BoolArray) -> None:
+    for k in range(pairs.shape[0]):
+        if keep[pairs[k, 0]]:
+            keep[pairs[k, 1]] = False
+
+
+def drop_later_of_pairs(pairs: IntArray, n: int) -> BoolArray:
+    """Greedy thinning: going through ``pairs`` (i, j) in order, drop j while i is kept.
+    Returns the mask of the kept of ``n`` items."""
+    keep = np.ones(n, dtype=bool)
+    if pairs.shape[0]:
+        _drop_later(np.ascontiguousarray(pairs, dtype=np.intp), keep)
+    return keep

@@ -21,7 +21,7 @@ from scipy import ndimage, sparse
 from scipy.spatial import cKDTree
 
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
-from rgx.algo.kernels import near_mask, segments_clear, within_distance
+from rgx.algo.kernels import drop_later_of_pairs, near_mask, segments_clear, within_distance
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 _STEER_TRIES = 4
@@ -337,7 +337,4 @@ def _thin(points: FloatArray, spacing: float) -> BoolArray:
     if pairs.shape[0] == 0:
         return keep
     pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
-    for a, b in pairs:
-        if keep[a]:
-            keep[b] = False
-    return keep
+    return drop_later_of_pairs(pairs, points.shape[0])

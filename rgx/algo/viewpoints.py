@@ -21,7 +21,7 @@ import numpy as np
 
 from rgx.algo.frontiers import Frontier
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
-from rgx.algo.kernels import fov_counts, segments_clear
+from rgx.algo.kernels import disc_cell_centres, fov_counts, segments_clear
 from rgx.algo.rrg import RRG
 
 
@@ -131,6 +131,13 @@ def select_viewpoints(
     trav = rrg.traversable
     free = grid.free
     res = grid.resolution
+    geometry = (
+        res,
+        grid.origin[0],
+        grid.origin[1],
+        math.cos(grid.origin[2]),
+        math.sin(grid.origin[2]),
+    )
     r_cells = math.ceil(sensor_range_m / res)
     rows, cols = grid.shape
     viewpoints: list[Viewpoint] = []
@@ -140,15 +147,8 @@ def select_viewpoints(
         c = grid.world_to_cell(f.centroid_xy)
         r0, r1 = max(0, c[0] - r_cells), min(rows, c[0] + r_cells + 1)
         c0, c1 = max(0, c[1] - r_cells), min(cols, c[1] + r_cells + 1)
-        win = trav[r0:r1, c0:c1]
-        wr, wc = np.nonzero(win)
-        if wr.size:
-            cand_cells = np.stack([wr + r0, wc + c0], axis=1)
-            cand_xy = grid.cell_to_world(cand_cells)
-            close = np.linalg.norm(cand_xy - f.centroid_xy, axis=1) <= sensor_range_m
-            cand_xy = cand_xy[close]
-        else:
-            cand_xy = np.zeros((0, 2))
+        # Traversable cell centres within r of the centroid, in row-major order.
+        cand_xy = disc_cell_centres(trav, (r0, r1, c0, c1), geometry, f.centroid_xy, sensor_range_m)
         if cand_xy.shape[0] == 0:
             dropped[f.index] = DropReason.NO_ACCESSIBLE_SAMPLE
             continue
