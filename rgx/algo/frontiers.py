@@ -67,18 +67,20 @@ def _diameter(points: FloatArray) -> float:
     return float(pdist(points).max())
 
 
-def _split(cells: IntArray, resolution: float, max_width_m: float) -> list[IntArray]:
-    """Split a set of cells into 8-connected pieces no wider than ``max_width_m``."""
+def _split(cells: IntArray, resolution: float, max_width_m: float) -> list[tuple[IntArray, float]]:
+    """Split a set of cells into 8-connected pieces no wider than ``max_width_m``, each
+    with its width (:func:`_diameter` of its cell centres)."""
     pts = cells.astype(np.float64) * resolution
-    if _diameter(pts) <= max_width_m:
-        return [cells]
+    width = _diameter(pts)
+    if width <= max_width_m:
+        return [(cells, width)]
     centred = pts - pts.mean(axis=0)
     _, _, vt = np.linalg.svd(centred, full_matrices=False)
     proj = centred @ vt[0]
     extent = float(proj.max() - proj.min())
     k = max(2, math.ceil(extent / max_width_m))
     bins = np.minimum(((proj - proj.min()) / (extent / k)).astype(np.intp), k - 1)
-    out: list[IntArray] = []
+    out: list[tuple[IntArray, float]] = []
     for b in range(k):
         piece = cells[bins == b]
         if piece.shape[0] == 0:
@@ -126,24 +128,17 @@ def cluster_frontiers(
     order = np.argsort(lab, kind="stable")
     rows, cols, lab = rows[order], cols[order], lab[order]
     bounds = np.searchsorted(lab, np.arange(1, n + 2))
-    pieces: list[IntArray] = []
+    pieces: list[tuple[IntArray, float]] = []
     for i in range(n):
         cells = np.stack([rows[bounds[i] : bounds[i + 1]], cols[bounds[i] : bounds[i + 1]]], axis=1)
         if cells.shape[0] < min_cells:
             continue
         pieces.extend(
-            p for p in _split(cells, grid.resolution, max_width_m) if p.shape[0] >= min_cells
+            p for p in _split(cells, grid.resolution, max_width_m) if p[0].shape[0] >= min_cells
         )
-    pieces.sort(key=lambda c: (int(c[0, 0]), int(c[0, 1])))
+    pieces.sort(key=lambda p: (int(p[0][0, 0]), int(p[0][0, 1])))
     out = []
-    for i, cells in enumerate(pieces):
+    for i, (cells, width) in enumerate(pieces):
         xy = grid.cell_to_world(cells)
-        out.append(
-            Frontier(
-                index=i,
-                cells=cells,
-                centroid_xy=xy.mean(axis=0),
-                width_m=_diameter(cells.astype(np.float64) * grid.resolution),
-            )
-        )
+        out.append(Frontier(index=i, cells=cells, centroid_xy=xy.mean(axis=0), width_m=width))
     return out

@@ -29,10 +29,18 @@ _JIT: dict[str, Any] = {"cache": True, "nogil": True, "fastmath": False, "error_
 
 @njit(**_JIT)  # type: ignore[untyped-decorator]
 def _first_invalid_cell(flat: npt.NDArray[np.int8]) -> int:
-    for i in range(flat.shape[0]):
-        v = flat[i]
-        if v != 0 and v != 100 and v != -1:
-            return i
+    n = flat.shape[0]
+    for start in range(0, n, 4096):
+        stop = min(n, start + 4096)
+        bad = False
+        for i in range(start, stop):  # branch-free, so that it vectorises
+            v = flat[i]
+            bad |= (v != 0) & (v != 100) & (v != -1)
+        if bad:
+            for i in range(start, stop):
+                v = flat[i]
+                if v != 0 and v != 100 and v != -1:
+                    return i
     return -1
 
 
