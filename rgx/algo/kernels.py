@@ -315,3 +315,34 @@ def drop_later_of_pairs(pairs: IntArray, n: int) -> BoolArray:
     if pairs.shape[0]:
         _drop_later(np.ascontiguousarray(pairs, dtype=np.intp), keep)
     return keep
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _boxes_touch(a: FloatArray, b: FloatArray, table: IntArray, out: BoolArray) -> None:
+    rows = table.shape[0] - 1
+    cols = table.shape[1] - 1
+    for i in range(a.shape[0]):
+        # One cell of margin: a sample's floor may stray a cell past an end by rounding.
+        r0 = max(0, min(math.floor(a[i, 0]), math.floor(b[i, 0])) - 1)
+        r1 = min(rows, max(math.floor(a[i, 0]), math.floor(b[i, 0])) + 2)
+        c0 = max(0, min(math.floor(a[i, 1]), math.floor(b[i, 1])) - 1)
+        c1 = min(cols, max(math.floor(a[i, 1]), math.floor(b[i, 1])) + 2)
+        if r0 >= r1 or c0 >= c1:
+            out[i] = False
+            continue
+        out[i] = table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0] > 0
+
+
+def boxes_touch(a_rc: FloatArray, b_rc: FloatArray, mask: BoolArray) -> BoolArray:
+    """For segments ``a[i] -> b[i]`` (continuous cell coordinates), whether a ``mask``
+    cell lies in the segment's bounding box of cells, widened by one cell: a segment
+    whose box holds none has no sample on a ``mask`` cell (see :func:`segments_clear`)."""
+    a = np.ascontiguousarray(a_rc, dtype=np.float64).reshape(-1, 2)
+    b = np.ascontiguousarray(b_rc, dtype=np.float64).reshape(-1, 2)
+    out = np.zeros(a.shape[0], dtype=bool)
+    if a.shape[0] == 0 or not mask.any():
+        return out
+    table = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1), dtype=np.intp)
+    table[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0, dtype=np.intp), axis=1)
+    _boxes_touch(a, b, table, out)
+    return out

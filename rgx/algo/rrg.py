@@ -21,7 +21,13 @@ from scipy import ndimage, sparse
 from scipy.spatial import cKDTree
 
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
-from rgx.algo.kernels import drop_later_of_pairs, near_mask, segments_clear, within_distance
+from rgx.algo.kernels import (
+    boxes_touch,
+    drop_later_of_pairs,
+    near_mask,
+    segments_clear,
+    within_distance,
+)
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 _STEER_TRIES = 4
@@ -122,13 +128,21 @@ class RRG:
         self._grid = grid
         self.traversable = trav
         pruned_nodes = pruned_edges = 0
-        if previous is not None and self.n_nodes and (previous & ~trav).any():
-            pruned_nodes, pruned_edges = self._prune(grid, trav)
+        lost = None if previous is None else previous & ~trav
+        if lost is not None and self.n_nodes and lost.any():
+            pruned_nodes, pruned_edges = self._prune(grid, trav, lost)
         self._add_roots(grid, trav, np.asarray(roots_xy, dtype=np.float64).reshape(-1, 2))
         added, rounds = self._grow(grid, trav, rng)
         return RRGUpdate(added, pruned_nodes, pruned_edges, rounds)
 
-    def _prune(self, grid: OccupancyGrid, trav: BoolArray) -> tuple[int, int]:
+    def _prune(self, grid: OccupancyGrid, trav: BoolArray, lost: BoolArray) -> tuple[int, int]:
+        """Drop the nodes and edges that ``trav`` no longer holds; ``lost``: the cells that
+        were traversable at the previous update and are not now.
+
+        Every edge was clear in the previous traversable space (it was checked against
+        it, or against a smaller one when no cell was lost), so only an edge that may
+        cross a lost cell (one lies in its bounding box) needs its cells checked again.
+        """
         rc = grid.world_to_cell(self.nodes)
         keep = grid.in_bounds(rc)
         keep[keep] = trav[rc[keep, 0], rc[keep, 1]]
@@ -136,9 +150,11 @@ class RRG:
         remap[keep] = np.arange(int(keep.sum()))
         e = remap[self.edges]
         ok: BoolArray = np.asarray((e >= 0).all(axis=1))
-        ok[ok] = segments_free(
-            grid, trav, self.nodes[self.edges[ok, 0]], self.nodes[self.edges[ok, 1]]
-        )
+        a_rc = grid.world_to_continuous(self.nodes[self.edges[ok, 0]])
+        b_rc = grid.world_to_continuous(self.nodes[self.edges[ok, 1]])
+        near_lost = boxes_touch(a_rc, b_rc, lost)
+        check = np.flatnonzero(ok)[near_lost]
+        ok[check] = segments_clear(a_rc[near_lost], b_rc[near_lost], trav)
         n_pruned = int((~keep).sum())
         e_pruned = int((~ok).sum())
         self.nodes = self.nodes[keep]

@@ -7,7 +7,14 @@ import pytest
 from scipy import ndimage
 
 from rgx.algo.grid import OccupancyGrid
-from rgx.algo.kernels import fov_counts, near_mask, segments_clear, valid_cells, within_distance
+from rgx.algo.kernels import (
+    boxes_touch,
+    fov_counts,
+    near_mask,
+    segments_clear,
+    valid_cells,
+    within_distance,
+)
 
 
 def _random_grid(rng: np.random.Generator, shape: tuple[int, int], yaw: float) -> OccupancyGrid:
@@ -99,3 +106,16 @@ def test_valid_cells() -> None:
     data[1, 1] = 5
     assert not valid_cells(data)
     assert not valid_cells(np.array([[-2]], dtype=np.int8))
+
+
+def test_a_segment_whose_box_misses_the_mask_has_no_sample_on_it() -> None:
+    rng = np.random.default_rng(5)
+    grid = _random_grid(rng, (60, 80), 0.0)
+    mask = rng.random(grid.shape) < 0.002
+    a = rng.uniform(-2.0, 9.0, (5000, 2))
+    b = a + rng.normal(0.0, 1.0, (5000, 2))
+    touch = boxes_touch(grid.world_to_continuous(a), grid.world_to_continuous(b), mask)
+    flat, inside = grid.segment_cells(a, b)
+    hit = (inside & mask.ravel()[flat]).any(axis=1)
+    assert not (hit & ~touch).any()
+    assert touch.any() and not touch.all()
