@@ -318,7 +318,9 @@ def drop_later_of_pairs(pairs: IntArray, n: int) -> BoolArray:
 
 
 @njit(**_JIT)  # type: ignore[untyped-decorator]
-def _boxes_touch(a: FloatArray, b: FloatArray, table: IntArray, out: BoolArray) -> None:
+def _boxes_touch(
+    a: FloatArray, b: FloatArray, table: npt.NDArray[np.int32], out: BoolArray
+) -> None:
     rows = table.shape[0] - 1
     cols = table.shape[1] - 1
     for i in range(a.shape[0]):
@@ -342,7 +344,7 @@ def boxes_touch(a_rc: FloatArray, b_rc: FloatArray, mask: BoolArray) -> BoolArra
     out = np.zeros(a.shape[0], dtype=bool)
     if a.shape[0] == 0 or not mask.any():
         return out
-    table = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1), dtype=np.intp)
-    table[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0, dtype=np.intp), axis=1)
+    table = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1), dtype=np.int32)
+    table[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0, dtype=np.int32), axis=1)
     _boxes_touch(a, b, table, out)
     return out
