@@ -33,8 +33,8 @@ def main() -> int:
     ap.add_argument("--out", type=Path, help="also write the report to this file")
     args = ap.parse_args()
 
-    from rgx.evaluation.bench import _arena, _arena_key, expand_maps
-    from rgx.evaluation.simrun import RunSpec, TeamRun
+    from rgx.evaluation.bench import expand_maps
+    from rgx.evaluation.simrun import RunSpec, TeamRun, make_arena
 
     text = io.StringIO()
     command = "python bench/profile_runs.py " + " ".join(sys.argv[1:])
@@ -49,7 +49,7 @@ def main() -> int:
                     seed=args.seed,
                     compute_time="ignored",
                 )
-                arena = _arena(_arena_key(spec))
+                arena = make_arena(spec)
                 run = TeamRun(spec, arena)
                 prof = cProfile.Profile()
                 t0 = time.perf_counter()
