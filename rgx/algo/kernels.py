@@ -348,3 +348,57 @@ def boxes_touch(a_rc: FloatArray, b_rc: FloatArray, mask: BoolArray) -> BoolArra
     table[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0, dtype=np.int32), axis=1)
     _boxes_touch(a, b, table, out)
     return out
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _open_unknown(unknown: BoolArray, free: BoolArray, out: BoolArray) -> None:
+    rows, cols = unknown.shape
+    stack = np.empty(rows * cols, dtype=np.intp)
+    top = 0
+    for r in range(rows):
+        for c in range(cols):
+            if not unknown[r, c] or out[r, c]:
+                continue
+            if (
+                (r > 0 and free[r - 1, c])
+                or (r + 1 < rows and free[r + 1, c])
+                or (c > 0 and free[r, c - 1])
+                or (c + 1 < cols and free[r, c + 1])
+            ):
+                out[r, c] = True
+                stack[top] = r * cols + c
+                top += 1
+                while top > 0:
+                    top -= 1
+                    cell = stack[top]
+                    rr = cell // cols
+                    cc = cell - rr * cols
+                    if rr > 0 and unknown[rr - 1, cc] and not out[rr - 1, cc]:
+                        out[rr - 1, cc] = True
+                        stack[top] = cell - cols
+                        top += 1
+                    if rr + 1 < rows and unknown[rr + 1, cc] and not out[rr + 1, cc]:
+                        out[rr + 1, cc] = True
+                        stack[top] = cell + cols
+                        top += 1
+                    if cc > 0 and unknown[rr, cc - 1] and not out[rr, cc - 1]:
+                        out[rr, cc - 1] = True
+                        stack[top] = cell - 1
+                        top += 1
+                    if cc + 1 < cols and unknown[rr, cc + 1] and not out[rr, cc + 1]:
+                        out[rr, cc + 1] = True
+                        stack[top] = cell + 1
+                        top += 1
+
+
+def open_unknown_cells(unknown: BoolArray, free: BoolArray) -> BoolArray:
+    """The ``unknown`` cells 4-connected, through ``unknown`` cells, to an unknown cell
+    with a ``free`` 4-neighbour (a flood fill from those; the same mask as labelling the
+    unknown cells and keeping the components that touch free space)."""
+    out = np.zeros(unknown.shape, dtype=bool)
+    _open_unknown(
+        np.ascontiguousarray(unknown, dtype=np.bool_),
+        np.ascontiguousarray(free, dtype=np.bool_),
+        out,
+    )
+    return out

@@ -10,11 +10,9 @@ from scipy import ndimage
 
 from rgx.algo.frontiers import Frontier
 from rgx.algo.grid import BoolArray, OccupancyGrid
+from rgx.algo.kernels import open_unknown_cells
 
 NO_REGION = -1
-
-
-_FOUR = ndimage.generate_binary_structure(2, 1)
 
 
 def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray:
@@ -24,21 +22,8 @@ def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray
     Unknown pockets sealed by obstacles (the inside of a wall or a block, a closed room)
     are nobody's work and belong to no region.
     """
-    unknown = grid.unknown
-    free = grid.free
-    beside_free = np.zeros_like(unknown)
-    beside_free[1:, :] |= free[:-1, :]
-    beside_free[:-1, :] |= free[1:, :]
-    beside_free[:, 1:] |= free[:, :-1]
-    beside_free[:, :-1] |= free[:, 1:]
-    labels, n = ndimage.label(unknown, structure=_FOUR)
-    if n == 0:
-        return unknown
-    touching = np.zeros(n + 1, dtype=bool)
-    touching[labels[unknown & beside_free]] = True
-    touching[0] = False
-    out = touching[labels]
-    return np.asarray(out if roi is None else out & roi, dtype=bool)
+    out = open_unknown_cells(grid.unknown, grid.free)
+    return out if roi is None else np.asarray(out & roi, dtype=bool)
 
 
 def partition_unknown(

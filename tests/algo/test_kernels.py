@@ -11,6 +11,7 @@ from rgx.algo.kernels import (
     boxes_touch,
     fov_counts,
     near_mask,
+    open_unknown_cells,
     segments_clear,
     valid_cells,
     within_distance,
@@ -119,3 +120,20 @@ def test_a_segment_whose_box_misses_the_mask_has_no_sample_on_it() -> None:
     hit = (inside & mask.ravel()[flat]).any(axis=1)
     assert not (hit & ~touch).any()
     assert touch.any() and not touch.all()
+
+
+def test_open_unknown_cells_matches_labelling() -> None:
+    rng = np.random.default_rng(9)
+    for _ in range(20):
+        unknown = rng.random((50, 70)) < rng.uniform(0.3, 0.8)
+        free = ~unknown & (rng.random((50, 70)) < 0.3)
+        labels, n = ndimage.label(unknown, structure=ndimage.generate_binary_structure(2, 1))
+        beside = np.zeros_like(free)
+        beside[1:, :] |= free[:-1, :]
+        beside[:-1, :] |= free[1:, :]
+        beside[:, 1:] |= free[:, :-1]
+        beside[:, :-1] |= free[:, 1:]
+        touching = np.zeros(n + 1, dtype=bool)
+        touching[labels[unknown & beside]] = True
+        touching[0] = False
+        assert np.array_equal(open_unknown_cells(unknown, free), touching[labels])
