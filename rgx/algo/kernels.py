@@ -402,3 +402,45 @@ def open_unknown_cells(unknown: BoolArray, free: BoolArray) -> BoolArray:
         out,
     )
     return out
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _flood8(mask: BoolArray, seeds: IntArray, out: BoolArray) -> None:
+    rows, cols = mask.shape
+    stack = np.empty(rows * cols, dtype=np.intp)
+    top = 0
+    for i in range(seeds.shape[0]):
+        r, c = seeds[i, 0], seeds[i, 1]
+        if mask[r, c] and not out[r, c]:
+            out[r, c] = True
+            stack[top] = r * cols + c
+            top += 1
+    while top > 0:
+        top -= 1
+        cell = stack[top]
+        r = cell // cols
+        c = cell - r * cols
+        for dr in range(-1, 2):
+            rr = r + dr
+            if rr < 0 or rr >= rows:
+                continue
+            for dc in range(-1, 2):
+                cc = c + dc
+                if cc < 0 or cc >= cols or not mask[rr, cc] or out[rr, cc]:
+                    continue
+                out[rr, cc] = True
+                stack[top] = rr * cols + cc
+                top += 1
+
+
+def connected_to(mask: BoolArray, seeds_rc: IntArray) -> BoolArray:
+    """The ``mask`` cells 8-connected, through ``mask`` cells, to one of the seed cells
+    (k, 2) that lie in ``mask`` (seeds must be inside the grid)."""
+    out = np.zeros(mask.shape, dtype=bool)
+    if seeds_rc.shape[0]:
+        _flood8(
+            np.ascontiguousarray(mask, dtype=np.bool_),
+            np.ascontiguousarray(seeds_rc, dtype=np.intp),
+            out,
+        )
+    return out

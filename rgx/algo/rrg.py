@@ -23,13 +23,13 @@ from scipy.spatial import cKDTree
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
 from rgx.algo.kernels import (
     boxes_touch,
+    connected_to,
     drop_later_of_pairs,
     near_mask,
     segments_clear,
     within_distance,
 )
 
-_EIGHT = np.ones((3, 3), dtype=bool)
 _STEER_TRIES = 4
 """Nearest nodes tried, in order, when steering towards a random target."""
 
@@ -221,13 +221,9 @@ class RRG:
         p = self.params
         res = grid.resolution
         # Only space connected to the graph can be reached by steering.
-        labels, n_labels = ndimage.label(trav, structure=_EIGHT)
         rc = grid.world_to_cell(self.nodes)
         inb = grid.in_bounds(rc)
-        connected = np.zeros(n_labels + 1, dtype=bool)
-        connected[labels[rc[inb, 0], rc[inb, 1]]] = True
-        connected[0] = False
-        reachable = connected[labels]
+        reachable = connected_to(trav, rc[inb])
         # Cells farther than min_spacing from every node (centre to centre).
         covered = within_distance(rc[inb], grid.shape, p.min_spacing_m, res)
         candidates = reachable & ~covered

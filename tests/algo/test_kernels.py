@@ -9,6 +9,7 @@ from scipy import ndimage
 from rgx.algo.grid import OccupancyGrid
 from rgx.algo.kernels import (
     boxes_touch,
+    connected_to,
     fov_counts,
     near_mask,
     open_unknown_cells,
@@ -137,3 +138,15 @@ def test_open_unknown_cells_matches_labelling() -> None:
         touching[labels[unknown & beside]] = True
         touching[0] = False
         assert np.array_equal(open_unknown_cells(unknown, free), touching[labels])
+
+
+def test_connected_to_matches_labelling() -> None:
+    rng = np.random.default_rng(13)
+    for _ in range(20):
+        mask = rng.random((50, 70)) < rng.uniform(0.3, 0.7)
+        seeds = np.stack([rng.integers(0, 50, 5), rng.integers(0, 70, 5)], axis=1)
+        labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
+        keep = np.zeros(n + 1, dtype=bool)
+        keep[labels[seeds[:, 0], seeds[:, 1]]] = True
+        keep[0] = False
+        assert np.array_equal(connected_to(mask, seeds), keep[labels])
