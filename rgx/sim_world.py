@@ -39,7 +39,7 @@ from scipy.sparse.csgraph import dijkstra
 from rgx.algo.geodesic import grid_graph
 from rgx.algo.grid import OCCUPIED, UNKNOWN, BoolArray, CellArray, FloatArray, OccupancyGrid
 from rgx.algo.rrg import segments_free, traversable_mask
-from rgx.algo.sensor import scan
+from rgx.algo.sensor import scan_window
 from rgx.bus import Bus, Subscription
 from rgx.protocol import (
     GLOBAL,
@@ -701,10 +701,11 @@ class WorldSim:
 
     def _sense(self, robot: _Robot) -> None:
         robot.scan_xy = (robot.x, robot.y)
-        seen = scan(self.truth, (robot.x, robot.y), self.settings.sensor_range_m)
-        new = seen & (robot.known == UNKNOWN)
+        window, seen = scan_window(self.truth, (robot.x, robot.y), self.settings.sensor_range_m)
+        known = robot.known[window]  # a view: written through
+        new = seen & (known == UNKNOWN)
         if new.any():
-            robot.known[new] = self.truth.data[new]
+            known[new] = self.truth.data[window][new]
             robot.map_version += 1
 
     @staticmethod

@@ -7,13 +7,18 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from rgx.algo.geodesic import geodesic_distance
-from rgx.algo.grid import UNKNOWN, BoolArray, FloatArray, OccupancyGrid
+from rgx.algo.grid import OCCUPIED, UNKNOWN, BoolArray, FloatArray, OccupancyGrid
 from rgx.algo.rrg import traversable_mask
+
+
+Window = tuple[slice, slice]
+"""(rows, cols) slices of a grid."""
 
 
 def scan(
@@ -22,36 +27,92 @@ def scan(
     """Cells seen by a 360-degree range sensor at ``xy`` (world metres).
 
     Each beam travels up to ``range_m`` and stops at (and includes) the first occupied cell.
-    ``beams`` defaults to one per cell of arc at full range.
+    ``beams`` defaults to one per cell of arc at full range. The whole-grid mask of
+    :func:`scan_window`.
+    """
+    window, seen = scan_window(truth, xy, range_m, beams)
+    mask = np.zeros(truth.shape, dtype=bool)
+    mask[window] = seen
+    return mask
+
+
+def scan_window(
+    truth: OccupancyGrid, xy: npt.ArrayLike, range_m: float, beams: int | None = None
+) -> tuple[Window, BoolArray]:
+    """The cells :func:`scan` sees, as a window of the grid around the sensor: the
+    ``(rows, cols)`` slices of ``truth`` and the mask of the seen cells in them (every
+    seen cell lies in the window, which is cut to the grid).
+
+    Works in a square of cells around the sensor's cell, big enough for every beam
+    sample, so its cost does not grow with the grid. Cells outside the grid block a beam
+    and are not seen.
     """
     res = truth.resolution
     n_beams = beams or max(8, math.ceil(2 * math.pi * range_m / res))
     steps = max(2, math.ceil(range_m / (0.5 * res)) + 1)
     p = np.asarray(xy, dtype=np.float64)
+    rr: npt.NDArray[np.floating[Any]] | npt.NDArray[np.integer[Any]]
+    cc: npt.NDArray[np.floating[Any]] | npt.NDArray[np.integer[Any]]
     if truth.origin[2] == 0.0:
         # Beam samples as offsets in cells from the sensor (cached): the same cells as
-        # converting every sample point, without building the points.
+        # converting every sample point, without building the points. The cells stay
+        # floats (whole numbers) until they are one flat index.
         off_x, off_y = _beam_offsets(range_m, res, n_beams, steps)
         inv = 1.0 / res
-        rr = np.floor((p[1] - truth.origin[1]) * inv + off_y).astype(np.intp)
-        cc = np.floor((p[0] - truth.origin[0]) * inv + off_x).astype(np.intp)
+        base_r = (p[1] - truth.origin[1]) * inv
+        base_c = (p[0] - truth.origin[0]) * inv
+        rr = np.add(base_r, off_y)
+        cc = np.add(base_c, off_x)
+        np.floor(rr, out=rr)
+        np.floor(cc, out=cc)
+        r_s, c_s = math.floor(base_r), math.floor(base_c)
     else:
         ang = np.linspace(0.0, 2 * math.pi, n_beams, endpoint=False)
         dist = np.linspace(0.0, range_m, steps)
         dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
         rc = truth.world_to_cell(p[None, None, :] + dist[None, :, None] * dirs[:, None, :])
         rr, cc = rc[..., 0], rc[..., 1]
+        r_s, c_s = (int(v) for v in truth.world_to_cell(p))
+    # Every sample lies within `reach` cells of the sensor's cell: at most range_m / res
+    # away, plus one cell for the floor and one for rounding.
+    reach = math.ceil(range_m / res) + 2
+    size = 2 * reach + 1
+    r0, c0 = r_s - reach, c_s - reach
     n_rows, n_cols = truth.shape
-    inside = (rr >= 0) & (rr < n_rows) & (cc >= 0) & (cc < n_cols)
-    flat = np.clip(rr, 0, n_rows - 1) * n_cols + np.clip(cc, 0, n_cols - 1)
-    blocked = ~inside | truth.occupied.reshape(-1)[flat]
+    rows = _cut(r0, size, n_rows)
+    cols = _cut(c0, size, n_cols)
+    # The square: occupied cells of the grid, and the outside, block a beam.
+    blocking = np.ones((size, size), dtype=bool)
+    inner = (slice(rows.start - r0, rows.stop - r0), slice(cols.start - c0, cols.stop - c0))
+    blocking[inner] = truth.data[rows, cols] == OCCUPIED
+    # Flat indices into the square (exact: whole numbers far below 2**53).
+    rr *= size
+    rr += cc
+    rr -= r0 * size + c0
+    idx = rr.astype(np.intp)
+    blocked = blocking.reshape(-1).take(idx)
     # Index of the first blocking sample per beam (steps if none).
-    first = np.where(blocked.any(axis=1), blocked.argmax(axis=1), steps)
-    upto = np.arange(steps)[None, :] <= first[:, None]
-    seen = upto & inside
-    mask = np.zeros(n_rows * n_cols, dtype=bool)
-    mask[flat[seen]] = True
-    return mask.reshape(n_rows, n_cols)
+    first = blocked.argmax(axis=1)
+    first[~blocked[np.arange(n_beams), first]] = steps
+    upto = _upto(steps).take(first, axis=0)
+    # Outside samples land in the square's margin, which is cut off below.
+    seen = np.zeros(size * size, dtype=bool)
+    seen[idx[upto]] = True
+    return (rows, cols), seen.reshape(size, size)[inner]
+
+
+def _cut(start: int, size: int, n: int) -> slice:
+    """``start:start + size`` cut to ``0:n`` (possibly empty)."""
+    a = min(max(0, start), n)
+    return slice(a, max(a, min(n, start + size)))
+
+
+@functools.lru_cache(maxsize=16)
+def _upto(steps: int) -> BoolArray:
+    """(steps + 1, steps): row k marks the samples 0..k of a beam (all for k = steps)."""
+    table = np.arange(steps)[None, :] <= np.arange(steps + 1)[:, None]
+    table.flags.writeable = False
+    return table
 
 
 @functools.lru_cache(maxsize=16)

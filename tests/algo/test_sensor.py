@@ -1,7 +1,9 @@
+import math
+
 import numpy as np
 
 from rgx.algo.grid import OccupancyGrid, grid_from_strings
-from rgx.algo.sensor import partially_explored, reveal, scan
+from rgx.algo.sensor import partially_explored, reveal, scan, scan_window
 
 
 def test_scan_stops_at_the_first_wall():
@@ -39,3 +41,39 @@ def test_reveal_and_partial_exploration():
     share = half.free.sum() / truth.free.sum()
     assert 0.5 <= share < 0.75
     assert half.data[5, 5] == 0 and half.data[50, 95] == -1
+
+
+def _reference_scan(truth: OccupancyGrid, xy: list[float], range_m: float) -> np.ndarray:
+    """The sensor model over the whole grid, sample by sample (the plain version)."""
+    res = truth.resolution
+    n_beams = max(8, math.ceil(2 * math.pi * range_m / res))
+    steps = max(2, math.ceil(range_m / (0.5 * res)) + 1)
+    ang = np.linspace(0.0, 2 * math.pi, n_beams, endpoint=False)
+    dist = np.linspace(0.0, range_m, steps) / res
+    inv = 1.0 / res
+    rr = np.floor((xy[1] - truth.origin[1]) * inv + np.sin(ang)[:, None] * dist).astype(int)
+    cc = np.floor((xy[0] - truth.origin[0]) * inv + np.cos(ang)[:, None] * dist).astype(int)
+    rows, cols = truth.shape
+    seen = np.zeros(truth.shape, dtype=bool)
+    for beam_r, beam_c in zip(rr, cc, strict=True):
+        for r, c in zip(beam_r, beam_c, strict=True):
+            if not (0 <= r < rows and 0 <= c < cols):
+                break
+            seen[r, c] = True
+            if truth.data[r, c] == 100:
+                break
+    return seen
+
+
+def test_scan_matches_the_plain_model_near_edges_and_outside():
+    rng = np.random.default_rng(3)
+    d = np.where(rng.random((40, 60)) < 0.08, 100, 0).astype(np.int8)
+    truth = OccupancyGrid(d, 0.1, (-1.0, 0.5, 0.0))
+    # Inside, at the edges and corners, and off the grid (partly or wholly).
+    for xy in ([2.0, 2.5], [-0.95, 0.55], [4.95, 4.45], [-1.5, 2.0], [3.0, 6.0], [20.0, 20.0]):
+        seen = scan(truth, xy, 1.2)
+        ref = _reference_scan(truth, xy, 1.2)
+        assert (seen == ref).all(), xy
+        window, part = scan_window(truth, xy, 1.2)
+        assert part.shape == truth.data[window].shape
+        assert part.sum() == seen.sum() and seen[window][part].all()
