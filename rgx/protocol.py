@@ -43,6 +43,7 @@ from pydantic import (
     Field,
     PrivateAttr,
     ValidationError,
+    ValidationInfo,
     model_validator,
 )
 
@@ -61,6 +62,8 @@ and of the maps in it. The rest unpacks into Python objects of up to 70 times it
 longest path takes about 190 kB."""
 
 GLOBAL: Final = "global"
+_SOURCE_GRID: Final = "rgx.source_grid"
+"""Validation context key: the grid :meth:`GridPayload.from_grid` encodes."""
 _ROBOT_PATTERN = r"^[a-z][a-z0-9_]{0,31}$"
 
 log = logging.getLogger("rgx.protocol")
@@ -112,10 +115,19 @@ class GridPayload(BaseModel):
     _grid: OccupancyGrid | None = PrivateAttr(default=None)
 
     @model_validator(mode="after")
-    def _decode(self) -> GridPayload:
-        """A grid that decodes is a valid grid: decompress once, here, and keep it."""
+    def _decode(self, info: ValidationInfo) -> GridPayload:
+        """A grid that decodes is a valid grid: decompress once, here, and keep it.
+
+        A payload made by :meth:`from_grid` keeps the grid it was made from instead (a
+        checked grid, and the very cells its bytes hold: nothing to decode). Payloads
+        from the wire (:func:`decode`) always decode.
+        """
         if self.rows * self.cols > MAX_GRID_CELLS:
             raise ValueError(f"grid of {self.rows} x {self.cols} cells is too large")
+        source = info.context.get(_SOURCE_GRID) if isinstance(info.context, dict) else None
+        if isinstance(source, OccupancyGrid):
+            self._grid = source
+            return self
         raw = _inflate(self.data, self.rows * self.cols, "grid")
         data = np.frombuffer(raw, dtype=np.int8).reshape(self.rows, self.cols).copy()
         try:
@@ -126,18 +138,22 @@ class GridPayload(BaseModel):
 
     @classmethod
     def from_grid(cls, grid: OccupancyGrid, level: int = 1) -> GridPayload:
+        """The payload of ``grid``, which it keeps (no decompression to get it back):
+        ``grid`` must not be modified afterwards (rgx treats grids as values)."""
         rows, cols = grid.shape
         raw = np.ascontiguousarray(grid.data).tobytes()
-        return cls(
-            rows=rows,
-            cols=cols,
-            resolution=grid.resolution,
-            origin=grid.origin,
-            data=zlib.compress(raw, level),
-        )
+        fields = {
+            "rows": rows,
+            "cols": cols,
+            "resolution": grid.resolution,
+            "origin": grid.origin,
+            "data": zlib.compress(raw, level),
+        }
+        return cls.model_validate(fields, context={_SOURCE_GRID: grid})
 
     def to_grid(self) -> OccupancyGrid:
-        """The grid (decoded and checked when the payload was validated)."""
+        """The grid (decoded and checked when the payload was validated, or the one it was
+        made from)."""
         assert self._grid is not None
         return self._grid
 

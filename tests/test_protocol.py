@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from rgx.algo.grid import OccupancyGrid, grid_from_strings
 from rgx.maps import builtin_map
@@ -163,6 +164,21 @@ def test_small_grid_keeps_its_geometry() -> None:
     out = back.grid.to_grid()
     assert np.array_equal(out.data, grid.data)
     assert (out.resolution, out.origin) == (0.05, (-2.5, 1.0, 0.5))
+
+
+def test_a_payload_keeps_its_grid_and_bytes_from_elsewhere_always_decode() -> None:
+    grid = builtin_map("campus").grid
+    payload = GridPayload.from_grid(grid)
+    assert payload.to_grid() is grid  # in-process: no decompression round trip
+    fields = payload.model_dump()
+    again = GridPayload.model_validate(fields)  # the same fields, not made by from_grid
+    assert again.to_grid() is not grid
+    assert np.array_equal(again.to_grid().data, grid.data)
+    bad = {**fields, "data": fields["data"][: len(fields["data"]) // 2]}
+    with pytest.raises(ValidationError):
+        GridPayload.model_validate(bad)
+    with pytest.raises(ValidationError):  # a context from outside is no way around it
+        GridPayload.model_validate(bad, context={"rgx.source_grid": "not a grid"})
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (2, 7), (3, 8), (13, 5), (64, 65)])
