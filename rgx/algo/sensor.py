@@ -16,7 +16,6 @@ from rgx.algo.geodesic import geodesic_distance
 from rgx.algo.grid import OCCUPIED, UNKNOWN, BoolArray, FloatArray, OccupancyGrid
 from rgx.algo.rrg import traversable_mask
 
-
 Window = tuple[slice, slice]
 """(rows, cols) slices of a grid."""
 
