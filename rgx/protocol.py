@@ -120,8 +120,11 @@ class GridPayload(BaseModel):
 
         A payload made by :meth:`from_grid` keeps the grid it was made from instead (a
         checked grid, and the very cells its bytes hold: nothing to decode). Payloads
-        from the wire (:func:`decode`) always decode.
+        from the wire (:func:`decode`) always decode. Pydantic runs this again on a
+        payload put into a message: one decoded already is left as it is.
         """
+        if self._grid is not None:
+            return self
         if self.rows * self.cols > MAX_GRID_CELLS:
             raise ValueError(f"grid of {self.rows} x {self.cols} cells is too large")
         source = info.context.get(_SOURCE_GRID) if isinstance(info.context, dict) else None
@@ -170,6 +173,8 @@ class MaskPayload(BaseModel):
 
     @model_validator(mode="after")
     def _decode(self) -> MaskPayload:
+        if self._mask is not None:
+            return self  # decoded already (see GridPayload._decode)
         if self.rows * self.cols > MAX_GRID_CELLS:
             raise ValueError(f"mask of {self.rows} x {self.cols} cells is too large")
         n = self.rows * self.cols

@@ -170,6 +170,8 @@ def test_a_payload_keeps_its_grid_and_bytes_from_elsewhere_always_decode() -> No
     grid = builtin_map("campus").grid
     payload = GridPayload.from_grid(grid)
     assert payload.to_grid() is grid  # in-process: no decompression round trip
+    msg = MapUpdate(source="r1", seq=0, t=0.0, grid=payload)
+    assert msg.grid.to_grid() is grid  # nor when the payload goes into a message
     fields = payload.model_dump()
     again = GridPayload.model_validate(fields)  # the same fields, not made by from_grid
     assert again.to_grid() is not grid
