@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import Field
 
-from rgx.algo.grid import OCCUPIED, UNKNOWN, BoolArray, OccupancyGrid
+from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, BoolArray, OccupancyGrid
 from rgx.algo.partition import open_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
@@ -274,11 +274,12 @@ class ClientCore:
         maps = [m for m in maps if m.shape == base.shape]
         if len(maps) == 1:
             return maps[0]
-        merged = maps[0].data.copy()
+        # The rule of merge_grids (a cell unknown in one map takes another's state; occupied
+        # in any map is occupied) is the largest state, UNKNOWN < FREE < OCCUPIED: one pass.
+        assert UNKNOWN < FREE < OCCUPIED
+        merged = maps[0].data
         for m in maps[1:]:
-            unknown = merged == UNKNOWN
-            merged[unknown] = m.data[unknown]
-            merged[m.data == OCCUPIED] = OCCUPIED
+            merged = np.maximum(merged, m.data)
         return maps[0].with_data(merged)
 
     def on_pose(self, msg: Pose, now: float) -> None:

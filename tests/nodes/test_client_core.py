@@ -1,5 +1,6 @@
 import numpy as np
 
+from rgx.algo.grid import OccupancyGrid, merge_grids
 from rgx.client import ClientCore, ClientSettings
 from rgx.protocol import GLOBAL, Keys, MaskPayload, NavGoal, NavResult, Progress, Subtask
 
@@ -147,3 +148,19 @@ def test_a_goal_subtask_at_the_robot_is_done_without_a_goal():
     core = ready()
     out = core.on_subtask(goal_subtask(3, guide=((1.0, 1.0),)), 0.0)
     assert goals(out) == [] and core.state == "done"
+
+
+def test_the_view_is_the_merge_of_the_global_and_own_maps():
+    rng = np.random.default_rng(5)
+    states = np.array([-1, 0, 100], dtype=np.int8)
+    grids = [
+        OccupancyGrid(states[rng.integers(0, 3, (20, 30))], 0.1, (1.0, 2.0, 0.0)) for _ in "ab"
+    ]
+    core = ClientCore(ClientSettings(robot="r1"))
+    core.on_map(map_msg(GLOBAL, grids[0]), 0.0)
+    core.on_map(map_msg("r1", grids[1]), 0.0)
+    expected = merge_grids(grids)
+    assert core.view is not None and expected is not None
+    assert core.view.data.dtype == np.int8
+    assert np.array_equal(core.view.data, expected.data)
+    assert core.view.same_geometry(expected)
