@@ -426,6 +426,8 @@ class _Robot:
     trajectory: list[tuple[float, float, float]] = field(default_factory=list)
     last_goal: tuple[float, int] = (-math.inf, -1)
     """(t, goal_id) of the newest goal taken: an older one arriving late is ignored."""
+    snapshot: OccupancyGrid | None = None
+    """The known map as a read-only grid, made on demand; None once the map changes."""
 
 
 class WorldSim:
@@ -486,8 +488,14 @@ class WorldSim:
         return tuple(self._robots)
 
     def known(self, robot: str) -> OccupancyGrid:
-        """A copy of the robot's known map (truth values where seen, UNKNOWN elsewhere)."""
-        return self.truth.with_data(self._robots[robot].known.copy())
+        """The robot's known map (truth values where seen, UNKNOWN elsewhere), as a
+        read-only copy: the same grid until the map changes (see :meth:`map_version`)."""
+        r = self._robots[robot]
+        if r.snapshot is None:
+            data = r.known.copy()
+            data.flags.writeable = False
+            r.snapshot = self.truth.with_data(data)
+        return r.snapshot
 
     def map_version(self, robot: str) -> int:
         """Increases whenever the robot's known map changes (for caching encodings)."""
@@ -707,6 +715,7 @@ class WorldSim:
         if new.any():
             known[new] = self.truth.data[window][new]
             robot.map_version += 1
+            robot.snapshot = None
 
     @staticmethod
     def _result(robot: str, goal_id: int, now: float, status: NavStatus, detail: str) -> NavResult:

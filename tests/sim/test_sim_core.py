@@ -295,7 +295,10 @@ def test_a_goal_that_takes_too_long_times_out():
 def test_scanning_grows_the_known_map_but_never_sees_through_walls():
     truth = grid_from_strings(SEALED, 0.25)
     sim = WorldSim(truth, {"r1": (0.6, 0.6, 0.0)}, SimSettings(sensor_range_m=8.0))
-    before = int((sim.known("r1").data != UNKNOWN).sum())
+    first = sim.known("r1")
+    assert sim.known("r1") is first, "the same snapshot while the map does not change"
+    assert not first.data.flags.writeable
+    before = int((first.data != UNKNOWN).sum())
     version = sim.map_version("r1")
     now = 0.0
     for gid, target in enumerate([(7.0, 0.6), (7.0, 4.1), (0.6, 4.1)]):
@@ -304,6 +307,7 @@ def test_scanning_grows_the_known_map_but_never_sees_through_walls():
         assert results[0].status == "reached"
     known = sim.known("r1").data
     assert int((known != UNKNOWN).sum()) > before
+    assert int((first.data != UNKNOWN).sum()) == before, "an old snapshot stays as it was"
     assert sim.map_version("r1") > version
     interior = np.zeros(truth.shape, dtype=bool)
     interior[5:14, 13:22] = True  # the sealed room's free cells (rows counted from the bottom)
