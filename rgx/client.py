@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import Field
 
-from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, BoolArray, OccupancyGrid
+from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, BoolArray, IntArray, OccupancyGrid
 from rgx.algo.partition import open_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
@@ -93,6 +93,13 @@ class Goal:
     sent_t: float
     msg: NavGoal | None = None
     """The message, to send again if the robot does not take it up."""
+    region_cells: IntArray = field(init=False)
+    """Flat indices of the region's cells (none for a guide path), for the checks made at
+    every map."""
+
+    def __post_init__(self) -> None:
+        region = self.region
+        self.region_cells = np.flatnonzero(region) if region is not None else np.zeros(0, np.intp)
 
 
 @dataclass
@@ -257,10 +264,11 @@ class ClientCore:
             and g is not None
             and g.region is not None
             and self.view is not None
+            and g.region.shape == self.view.shape
             and not self.need_plan
         ):
-            cells = int(g.region.sum())
-            known = int((g.region & ~self.view.unknown).sum())
+            cells = g.region_cells.size
+            known = int(np.count_nonzero(np.take(self.view.data, g.region_cells) != UNKNOWN))
             if cells == 0 or known >= self.settings.region_known_replan * cells:
                 self.need_plan = True
 
