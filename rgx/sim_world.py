@@ -39,7 +39,7 @@ from scipy.sparse.csgraph import dijkstra
 from rgx.algo.geodesic import grid_graph
 from rgx.algo.grid import OCCUPIED, UNKNOWN, BoolArray, CellArray, FloatArray, OccupancyGrid
 from rgx.algo.rrg import segments_free, traversable_mask
-from rgx.algo.sensor import scan
+from rgx.algo.sensor import scan_window
 from rgx.bus import Bus, Subscription
 from rgx.protocol import (
     GLOBAL,
@@ -389,6 +389,28 @@ def _shortcut(grid: OccupancyGrid, mask: BoolArray, points: FloatArray) -> Float
     return np.asarray(points[keep], dtype=np.float64)
 
 
+def _traversable_near(grid: OccupancyGrid, radius_m: float, points_xy: FloatArray) -> BoolArray:
+    """:func:`~rgx.algo.rrg.traversable_mask` on the cells around ``points_xy`` (n, 2),
+    False elsewhere: the same mask on every cell of the points' bounding box, two cells
+    added on each side (where the segments between the points run, see
+    :func:`segment_clear`), at a fraction of the cost on a large map.
+
+    A cell's clearance depends only on the occupied cells within ``radius_m`` of it, so
+    the mask of a window that adds that reach on each side is the whole map's inside.
+    """
+    rc = grid.world_to_cell(points_xy)
+    rows, cols = grid.shape
+    reach = math.ceil(radius_m / grid.resolution) + 1 + 2
+    r0, r1 = max(0, int(rc[:, 0].min()) - reach), min(rows, int(rc[:, 0].max()) + reach + 1)
+    c0, c1 = max(0, int(rc[:, 1].min()) - reach), min(cols, int(rc[:, 1].max()) + reach + 1)
+    out = np.zeros(grid.shape, dtype=bool)
+    if r0 < r1 and c0 < c1:
+        # The window as a grid of its own (its place does not matter to the mask).
+        window = OccupancyGrid(grid.data[r0:r1, c0:c1], grid.resolution)
+        out[r0:r1, c0:c1] = traversable_mask(window, radius_m)
+    return out
+
+
 def _path_clear(grid: OccupancyGrid, mask: BoolArray, points: FloatArray) -> bool:
     if points.shape[0] < 2:
         return False
@@ -426,6 +448,8 @@ class _Robot:
     trajectory: list[tuple[float, float, float]] = field(default_factory=list)
     last_goal: tuple[float, int] = (-math.inf, -1)
     """(t, goal_id) of the newest goal taken: an older one arriving late is ignored."""
+    snapshot: OccupancyGrid | None = None
+    """The known map as a read-only grid, made on demand; None once the map changes."""
 
 
 class WorldSim:
@@ -486,8 +510,14 @@ class WorldSim:
         return tuple(self._robots)
 
     def known(self, robot: str) -> OccupancyGrid:
-        """A copy of the robot's known map (truth values where seen, UNKNOWN elsewhere)."""
-        return self.truth.with_data(self._robots[robot].known.copy())
+        """The robot's known map (truth values where seen, UNKNOWN elsewhere), as a
+        read-only copy: the same grid until the map changes (see :meth:`map_version`)."""
+        r = self._robots[robot]
+        if r.snapshot is None:
+            data = r.known.copy()
+            data.flags.writeable = False
+            r.snapshot = self.truth.with_data(data)
+        return r.snapshot
 
     def map_version(self, robot: str) -> int:
         """Increases whenever the robot's known map changes (for caching encodings)."""
@@ -608,16 +638,23 @@ class WorldSim:
         known = self.truth.with_data(self._nav_cells(robot))
         here = (robot.x, robot.y)
         radius = self.settings.robot_radius_m
-        trav = traversable_mask(known, radius) if radius > 0.0 else known.free
+        given = np.asarray(goal.path, dtype=np.float64).reshape(-1, 2)
+        # Checking the given path needs the clearance mask near it only; planning needs
+        # the whole map's (made only then: most goals take the given path).
+        trav = known.free
+        if radius > 0.0:
+            trav = _traversable_near(known, radius, np.vstack([np.asarray(here)[None], given]))
         cell = _cell_of(known, here)
         clear_here = cell is not None and bool(trav[cell])
         mask: BoolArray = trav if clear_here else known.free
         mask_name: PlanMask = "clearance" if clear_here and radius > 0.0 else "free"
-        given = np.asarray(goal.path, dtype=np.float64).reshape(-1, 2)
-        if given.shape[0] >= 2 and _path_clear(known, mask, given):
-            if segment_clear(known, mask, here, given[0]):
-                pts = np.vstack([np.asarray(here)[None, :], given])
-                return "given", PlannedPath(pts, polyline_length(pts), 0.0, mask_name, 0)
+        given_clear = given.shape[0] >= 2 and _path_clear(known, mask, given)
+        if given_clear and segment_clear(known, mask, here, given[0]):
+            pts = np.vstack([np.asarray(here)[None, :], given])
+            return "given", PlannedPath(pts, polyline_length(pts), 0.0, mask_name, 0)
+        if radius > 0.0:
+            trav = traversable_mask(known, radius)
+        if given_clear:
             try:
                 link = plan_path(known, here, given[0], radius, traversable=trav)
             except NoPathError:
@@ -701,11 +738,13 @@ class WorldSim:
 
     def _sense(self, robot: _Robot) -> None:
         robot.scan_xy = (robot.x, robot.y)
-        seen = scan(self.truth, (robot.x, robot.y), self.settings.sensor_range_m)
-        new = seen & (robot.known == UNKNOWN)
+        window, seen = scan_window(self.truth, (robot.x, robot.y), self.settings.sensor_range_m)
+        known = robot.known[window]  # a view: written through
+        new = seen & (known == UNKNOWN)
         if new.any():
-            robot.known[new] = self.truth.data[new]
+            known[new] = self.truth.data[window][new]
             robot.map_version += 1
+            robot.snapshot = None
 
     @staticmethod
     def _result(robot: str, goal_id: int, now: float, status: NavStatus, detail: str) -> NavResult:

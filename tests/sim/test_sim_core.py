@@ -10,12 +10,14 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid, grid_from_strings
+from rgx.algo.rrg import traversable_mask
 from rgx.maps import resolve_map
 from rgx.protocol import GridPayload, NavGoal, NavResult, NavStatus
 from rgx.sim_world import (
     NoPathError,
     SimSettings,
     WorldSim,
+    _traversable_near,
     crossed_cells,
     plan_path,
     segment_clear,
@@ -295,7 +297,10 @@ def test_a_goal_that_takes_too_long_times_out():
 def test_scanning_grows_the_known_map_but_never_sees_through_walls():
     truth = grid_from_strings(SEALED, 0.25)
     sim = WorldSim(truth, {"r1": (0.6, 0.6, 0.0)}, SimSettings(sensor_range_m=8.0))
-    before = int((sim.known("r1").data != UNKNOWN).sum())
+    first = sim.known("r1")
+    assert sim.known("r1") is first, "the same snapshot while the map does not change"
+    assert not first.data.flags.writeable
+    before = int((first.data != UNKNOWN).sum())
     version = sim.map_version("r1")
     now = 0.0
     for gid, target in enumerate([(7.0, 0.6), (7.0, 4.1), (0.6, 4.1)]):
@@ -304,6 +309,7 @@ def test_scanning_grows_the_known_map_but_never_sees_through_walls():
         assert results[0].status == "reached"
     known = sim.known("r1").data
     assert int((known != UNKNOWN).sum()) > before
+    assert int((first.data != UNKNOWN).sum()) == before, "an old snapshot stays as it was"
     assert sim.map_version("r1") > version
     interior = np.zeros(truth.shape, dtype=bool)
     interior[5:14, 13:22] = True  # the sealed room's free cells (rows counted from the bottom)
@@ -432,3 +438,19 @@ def test_navigation_uses_the_shared_team_map_but_sensing_stays_own():
     results, _ = run_until_result(sim)
     assert [(r.goal_id, r.status) for r in results] == [(2, "reached")]
     assert known_is_truth_or_unknown(sim, "r1")
+
+
+def test_the_clearance_mask_near_a_path_is_the_whole_maps_there():
+    rng = np.random.default_rng(11)
+    for trial in range(20):
+        data = np.where(rng.random((60, 90)) < 0.04, 100, 0).astype(np.int8)
+        data[rng.random(data.shape) < 0.2] = -1
+        grid = OccupancyGrid(data, 0.1, (-1.0, 2.0, 0.0))
+        radius = float(rng.choice([0.05, 0.3, 0.55]))
+        points = rng.uniform([-1.5, 1.5], [8.5, 8.5], size=(int(rng.integers(1, 5)), 2))
+        near = _traversable_near(grid, radius, points)
+        full = traversable_mask(grid, radius)
+        rc = grid.world_to_cell(points)
+        r0, r1 = max(0, rc[:, 0].min() - 2), max(0, min(60, rc[:, 0].max() + 3))
+        c0, c1 = max(0, rc[:, 1].min() - 2), max(0, min(90, rc[:, 1].max() + 3))
+        assert np.array_equal(near[r0:r1, c0:c1], full[r0:r1, c0:c1]), trial
