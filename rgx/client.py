@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import Field
 
-from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, BoolArray, IntArray, OccupancyGrid
+from rgx.algo.grid import UNKNOWN, BoolArray, IntArray, OccupancyGrid, merge_grids
 from rgx.algo.partition import open_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
@@ -280,15 +280,7 @@ class ClientCore:
             return None
         base = maps[-1] if self.own_map is None else self.own_map
         maps = [m for m in maps if m.shape == base.shape]
-        if len(maps) == 1:
-            return maps[0]
-        # The rule of merge_grids (a cell unknown in one map takes another's state; occupied
-        # in any map is occupied) is the largest state, UNKNOWN < FREE < OCCUPIED: one pass.
-        assert UNKNOWN < FREE < OCCUPIED
-        merged = maps[0].data
-        for m in maps[1:]:
-            merged = np.maximum(merged, m.data)
-        return maps[0].with_data(merged)
+        return merge_grids(maps)
 
     def on_pose(self, msg: Pose, now: float) -> None:
         if msg.robot == self.robot and (self.pose is None or msg.seq > self.pose.seq):

@@ -25,6 +25,7 @@ from rgx.algo.kernels import valid_cells
 FREE: Final = np.int8(0)
 OCCUPIED: Final = np.int8(100)
 UNKNOWN: Final = np.int8(-1)
+assert UNKNOWN < FREE < OCCUPIED, "merging grids takes the larger state"
 
 CellArray = npt.NDArray[np.int8]
 BoolArray = npt.NDArray[np.bool_]
@@ -97,11 +98,8 @@ class OccupancyGrid:
         differ."""
         if not self.same_geometry(other):
             raise GridError("cannot merge grids of different shape, resolution or origin")
-        data = self.data.copy()
-        unknown = data == UNKNOWN
-        data[unknown] = other.data[unknown]
-        data[other.data == OCCUPIED] = OCCUPIED
-        return self.with_data(data)
+        # That rule is the larger state of the two, as UNKNOWN < FREE < OCCUPIED: one pass.
+        return self.with_data(np.maximum(self.data, other.data))
 
     # -- geometry ---------------------------------------------------------------------
     @property
