@@ -351,50 +351,74 @@ def boxes_touch(a_rc: FloatArray, b_rc: FloatArray, mask: BoolArray) -> BoolArra
 
 
 @njit(**_JIT)  # type: ignore[untyped-decorator]
+def _find(parent: IntArray, i: int) -> int:
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
 def _open_unknown(unknown: BoolArray, free: BoolArray, out: BoolArray) -> None:
+    """Runs of unknown cells along the rows, joined across rows where they overlap
+    (4-connectivity) with a union-find; a component is open when one of its cells has a
+    free 4-neighbour."""
     rows, cols = unknown.shape
-    stack = np.empty(rows * cols, dtype=np.intp)
-    top = 0
+    cap = rows * ((cols + 1) // 2 + 1)
+    run_row = np.empty(cap, dtype=np.intp)
+    run_c0 = np.empty(cap, dtype=np.intp)
+    run_c1 = np.empty(cap, dtype=np.intp)
+    first = np.empty(rows + 1, dtype=np.intp)
+    n = 0
     for r in range(rows):
-        for c in range(cols):
-            if not unknown[r, c] or out[r, c]:
-                continue
-            if (
-                (r > 0 and free[r - 1, c])
-                or (r + 1 < rows and free[r + 1, c])
-                or (c > 0 and free[r, c - 1])
-                or (c + 1 < cols and free[r, c + 1])
-            ):
+        first[r] = n
+        c = 0
+        while c < cols:
+            if unknown[r, c]:
+                c0 = c
+                while c < cols and unknown[r, c]:
+                    c += 1
+                run_row[n] = r
+                run_c0[n] = c0
+                run_c1[n] = c
+                n += 1
+            else:
+                c += 1
+    first[rows] = n
+    parent = np.arange(n)
+    for r in range(1, rows):
+        a, a_end = first[r - 1], first[r]
+        b, b_end = first[r], first[r + 1]
+        while a < a_end and b < b_end:
+            if run_c0[a] < run_c1[b] and run_c0[b] < run_c1[a]:
+                ra, rb = _find(parent, a), _find(parent, b)
+                if ra != rb:
+                    parent[max(ra, rb)] = min(ra, rb)
+            if run_c1[a] < run_c1[b]:
+                a += 1
+            else:
+                b += 1
+    seeded = np.zeros(n, dtype=np.bool_)
+    for k in range(n):
+        r, c0, c1 = run_row[k], run_c0[k], run_c1[k]
+        touch = (c0 > 0 and free[r, c0 - 1]) or (c1 < cols and free[r, c1])
+        c = c0
+        while not touch and c < c1:
+            touch = (r > 0 and free[r - 1, c]) or (r + 1 < rows and free[r + 1, c])
+            c += 1
+        if touch:
+            seeded[_find(parent, k)] = True
+    for k in range(n):
+        if seeded[_find(parent, k)]:
+            r = run_row[k]
+            for c in range(run_c0[k], run_c1[k]):
                 out[r, c] = True
-                stack[top] = r * cols + c
-                top += 1
-                while top > 0:
-                    top -= 1
-                    cell = stack[top]
-                    rr = cell // cols
-                    cc = cell - rr * cols
-                    if rr > 0 and unknown[rr - 1, cc] and not out[rr - 1, cc]:
-                        out[rr - 1, cc] = True
-                        stack[top] = cell - cols
-                        top += 1
-                    if rr + 1 < rows and unknown[rr + 1, cc] and not out[rr + 1, cc]:
-                        out[rr + 1, cc] = True
-                        stack[top] = cell + cols
-                        top += 1
-                    if cc > 0 and unknown[rr, cc - 1] and not out[rr, cc - 1]:
-                        out[rr, cc - 1] = True
-                        stack[top] = cell - 1
-                        top += 1
-                    if cc + 1 < cols and unknown[rr, cc + 1] and not out[rr, cc + 1]:
-                        out[rr, cc + 1] = True
-                        stack[top] = cell + 1
-                        top += 1
 
 
 def open_unknown_cells(unknown: BoolArray, free: BoolArray) -> BoolArray:
     """The ``unknown`` cells 4-connected, through ``unknown`` cells, to an unknown cell
-    with a ``free`` 4-neighbour (a flood fill from those; the same mask as labelling the
-    unknown cells and keeping the components that touch free space)."""
+    with a ``free`` 4-neighbour: the same mask as labelling the unknown cells and keeping
+    the components that touch free space."""
     out = np.zeros(unknown.shape, dtype=bool)
     _open_unknown(
         np.ascontiguousarray(unknown, dtype=np.bool_),
