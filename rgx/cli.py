@@ -906,8 +906,20 @@ def bench_cmd(
         ),
     ] = "measured",
     workers: Annotated[
-        int, typer.Option(min=1, max=256, help="Parallel runs (default: one per core).")
+        int,
+        typer.Option(
+            min=1,
+            max=256,
+            help="Worker processes of the local dask cluster (default: one per core).",
+        ),
     ] = max(1, os.cpu_count() or 1),
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            help="Run on an existing dask cluster instead (tcp://HOST:8786; its workers need "
+            "rgx, not the map files). --workers is then ignored."
+        ),
+    ] = None,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Results folder (must not exist).")
     ] = None,
@@ -988,6 +1000,7 @@ def bench_cmd(
         pictures=pictures,
         resume=resume,
         record=record,
+        scheduler=scheduler,
     )
     total = len(opts.specs())
     command = "rgx bench " + shlex.join(sys.argv[2:]) if len(sys.argv) > 1 else "rgx bench"
@@ -1020,7 +1033,8 @@ def bench_cmd(
         elif progress:
             typer.echo(f"[{n}/{of}] {line}", err=True)
 
-    typer.echo(f"{total} runs on {workers} workers; results in {folder}", err=True)
+    where = f"the dask cluster at {scheduler}" if scheduler else f"{workers} local workers"
+    typer.echo(f"{total} runs on {where}; results in {folder}", err=True)
     try:
         result = run_bench(opts, command=command, on_done=on_done)
     except BenchError as exc:
@@ -1029,9 +1043,10 @@ def bench_cmd(
         if bar is not None:
             bar.stop()
     failed = sum(r.outcome != "complete" for r in result.records)
+    retried = f", {result.retried} retried after a worker died" if result.retried else ""
     typer.echo(
         f"{len(result.records)}/{total} runs in {result.wall_time_s:.0f} s "
-        f"({failed} did not complete); summary: {folder / 'summary.md'}"
+        f"({failed} did not complete{retried}); summary: {folder / 'summary.md'}"
     )
     if result.interrupted:
         raise typer.Exit(130)

@@ -1,31 +1,43 @@
 """``rgx bench``: methods x maps x team sizes x seeds x compute-time modes, in parallel.
 
-Every run is one :class:`~rgx.evaluation.simrun.TeamRun` in a worker process (spawned;
-one per core by default). Each finished run is appended to ``runs.jsonl`` at once, so an
-interrupted benchmark loses nothing that finished; the report (tables, charts, curves,
-overlap pictures) is written from the runs at the end, also after Ctrl-C (which stops the
-runs in progress at once). ``resume`` continues an interrupted benchmark in its folder:
-the runs already in ``runs.jsonl`` are kept and only the missing ones (and those that
-ended in an error) are run.
+Every run is one :class:`~rgx.evaluation.simrun.TeamRun` in a dask task: on a
+``LocalCluster`` of single-threaded worker processes (one per core by default) or on a
+cluster of your own (``scheduler``: ``dask scheduler`` plus ``dask worker --nthreads 1``
+on other machines). The client loads every map and sends it with the runs (a
+:class:`MapData` task per map, an arena task per map and team size), so the workers need
+rgx but not the map files; pictures and recordings come back as bytes and the client
+writes them. Each finished run is appended to ``runs.jsonl`` at once, so an interrupted
+benchmark loses nothing that finished; the report (tables, charts, curves, overlap
+pictures) is written from the runs at the end, also after Ctrl-C (which drops the pending
+runs; on a LocalCluster it stops the runs in progress at once). A worker that dies costs
+only its runs in flight: the scheduler starts them again on another worker, and the
+record counts the retry. ``resume`` continues an interrupted benchmark in its folder: the
+runs already in ``runs.jsonl`` are kept and only the missing ones (and those that ended
+in an error) are run.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import logging
-import multiprocessing
 import os
+import tempfile
 import threading
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+import uuid
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
+from distributed import Client, Future, as_completed
+
+from rgx.algo.grid import OccupancyGrid
 from rgx.evaluation.records import ComputeTime, Method, RunRecord
 from rgx.evaluation.simrun import Arena, RunSpec, make_arena, run_once
-from rgx.maps import BUILTIN_MAPS, resolve_map
+from rgx.maps import BUILTIN_MAPS, Pose, given_map, resolve_map
 
 log = logging.getLogger("rgx.bench")
 
@@ -81,6 +93,9 @@ class BenchOptions:
     """Continue the benchmark in ``out`` (it must hold a ``runs.jsonl``)."""
     record: bool = False
     """An MCAP recording of every run (see :mod:`rgx.record`), in ``out/recordings``."""
+    scheduler: str | None = None
+    """A dask scheduler's address (``tcp://host:8786``) to run on; None: a LocalCluster
+    of ``workers`` processes."""
 
     def specs(self) -> list[RunSpec]:
         return [
@@ -101,24 +116,43 @@ class BenchOptions:
         ]
 
 
-@lru_cache(maxsize=64)
-def _arena(key: tuple[str, int, int, float, float, float]) -> Arena:
-    name, robots, seed, sensor, radius, speed = key
-    return make_arena(
-        RunSpec(
-            map_name=name, robots=robots, seed=seed, sensor_range_m=sensor,
-            robot_radius_m=radius, speed_mps=speed,
-        )
-    )  # fmt: skip
+@dataclass(frozen=True)
+class MapData:
+    """A map as the client loaded it (the truth grid and the start poses): what a worker
+    gets instead of the map's file, which a worker on another machine does not have."""
+
+    name: str
+    grid: OccupancyGrid
+    poses: tuple[Pose, ...]
+
+
+def load_map_data(name: str, seed: int) -> MapData:
+    """``name`` loaded on this machine (``seed``: only the "random" map depends on it)."""
+    grid, poses = resolve_map(name, seed=seed)
+    return MapData(name, grid, tuple(poses))
+
+
+def _map_seed(spec: RunSpec) -> int:
+    # Only the generated "random" map changes with the seed.
+    return spec.seed if spec.map_name == "random" else 0
 
 
 def _arena_key(spec: RunSpec) -> tuple[str, int, int, float, float, float]:
-    # Only the generated "random" map changes with the seed.
-    seed = spec.seed if spec.map_name == "random" else 0
     return (
-        spec.map_name, spec.robots, seed, spec.sensor_range_m, spec.robot_radius_m,
+        spec.map_name, spec.robots, _map_seed(spec), spec.sensor_range_m, spec.robot_radius_m,
         spec.speed_mps,
     )  # fmt: skip
+
+
+def build_arena(data: MapData, spec: RunSpec) -> Arena:
+    """The arena of ``spec`` on the given map (a dask task): :func:`make_arena` itself,
+    with :func:`resolve_map` answering from ``data`` instead of reading a file."""
+    with given_map(data.name, data.grid, data.poses):
+        return make_arena(spec)
+
+
+def _identity(data: MapData) -> MapData:
+    return data
 
 
 def run_key(method: str, map_name: str, robots: int, seed: int, compute_time: str) -> str:
@@ -154,26 +188,65 @@ def _previous_runs(opts: BenchOptions) -> list[RunRecord]:
     return records
 
 
-def run_spec(spec: RunSpec, picture: Path | None, recording: Path | None = None) -> RunRecord:
-    """One run, in a worker (picklable in, picklable out), with its overlap picture saved
-    to ``picture`` and its MCAP recording to ``recording`` if given. Never raises for a bad
-    run: :meth:`TeamRun.run` turns a failure into an "error" record."""
-    from rgx.render import overlap_image, save_png
+@dataclass(frozen=True)
+class RunOutput:
+    """What a run sends back from its worker: the record, and the overlap picture (PNG)
+    and the recording (MCAP) as bytes for the client to write into its results folder
+    (a worker on another machine cannot write there)."""
 
-    arena = _arena(_arena_key(spec))
-    result = run_once(spec, arena, record=recording)
+    record: RunRecord
+    picture: bytes | None = None
+    recording: bytes | None = None
+    attempt: str = ""
+    """This attempt's id, as announced on the start topic (retries are counted from it)."""
+
+
+def run_spec(
+    spec: RunSpec,
+    arena: Arena,
+    *,
+    picture: bool = False,
+    recording: bool = False,
+    start_topic: str | None = None,
+) -> RunOutput:
+    """One run, in a worker (a dask task; picklable in, picklable out). Never raises for a
+    bad run: :meth:`TeamRun.run` turns a failure into an "error" record. ``start_topic``:
+    announce the start on this dask event topic, so the client can count a run started
+    again after its worker died."""
+    from rgx.render import overlap_image
+
+    attempt = uuid.uuid4().hex
+    if start_topic is not None:
+        from distributed import get_worker
+
+        get_worker().log_event(start_topic, {"run": _spec_key(spec), "attempt": attempt})
+    mcap: bytes | None = None
+    if recording:
+        with tempfile.TemporaryDirectory(prefix="rgx-bench-") as tmp:
+            path = Path(tmp) / "run.mcap"
+            result = run_once(spec, arena, record=path)
+            mcap = path.read_bytes()
+    else:
+        result = run_once(spec, arena)
     record = replace(result.record, map=map_label(spec.map_name))
-    if picture is not None:
+    png: bytes | None = None
+    if picture:
         title = (
             f"{record.method} {record.map} {record.robots} robots seed {record.seed} "
             f"({record.compute_time}): AOR {record.aor or 0:.2f}"
         )
-        save_png(overlap_image(arena.truth, result.known_by_robot, title=title), picture)
-    return record
+        buf = io.BytesIO()
+        overlap_image(arena.truth, result.known_by_robot, title=title).save(buf, format="PNG")
+        png = buf.getvalue()
+    return RunOutput(record, png, mcap, attempt)
+
+
+def _spec_key(spec: RunSpec) -> str:
+    return run_key(spec.method, spec.map_name, spec.robots, spec.seed, spec.compute_time)
 
 
 def failed_record(spec: RunSpec, reason: str) -> RunRecord:
-    """The record of a run that produced nothing (its worker died)."""
+    """The record of a run that produced nothing (its workers kept dying under it)."""
     log.error("%s: %s", spec.label, reason)
     return RunRecord(
         method=spec.method, map=map_label(spec.map_name), robots=spec.robots, seed=spec.seed,
@@ -184,19 +257,6 @@ def failed_record(spec: RunSpec, reason: str) -> RunRecord:
     )  # fmt: skip
 
 
-def _init_worker(parent_pid: int) -> None:
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
-
-
-def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
-    """End this worker once its benchmark process is gone (killed, even by SIGKILL): a
-    run nobody will read must not keep a core busy."""
-    while os.getppid() == parent_pid:
-        time.sleep(period_s)
-    os._exit(1)
-
-
 @dataclass
 class BenchResult:
     records: list[RunRecord]
@@ -205,6 +265,64 @@ class BenchResult:
     interrupted: bool
     paths: list[Path]
 
+    @property
+    def retried(self) -> int:
+        """Runs started again because a worker died under them."""
+        return sum(r.retries > 0 for r in self.records)
+
+
+CONNECT_TIMEOUT_S = 5.0
+ALLOWED_FAILURES = 3
+"""A run whose workers died under it this many times ends as an "error" record instead of
+killing worker after worker (dask's ``distributed.scheduler.allowed-failures``; on a
+cluster of your own it is the scheduler's setting, default 3 too)."""
+
+
+def _file_names(spec: RunSpec) -> tuple[str, str]:
+    base = f"{map_label(spec.map_name)}-{spec.robots}r-{spec.method}-{spec.compute_time}"
+    return f"{base}.png", f"{base}-s{spec.seed}.mcap"
+
+
+@contextmanager
+def _dask_client(opts: BenchOptions) -> Iterator[Client]:
+    """A client of the cluster at ``opts.scheduler``, or of a new LocalCluster of
+    ``opts.workers`` single-threaded worker processes (closed at the end)."""
+    import dask.config
+    from distributed import Client, LocalCluster
+
+    if opts.scheduler is not None:
+        try:
+            client = Client(opts.scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise BenchError(f"no dask scheduler answers at {opts.scheduler} ({first})") from None
+        try:
+            yield client
+        finally:
+            client.close(timeout=CONNECT_TIMEOUT_S)
+        return
+    with dask.config.set(
+        {
+            "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+            "distributed.worker.daemon": True,
+        }
+    ):
+        cluster = LocalCluster(
+            n_workers=opts.workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            host="127.0.0.1",
+            memory_limit=0,  # as a run's own process always had: no memory cap
+            silence_logs=logging.ERROR,
+        )
+    client = Client(cluster, set_as_default=False)
+    try:
+        yield client
+    finally:
+        client.close(timeout=CONNECT_TIMEOUT_S)
+        cluster.close(timeout=CONNECT_TIMEOUT_S)
+
 
 def run_bench(
     opts: BenchOptions,
@@ -212,7 +330,8 @@ def run_bench(
     command: str,
     on_done: Callable[[RunRecord, int, int], None] | None = None,
 ) -> BenchResult:
-    """Run every spec (``opts.workers`` processes) and write the results folder."""
+    """Run every spec on dask (a LocalCluster, or the cluster at ``opts.scheduler``) and
+    write the results folder."""
     from rgx.evaluation.report import write_report
 
     specs = opts.specs()
@@ -220,83 +339,133 @@ def run_bench(
     if opts.resume:
         records = _previous_runs(opts)
         finished = {run_key(r.method, r.map, r.robots, r.seed, r.compute_time) for r in records}
-        specs = [
-            s for s in specs
-            if run_key(s.method, s.map_name, s.robots, s.seed, s.compute_time) not in finished
-        ]  # fmt: skip
+        specs = [s for s in specs if _spec_key(s) not in finished]
         log.warning("resuming %s: %d runs done, %d to go", opts.out, len(records), len(specs))
+    elif opts.out.exists():
+        raise BenchError(f"results folder {opts.out} exists; choose another --out")
+    # Connect before making the folder: a scheduler that does not answer leaves nothing.
+    started = time.monotonic()
+    interrupted = False
+    with _dask_client(opts) as client:
+        if not opts.resume:
+            opts.out.mkdir(parents=True)
         (opts.out / "overlap").mkdir(exist_ok=True)
         if opts.record:
             (opts.out / "recordings").mkdir(exist_ok=True)
-    else:
-        if opts.out.exists():
-            raise BenchError(f"results folder {opts.out} exists; choose another --out")
-        opts.out.mkdir(parents=True)
-        (opts.out / "overlap").mkdir()
-        if opts.record:
-            (opts.out / "recordings").mkdir()
-    total = len(records) + len(specs)
-    first_seed = opts.seeds[0]
-    started = time.monotonic()
-    interrupted = False
-    ctx = multiprocessing.get_context("spawn")
-    jsonl = (opts.out / "runs.jsonl").open("a", encoding="utf-8")
-    pool = ProcessPoolExecutor(
-        max_workers=opts.workers,
-        mp_context=ctx,
-        initializer=_init_worker,
-        initargs=(os.getpid(),),
-    )
-    try:
-        pending: dict[Future[RunRecord], RunSpec] = {}
-        queue = list(reversed(specs))
-
-        def submit() -> None:
-            while queue and len(pending) < 2 * opts.workers:
-                spec = queue.pop()
-                picture = None
-                if opts.pictures and spec.seed == first_seed:
-                    name = (
-                        f"{map_label(spec.map_name)}-{spec.robots}r-{spec.method}-"
-                        f"{spec.compute_time}.png"
-                    )
-                    picture = opts.out / "overlap" / name
-                recording = None
-                if opts.record:
-                    label = (
-                        f"{map_label(spec.map_name)}-{spec.robots}r-{spec.method}-"
-                        f"{spec.compute_time}-s{spec.seed}.mcap"
-                    )
-                    recording = opts.out / "recordings" / label
-                pending[pool.submit(run_spec, spec, picture, recording)] = spec
-
-        submit()
-        while pending:
-            # A timeout, so that a signal (Ctrl-C, SIGTERM) is handled promptly.
-            done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-            for fut in done:
-                spec = pending.pop(fut)
-                try:
-                    record = fut.result()
-                except Exception as exc:  # the worker itself died
-                    record = failed_record(spec, f"worker failed: {type(exc).__name__}: {exc}")
+        total = len(records) + len(specs)
+        jsonl = (opts.out / "runs.jsonl").open("a", encoding="utf-8")
+        futures: dict[Future[RunOutput], RunSpec] = {}
+        starts = _Starts(client)
+        try:
+            _submit(client, opts, specs, futures, starts.topic)
+            for fut in as_completed(list(futures), loop=client.loop):
+                spec = futures.pop(fut)
+                record = _finish(fut, spec, opts, starts)
+                fut.release()
                 records.append(record)
                 jsonl.write(json.dumps(record.to_json()) + "\n")
                 jsonl.flush()
                 if on_done is not None:
                     on_done(record, len(records), total)
-            submit()
-    except KeyboardInterrupt:
-        interrupted = True
-        log.warning("interrupted: writing the report for the %d finished runs", len(records))
-        # Runs in progress would otherwise finish first (minutes on a large map): the
-        # executor's exit handler waits for them.
-        for child in multiprocessing.active_children():
-            child.terminate()
-    finally:
-        pool.shutdown(wait=not interrupted, cancel_futures=True)
-        jsonl.close()
+        except KeyboardInterrupt:
+            interrupted = True
+            log.warning("interrupted: writing the report for the %d finished runs", len(records))
+            # Pending runs are dropped; on a LocalCluster closing it stops the runs in
+            # progress at once (on a cluster of your own they finish, unread).
+            client.cancel(list(futures), force=True)
+        finally:
+            starts.close()
+            jsonl.close()
     wall = time.monotonic() - started
     note = command + (" (interrupted)" if interrupted else "")
     paths = write_report(records, opts.out, command=note, wall_time_s=wall)
     return BenchResult(records, opts.out, wall, interrupted, paths)
+
+
+def _submit(
+    client: Client,
+    opts: BenchOptions,
+    specs: Sequence[RunSpec],
+    futures: dict[Future[RunOutput], RunSpec],
+    topic: str,
+) -> None:
+    """Submit every run, after one task per map (carrying the map loaded here) and one
+    arena task per map and team size (built once on the cluster, fetched by the workers
+    that need it). Both are ordinary tasks, not scattered data: a worker that dies with
+    them loses nothing, the scheduler computes them again."""
+    first_seed = opts.seeds[0]
+    maps: dict[tuple[str, int], Future[MapData]] = {}
+    arenas: dict[tuple[str, int, int, float, float, float], Future[Arena]] = {}
+    for spec in specs:
+        mkey = (spec.map_name, _map_seed(spec))
+        if mkey not in maps:
+            data = load_map_data(spec.map_name, _map_seed(spec))
+            maps[mkey] = client.submit(
+                _identity, data, pure=False, key=f"rgx-map-{uuid.uuid4().hex}"
+            )
+        akey = _arena_key(spec)
+        if akey not in arenas:
+            arenas[akey] = client.submit(
+                build_arena, maps[mkey], replace(spec, seed=_map_seed(spec)),
+                pure=False, key=f"rgx-arena-{uuid.uuid4().hex}",
+            )  # fmt: skip
+        fut = client.submit(
+            run_spec, spec, arenas[akey],
+            picture=opts.pictures and spec.seed == first_seed, recording=opts.record,
+            start_topic=topic, pure=False, key=f"rgx-run-{uuid.uuid4().hex}",
+        )  # fmt: skip
+        futures[fut] = spec
+
+
+class _Starts:
+    """Every run's attempts, from the start events its tasks announce (a run whose worker
+    died under it starts again elsewhere: two attempts, one retry)."""
+
+    def __init__(self, client: Client) -> None:
+        self.client = client
+        self.topic = f"rgx-bench-start-{uuid.uuid4().hex}"
+        self._lock = threading.Lock()
+        self._attempts: dict[str, set[str]] = {}
+        client.subscribe_topic(self.topic, self._on_event)
+
+    def _on_event(self, event: tuple[float, Any]) -> None:
+        msg = event[1]
+        with self._lock:
+            self._attempts.setdefault(str(msg["run"]), set()).add(str(msg["attempt"]))
+
+    def retries(self, run: str, attempt: str | None) -> int:
+        """Attempts of ``run`` beyond one (``attempt``: the one that finished, which may
+        finish before its start event arrives)."""
+        with self._lock:
+            seen = set(self._attempts.get(run, ()))
+        if attempt is not None:
+            seen.add(attempt)
+        return max(0, len(seen) - 1)
+
+    def close(self) -> None:
+        with suppress(Exception):  # the cluster may be gone already (Ctrl-C)
+            self.client.unsubscribe_topic(self.topic)
+
+
+def _finish(
+    fut: Future[RunOutput], spec: RunSpec, opts: BenchOptions, starts: _Starts
+) -> RunRecord:
+    """A finished task's record, with its retries; its picture and recording written to
+    the results folder."""
+    from rgx.fileio import atomic_write
+
+    key = _spec_key(spec)
+    try:
+        out: RunOutput = fut.result()
+    except Exception as exc:  # KilledWorker: its workers kept dying under it
+        record = failed_record(spec, f"worker failed: {type(exc).__name__}: {exc}")
+        return replace(record, retries=starts.retries(key, None))
+    picture, recording = _file_names(spec)
+    if out.picture is not None:
+        atomic_write(opts.out / "overlap" / picture, out.picture)
+    if out.recording is not None:
+        atomic_write(opts.out / "recordings" / recording, out.recording)
+    record = replace(out.record, retries=starts.retries(key, out.attempt))
+    if record.retries:
+        log.warning("%s: started again after its worker died (%d)", spec.label, record.retries)
+    return record

@@ -78,6 +78,9 @@ class RunRecord:
     """Why the run ended as it did (the center's reason, the error, the cap)."""
     curve: list[tuple[float, float]] = field(default_factory=list)
     """(t [s], known share of the observable area), one sample per simulated second."""
+    retries: int = 0
+    """How many times the run was started again because its worker died under it (the
+    run itself is the same: a run is a function of its spec)."""
 
     @property
     def aet_over_lower_bound(self) -> float | None:

@@ -462,8 +462,10 @@ def summary_markdown(
     command: str,
     wall_time_s: float | None,
     run_time_s: float | None = None,
+    records: Sequence[RunRecord] = (),
 ) -> str:
-    """The benchmark summary as Markdown: header, one table per group, then the headline.
+    """The benchmark summary as Markdown: header, one table per group, the headline, then
+    the speed of the runs (from ``records``, when given).
 
     ``wall_time_s``: this invocation's wall time; ``run_time_s``: the sum of every run's
     own wall time (the whole benchmark's cost in worker-seconds, also when it was run in
@@ -491,7 +493,8 @@ def summary_markdown(
             else ""
         )
         + f"Runs: {n_runs}, {n_ok} succeeded"
-        + (f", **{n_runs - n_ok} failed** (see below each table)." if n_ok < n_runs else "."),
+        + (f", **{n_runs - n_ok} failed** (see below each table)." if n_ok < n_runs else ".")
+        + _retried_note(records),
         "",
         "Means ± sample standard deviations are over the *successful* runs only (column "
         "*succeeded*; ⚠ marks a method with a failed run). AET: simulated seconds until the "
@@ -522,7 +525,71 @@ def summary_markdown(
     ]
     lines = [h.line() for h in headlines(groups)]
     parts += [f"- {x}" for x in lines] if lines else ["No runs."]
+    if records:
+        parts += ["", *speed_section(records, wall_time_s)]
     return "\n".join(parts) + "\n"
+
+
+def _retried_note(records: Sequence[RunRecord]) -> str:
+    retried = [r for r in records if r.retries > 0]
+    if not retried:
+        return ""
+    again = sum(r.retries for r in retried)
+    return (
+        f" {len(retried)} {_plural(len(retried), 'run')} retried after a worker died "
+        f"({again} {_plural(again, 'restart')}; a run is a function of its spec, so its record is "
+        "the same)."
+    )
+
+
+def sim_speed(record: RunRecord) -> float | None:
+    """Simulated seconds per wall-clock second of one run (None for a run that did not
+    run: a failed worker's record has no wall time)."""
+    if record.wall_time_s <= 0 or record.sim_time_s <= 0:
+        return None
+    return record.sim_time_s / record.wall_time_s
+
+
+def speed_section(records: Sequence[RunRecord], wall_time_s: float | None) -> list[str]:
+    """The speed of the runs: per method and compute-time mode, simulated seconds per
+    wall-clock second of each run (median, range); the sweep's wall time."""
+    run_time_s = sum(r.wall_time_s for r in records)
+    if wall_time_s is not None and wall_time_s > 0:
+        sweep = (
+            f"Sweep wall time: {wall_time_s:.1f} s for {len(records)} "
+            f"{_plural(len(records), 'run')} "
+            f"({run_time_s:.1f} s of runs: {run_time_s / wall_time_s:.2f} runs at a time on "
+            "average)."
+        )
+    else:
+        sweep = "Sweep wall time: not recorded (report made again from the runs)."
+    out = [
+        "## Speed",
+        "",
+        sweep,
+        "",
+        "Simulated seconds per wall-clock second of each run (sim time / the run's own wall "
+        "time; it depends on the machine and its load, not only on the method).",
+        "",
+        "| method | compute | runs | median | min | max | sim time [s] | run wall time [s] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    keys = sorted(
+        {(r.method, r.compute_time) for r in records},
+        key=lambda k: (_method_order(k[0]), _compute_order(k[1])),
+    )
+    for method, mode in keys:
+        mine = [r for r in records if r.method == method and r.compute_time == mode]
+        speeds = [v for r in mine if (v := sim_speed(r)) is not None]
+        if speeds:
+            cells = f"{statistics.median(speeds):.1f} | {min(speeds):.1f} | {max(speeds):.1f}"
+        else:
+            cells = "- | - | -"
+        out.append(
+            f"| {method} | {mode} | {len(mine)} | {cells} | "
+            f"{sum(r.sim_time_s for r in mine):.0f} | {sum(r.wall_time_s for r in mine):.1f} |"
+        )
+    return out
 
 
 # -- plots -----------------------------------------------------------------------------------
@@ -704,7 +771,9 @@ def write_report(
     paths = write_runs(records, out)
     groups = summarise(records)
     run_time_s = sum(r.wall_time_s for r in records)
-    md = summary_markdown(groups, command=command, wall_time_s=wall_time_s, run_time_s=run_time_s)
+    md = summary_markdown(
+        groups, command=command, wall_time_s=wall_time_s, run_time_s=run_time_s, records=records
+    )
     paths.append(atomic_write(out / "summary.md", md.encode()))
     for mode in COMPUTE_TIMES:
         if any(g.compute_time == mode for g in groups):

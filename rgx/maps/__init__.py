@@ -8,6 +8,7 @@ from rgx.maps.builtin import (
     builtin_map,
     clearance_m,
     default_start_poses,
+    given_map,
     reachable_free,
     resolve_map,
 )
@@ -31,6 +32,7 @@ __all__ = [
     "builtin_map",
     "clearance_m",
     "default_start_poses",
+    "given_map",
     "load_map",
     "reachable_free",
     "resolve_map",

@@ -31,7 +31,9 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
@@ -54,6 +56,7 @@ __all__ = [
     "builtin_map",
     "clearance_m",
     "default_start_poses",
+    "given_map",
     "reachable_free",
     "resolve_map",
 ]
@@ -157,6 +160,25 @@ def builtin_map(name: str, seed: int | None = None) -> BuiltinMap:
 # -- map resolution --------------------------------------------------------------------
 
 
+_GIVEN: ContextVar[dict[str, tuple[OccupancyGrid, tuple[Pose, ...]]] | None] = ContextVar(
+    "rgx_given_maps", default=None
+)
+
+
+@contextmanager
+def given_map(name: str, grid: OccupancyGrid, poses: tuple[Pose, ...]) -> Iterator[None]:
+    """Within the block (this thread or task only), :func:`resolve_map` of ``name`` returns
+    ``(grid, poses)`` without reading or generating anything: a benchmark worker on another
+    machine gets the map the client loaded, not the file (which it may not have)."""
+    given = dict(_GIVEN.get() or {})
+    given[name] = (grid, poses)
+    token = _GIVEN.set(given)
+    try:
+        yield
+    finally:
+        _GIVEN.reset(token)
+
+
 def resolve_map(
     name_or_path: str | os.PathLike[str], *, seed: int | None = None
 ) -> tuple[OccupancyGrid, tuple[Pose, ...]]:
@@ -176,7 +198,12 @@ def resolve_map(
     Raises:
         UnknownMapError: a string that is neither a built-in name nor an existing file.
         MapFormatError: the file is broken, or its start poses are not on connected free cells.
+
+    Inside :func:`given_map` for this name, the given map is returned instead.
     """
+    given = _GIVEN.get()
+    if given is not None and os.fspath(name_or_path) in given:
+        return given[os.fspath(name_or_path)]
     if isinstance(name_or_path, str) and name_or_path in BUILTIN_MAPS:
         bm = builtin_map(name_or_path, seed)
         return bm.grid, bm.start_poses
