@@ -129,6 +129,8 @@ def test_bench_records_every_run_on_request(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_workers_end_when_the_benchmark_process_is_killed(tmp_path: Path) -> None:
+    """The LocalCluster's worker processes (spawned by the nannies that live in the rgx
+    bench process) end when it is SIGKILLed: dask's worker process watches its parent."""
     import os
     import signal
     import subprocess
@@ -245,3 +247,42 @@ def test_ctrl_c_stops_the_runs_in_progress_and_writes_the_report(tmp_path: Path)
     assert time.monotonic() - sent < 8.0, "the run in progress was stopped, not awaited"
     assert proc.returncode == 130, err[-2000:]
     assert len(read_runs(out)) == 1 and (out / "summary.md").is_file()
+
+
+def test_a_worker_builds_the_arena_from_the_map_the_client_sent(tmp_path: Path) -> None:
+    from rgx.evaluation.bench import build_arena, load_map_data
+    from rgx.evaluation.simrun import make_arena
+
+    room = small_room(tmp_path)
+    spec = RunSpec(map_name=str(room), robots=2)
+    data = load_map_data(str(room), 0)
+    want = make_arena(spec)
+    room.unlink()
+    room.with_suffix(".pgm").unlink()  # the worker has no map file
+    got = build_arena(data, spec)
+    assert got.starts == want.starts and got.bound == want.bound
+    assert np.array_equal(got.truth.data, want.truth.data)
+    assert np.array_equal(got.observable, want.observable)
+    with pytest.raises(Exception, match="room"):
+        make_arena(spec)  # outside the task, the file is read (and gone)
+
+
+def test_a_scheduler_that_does_not_answer_is_one_error_line(tmp_path: Path) -> None:
+    import socket
+    import time
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    started = time.monotonic()
+    res = CliRunner().invoke(
+        app,
+        ["bench", "--maps", "empty", "--robots", "1", "--methods", "rgx", "--trials", "1",
+         "--scheduler", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "r")],
+    )  # fmt: skip
+    assert time.monotonic() - started < 20
+    assert res.exit_code == 2, res.output
+    errors = [line for line in res.output.splitlines() if line.startswith("rgx: error:")]
+    assert len(errors) == 1 and f"no dask scheduler answers at tcp://127.0.0.1:{port}" in errors[0]
+    assert "Traceback" not in res.output
+    assert not (tmp_path / "r").exists()
