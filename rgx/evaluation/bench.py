@@ -297,6 +297,8 @@ def _dask_client(opts: BenchOptions) -> Iterator[Client]:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise BenchError(f"no dask scheduler answers at {opts.scheduler} ({first})") from None
         try:
+            if not client.nthreads():
+                log.warning("the dask cluster at %s has no workers yet: runs wait", opts.scheduler)
             yield client
         finally:
             client.close(timeout=CONNECT_TIMEOUT_S)
@@ -304,14 +306,20 @@ def _dask_client(opts: BenchOptions) -> Iterator[Client]:
     with dask.config.set(
         {
             "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
-            "distributed.worker.daemon": True,
+            # The nanny would start each worker with MALLOC_TRIM_THRESHOLD_=65536: glibc
+            # then gives memory back to the system at every free, and a run, which
+            # allocates and frees grids all the time, spends its time in page faults
+            # (twice the wall time of a run on a loaded machine). Unset: glibc's default,
+            # as a run's own process always had.
+            "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
         }
     ):
         cluster = LocalCluster(
             n_workers=opts.workers,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            dashboard_address=None,  # no dashboard; its HTTP server (health) on any port:
+            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
             host="127.0.0.1",
             memory_limit=0,  # as a run's own process always had: no memory cap
             silence_logs=logging.ERROR,

@@ -286,3 +286,23 @@ def test_a_scheduler_that_does_not_answer_is_one_error_line(tmp_path: Path) -> N
     assert len(errors) == 1 and f"no dask scheduler answers at tcp://127.0.0.1:{port}" in errors[0]
     assert "Traceback" not in res.output
     assert not (tmp_path / "r").exists()
+
+
+def _malloc_trim() -> str | None:
+    import os
+
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_")
+
+
+@pytest.mark.slow
+def test_local_workers_run_with_the_default_malloc_trimming(tmp_path: Path) -> None:
+    """dask's nanny would set MALLOC_TRIM_THRESHOLD_=65536 in every worker: glibc then
+    returns memory at every free, and a run took twice as long on a loaded machine."""
+    from rgx.evaluation.bench import _dask_client
+
+    opts = BenchOptions(
+        methods=("rgx",), maps=("empty",), robots=(1,), seeds=(0,), compute_times=("ignored",),
+        out=tmp_path / "r", workers=1,
+    )  # fmt: skip
+    with _dask_client(opts) as client:
+        assert set(client.run(_malloc_trim).values()) == {None}
