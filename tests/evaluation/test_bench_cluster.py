@@ -71,6 +71,11 @@ def cluster(tmp_path: Path) -> Iterator[Cluster]:
     cwd = tmp_path / "cluster" / "cwd"
     cwd.mkdir(parents=True)
     address = f"tcp://127.0.0.1:{free_port()}"
+    config = tmp_path / "cluster" / "dask"
+    config.mkdir()
+    (config / "rgx.yaml").write_text(  # as deploy/README.md says
+        "distributed:\n  nanny:\n    pre-spawn-environ:\n      MALLOC_TRIM_THRESHOLD_: null\n"
+    )
     log = (tmp_path / "cluster" / "log.txt").open("wb")
     c = Cluster(address, cwd)
     dask = [sys.executable, "-m", "dask"]
@@ -84,10 +89,13 @@ def cluster(tmp_path: Path) -> Iterator[Cluster]:
             c.procs.append(subprocess.Popen(
                 [*dask, "worker", address, "--nthreads", "1", "--host", "127.0.0.1",
                  "--no-dashboard", "--memory-limit", "0", "--local-directory", str(cwd)],
-                cwd=cwd, env=env(), stdout=log, stderr=subprocess.STDOUT,
+                cwd=cwd, env={**env(), "DASK_CONFIG": str(config)}, stdout=log,
+                stderr=subprocess.STDOUT,
             ))  # fmt: skip
         with c.client() as client:
             client.wait_for_workers(2, timeout=60)
+            trim = client.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_"))
+            assert set(trim.values()) == {None}, "the config file took no effect"
         yield c
     finally:
         for p in reversed(c.procs):
