@@ -312,6 +312,9 @@ def _dask_client(opts: BenchOptions) -> Iterator[Client]:
             # (twice the wall time of a run on a loaded machine). Unset: glibc's default,
             # as a run's own process always had.
             "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+            # The statistical profiler samples every thread's stack every 10 ms, for a
+            # dashboard nobody looks at here: a run's time it would take.
+            "distributed.worker.profile.enabled": False,
         }
     ):
         cluster = LocalCluster(

@@ -294,10 +294,17 @@ def _malloc_trim() -> str | None:
     return os.environ.get("MALLOC_TRIM_THRESHOLD_")
 
 
+def _profiling() -> bool:
+    import dask.config
+
+    return bool(dask.config.get("distributed.worker.profile.enabled"))
+
+
 @pytest.mark.slow
 def test_local_workers_run_with_the_default_malloc_trimming(tmp_path: Path) -> None:
     """dask's nanny would set MALLOC_TRIM_THRESHOLD_=65536 in every worker: glibc then
-    returns memory at every free, and a run took twice as long on a loaded machine."""
+    returns memory at every free, and a run took twice as long on a loaded machine. Nor
+    do the workers profile themselves (no dashboard to show it)."""
     from rgx.evaluation.bench import _dask_client
 
     opts = BenchOptions(
@@ -306,3 +313,4 @@ def test_local_workers_run_with_the_default_malloc_trimming(tmp_path: Path) -> N
     )  # fmt: skip
     with _dask_client(opts) as client:
         assert set(client.run(_malloc_trim).values()) == {None}
+        assert set(client.run(_profiling).values()) == {False}
