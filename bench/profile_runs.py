@@ -7,7 +7,8 @@ Each run is one :class:`rgx.evaluation.simrun.TeamRun` with plan time ignored, u
 cProfile, in this process; the arena (lower bound, observable area) is built outside the
 profile, as ``rgx bench`` builds it once per map and team size. Prints, per run, the
 simulated seconds per wall-second (with the profiler's own overhead, so a lower figure
-than an unprofiled run) and the functions with the most cumulative and internal time.
+than an unprofiled run) and the functions with the most cumulative and internal time;
+``--aggregate`` sums one profile over all the runs instead.
 """
 
 from __future__ import annotations
@@ -31,12 +32,16 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--out", type=Path, help="also write the report to this file")
+    ap.add_argument(
+        "--aggregate", action="store_true", help="one profile over all the runs (as well)"
+    )
     args = ap.parse_args()
 
     from rgx.evaluation.bench import expand_maps
     from rgx.evaluation.simrun import RunSpec, TeamRun, make_arena
 
     text = io.StringIO()
+    total = cProfile.Profile()
     command = "python bench/profile_runs.py " + " ".join(sys.argv[1:])
     print(f"# {command}\n", file=text)
     for name in expand_maps(args.maps.split(",")):
@@ -51,7 +56,7 @@ def main() -> int:
                 )
                 arena = make_arena(spec)
                 run = TeamRun(spec, arena)
-                prof = cProfile.Profile()
+                prof = total if args.aggregate else cProfile.Profile()
                 t0 = time.perf_counter()
                 prof.enable()
                 result = run.run()
@@ -65,19 +70,27 @@ def main() -> int:
                     "client plans\n",
                     file=text,
                 )
-                for order in ("cumulative", "tottime"):
-                    buf = io.StringIO()
-                    stats = pstats.Stats(prof, stream=buf)
-                    stats.strip_dirs().sort_stats(order).print_stats(args.top)
-                    body = buf.getvalue()
-                    start = body.find("   ncalls")
-                    print(f"### by {order}\n\n```\n{body[start:].rstrip()}\n```\n", file=text)
+                if not args.aggregate:
+                    _print_stats(prof, args.top, text)
+    if args.aggregate:
+        print("## All the runs together\n", file=text)
+        _print_stats(total, args.top, text)
     report = text.getvalue()
     print(report)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(report, encoding="utf-8")
     return 0
+
+
+def _print_stats(prof: cProfile.Profile, top: int, text: io.StringIO) -> None:
+    for order in ("cumulative", "tottime"):
+        buf = io.StringIO()
+        stats = pstats.Stats(prof, stream=buf)
+        stats.strip_dirs().sort_stats(order).print_stats(top)
+        body = buf.getvalue()
+        start = body.find("   ncalls")
+        print(f"### by {order}\n\n```\n{body[start:].rstrip()}\n```\n", file=text)
 
 
 if __name__ == "__main__":
