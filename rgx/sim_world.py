@@ -389,28 +389,6 @@ def _shortcut(grid: OccupancyGrid, mask: BoolArray, points: FloatArray) -> Float
     return np.asarray(points[keep], dtype=np.float64)
 
 
-def _traversable_near(grid: OccupancyGrid, radius_m: float, points_xy: FloatArray) -> BoolArray:
-    """:func:`~rgx.algo.rrg.traversable_mask` on the cells around ``points_xy`` (n, 2),
-    False elsewhere: the same mask on every cell of the points' bounding box, two cells
-    added on each side (where the segments between the points run, see
-    :func:`segment_clear`), at a fraction of the cost on a large map.
-
-    A cell's clearance depends only on the occupied cells within ``radius_m`` of it, so
-    the mask of a window that adds that reach on each side is the whole map's inside.
-    """
-    rc = grid.world_to_cell(points_xy)
-    rows, cols = grid.shape
-    reach = math.ceil(radius_m / grid.resolution) + 1 + 2
-    r0, r1 = max(0, int(rc[:, 0].min()) - reach), min(rows, int(rc[:, 0].max()) + reach + 1)
-    c0, c1 = max(0, int(rc[:, 1].min()) - reach), min(cols, int(rc[:, 1].max()) + reach + 1)
-    out = np.zeros(grid.shape, dtype=bool)
-    if r0 < r1 and c0 < c1:
-        # The window as a grid of its own (its place does not matter to the mask).
-        window = OccupancyGrid(grid.data[r0:r1, c0:c1], grid.resolution)
-        out[r0:r1, c0:c1] = traversable_mask(window, radius_m)
-    return out
-
-
 def _path_clear(grid: OccupancyGrid, mask: BoolArray, points: FloatArray) -> bool:
     if points.shape[0] < 2:
         return False
@@ -639,11 +617,7 @@ class WorldSim:
         here = (robot.x, robot.y)
         radius = self.settings.robot_radius_m
         given = np.asarray(goal.path, dtype=np.float64).reshape(-1, 2)
-        # Checking the given path needs the clearance mask near it only; planning needs
-        # the whole map's (made only then: most goals take the given path).
-        trav = known.free
-        if radius > 0.0:
-            trav = _traversable_near(known, radius, np.vstack([np.asarray(here)[None], given]))
+        trav = traversable_mask(known, radius) if radius > 0.0 else known.free
         cell = _cell_of(known, here)
         clear_here = cell is not None and bool(trav[cell])
         mask: BoolArray = trav if clear_here else known.free
@@ -652,8 +626,6 @@ class WorldSim:
         if given_clear and segment_clear(known, mask, here, given[0]):
             pts = np.vstack([np.asarray(here)[None, :], given])
             return "given", PlannedPath(pts, polyline_length(pts), 0.0, mask_name, 0)
-        if radius > 0.0:
-            trav = traversable_mask(known, radius)
         if given_clear:
             try:
                 link = plan_path(known, here, given[0], radius, traversable=trav)

@@ -10,14 +10,12 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid, grid_from_strings
-from rgx.algo.rrg import traversable_mask
 from rgx.maps import resolve_map
 from rgx.protocol import GridPayload, NavGoal, NavResult, NavStatus
 from rgx.sim_world import (
     NoPathError,
     SimSettings,
     WorldSim,
-    _traversable_near,
     crossed_cells,
     plan_path,
     segment_clear,
@@ -438,19 +436,3 @@ def test_navigation_uses_the_shared_team_map_but_sensing_stays_own():
     results, _ = run_until_result(sim)
     assert [(r.goal_id, r.status) for r in results] == [(2, "reached")]
     assert known_is_truth_or_unknown(sim, "r1")
-
-
-def test_the_clearance_mask_near_a_path_is_the_whole_maps_there():
-    rng = np.random.default_rng(11)
-    for trial in range(20):
-        data = np.where(rng.random((60, 90)) < 0.04, 100, 0).astype(np.int8)
-        data[rng.random(data.shape) < 0.2] = -1
-        grid = OccupancyGrid(data, 0.1, (-1.0, 2.0, 0.0))
-        radius = float(rng.choice([0.05, 0.3, 0.55]))
-        points = rng.uniform([-1.5, 1.5], [8.5, 8.5], size=(int(rng.integers(1, 5)), 2))
-        near = _traversable_near(grid, radius, points)
-        full = traversable_mask(grid, radius)
-        rc = grid.world_to_cell(points)
-        r0, r1 = max(0, rc[:, 0].min() - 2), max(0, min(60, rc[:, 0].max() + 3))
-        c0, c1 = max(0, rc[:, 1].min() - 2), max(0, min(90, rc[:, 1].max() + 3))
-        assert np.array_equal(near[r0:r1, c0:c1], full[r0:r1, c0:c1]), trial
