@@ -897,7 +897,16 @@ def bench_cmd(
     robots: Annotated[str, typer.Option("--robots", "-n", help="Team sizes, comma-separated.")] = (
         "1,2,4"
     ),
-    trials: Annotated[int, typer.Option(min=1, max=1000, help="Seeds 0..trials-1 per case.")] = 5,
+    trials: Annotated[
+        int, typer.Option(min=1, max=1000, help="Seeds per case: first-seed onwards.")
+    ] = 5,
+    first_seed: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="The first seed (tune on some seeds, report on fresh ones: --first-seed 5).",
+        ),
+    ] = 0,
     compute_time: Annotated[
         str,
         typer.Option(
@@ -988,7 +997,7 @@ def bench_cmd(
         methods=tuple(chosen),  # type: ignore[arg-type]
         maps=tuple(names),
         robots=tuple(sizes),
-        seeds=tuple(range(trials)),
+        seeds=tuple(range(first_seed, first_seed + trials)),
         compute_times=tuple(modes),  # type: ignore[arg-type]
         out=folder,
         workers=workers,

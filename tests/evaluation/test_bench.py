@@ -109,6 +109,11 @@ def test_cli_runs_a_tiny_benchmark(tmp_path: Path) -> None:
     assert "1/1 runs" in res.output and (out / "summary.md").exists()
     assert not (out / "overlap").exists() or not any((out / "overlap").iterdir())
     shutil.rmtree(out)
+    # Fresh seeds for a report, after tuning on the first ones.
+    res = tiny_bench(room, out, "--robots", "1", "--workers", "1", "--first-seed", "7")
+    assert res.exit_code == 0, res.output
+    assert [r.seed for r in read_runs(out)] == [7]
+    shutil.rmtree(out)
 
 
 def test_bench_records_every_run_on_request(tmp_path: Path) -> None:
