@@ -55,3 +55,28 @@ def geodesic_distance(passable: BoolArray, sources_rc: npt.ArrayLike) -> FloatAr
     flat = np.unique(src[:, 0] * cols + src[:, 1])
     d = dijkstra(grid_graph(passable), directed=True, indices=flat, min_only=True)
     return np.asarray(d, dtype=np.float64).reshape(rows, cols)
+
+
+def free_path(
+    passable: BoolArray, start_rc: npt.ArrayLike, goal_rc: npt.ArrayLike
+) -> npt.NDArray[np.intp] | None:
+    """The cells (m, 2) of a shortest 8-connected path from ``start_rc`` to ``goal_rc``
+    through ``passable`` cells, both ends included; None when there is none."""
+    a = np.asarray(start_rc, dtype=np.intp).reshape(2)
+    b = np.asarray(goal_rc, dtype=np.intp).reshape(2)
+    rows, cols = passable.shape
+    for r, c in (a, b):
+        if not (0 <= r < rows and 0 <= c < cols and passable[r, c]):
+            return None
+    source, target = int(a[0] * cols + a[1]), int(b[0] * cols + b[1])
+    _, pred = dijkstra(
+        grid_graph(passable), directed=True, indices=source, return_predecessors=True
+    )
+    chain = [target]
+    while chain[-1] != source:
+        prev = int(pred[chain[-1]])
+        if prev < 0:
+            return None
+        chain.append(prev)
+    flat = np.array(chain[::-1], dtype=np.intp)
+    return np.stack([flat // cols, flat % cols], axis=1)

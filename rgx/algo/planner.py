@@ -10,6 +10,7 @@ import numpy.typing as npt
 from scipy.sparse.csgraph import dijkstra
 
 from rgx.algo.frontiers import Frontier, cluster_frontiers, detect_frontier_cells
+from rgx.algo.geodesic import free_path
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
 from rgx.algo.partition import partition_unknown
 from rgx.algo.region_graph import (
@@ -26,7 +27,7 @@ from rgx.algo.routing import (
     make_solver,
     solve_open_vrp,
 )
-from rgx.algo.rrg import RRG, RRGParams, RRGUpdate
+from rgx.algo.rrg import RRG, RRGParams, RRGUpdate, segments_free
 from rgx.algo.settings import PlannerSettings
 from rgx.algo.viewpoints import ViewpointSelection, select_viewpoints
 
@@ -129,6 +130,8 @@ class PlanBasis:
     """Node index of each source (robot v: ``sources[v]``; viewpoint l: ``sources[k + l]``)."""
     node_xy: FloatArray
     """World position of every node of the distance graph (RRG nodes, robots, viewpoints)."""
+    grid: OccupancyGrid
+    """The map the basis was made on."""
 
     @property
     def n_robots(self) -> int:
@@ -147,12 +150,13 @@ class PlanBasis:
     def guide_path(self, robot: int, region: int) -> FloatArray:
         """(m, 2) RRG shortest path from ``robot`` to the viewpoint of region ``region``."""
         label = int(self.region_labels[region])
-        return _walk(
+        path = _walk(
             self.predecessors[robot],
             int(self.sources[robot]),
             int(self.sources[self.n_robots + label]),
             self.node_xy,
         )
+        return _along_free_cells(self.grid, path)
 
 
 def plan_basis(
@@ -215,6 +219,10 @@ def plan_basis(
     t = clock()
     k, m = robots.shape[0], len(vps)
     robot_links = graph_rrg.connections(robots, grid.free)
+    for v, (nodes, _) in enumerate(robot_links):
+        if nodes.size == 0:
+            # No straight segment out (a robot between clutter): along free cells instead.
+            robot_links[v] = graph_rrg.grid_connections(robots[v], grid.free)
     attached = np.array([nodes.size > 0 for nodes, _ in robot_links], dtype=bool)
     extra = robot_links + [(v.links, v.link_lengths_m) for v in vps]
     # Robots only leave their position: no shortest path runs through another robot.
@@ -260,6 +268,7 @@ def plan_basis(
         predecessors=pred,
         sources=sources,
         node_xy=np.vstack([graph_rrg.nodes, robots, vp_xy]),
+        grid=grid,
     )
 
 
@@ -360,3 +369,23 @@ def _walk(pred: IntArray, source: int, target: int, coords: FloatArray) -> Float
             raise AssertionError("guide path target is not reachable from its robot")
         chain.append(prev)
     return coords[chain[::-1]]
+
+
+def _along_free_cells(grid: OccupancyGrid, path: FloatArray) -> FloatArray:
+    """``path`` with every hop that is no straight free segment (a robot's link along free
+    cells, an RRG bridge) replaced by the free cells of a shortest path between its ends."""
+    if path.shape[0] < 2:
+        return path
+    straight = segments_free(grid, grid.free, path[:-1], path[1:])
+    if straight.all():
+        return path
+    out = [path[:1]]
+    for i in np.arange(path.shape[0] - 1):
+        if not straight[i]:
+            cells = free_path(
+                grid.free, grid.world_to_cell(path[i]), grid.world_to_cell(path[i + 1])
+            )
+            if cells is not None and cells.shape[0] > 2:
+                out.append(grid.cell_to_world(cells[1:-1]))
+        out.append(path[i + 1 : i + 2])
+    return np.vstack(out)

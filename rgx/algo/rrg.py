@@ -18,8 +18,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage, sparse
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
+from rgx.algo.geodesic import geodesic_distance, grid_graph
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
 from rgx.algo.kernels import (
     boxes_touch,
@@ -87,6 +89,10 @@ class RRG:
     nodes: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     edges: IntArray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.intp))
     lengths: FloatArray = field(default_factory=lambda: np.zeros(0))
+    bridges: IntArray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.intp))
+    """Node pairs joined along free cells where no chain of edges joins them (see
+    :meth:`_bridge`); made anew by every update."""
+    bridge_lengths: FloatArray = field(default_factory=lambda: np.zeros(0))
     traversable: BoolArray | None = None
     _grid: OccupancyGrid | None = None
     _tree: cKDTree | None = field(default=None, repr=False)
@@ -133,7 +139,56 @@ class RRG:
             pruned_nodes, pruned_edges = self._prune(grid, trav, lost)
         self._add_roots(grid, trav, np.asarray(roots_xy, dtype=np.float64).reshape(-1, 2))
         added, rounds = self._grow(grid, trav, rng)
+        self._bridge(grid)
         return RRGUpdate(added, pruned_nodes, pruned_edges, rounds)
+
+    def _bridge(self, grid: OccupancyGrid) -> None:
+        """Join every part of a split graph to its largest part along known free cells.
+
+        Pruning can cut the graph where a newly seen obstacle narrows a passage, and
+        growth does not always mend it: the space on both sides is already covered by
+        nodes, and a narrow bend defeats straight edges. Travel between the parts is still
+        possible (navigation falls back to free cells the same way), so each node of a
+        smaller part gets a bridge to the nearest node of the largest part, as long as the
+        shortest path over free cells. Without bridges, every region beyond the cut gets an
+        infinite distance and a plan can find nothing reachable while space is left.
+        """
+        self.bridges = np.zeros((0, 2), dtype=np.intp)
+        self.bridge_lengths = np.zeros(0)
+        if self.n_nodes < 2:
+            return
+        n_parts, part = connected_components(self.adjacency(bridged=False), directed=False)
+        if n_parts == 1:
+            return
+        main = int(np.argmax(np.bincount(part)))
+        rc = grid.world_to_cell(self.nodes)
+        inb = grid.in_bounds(rc)
+        cols = grid.shape[1]
+        flat = np.where(inb, rc[:, 0] * cols + rc[:, 1], -1)
+        free = grid.free.ravel()
+        sources = np.flatnonzero((part == main) & inb)
+        sources = sources[free[flat[sources]]]
+        if sources.size == 0:
+            return
+        # The first main node in each source cell stands for the cell.
+        cells, first = np.unique(flat[sources], return_index=True)
+        node_of_cell = dict(zip(cells.tolist(), sources[first].tolist(), strict=True))
+        dist, _, origin = dijkstra(
+            grid_graph(grid.free),
+            directed=True,
+            indices=cells,
+            min_only=True,
+            return_predecessors=True,
+        )
+        others = np.flatnonzero((part != main) & inb)
+        d = dist[flat[others]]
+        ok = np.isfinite(d)
+        others, d = others[ok], d[ok]
+        if others.size == 0:
+            return
+        ends = np.array([node_of_cell[int(c)] for c in origin[flat[others]]], dtype=np.intp)
+        self.bridges = np.stack([ends, others], axis=1)
+        self.bridge_lengths = np.maximum(d * grid.resolution, 1e-6)
 
     def _prune(self, grid: OccupancyGrid, trav: BoolArray, lost: BoolArray) -> tuple[int, int]:
         """Drop the nodes and edges that ``trav`` no longer holds; ``lost``: the cells that
@@ -310,21 +365,65 @@ class RRG:
             ok[pi, ci] = segments_free(self._grid, mask, pts[pi], self.nodes[idx[pi, ci]])
         return [(idx[i][ok[i]], dist[i][ok[i]]) for i in range(pts.shape[0])]
 
+    def grid_connections(
+        self, point_xy: FloatArray, mask: BoolArray, k: int = 8, radius_m: float | None = None
+    ) -> tuple[IntArray, FloatArray]:
+        """The nodes within ``radius_m`` (default: twice the connection radius) that a path
+        through ``mask`` cells joins to ``point_xy``, nearest first by that path, with the
+        path lengths (metres); up to ``k`` of them.
+
+        The fallback of :meth:`connections` for a point no straight segment joins to the
+        graph: a robot that navigation drove into the clearance zone, between clutter,
+        still has a way out along free cells, and a plan must start from where it is.
+        """
+        assert self._grid is not None, "update() the graph before querying it"
+        grid = self._grid
+        none = (np.zeros(0, dtype=np.intp), np.zeros(0))
+        radius = 2.0 * self.params.connect_radius_m if radius_m is None else radius_m
+        rc = grid.world_to_cell(np.asarray(point_xy, dtype=np.float64))
+        if self.n_nodes == 0 or not grid.in_bounds(rc) or not mask[rc[0], rc[1]]:
+            return none
+        reach = math.ceil(radius / grid.resolution)
+        rows, cols = grid.shape
+        r0, r1 = max(0, int(rc[0]) - reach), min(rows, int(rc[0]) + reach + 1)
+        c0, c1 = max(0, int(rc[1]) - reach), min(cols, int(rc[1]) + reach + 1)
+        dist = geodesic_distance(mask[r0:r1, c0:c1], [[int(rc[0]) - r0, int(rc[1]) - c0]])
+        node_rc = grid.world_to_cell(self.nodes)
+        inside = (
+            (node_rc[:, 0] >= r0)
+            & (node_rc[:, 0] < r1)
+            & (node_rc[:, 1] >= c0)
+            & (node_rc[:, 1] < c1)
+        )
+        idx = np.flatnonzero(inside)
+        d = dist[node_rc[idx, 0] - r0, node_rc[idx, 1] - c0] * grid.resolution
+        ok = np.isfinite(d) & (d <= radius)
+        idx, d = idx[ok], d[ok]
+        order = np.lexsort((idx, d))[:k]
+        return idx[order], d[order]
+
     def adjacency(
         self,
         extra: Sequence[tuple[IntArray, FloatArray]] = (),
         outgoing_only: Sequence[bool] | None = None,
+        *,
+        bridged: bool = True,
     ) -> sparse.csr_matrix:
         """Sparse adjacency (edge lengths in metres) of the graph plus extra nodes.
 
         Extra node ``i`` gets index ``n_nodes + i`` and edges to the given graph nodes,
-        in both directions unless ``outgoing_only[i]``. Graph edges go both ways.
+        in both directions unless ``outgoing_only[i]``. Graph edges (and, with
+        ``bridged``, the bridges) go both ways.
         """
         n = self.n_nodes + len(extra)
         flags = list(outgoing_only) if outgoing_only is not None else [False] * len(extra)
-        src = [self.edges[:, 0], self.edges[:, 1]]
-        dst = [self.edges[:, 1], self.edges[:, 0]]
-        val = [self.lengths, self.lengths]
+        edges, lengths = self.edges, self.lengths
+        if bridged and self.bridges.shape[0]:
+            edges = np.concatenate([edges, self.bridges])
+            lengths = np.concatenate([lengths, self.bridge_lengths])
+        src = [edges[:, 0], edges[:, 1]]
+        dst = [edges[:, 1], edges[:, 0]]
+        val = [lengths, lengths]
         for i, ((nodes, lengths), out_only) in enumerate(zip(extra, flags, strict=True)):
             me = np.full(nodes.shape[0], self.n_nodes + i, dtype=np.intp)
             src.append(me)

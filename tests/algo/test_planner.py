@@ -112,3 +112,29 @@ def test_frontiers_are_split_finer_when_there_are_more_robots_than_regions():
     assert four.graph.size >= 4
     assert all(f.width_m <= 6.0 / 2 for f in four.frontiers)
     check_plan(four, g)
+
+
+def test_a_robot_inside_the_clearance_zone_is_still_planned_for():
+    # A room known up to x = 6 m; the robot stands 0.2 m from clutter, in a pocket whose
+    # exit turns sideways, where no RRG node can be joined to it by a straight segment.
+    d = np.full((80, 120), -1, np.int8)
+    d[:, :60] = 0
+    d[:2, :] = d[-2:, :] = d[:, :2] = d[:, -2:] = OCCUPIED
+    r, c = 40, 30
+    d[r - 2 : r + 3, c - 2 : c + 3] = OCCUPIED
+    d[r - 1 : r + 2, c - 1 : c + 2] = 0
+    d[r - 2, c] = 0
+    d[r - 4, c - 2 : c + 3] = OCCUPIED
+    g = OccupancyGrid(d, 0.1)
+    robot = g.cell_to_world(np.array([r, c]))
+    # The graph was grown before the clutter was seen (as on intel_lab, seed 1).
+    before = d.copy()
+    before[r - 4 : r + 3, c - 2 : c + 3] = 0
+    first = plan(OccupancyGrid(before, 0.1), robot[None, :], rng=np.random.default_rng(0))
+    p = plan(g, robot[None, :], rng=np.random.default_rng(0), settings=FAST, rrg=first.rrg)
+    assert not p.rrg.connections(robot[None, :], g.free)[0][0].size, "no straight link"
+    assert p.robot_attached[0]
+    assert p.graph.size > 0 and not p.complete
+    assert p.assignments[0].regions, "the robot gets the work"
+    # Its guide path leaves the pocket along free cells (no hop through the clutter).
+    check_plan(p, g)

@@ -115,3 +115,59 @@ def test_growth_from_one_root_gives_one_connected_collision_free_graph(seed):
     check_graph(rrg, g)
     n_components, _ = connected_components(rrg.adjacency(), directed=False)
     assert n_components == 1
+
+
+def two_rooms_and_a_narrow_door():
+    """Two rooms joined by a 0.4 m door: free, but narrower than a 0.3 m radius allows."""
+    d = walled()
+    d[:, 50] = OCCUPIED
+    d[28:32, 50] = 0
+    return OccupancyGrid(d, 0.1)
+
+
+def test_a_split_graph_is_bridged_along_free_cells():
+    g = two_rooms_and_a_narrow_door()
+    rrg = RRG(RRGParams(robot_radius_m=0.3))
+    # One robot in each room: the rooms' graphs share no edge (no traversable door).
+    rrg.update(g, np.array([[2.0, 3.0], [8.0, 3.0]]), np.random.default_rng(5))
+    check_graph(rrg, g)
+    parts, _ = connected_components(rrg.adjacency(bridged=False), directed=False)
+    assert parts == 2
+    assert rrg.bridges.shape[0] > 0
+    joined, _ = connected_components(rrg.adjacency(), directed=False)
+    assert joined == 1
+    # A bridge is as long as the free-cell path between its nodes: no shorter than the
+    # straight line, and each one ends in the largest part (here: either room).
+    a, b = rrg.nodes[rrg.bridges[:, 0]], rrg.nodes[rrg.bridges[:, 1]]
+    assert (rrg.bridge_lengths >= np.linalg.norm(a - b, axis=1) - 0.15).all()
+    assert ((a[:, 0] < 5.0) != (b[:, 0] < 5.0)).all(), "bridges cross the door"
+
+
+def test_a_connected_graph_has_no_bridges():
+    g = OccupancyGrid(walled(), 0.1)
+    rrg = RRG(RRGParams(robot_radius_m=0.2))
+    rrg.update(g, np.array([[2.0, 3.0], [8.0, 3.0]]), np.random.default_rng(6))
+    assert rrg.bridges.shape == (0, 2)
+
+
+def test_a_robot_no_segment_joins_is_joined_along_free_cells():
+    g = OccupancyGrid(walled(), 0.1)
+    rrg = RRG(RRGParams(robot_radius_m=0.2))
+    rrg.update(g, np.array([[2.0, 3.0]]), np.random.default_rng(7))
+    d = walled()
+    # A pocket around (5.05, 3.05) m open at the top, whose exit turns sideways: no
+    # straight line leaves it.
+    r, c = 30, 50
+    d[r - 2 : r + 3, c - 2 : c + 3] = OCCUPIED
+    d[r - 1 : r + 2, c - 1 : c + 2] = 0
+    d[r - 2, c] = 0
+    d[r - 4, c - 2 : c + 3] = OCCUPIED
+    g2 = OccupancyGrid(d, 0.1)
+    robot = g2.cell_to_world(np.array([r, c]))
+    rrg.update(g2, np.empty((0, 2)), np.random.default_rng(7))
+    assert rrg.connections(robot[None, :], g2.free)[0][0].size == 0
+    nodes, lengths = rrg.grid_connections(robot, g2.free)
+    assert nodes.size > 0
+    straight = np.linalg.norm(rrg.nodes[nodes] - robot, axis=1)
+    assert (lengths >= straight - 1e-9).all()
+    assert (np.diff(lengths) >= 0).all(), "nearest first"
