@@ -31,9 +31,11 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+from collections import Counter
 from collections.abc import Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -62,6 +64,13 @@ from rgx.protocol import (
     path_to_wire,
     robot_of,
 )
+
+TriggerKind = Literal[
+    "start", "team", "takeover", "idle", "done", "failed", "abnormal", "command", "retry"
+]
+"""Why the center planned: the start command, a robot lost or back, a restarted center
+taking over, an empty robot asking again, a subtask done or failed, abnormal progress, a
+replan command, or a failed plan retried."""
 
 log = logging.getLogger("rgx.center")
 
@@ -139,6 +148,8 @@ class CenterCore:
     in_flight: int | None = None
     pending: list[str] = field(default_factory=list)
     triggers: list[tuple[float, str]] = field(default_factory=list)
+    trigger_counts: Counter[TriggerKind] = field(default_factory=Counter)
+    """How often each kind of trigger fired (triggers merged into one plan all count)."""
     history: list[PlanRecord] = field(default_factory=list)
     last_plan_t: float = -math.inf
     _in_flight_reasons: tuple[str, ...] = ()
@@ -190,7 +201,7 @@ class CenterCore:
                 now,
                 ", ".join(self.active) or "no robot",
             )
-            self._trigger(now, f"{robot} {what}")
+            self._trigger(now, f"{robot} {what}", "team")
         else:
             log.info("robot %s %s", robot, "up" if alive else "down")
 
@@ -234,7 +245,7 @@ class CenterCore:
                 msg.robot,
                 msg.subtask_id,
             )
-            self._trigger(now, "taking over a running exploration")
+            self._trigger(now, "taking over a running exploration", "takeover")
         current = view.subtask
         if self.state != "exploring" or current is None or msg.subtask_id != current.subtask_id:
             return  # a report on an old subtask changes nothing
@@ -243,19 +254,19 @@ class CenterCore:
             # but no more often than idle_replan_s.
             if now - view.idle_trigger_t >= self.settings.idle_replan_s:
                 view.idle_trigger_t = now
-                self._trigger(now, f"{msg.robot} idle")
+                self._trigger(now, f"{msg.robot} idle", "idle")
             return
         if msg.state in ("done", "failed"):
             if not view.finish_reported:  # reports repeat every period: plan once
                 view.finish_reported = True
-                self._trigger(now, f"{msg.robot} subtask {msg.subtask_id} {msg.state}")
+                self._trigger(now, f"{msg.robot} subtask {msg.subtask_id} {msg.state}", msg.state)
             return
         if current.mode == "goal":
             return  # a goal has no workload to watch: its end triggers the next plan
         excess = msg.explored_workload_m + msg.remaining_workload_m - msg.expected_workload_m
         if excess >= self.settings.abnormal_threshold_m and not view.abnormal_reported:
             view.abnormal_reported = True
-            self._trigger(now, f"{msg.robot} abnormal progress (+{excess:.1f} m)")
+            self._trigger(now, f"{msg.robot} abnormal progress (+{excess:.1f} m)", "abnormal")
 
     def on_command(self, msg: Command, now: float) -> None:
         if msg.kind == "stop":
@@ -268,12 +279,13 @@ class CenterCore:
         if msg.kind == "start":
             if self.state == "waiting":
                 self.state = "exploring"
-                self._trigger(now, "start")
+                self._trigger(now, "start", "start")
         elif self.state == "exploring":
-            self._trigger(now, f"replan requested by {msg.issued_by}")
+            self._trigger(now, f"replan requested by {msg.issued_by}", "command")
 
-    def _trigger(self, now: float, reason: str) -> None:
+    def _trigger(self, now: float, reason: str, kind: TriggerKind) -> None:
         self.triggers.append((now, reason))
+        self.trigger_counts[kind] += 1
         self.pending.append(reason)
         log.info("replan trigger at t=%.1f: %s", now, reason)
 
@@ -381,6 +393,7 @@ class CenterCore:
         self.in_flight = None
         log.error("plan %d failed: %s; will retry", plan_id, error)
         self.pending.append(f"retry after failed plan {plan_id}")
+        self.trigger_counts["retry"] += 1
 
     # -- periodic output ------------------------------------------------------------------
     def tick(self, now: float) -> list[Out]:

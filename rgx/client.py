@@ -32,7 +32,7 @@ import numpy as np
 from pydantic import Field
 
 from rgx.algo.grid import UNKNOWN, BoolArray, IntArray, OccupancyGrid, merge_grids
-from rgx.algo.partition import open_unknown
+from rgx.algo.partition import observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.bus import Bus, Subscription
@@ -411,7 +411,7 @@ class ClientCore:
             return 0.0
         if self.roi.shape != self.view.shape:
             return 0.0
-        cells = int(open_unknown(self.view, self.roi).sum())
+        cells = int(observable_unknown(self.view, self.roi, self.settings.sensor_range_m).sum())
         return self._ratio() * cells * self.view.cell_area_m2
 
     def _progress(self, now: float) -> Out:

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import multiprocessing
 import time
+from collections import Counter
 from concurrent.futures import Executor, ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -63,6 +64,8 @@ class PlanOutcome:
     compute_s: float
     """Wall time of plan() in the worker."""
     stages_ms: dict[str, float]
+    dropped: dict[str, int] = field(default_factory=dict)
+    """Frontiers left without a viewpoint, by reason (:class:`DropReason` names)."""
 
     @property
     def complete(self) -> bool:
@@ -103,6 +106,7 @@ def run_plan(request: PlanRequest) -> PlanOutcome:
         rrg=p.rrg,
         compute_s=time.perf_counter() - t0,
         stages_ms={k: 1000 * v for k, v in p.timings_s.items()},
+        dropped=dict(Counter(reason.name for reason in p.viewpoints.dropped.values())),
     )
 
 

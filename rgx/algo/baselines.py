@@ -39,7 +39,13 @@ import numpy.typing as npt
 from rgx.algo.grid import BoolArray, FloatArray, OccupancyGrid
 from rgx.algo.planner import Plan, PlanBasis, assemble_plan, plan, plan_basis
 from rgx.algo.region_graph import ExplorationStats
-from rgx.algo.routing import Routes, RoutingProblem, make_solver, solve_open_vrp
+from rgx.algo.routing import (
+    Routes,
+    RoutingProblem,
+    fill_empty_routes,
+    make_solver,
+    solve_open_vrp,
+)
 from rgx.algo.rrg import RRG
 from rgx.algo.settings import PlannerSettings
 
@@ -122,19 +128,7 @@ def plan_mtsp(
             solution_limit=s.solver_solution_limit,
         )
         seqs.append([int(cell[j]) for j in tsp.sequences[0]])
-    for v in range(k):
-        if seqs[v]:
-            continue
-        firsts = {seq[0] for seq in seqs if seq}
-        reach = problem.start_cost_m[v]
-        free = [j for j in np.argsort(reach, kind="stable") if np.isfinite(reach[j])]
-        pick = next((int(j) for j in free if int(j) not in firsts), None)
-        if pick is None:
-            continue
-        for seq in seqs:
-            if pick in seq:
-                seq.remove(pick)
-        seqs[v] = [pick]
+    seqs = fill_empty_routes(seqs, problem.start_cost_m)
     routes = Routes(
         sequences=tuple(tuple(q) for q in seqs),
         costs_m=tuple(problem.route_cost(v, q) for v, q in enumerate(seqs)),

@@ -8,9 +8,9 @@ import numpy as np
 import numpy.typing as npt
 from scipy import ndimage
 
-from rgx.algo.frontiers import Frontier
-from rgx.algo.grid import BoolArray, OccupancyGrid
-from rgx.algo.kernels import open_unknown_cells
+from rgx.algo.frontiers import Frontier, detect_frontier_cells
+from rgx.algo.grid import BoolArray, FloatArray, OccupancyGrid
+from rgx.algo.kernels import near_mask, open_unknown_cells
 
 NO_REGION = -1
 
@@ -26,6 +26,18 @@ def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray
     return out if roi is None else np.asarray(out & roi, dtype=bool)
 
 
+def observable_unknown(grid: OccupancyGrid, roi: BoolArray | None, range_m: float) -> BoolArray:
+    """The open unknown cells inside ``roi`` within ``range_m`` of a frontier cell (a free
+    cell beside unknown, anywhere in the map): the unknown a robot at the frontiers can
+    uncover now, which is what a region's workload counts (see
+    :mod:`rgx.algo.region_graph`)."""
+    target = open_unknown(grid, roi)
+    if not target.any():
+        return target
+    frontier = detect_frontier_cells(grid)
+    return np.asarray(target & near_mask(frontier, range_m, grid.resolution), dtype=bool)
+
+
 def partition_unknown(
     grid: OccupancyGrid, frontiers: Sequence[Frontier], roi: BoolArray | None = None
 ) -> npt.NDArray[np.int32]:
@@ -35,13 +47,21 @@ def partition_unknown(
 
     Ties between equally distant frontiers go to one of them, deterministically.
     """
+    return partition_with_depth(grid, frontiers, roi)[0]
+
+
+def partition_with_depth(
+    grid: OccupancyGrid, frontiers: Sequence[Frontier], roi: BoolArray | None = None
+) -> tuple[npt.NDArray[np.int32], FloatArray]:
+    """:func:`partition_unknown`, and for every cell its distance (metres) to the nearest
+    frontier cell, which is a cell of its region's frontier (inf with no frontier)."""
     labels = np.full(grid.shape, NO_REGION, dtype=np.int32)
     if not frontiers:
-        return labels
+        return labels, np.full(grid.shape, np.inf)
     owner = np.full(grid.shape, NO_REGION, dtype=np.int32)
     for i, f in enumerate(frontiers):
         owner[f.cells[:, 0], f.cells[:, 1]] = i
-    _, (near_r, near_c) = ndimage.distance_transform_edt(owner == NO_REGION, return_indices=True)
+    dist, (near_r, near_c) = ndimage.distance_transform_edt(owner == NO_REGION, return_indices=True)
     target = open_unknown(grid, roi)
     labels[target] = owner[near_r[target], near_c[target]]
-    return labels
+    return labels, np.asarray(dist, dtype=np.float64) * grid.resolution

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -12,7 +12,7 @@ from scipy.sparse.csgraph import dijkstra
 from rgx.algo.frontiers import Frontier, cluster_frontiers, detect_frontier_cells
 from rgx.algo.geodesic import free_path
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
-from rgx.algo.partition import partition_unknown
+from rgx.algo.partition import partition_with_depth
 from rgx.algo.region_graph import (
     ExplorationStats,
     RegionGraph,
@@ -24,6 +24,7 @@ from rgx.algo.routing import (
     RoutingProblem,
     RoutingSolver,
     build_routing_problem,
+    fill_empty_routes,
     make_solver,
     solve_open_vrp,
 )
@@ -213,7 +214,7 @@ def plan_basis(
 
     t = clock()
     vps = selection.viewpoints
-    labels = partition_unknown(grid, [frontiers[v.frontier] for v in vps], roi)
+    labels, depth_m = partition_with_depth(grid, [frontiers[v.frontier] for v in vps], roi)
     timings["partition"] = clock() - t
 
     t = clock()
@@ -248,7 +249,13 @@ def plan_basis(
     vp_xy = np.stack([v.xy for v in vps]) if vps else np.zeros((0, 2))
     frontier_of_label = np.array([v.frontier for v in vps], dtype=np.intp)
     region_graph = build_region_graph(
-        labels, frontier_of_label, vp_xy, vp_distance, grid.cell_area_m2, ratio
+        labels,
+        frontier_of_label,
+        vp_xy,
+        vp_distance,
+        grid.cell_area_m2,
+        ratio,
+        observable=depth_m <= s.sensor_range_m,
     )
     timings["graph"] = clock() - t
 
@@ -355,6 +362,13 @@ def plan(
         time_limit_s=s.solver_time_limit_s,
         solution_limit=s.solver_solution_limit,
     )
+    if s.fill_empty_robots and any(not q for q in routes.sequences):
+        seqs = fill_empty_routes(routes.sequences, problem.start_cost_m)
+        routes = replace(
+            routes,
+            sequences=tuple(tuple(q) for q in seqs),
+            costs_m=tuple(problem.route_cost(v, q) for v, q in enumerate(seqs)),
+        )
     timings["routing"] = time.perf_counter() - t
 
     return assemble_plan(basis, problem, routes, timings)

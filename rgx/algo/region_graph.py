@@ -4,9 +4,16 @@ A vertex is a region s_i with its frontier f_i and viewpoint p_i. Its workload i
 
     w_i = (distance travelled by all robots / explored area) * area(s_i)     [metres]
 
-and the edge weight d_ij is the travel distance between the two viewpoints along the RRG,
-or 0 when the two regions touch (share a cell side), so that a robot passes straight from
-one into the other.
+where area(s_i) counts only the region's cells within the sensor range of its frontier:
+the part a robot at the frontier can uncover. Deeper unknown (beyond a gap in an outer
+wall, or a hall not yet entered) is the work of the frontiers that will appear there;
+counting it now gave one region 24,679 unobservable cells of its 28,348 on intel_lab, and
+its route set the makespan while other robots got nothing.
+
+The edge weight d_ij is the travel distance between the two viewpoints along the RRG. The
+paper sets d_ij = 0 when the regions touch; touching unknown cells say nothing about a
+way between them (an unseen wall often separates them), and such pairs had viewpoints a
+median 5-6 m apart along the RRG, up to 28 m, so rgx keeps the travel distance there too.
 """
 
 from __future__ import annotations
@@ -44,6 +51,8 @@ class Region:
         cells: number of unknown cells in the region.
         area_m2: region area, square metres.
         workload_m: w_i, metres of travel expected to explore the region.
+        observable_m2: the part of the area within the sensor range of the region's
+            frontier, square metres (what the workload counts).
     """
 
     index: int
@@ -53,6 +62,7 @@ class Region:
     cells: int
     area_m2: float
     workload_m: float
+    observable_m2: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,8 +72,9 @@ class RegionGraph:
     regions: tuple[Region, ...]
     workload_m: FloatArray
     distance_m: FloatArray
-    """(n, n) d_ij: viewpoint-to-viewpoint travel, 0 where regions touch; inf if unreachable."""
+    """(n, n) d_ij: viewpoint-to-viewpoint travel (inf if unreachable)."""
     touching: BoolArray
+    """(n, n) whether two regions have 4-adjacent cells (for pictures; d is not 0 there)."""
     travel_per_area_m_per_m2: float
 
     @property
@@ -97,6 +108,7 @@ def build_region_graph(
     viewpoint_distance_m: FloatArray,
     cell_area_m2: float,
     ratio_m_per_m2: float,
+    observable: BoolArray | None = None,
 ) -> RegionGraph:
     """Build the graph from a partition.
 
@@ -107,11 +119,17 @@ def build_region_graph(
         viewpoint_distance_m: (L, L) travel distances between viewpoints, metres (inf if none).
         cell_area_m2: area of one cell.
         ratio_m_per_m2: distance travelled per explored area (see :func:`travel_per_area`).
+        observable: cells whose unknown counts in a region's area (None: all of them).
 
     Labels whose region is empty are left out; vertex ``i`` keeps its label in ``Region.label``.
     """
     n_labels = int(frontier_of_label.shape[0])
     counts = np.bincount(labels[labels >= 0].ravel(), minlength=n_labels)[:n_labels]
+    if observable is None:
+        seen = counts
+    else:
+        inside = (labels >= 0) & observable
+        seen = np.bincount(labels[inside].ravel(), minlength=n_labels)[:n_labels]
     keep = np.flatnonzero(counts > 0)
     regions = tuple(
         Region(
@@ -121,14 +139,14 @@ def build_region_graph(
             viewpoint_xy=viewpoint_xy[lab],
             cells=int(counts[lab]),
             area_m2=float(counts[lab]) * cell_area_m2,
-            workload_m=ratio_m_per_m2 * float(counts[lab]) * cell_area_m2,
+            workload_m=ratio_m_per_m2 * float(seen[lab]) * cell_area_m2,
+            observable_m2=float(seen[lab]) * cell_area_m2,
         )
         for i, lab in enumerate(keep)
     )
     touch_all = touching_pairs(labels, n_labels)
     touching = touch_all[np.ix_(keep, keep)]
     distance = np.array(viewpoint_distance_m, dtype=np.float64)[np.ix_(keep, keep)]
-    distance[touching] = 0.0
     np.fill_diagonal(distance, 0.0)
     workload = np.array([r.workload_m for r in regions], dtype=np.float64)
     return RegionGraph(regions, workload, distance, touching, ratio_m_per_m2)

@@ -323,3 +323,34 @@ def solve_open_vrp(
         objective=objective,
         solve_time_s=elapsed,
     )
+
+
+def fill_empty_routes(
+    sequences: Sequence[Sequence[int]], start_cost_m: FloatArray
+) -> list[list[int]]:
+    """``sequences`` with no robot left empty while it could take a region: each empty
+    robot in turn (by index) takes the region nearest to it (``start_cost_m``, (k, n))
+    that is no other robot's first region, and that region leaves the route that had it
+    (the rest keeps its order). The other robots' immediate goals are left untouched; a
+    robot stays empty only when every region it can reach is somebody's next goal.
+
+    A makespan objective over indivisible regions leaves robots empty by design (one
+    robot taking two nearby regions can finish no later than two robots would), but an
+    idle robot is wasted time in exploration, where every plan is redone long before its
+    predicted end.
+    """
+    seqs = [list(q) for q in sequences]
+    for v in range(len(seqs)):
+        if seqs[v]:
+            continue
+        firsts = {q[0] for q in seqs if q}
+        reach = start_cost_m[v]
+        free = [j for j in np.argsort(reach, kind="stable") if np.isfinite(reach[j])]
+        pick = next((int(j) for j in free if int(j) not in firsts), None)
+        if pick is None:
+            continue
+        for q in seqs:
+            if pick in q:
+                q.remove(pick)
+        seqs[v] = [pick]
+    return seqs

@@ -58,6 +58,9 @@ class PlannerSettings:
     idle_robot_cost_m: float = 30.0
     """Objective charge for each robot the plan leaves without a region (metres), so that
     among plans with the same makespan the one that keeps robots busy wins. 0 disables."""
+    fill_empty_robots: bool = True
+    """After routing, a robot the solution leaves empty takes the nearest region that is no
+    other robot's next goal (:func:`rgx.algo.routing.fill_empty_routes`)."""
     objective: Objective = "makespan"
     """'makespan': minimise the longest route (then the total); 'sum': the total."""
     solver: SolverName = "ortools"

@@ -14,6 +14,7 @@ from rgx.algo.baselines import PLANNER_METHODS as METHODS
 from rgx.algo.baselines import Method
 
 __all__ = [
+    "ACTIVITIES",
     "BASELINES",
     "COMPUTE_TIMES",
     "METHODS",
@@ -28,6 +29,8 @@ BASELINES: tuple[Method, ...] = ("ctr", "mtsp", "gre")
 ComputeTime = Literal["measured", "ignored"]
 COMPUTE_TIMES: tuple[ComputeTime, ...] = ("measured", "ignored")
 Outcome = Literal["complete", "time cap", "stopped early", "error"]
+ACTIVITIES = ("standing", "guiding", "exploring")
+"""What a robot does at each moment of a run (see ``RunRecord.robot_s``)."""
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,19 @@ class RunRecord:
     retries: int = 0
     """How many times the run was started again because its worker died under it (the
     run itself is the same: a run is a function of its spec)."""
+    robot_s: dict[str, float] = field(default_factory=dict)
+    """Robot-seconds (summed over the team) by activity until the run ended: "standing"
+    (no navigation goal), "guiding" (driving a center's guide path) and "exploring"
+    (driving to a goal of its own planner, or, for the centralized methods, the center's)."""
+    plans_by_trigger: dict[str, int] = field(default_factory=dict)
+    """How often each kind of replanning trigger fired at the center (see
+    :data:`rgx.center.TriggerKind`)."""
+    reroutes: int = 0
+    """Navigation goals pre-empted by a newer goal before they ended."""
+    abandoned_m: float = 0.0
+    """Distance driven (all robots) on goals that were pre-empted."""
+    frontiers_dropped: dict[str, int] = field(default_factory=dict)
+    """Frontiers without a viewpoint in the center's plans, by reason, summed over plans."""
 
     @property
     def aet_over_lower_bound(self) -> float | None:
@@ -101,11 +117,16 @@ class RunRecord:
         return cls(**data)
 
     def csv_row(self) -> dict[str, Any]:
-        """The scalar fields, flattened (latencies as ``center_median_ms`` etc.)."""
+        """The scalar fields, flattened (latencies as ``center_median_ms`` etc., robot time
+        as ``standing_s`` etc.)."""
         row: dict[str, Any] = {}
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == "curve":
+            if f.name in ("curve", "plans_by_trigger", "frontiers_dropped"):
+                continue
+            if f.name == "robot_s":
+                for activity in ACTIVITIES:
+                    row[f"{activity}_s"] = value.get(activity, 0.0)
                 continue
             if f.name in ("center_latency", "client_latency"):
                 prefix = f.name.split("_")[0]

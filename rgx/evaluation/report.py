@@ -26,6 +26,7 @@ import json
 import math
 import os
 import statistics
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +42,7 @@ from matplotlib.patches import Patch
 from rgx.algo.baselines import Method
 from rgx.algo.grid import FloatArray
 from rgx.evaluation.records import (
+    ACTIVITIES,
     BASELINES,
     COMPUTE_TIMES,
     ComputeTime,
@@ -526,8 +528,59 @@ def summary_markdown(
     lines = [h.line() for h in headlines(groups)]
     parts += [f"- {x}" for x in lines] if lines else ["No runs."]
     if records:
+        parts += ["", *diagnostics_section(records)]
         parts += ["", *speed_section(records, wall_time_s)]
     return "\n".join(parts) + "\n"
+
+
+def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
+    """Where the robots' time went, per method, team size and compute mode (all maps and
+    seeds together): the waste a better method removes, visible without a debugger."""
+    out = [
+        "## Diagnostics",
+        "",
+        "Robot time by activity, as shares of all robot-seconds of the runs (standing: no "
+        "navigation goal; guiding: on a center's guide path; exploring: on a goal of its "
+        "own planner, or the center's for the centralized methods). Re-routes: goals "
+        "pre-empted before they ended, and the distance driven on them, per run (median). "
+        "Triggers: the center's replanning triggers, summed over the runs. Dropped: "
+        "frontiers without a viewpoint per center plan, by reason.",
+        "",
+        "| method | robots | compute | runs | standing | guiding | exploring | re-routes | "
+        "abandoned [m] | triggers | dropped per plan |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    keys = sorted(
+        {(r.method, r.robots, r.compute_time) for r in records if r.robot_s},
+        key=lambda k: (_method_order(k[0]), k[1], _compute_order(k[2])),
+    )
+    for method, robots, mode in keys:
+        mine = [
+            r
+            for r in records
+            if (r.method, r.robots, r.compute_time) == (method, robots, mode) and r.robot_s
+        ]
+        total = sum(sum(r.robot_s.values()) for r in mine) or 1.0
+        shares = " | ".join(
+            f"{100 * sum(r.robot_s.get(a, 0.0) for r in mine) / total:.0f}%" for a in ACTIVITIES
+        )
+        reroutes = statistics.median(r.reroutes for r in mine)
+        abandoned = statistics.median(r.abandoned_m for r in mine)
+        triggers: Counter[str] = Counter()
+        dropped: Counter[str] = Counter()
+        for r in mine:
+            triggers.update(r.plans_by_trigger)
+            dropped.update(r.frontiers_dropped)
+        plans = sum(r.center_plans for r in mine) or 1
+        trig = ", ".join(f"{k} {v}" for k, v in triggers.most_common()) or "-"
+        drop = ", ".join(f"{k.lower()} {v / plans:.1f}" for k, v in dropped.most_common()) or "-"
+        out.append(
+            f"| {method} | {robots} | {mode} | {len(mine)} | {shares} | {reroutes:.0f} | "
+            f"{abandoned:.0f} | {trig} | {drop} |"
+        )
+    if not keys:
+        out.append("| - | - | - | 0 | - | - | - | - | - | - | - |")
+    return out
 
 
 def _retried_note(records: Sequence[RunRecord]) -> str:

@@ -29,6 +29,7 @@ import logging
 import math
 import time
 import traceback
+from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -39,7 +40,14 @@ from rgx.algo.bounds import LowerBound, exploration_lower_bound, observable_mask
 from rgx.algo.grid import BoolArray, OccupancyGrid
 from rgx.center import CenterCore, CenterSettings
 from rgx.client import ClientCore, ClientSettings
-from rgx.evaluation.records import ComputeTime, Latency, Method, Outcome, RunRecord
+from rgx.evaluation.records import (
+    ACTIVITIES,
+    ComputeTime,
+    Latency,
+    Method,
+    Outcome,
+    RunRecord,
+)
 from rgx.maps import resolve_map
 from rgx.node import PlanningCore, deliver_plan
 from rgx.planjob import PlanOutcome, PlanRequest, run_plan
@@ -240,6 +248,13 @@ class TeamRun:
         self.client_ms: list[float] = []
         self.curve: list[tuple[float, float]] = []
         self._observable_cells = max(1, int(arena.observable.sum()))
+        # Diagnostics (see RunRecord): robot time by activity, pre-empted goals and the
+        # distance driven on them, frontiers the center's plans dropped.
+        self.robot_s: dict[str, float] = dict.fromkeys(ACTIVITIES, 0.0)
+        self.reroutes = 0
+        self.abandoned_m = 0.0
+        self.dropped: Counter[str] = Counter()
+        self._goal_start_m: dict[tuple[str, int], float] = {}
 
     # -- message routing ------------------------------------------------------------------
     def _route(self, out: Iterable[Out]) -> None:
@@ -256,6 +271,15 @@ class TeamRun:
             return self.clients[msg.robot].on_subtask(msg, t)
         if isinstance(msg, NavGoal):
             outcome = self.sim.handle_goal(msg, t)
+            if outcome.decision == "accepted":
+                odometry = self.sim.odometry(msg.robot)
+                self._goal_start_m.setdefault((msg.robot, msg.goal_id), odometry)
+            for res in outcome.results:
+                if res.status == "cancelled":
+                    start = self._goal_start_m.pop((res.robot, res.goal_id), None)
+                    self.reroutes += 1
+                    if start is not None:
+                        self.abandoned_m += self.sim.odometry(res.robot) - start
             return [o for res in outcome.results for o in self._nav_result(res)]
         if isinstance(msg, Progress):
             self.center.on_progress(msg, t)
@@ -301,6 +325,8 @@ class TeamRun:
 
     def _start(self, request: PlanRequest, core: PlanningCore, latencies: list[float]) -> None:
         outcome = self.plan_fn(request)
+        if core is self.center:
+            self.dropped.update(outcome.dropped)
         latencies.append(outcome.compute_s * 1000.0)
         delay = 0.0
         if self.spec.compute_time == "measured":
@@ -337,6 +363,18 @@ class TeamRun:
         self._route(self.center.tick(self.t))
         for c in self.clients.values():
             self._route(c.tick(self.t))
+
+    def _account(self, dt: float) -> None:
+        """Add ``dt`` of each robot's time to what it is doing over that step."""
+        for r in self.robots:
+            client = self.clients[r]
+            if self.sim.current_goal(r) < 0:
+                activity = "standing"
+            elif client.state == "guiding" and not client.goal_mode:
+                activity = "guiding"
+            else:
+                activity = "exploring"
+            self.robot_s[activity] += dt
 
     def _known(self) -> list[BoolArray]:
         return [np.asarray(~self.sim.known(r).unknown, dtype=bool) for r in self.robots]
@@ -384,6 +422,7 @@ class TeamRun:
                     target = min(target, self._queue[0].t)
                 dt = max(0.0, target - self.t)
                 self.t = target
+                self._account(dt)
                 for res in self.sim.step(self.t, dt):
                     self._route(self._nav_result(res))
                 self._publish_world()
@@ -422,6 +461,11 @@ class TeamRun:
             client_latency=latency(self.client_ms),
             reason=reason,
             curve=self.curve,
+            robot_s=dict(self.robot_s),
+            plans_by_trigger=dict(sorted(self.center.trigger_counts.items())),
+            reroutes=self.reroutes,
+            abandoned_m=self.abandoned_m,
+            frontiers_dropped=dict(sorted(self.dropped.items())),
         )
         merged = self.center.merged or OccupancyGrid.unknown_like(self.arena.truth)
         return RunResult(

@@ -4,7 +4,7 @@ from hypothesis import strategies as st
 
 from rgx.algo.frontiers import cluster_frontiers, detect_frontier_cells
 from rgx.algo.grid import OccupancyGrid, grid_from_strings
-from rgx.algo.partition import NO_REGION, open_unknown, partition_unknown
+from rgx.algo.partition import NO_REGION, observable_unknown, open_unknown, partition_unknown
 
 
 def picture(labels):
@@ -82,3 +82,15 @@ def test_every_open_unknown_cell_is_in_exactly_one_region_of_its_nearest_frontie
     )
     own = dist[labels[cells[:, 0], cells[:, 1]], np.arange(cells.shape[0])]
     assert np.allclose(own, dist.min(axis=0))
+
+
+def test_observable_unknown_is_the_open_unknown_within_range_of_a_frontier():
+    d = np.full((10, 100), -1, np.int8)
+    d[:, :10] = 0  # known free up to x = 1 m; the frontier cells are column 9
+    g = OccupancyGrid(d, 0.1)
+    seen = observable_unknown(g, None, 2.0)
+    assert seen[:, 10:30].all() and not seen[:, 30:].any()
+    roi = np.zeros(g.shape, bool)
+    roi[:, 20:] = True  # an ROI that starts 1 m beyond the frontier still has some
+    assert (observable_unknown(g, roi, 2.0) == (seen & roi)).all()
+    assert observable_unknown(g, roi, 2.0)[:, 20:30].all()

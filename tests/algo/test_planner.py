@@ -138,3 +138,64 @@ def test_a_robot_inside_the_clearance_zone_is_still_planned_for():
     assert p.assignments[0].regions, "the robot gets the work"
     # Its guide path leaves the pocket along free cells (no hop through the clutter).
     check_plan(p, g)
+
+
+def test_touching_regions_across_a_wall_get_their_real_distance():
+    # Two rooms, each known near its door on a corridor (y < 1 m); their unknown halves
+    # touch along the wall at x = 6 m, which nobody has seen yet.
+    d = np.full((80, 120), -1, np.int8)
+    d[:10, :] = 0
+    d[:2, :] = d[:, :2] = d[:, -2:] = OCCUPIED
+    d[10, :] = OCCUPIED
+    d[10, 20:30] = d[10, 90:100] = 0  # the doors
+    d[10:20, 20:30] = d[10:20, 90:100] = 0  # just inside each
+    assert (d[11:, 60] == -1).all(), "the wall between the rooms is unseen"
+    g = OccupancyGrid(d, 0.1)
+    p = plan(g, [[1.0, 0.5]], rng=np.random.default_rng(0), settings=FAST)
+    regions = p.graph.regions
+    left = [i for i, r in enumerate(regions) if r.viewpoint_xy[0] < 4.0 and r.viewpoint_xy[1] > 1.0]
+    right = [
+        i for i, r in enumerate(regions) if r.viewpoint_xy[0] > 8.0 and r.viewpoint_xy[1] > 1.0
+    ]
+    pairs = [(i, j) for i in left for j in right if p.graph.touching[i, j]]
+    assert pairs, "the rooms' regions touch in the unknown"
+    for i, j in pairs:
+        gap = np.linalg.norm(regions[i].viewpoint_xy - regions[j].viewpoint_xy)
+        assert p.graph.distance_m[i, j] >= gap > 5.0
+
+
+def test_unknown_beyond_the_sensor_range_of_a_frontier_adds_no_workload():
+    # A room known up to x = 3 m, then 9 m of unknown: a robot at the frontier sees 6 m
+    # of it; the rest is the work of the frontiers that will appear there.
+    d = np.full((40, 120), -1, np.int8)
+    d[:, :30] = 0
+    d[:2, :] = d[-2:, :] = d[:, :2] = d[:, -2:] = OCCUPIED
+    g = OccupancyGrid(d, 0.1)
+    p = plan(g, [[1.0, 2.0]], rng=np.random.default_rng(0), settings=FAST)
+    unknown_cells = sum(r.cells for r in p.graph.regions)
+    seen_m2 = sum(r.observable_m2 for r in p.graph.regions)
+    assert unknown_cells * g.cell_area_m2 == pytest.approx(3.6 * 8.8, rel=0.02)
+    # 6 m of the 8.8 m of unknown beyond the frontier, over the room's 3.6 m width.
+    assert seen_m2 == pytest.approx(6.0 * 3.6, rel=0.1)
+    ratio = p.graph.travel_per_area_m_per_m2
+    assert p.graph.workload_m.sum() == pytest.approx(ratio * seen_m2)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_no_robot_is_left_empty_while_it_could_take_a_region(seed):
+    # Four robots side by side; with these seeds the makespan solution leaves one empty.
+    truth = rooms(seed)
+    starts = np.array([[0.6, 0.6], [0.9, 0.6], [0.6, 0.9], [0.9, 0.9]])
+    known = partially_explored(truth, starts, 0.3)
+    p = plan(known, starts, rng=np.random.default_rng(seed), settings=FAST)
+    reachable = np.isfinite(p.problem.start_cost_m)
+    assert reachable.all(axis=0).sum() >= 4, "enough regions for everyone"
+    assert all(a.regions for a in p.assignments)
+    check_plan(p, known)
+    off = plan(
+        known,
+        starts,
+        rng=np.random.default_rng(seed),
+        settings=PlannerSettings(solver_solution_limit=20, fill_empty_robots=False),
+    )
+    assert any(not a.regions for a in off.assignments), "the routing alone leaves one empty"

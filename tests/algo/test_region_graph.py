@@ -32,8 +32,21 @@ def test_workload_and_edge_weights_as_in_the_design():
     assert [r.area_m2 for r in g.regions] == [1.0, 0.5, 1.5]
     assert g.workload_m.tolist() == pytest.approx([0.2, 0.1, 0.3])
     assert [r.frontier for r in g.regions] == [7, 8, 9]
-    # 0 and 1 touch: d = 0; 1 and 2 do not: the travel distance.
-    assert g.distance_m[0, 1] == 0.0 and g.distance_m[1, 2] == 4.0 and g.distance_m[0, 2] == 9.0
+    # 0 and 1 touch, but touching unknown is no way between them: the travel distance.
+    assert g.touching[0, 1] and not g.touching[1, 2]
+    assert g.distance_m[0, 1] == 5.0 and g.distance_m[1, 2] == 4.0 and g.distance_m[0, 2] == 9.0
+
+
+def test_unobservable_cells_add_no_workload():
+    labels = np.array([[0, 0, 0, 1, 1]], dtype=np.int32)
+    observable = np.array([[True, False, False, True, True]])
+    g = build_region_graph(
+        labels, np.array([0, 1]), np.zeros((2, 2)), np.zeros((2, 2)), 1.0, 0.5, observable
+    )
+    assert [r.cells for r in g.regions] == [3, 2]
+    assert [r.area_m2 for r in g.regions] == [3.0, 2.0]
+    assert [r.observable_m2 for r in g.regions] == [1.0, 2.0]
+    assert g.workload_m.tolist() == [0.5, 1.0]
 
 
 def test_empty_regions_are_left_out_and_keep_their_label():

@@ -10,6 +10,7 @@ from rgx.algo.routing import (
     OrToolsSolver,
     RoutingProblem,
     build_routing_problem,
+    fill_empty_routes,
     make_solver,
     makespan_lower_bound,
     solve_open_vrp,
@@ -153,3 +154,21 @@ def test_a_time_limit_too_short_for_a_first_solution_still_gives_a_route():
     # 1 ms: far less than building a first solution for 400 regions and 6 robots takes.
     seqs = solver.solve(p, objective="makespan", time_limit_s=1e-6, solution_limit=None)
     assert sorted(i for s in seqs for i in s) == list(range(n))
+
+
+def test_an_empty_robot_takes_the_nearest_region_that_is_nobodys_next_goal():
+    inf = np.inf
+    start = np.array(
+        [
+            [1.0, 2.0, 3.0, 9.0],  # robot 0: all four regions
+            [8.0, 1.5, 7.0, inf],  # robot 1: empty in the solution
+            [9.0, 9.0, 9.0, inf],  # robot 2: empty too; can reach 0-2 only
+        ]
+    )
+    seqs = fill_empty_routes([(0, 1, 2, 3), (), ()], start)
+    # Robot 1's nearest is region 1 (not robot 0's next goal): it leaves robot 0's route.
+    # Robot 2 can reach regions 0 and 2 only besides 1; 0 is robot 0's goal, 1 robot 1's.
+    assert seqs == [[0, 3], [1], [2]]
+    # Nothing to take: every region it can reach is somebody's next goal.
+    assert fill_empty_routes([(0,), (1,), ()], start[:, :2]) == [[0], [1], []]
+    assert fill_empty_routes([(0, 1), (2,)], start[:2, :3]) == [[0, 1], [2]], "none empty"

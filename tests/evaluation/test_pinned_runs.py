@@ -3,7 +3,10 @@
 The figures were made by the benchmark before it was made faster (``rgx bench --maps
 empty,grid --compute-time ignored --trials 1``, December 2026) and every later version
 must give them to the last bit. A change that deliberately changes what a run computes
-(a fix of the method) updates them, and says so.
+(a fix of the method) updates them, and says so: rgx and ctr were updated by the
+RegionGraph's cost model of issue 13 (travel distances between touching regions,
+workloads of the observable unknown, no robot left empty; was rgx 82.0 s and 70.4 m,
+ctr 86.0 s).
 """
 
 from __future__ import annotations
@@ -22,8 +25,8 @@ from rgx.evaluation.simrun import RunSpec, run_once, solver_time_limits_ms
 
 PINNED = [
     # method, map, robots: AET [s], ADT [m], AOR, center plans, client plans
-    ("rgx", "grid", 4, 82.0, 70.3710176893672, 1.6136655049973698),
-    ("ctr", "empty", 4, 86.0, 73.04177308081555, 1.7985271697702276),
+    ("rgx", "grid", 4, 82.0, 81.09246591200068, 1.8287969961796389),
+    ("ctr", "empty", 4, 61.0, 60.68430275676383, 1.6923139675590422),
     ("mtsp", "empty", 2, 159.0, 157.92373635160132, 1.8219293421061566),
     ("gre", "grid", 4, 71.0, 70.73427467654076, 1.7283487867429472),
 ]
@@ -95,3 +98,24 @@ def test_an_ignored_mode_run_is_the_same_beside_a_cpu_hog(method: str, tmp_path:
             h.wait(timeout=30)
     assert loaded == alone
     assert alone["center_plans"] > 0
+
+
+SHARED_MAPS = Path(__file__).resolve().parents[2].parent / "shared" / "maps"
+
+
+@pytest.mark.slow
+@pytest.mark.shared_maps
+@pytest.mark.skipif(not (SHARED_MAPS / "intel_lab.yaml").exists(), reason="no shared maps")
+def test_one_robot_explores_the_cluttered_intel_lab_to_the_coverage_goal() -> None:
+    # Seed 1 used to stop at 96.1% with "35 unreachable regions": the robot stood between
+    # clutter, no RRG node could be joined to it, and one plan declared the end.
+    spec = RunSpec(
+        method="rgx",
+        map_name=str(SHARED_MAPS / "intel_lab.yaml"),
+        robots=1,
+        seed=1,
+        compute_time="ignored",
+    )
+    rec = run_once(spec).record
+    assert rec.outcome == "complete", rec.reason
+    assert rec.coverage >= rec.coverage_goal
