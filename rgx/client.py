@@ -73,7 +73,11 @@ class ClientSettings(NodePlanning):
     max_goal_failures: int = Field(3, ge=1)
     """Failed goals in a row before the subtask is reported failed."""
     region_known_replan: float = Field(0.9, gt=0, le=1)
-    """Plan again early once this share of the target region is known."""
+    """Plan again early once this share of the target region's observable unknown (what
+    lay within the sensor range of a frontier when the goal was chosen) is known."""
+    follow_guide_path: bool = True
+    """Drive a region subtask's guide path before planning locally; False: plan locally
+    over the ROI at once (the local plan starts from where the robot is)."""
     avoid_radius_m: float | None = Field(None, gt=0)
     """Without a center: keep out of this radius around the others' goals (default: the
     sensor range)."""
@@ -231,7 +235,7 @@ class ClientCore:
                 return [self._progress(now)]
             self.state = "guiding"
             return [self._send_goal(path, None, now), self._progress(now)]
-        if path.shape[0] >= 2:
+        if path.shape[0] >= 2 and self.settings.follow_guide_path:
             self.state = "guiding"
             self.need_plan = False
             return [self._send_goal(path, None, now), self._progress(now)]
@@ -363,7 +367,13 @@ class ClientCore:
             self._idle_since = now
             return [self._progress(now)]
         path = part.guide_path_xy
-        return [self._send_goal(path, part.first_region, now)]
+        # The goal is done when what can be seen of its region is: unknown beyond the
+        # sensor range of every frontier (behind an outer wall, deep in a hall) would
+        # keep a robot on a goal whose frontier is long cleared.
+        region = part.first_region
+        if self.view is not None and region.shape == self.view.shape:
+            region = region & observable_unknown(self.view, None, self.settings.sensor_range_m)
+        return [self._send_goal(path, region, now)]
 
     def on_plan_failed(self, plan_id: int, error: str, now: float) -> None:
         if plan_id == self.plan_seq:  # the latest plan (in flight, or just delivered)
