@@ -946,6 +946,13 @@ def bench_cmd(
         ),
     ] = 50,
     pictures: Annotated[bool, typer.Option(help="Overlap pictures for the first seed.")] = True,
+    reference: Annotated[
+        bool,
+        typer.Option(
+            help="Build the full-knowledge reference once per map and team size (AET / FK "
+            "in the report; a few seconds each)."
+        ),
+    ] = True,
     resume: Annotated[
         bool,
         typer.Option(
@@ -1005,6 +1012,7 @@ def bench_cmd(
             time_cap_s=time_cap_s,
             coverage_goal=coverage,
             solver_solutions=solver_solutions or None,
+            reference=reference,
         ),
         pictures=pictures,
         resume=resume,

@@ -97,6 +97,16 @@ class RunRecord:
     """Distance driven (all robots) on goals that were pre-empted."""
     frontiers_dropped: dict[str, int] = field(default_factory=dict)
     """Frontiers without a viewpoint in the center's plans, by reason, summed over plans."""
+    reference_s: float | None = None
+    """AET of the full-knowledge reference on this map, team and starts (a cover of
+    viewpoints and a minimum-makespan route, driven in the same simulator); None when it
+    was not built."""
+
+    @property
+    def aet_over_reference(self) -> float | None:
+        if self.aet_s is None or not self.reference_s:
+            return None
+        return self.aet_s / self.reference_s
 
     @property
     def aet_over_lower_bound(self) -> float | None:
@@ -135,4 +145,5 @@ class RunRecord:
                 continue
             row[f.name] = value
         row["aet_over_lower_bound"] = self.aet_over_lower_bound
+        row["aet_over_reference"] = self.aet_over_reference
         return row

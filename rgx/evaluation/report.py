@@ -188,6 +188,8 @@ class MethodSummary:
     adt: Stat | None
     aor: Stat | None
     aet_over_lb: Stat | None
+    aet_over_fk: Stat | None
+    """AET / the full-knowledge reference's AET, per run (successful runs)."""
     center_plan_median_ms: float | None
     """Median over runs of each run's median center planning latency."""
     center_plan_max_ms: float | None
@@ -264,6 +266,9 @@ def _summarise_method(method: Method, runs: Sequence[RunRecord]) -> MethodSummar
         aor=Stat.of(r.aor for r in ok if r.aor is not None),
         aet_over_lb=Stat.of(
             v for r in ok if (v := r.aet_over_lower_bound) is not None and math.isfinite(v)
+        ),
+        aet_over_fk=Stat.of(
+            v for r in ok if (v := r.aet_over_reference) is not None and math.isfinite(v)
         ),
         center_plan_median_ms=statistics.median(x.median_ms for x in center) if center else None,
         center_plan_max_ms=max(x.max_ms for x in center) if center else None,
@@ -442,6 +447,7 @@ def table_row(group: Group, method: Method) -> str:
         name,
         ok,
         _pm(s.aet, 1),
+        _fmt(s.aet_over_fk.mean if s.aet_over_fk else None, 2),
         _fmt(s.aet_over_lb.mean if s.aet_over_lb else None, 2),
         _pm(s.adt, 1),
         _pm(s.aor, 2),
@@ -452,9 +458,9 @@ def table_row(group: Group, method: Method) -> str:
 
 
 _TABLE_HEAD = (
-    "| method | succeeded | AET [s] | AET / LB | ADT [m] | AOR | center plan [ms] median / max "
-    "| AET ratio | ADT ratio | AOR ratio |\n"
-    "|---|---|---|---|---|---|---|---|---|---|"
+    "| method | succeeded | AET [s] | AET / FK | AET / LB | ADT [m] | AOR | center plan [ms] "
+    "median / max | AET ratio | ADT ratio | AOR ratio |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|"
 )
 
 
@@ -500,7 +506,10 @@ def summary_markdown(
         "",
         "Means ± sample standard deviations are over the *successful* runs only (column "
         "*succeeded*; ⚠ marks a method with a failed run). AET: simulated seconds until the "
-        "coverage goal; AET / LB: mean of per-run AET / lower bound; ADT: mean distance per "
+        "coverage goal; AET / FK: mean of per-run AET / the AET of the full-knowledge "
+        "reference (a planner given the map: a cover of viewpoints and a minimum-makespan "
+        "route, driven in the same simulator); AET / LB: mean of per-run AET / lower "
+        "bound; ADT: mean distance per "
         "robot; AOR: sum of per-robot explored areas / their union. Center plan: median over "
         "runs of each run's median latency / largest latency of any plan (all runs). "
         "Ratios are baseline / rgx: > 1 means rgx is lower (faster, shorter, less overlap).",
@@ -528,9 +537,37 @@ def summary_markdown(
     lines = [h.line() for h in headlines(groups)]
     parts += [f"- {x}" for x in lines] if lines else ["No runs."]
     if records:
+        parts += ["", *reference_section(records)]
         parts += ["", *diagnostics_section(records)]
         parts += ["", *speed_section(records, wall_time_s)]
     return "\n".join(parts) + "\n"
+
+
+def reference_section(records: Sequence[RunRecord]) -> list[str]:
+    """Median AET / full-knowledge AET per method, team size and mode (all maps)."""
+    out = [
+        "## Against the full-knowledge reference",
+        "",
+        "Median over the successful runs of AET / the AET of a planner given the map (a "
+        "greedy cover of 1 m lattice viewpoints and a minimum-makespan route, driven in "
+        "the same simulator). It is a good plan, not a bound: a method that senses more "
+        "along its way can come close to it or beat it on a map.",
+        "",
+        "| method | robots | compute | runs | median AET / FK | min | max |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    keys = sorted(
+        {(r.method, r.robots, r.compute_time) for r in records},
+        key=lambda k: (_compute_order(k[2]), k[1], _method_order(k[0])),
+    )
+    for method, robots, mode in keys:
+        mine = [
+            r for r in records if (r.method, r.robots, r.compute_time) == (method, robots, mode)
+        ]
+        v = [x for r in mine if (x := r.aet_over_reference) is not None]
+        cells = f"{statistics.median(v):.2f} | {min(v):.2f} | {max(v):.2f}" if v else "- | - | -"
+        out.append(f"| {method} | {robots} | {mode} | {len(mine)} | {cells} |")
+    return out
 
 
 def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:

@@ -48,6 +48,7 @@ from rgx.evaluation.records import (
     Outcome,
     RunRecord,
 )
+from rgx.evaluation.reference import reference_time_s
 from rgx.maps import resolve_map
 from rgx.node import PlanningCore, deliver_plan
 from rgx.planjob import PlanOutcome, PlanRequest, run_plan
@@ -99,6 +100,9 @@ class RunSpec:
     """Routing search budget in solutions (None: the live team's time limits)."""
     center_solver_ms: float = 50.0
     client_solver_ms: float = 20.0
+    reference: bool = True
+    """Build the full-knowledge reference with the arena (:mod:`rgx.evaluation.reference`:
+    a few seconds per map and team size); False leaves ``reference_s`` None."""
     """Time limits: the budget when ``solver_solutions`` is None; with a solution budget,
     20 times these as a guard in ``"measured"`` mode and no wall-clock limit at all in
     ``"ignored"`` mode (see :func:`solver_time_limits_ms`)."""
@@ -142,6 +146,8 @@ class Arena:
     starts: dict[str, tuple[float, float, float]]
     observable: BoolArray
     bound: LowerBound
+    reference_s: float | None = None
+    """The full-knowledge team's exploration time (None: not built, or it failed)."""
 
 
 def make_arena(spec: RunSpec) -> Arena:
@@ -159,7 +165,20 @@ def make_arena(spec: RunSpec) -> Arena:
     bound = exploration_lower_bound(
         truth, xy, obs, sensor_range_m=spec.sensor_range_m, speed_mps=spec.speed_mps
     )
-    return Arena(truth, starts, obs, bound)
+    reference = None
+    if spec.reference:
+        reference = reference_time_s(
+            truth,
+            starts,
+            obs,
+            sensor_range_m=spec.sensor_range_m,
+            robot_radius_m=spec.robot_radius_m,
+            speed_mps=spec.speed_mps,
+            coverage_goal=spec.coverage_goal,
+            step_s=spec.step_s,
+            time_cap_s=spec.time_cap_s,
+        )
+    return Arena(truth, starts, obs, bound, reference)
 
 
 @dataclass
@@ -452,6 +471,7 @@ class TeamRun:
             coverage_goal=self.spec.coverage_goal,
             observable_m2=self._observable_cells * res,
             lower_bound_s=self.arena.bound.time_s,
+            reference_s=self.arena.reference_s,
             time_cap_s=self.spec.time_cap_s,
             sim_time_s=self.t,
             wall_time_s=wall_s,

@@ -14,6 +14,7 @@ from rgx.evaluation.report import (
     plot_bars,
     plot_curves,
     read_runs,
+    reference_section,
     resample_curve,
     summarise,
     summary_markdown,
@@ -38,6 +39,7 @@ def rec(
     lb=50.0,
     center=(5.0, 9.0),
     curve=None,
+    reference=None,
 ):
     """A synthetic run; ``aet=None`` or a non-complete outcome is a failure."""
     if outcome != "complete":
@@ -69,14 +71,15 @@ def rec(
         client_latency=Latency(20, 1.0, 2.0, 3.0),
         reason="" if outcome == "complete" else "reached the cap",
         curve=curve,
+        reference_s=reference,
     )
 
 
 def one_group():
     return [
-        rec("rgx", seed=0, aet=100.0, adt=50.0, aor=1.1, center=(5.0, 9.0)),
-        rec("rgx", seed=1, aet=110.0, adt=60.0, aor=1.2, center=(7.0, 40.0)),
-        rec("rgx", seed=2, aet=120.0, adt=70.0, aor=1.3, center=(30.0, 31.0)),
+        rec("rgx", seed=0, aet=100.0, adt=50.0, aor=1.1, center=(5.0, 9.0), reference=80.0),
+        rec("rgx", seed=1, aet=110.0, adt=60.0, aor=1.2, center=(7.0, 40.0), reference=80.0),
+        rec("rgx", seed=2, aet=120.0, adt=70.0, aor=1.3, center=(30.0, 31.0), reference=80.0),
         rec("ctr", seed=0, aet=220.0, adt=90.0, aor=1.5, lb=100.0),
         rec("ctr", seed=1, aet=220.0, adt=150.0, aor=1.5, lb=100.0),
         rec("ctr", seed=2, outcome="time cap", adt=999.0, aor=9.0, lb=100.0),
@@ -208,11 +211,11 @@ def test_summary_markdown_has_tables_failures_and_headline():
     assert "### m1, 2 robots, compute measured" in md
     g = next(g for g in groups if g.map == "m1")
     rgx_row = (
-        "| **rgx** (ours) | 3/3 | 110.0 ± 10.0 | 2.20 | 60.0 ± 10.0 | 1.20 ± 0.10 "
+        "| **rgx** (ours) | 3/3 | 110.0 ± 10.0 | 1.38 | 2.20 | 60.0 ± 10.0 | 1.20 ± 0.10 "
         "| 7.0 / 40.0 | — | — | — |"
     )
     ctr_row = (
-        "| ctr | **2/3** ⚠ | 220.0 ± 0.0 | 2.20 | 120.0 ± 42.4 | 1.50 ± 0.00 "
+        "| ctr | **2/3** ⚠ | 220.0 ± 0.0 | — | 2.20 | 120.0 ± 42.4 | 1.50 ± 0.00 "
         "| 5.0 / 9.0 | 2.00 | 2.00 | 1.25 |"
     )
     assert table_row(g, "rgx") == rgx_row
@@ -220,6 +223,10 @@ def test_summary_markdown_has_tables_failures_and_headline():
     assert rgx_row in md and ctr_row in md
     assert md.index(rgx_row) < md.index(ctr_row)
     assert "- ctr seed 2: time cap" in md
+    # AET / the full-knowledge reference: (100 + 110 + 120) / 80 / 3; its median, apart.
+    fk = reference_section(one_group())
+    assert "| rgx | 2 | measured | 3 | 1.38 | 1.25 | 1.50 |" in fk
+    assert "| ctr | 2 | measured | 3 | - | - | - |" in fk
     assert "## Headline" in md
     assert md.index("## Headline") > md.index(ctr_row)
     assert "- 2 robots, compute measured: rgx AET = " in md
