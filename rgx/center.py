@@ -66,11 +66,20 @@ from rgx.protocol import (
 )
 
 TriggerKind = Literal[
-    "start", "team", "takeover", "idle", "done", "failed", "abnormal", "command", "retry"
+    "start",
+    "team",
+    "takeover",
+    "idle",
+    "done",
+    "failed",
+    "abnormal",
+    "command",
+    "retry",
+    "periodic",
 ]
 """Why the center planned: the start command, a robot lost or back, a restarted center
 taking over, an empty robot asking again, a subtask done or failed, abnormal progress, a
-replan command, or a failed plan retried."""
+replan command, a failed plan retried, or the periodic replan."""
 
 log = logging.getLogger("rgx.center")
 
@@ -94,6 +103,10 @@ class CenterSettings(NodePlanning):
     """A robot left without a region asks for a new plan this often (simulated s)."""
     subtask_resend_s: float = Field(3.0, gt=0)
     """Send a subtask again when no progress report acknowledged it this long (simulated s)."""
+    periodic_replan_s: float | None = Field(None, gt=0)
+    """rgx: plan again when no plan was made this long (simulated s), so that the regions
+    and their owners follow the map as it grows (None: only on the other triggers). The
+    centralized baselines replan at every goal anyway."""
 
     @property
     def centralized(self) -> bool:
@@ -398,6 +411,16 @@ class CenterCore:
     # -- periodic output ------------------------------------------------------------------
     def tick(self, now: float) -> list[Out]:
         out: list[Out] = self._resend(now)
+        period = self.settings.periodic_replan_s
+        if (
+            period is not None
+            and not self.settings.centralized
+            and self.state == "exploring"
+            and not self.pending
+            and self.in_flight is None
+            and now - self.last_plan_t >= period
+        ):
+            self._trigger(now, f"no plan for {period:g} s", "periodic")
         if self.merged is not None and self._map_dirty and now >= self._next_map_t:
             self._map_dirty = False
             self._next_map_t = now + 1.0 / self.settings.map_publish_hz

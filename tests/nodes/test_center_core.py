@@ -202,3 +202,28 @@ def test_a_plan_the_protocol_rejects_is_retried_not_fatal():
     retry = core.plan_request(1.0)
     assert retry is not None and retry.plan_id == req.plan_id + 1
     assert any("retry" in r for r in core._in_flight_reasons)
+
+
+def test_the_periodic_replan_fires_only_after_a_quiet_period_and_is_counted():
+    core = ready_core(periodic_replan_s=6.0)
+    core.on_command(Command(kind="start"), 0.0)
+    plan_round(core, 0.0)
+    core.tick(5.9)
+    assert core.plan_request(5.9) is None, "not yet"
+    core.tick(6.0)
+    assert plan_round(core, 6.0), "six quiet seconds: plan again"
+    assert core.trigger_counts == {"start": 1, "periodic": 1}
+    # Another trigger resets the clock: the period runs from the last plan.
+    core.on_command(Command(kind="replan", issued_by="test"), 8.0)
+    plan_round(core, 8.0)
+    core.tick(13.0)
+    assert core.plan_request(13.0) is None
+    core.tick(14.0)
+    assert core.plan_request(14.0) is not None
+    assert core.trigger_counts["periodic"] == 2 and core.trigger_counts["command"] == 1
+    # The centralized baselines replan at every goal already: no periodic trigger.
+    ctr = ready_core(periodic_replan_s=6.0, method="ctr")
+    ctr.on_command(Command(kind="start"), 0.0)
+    plan_round(ctr, 0.0)
+    ctr.tick(60.0)
+    assert ctr.plan_request(60.0) is None
