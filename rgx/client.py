@@ -75,6 +75,10 @@ class ClientSettings(NodePlanning):
     region_known_replan: float = Field(0.9, gt=0, le=1)
     """Plan again early once this share of the target region's observable unknown (what
     lay within the sensor range of a frontier when the goal was chosen) is known."""
+    local_replan_s: float | None = Field(None, gt=0)
+    """While driving to a local goal, plan again after this long (simulated s); the new
+    plan replaces the goal only when its target is another region (None: only when the
+    goal ends or its region is known)."""
     follow_guide_path: bool = True
     """Drive a region subtask's guide path before planning locally; False: plan locally
     over the ROI at once (the local plan starts from where the robot is)."""
@@ -100,8 +104,11 @@ class Goal:
     region_cells: IntArray = field(init=False)
     """Flat indices of the region's cells (none for a guide path), for the checks made at
     every map."""
+    checked_t: float = field(init=False)
+    """When a plan last chose (or confirmed) this goal, for the periodic local replan."""
 
     def __post_init__(self) -> None:
+        self.checked_t = self.sent_t
         region = self.region
         self.region_cells = np.flatnonzero(region) if region is not None else np.zeros(0, np.intp)
 
@@ -137,6 +144,8 @@ class ClientCore:
     others_maps: dict[str, OccupancyGrid] = field(default_factory=dict)
     _avoiding: bool = True
     _idle_since: float = 0.0
+    _periodic: bool = False
+    """The plan in flight was asked for by the periodic local replan."""
 
     @property
     def robot(self) -> str:
@@ -349,6 +358,7 @@ class ClientCore:
         if outcome.plan_id != self.in_flight:
             return []
         self.in_flight = None
+        periodic, self._periodic = self._periodic, False
         self._rrg = outcome.rrg
         self.plans += 1
         self.plan_ms.append(outcome.compute_s * 1000)
@@ -373,7 +383,19 @@ class ClientCore:
         region = part.first_region
         if self.view is not None and region.shape == self.view.shape:
             region = region & observable_unknown(self.view, None, self.settings.sensor_range_m)
+        g = self.goal
+        if periodic and g is not None and self._same_target(g, region):
+            g.checked_t = now  # a periodic replan that confirms the goal: drive on
+            return []
         return [self._send_goal(path, region, now)]
+
+    @staticmethod
+    def _same_target(goal: Goal, region: BoolArray) -> bool:
+        """Whether ``region`` is mostly the region ``goal`` heads for (half its cells)."""
+        if goal.region is None or goal.region.shape != region.shape:
+            return False
+        cells = int(region.sum())
+        return cells > 0 and int((goal.region & region).sum()) >= 0.5 * cells
 
     def on_plan_failed(self, plan_id: int, error: str, now: float) -> None:
         if plan_id == self.plan_seq:  # the latest plan (in flight, or just delivered)
@@ -407,6 +429,19 @@ class ClientCore:
                 self._idle_since = now
                 return self._go_autonomous(now)  # the others' maps may have grown
         out = self._resend_goal(now)
+        period = self.settings.local_replan_s
+        g = self.goal
+        if (
+            period is not None
+            and self.state == "exploring"
+            and g is not None
+            and g.region is not None
+            and not self.need_plan
+            and self.in_flight is None
+            and now - g.checked_t >= period
+        ):
+            self.need_plan = True
+            self._periodic = True
         if now >= self._next_progress_t:
             out.append(self._progress(now))
         return out

@@ -164,3 +164,39 @@ def test_the_view_is_the_merge_of_the_global_and_own_maps():
     assert core.view.data.dtype == np.int8
     assert np.array_equal(core.view.data, expected.data)
     assert core.view.same_geometry(expected)
+
+
+def test_the_periodic_local_replan_keeps_a_confirmed_goal_and_takes_a_new_target():
+    from dataclasses import replace
+
+    core = ClientCore(ClientSettings(robot="r1", local_replan_s=3.0))
+    core.on_map(map_msg(GLOBAL, open_room()), 0.0)
+    core.on_pose(pose("r1", 1.0, 1.0, odo=3.0), 0.0)
+    core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
+    req = core.plan_request(0.0)
+    (g,) = goals(core.on_plan_done(fake_outcome(req, [1]), 0.1))
+    core.tick(3.0)
+    assert core.plan_request(3.0) is None, "three seconds since the goal was chosen"
+    core.tick(3.1)
+    req = core.plan_request(3.1)
+    assert req is not None, "replan while driving"
+    assert goals(core.on_plan_done(fake_outcome(req, [1]), 3.2)) == []
+    assert core.goal is not None and core.goal.goal_id == g.goal_id, "same target: drive on"
+    core.tick(6.1)
+    assert core.plan_request(6.1) is None, "the confirmation restarted the period"
+    core.tick(6.2)
+    req = core.plan_request(6.2)
+    assert req is not None
+    outcome = fake_outcome(req, [1])
+    other = np.zeros((40, 60), bool)
+    other[30:35, 40:50] = True  # another region of the ROI
+    part = replace(outcome.parts[0], first_region=other)
+    (g2,) = goals(core.on_plan_done(replace(outcome, parts=(part,)), 6.3))
+    assert g2.goal_id > g.goal_id and core.goal is not None and core.goal.goal_id == g2.goal_id
+    # Without the setting, no plan while a goal is being driven.
+    plain = ready()
+    plain.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
+    req = plain.plan_request(0.0)
+    goals(plain.on_plan_done(fake_outcome(req, [1]), 0.1))
+    plain.tick(30.0)
+    assert plain.plan_request(30.0) is None
