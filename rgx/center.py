@@ -41,12 +41,12 @@ import numpy as np
 from pydantic import Field
 
 from rgx.algo.baselines import Method
-from rgx.algo.grid import OccupancyGrid
+from rgx.algo.grid import BoolArray, OccupancyGrid
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.bus import Bus
 from rgx.node import NodePlanning, PlanFn, SimClock, logs_on_bus, publish_all, serve_core
-from rgx.planjob import PlanOutcome, PlanRequest, run_plan
+from rgx.planjob import PlanOutcome, PlanRequest, RobotPart, run_plan
 from rgx.protocol import (
     GLOBAL,
     CenterState,
@@ -103,6 +103,10 @@ class CenterSettings(NodePlanning):
     """A robot left without a region asks for a new plan this often (simulated s)."""
     subtask_resend_s: float = Field(3.0, gt=0)
     """Send a subtask again when no progress report acknowledged it this long (simulated s)."""
+    keep_assignments: bool = False
+    """rgx: a plan does not re-issue a robot's subtask when the robot is still working on
+    it and the new first region lies mostly in its current ROI (see
+    :meth:`CenterCore._keeps`)."""
     periodic_replan_s: float | None = Field(None, gt=0)
     """rgx: plan again when no plan was made this long (simulated s), so that the regions
     and their owners follow the map as it grows (None: only on the other triggers). The
@@ -134,6 +138,8 @@ class RobotView:
     """Whether the robot's client is up (its liveliness token exists)."""
     sent_t: float = -math.inf
     """When its current subtask was last sent (simulated s)."""
+    roi: BoolArray | None = None
+    """The current subtask's ROI, decoded (for :meth:`CenterCore._keeps`)."""
 
 
 @dataclass(frozen=True)
@@ -161,6 +167,8 @@ class CenterCore:
     in_flight: int | None = None
     pending: list[str] = field(default_factory=list)
     triggers: list[tuple[float, str]] = field(default_factory=list)
+    kept: int = 0
+    """Subtasks a plan did not re-issue because the robot kept its work (keep_assignments)."""
     trigger_counts: Counter[TriggerKind] = field(default_factory=Counter)
     """How often each kind of trigger fired (triggers merged into one plan all count)."""
     history: list[PlanRecord] = field(default_factory=list)
@@ -369,6 +377,9 @@ class CenterCore:
             view = self.views[robot]
             if not view.alive:
                 continue  # lost while the plan ran; a replan without it is pending
+            if not goal_mode and self.settings.keep_assignments and self._keeps(view, part):
+                self.kept += 1
+                continue
             self.subtask_id += 1
             msg = Subtask(
                 robot=robot,
@@ -384,6 +395,7 @@ class CenterCore:
                 mode="goal" if goal_mode else "region",
             )
             view.subtask = msg
+            view.roi = None if goal_mode else part.roi
             view.sent_t = now
             view.abnormal_reported = False
             view.finish_reported = False
@@ -399,6 +411,25 @@ class CenterCore:
             "; ".join(self._in_flight_reasons),
         )
         return out
+
+    @staticmethod
+    def _keeps(view: RobotView, part: RobotPart) -> bool:
+        """Whether the robot should keep its current subtask rather than get ``part``: it is
+        still working on it (its latest report is on it, guiding or exploring) and most of
+        the new first region (half its cells) lies in its current ROI. Re-issuing the same
+        work would restart its guide path and reset its progress to the new plan's."""
+        current, report = view.subtask, view.progress
+        if current is None or current.regions == 0 or view.roi is None or part.regions == 0:
+            return False
+        if report is None or report.subtask_id != current.subtask_id:
+            return False
+        if report.state not in ("guiding", "exploring"):
+            return False
+        first = part.first_region
+        if first.shape != view.roi.shape:
+            return False
+        cells = int(first.sum())
+        return cells > 0 and int((first & view.roi).sum()) >= 0.5 * cells
 
     def on_plan_failed(self, plan_id: int, error: str, now: float) -> None:
         if plan_id != self.plan_id:

@@ -227,3 +227,27 @@ def test_the_periodic_replan_fires_only_after_a_quiet_period_and_is_counted():
     plan_round(ctr, 0.0)
     ctr.tick(60.0)
     assert ctr.plan_request(60.0) is None
+
+
+def test_an_unchanged_assignment_is_not_re_issued():
+    core = ready_core(keep_assignments=True)
+    core.on_command(Command(kind="start"), 0.0)
+    first = plan_round(core, 0.0, regions=(2, 1))
+    # r1 reports work on its subtask; r2 has not taken its subtask up yet.
+    core.on_progress(progress("r1", first[0].subtask_id, seq=1, state="exploring"), 1.0)
+    core.on_command(Command(kind="replan", issued_by="test"), 1.0)
+    again = plan_round(core, 1.0, regions=(2, 1))  # the same first regions
+    assert [s.robot for s in again] == ["r2"], "r1 keeps its work; r2 gets its subtask again"
+    assert core.views["r1"].subtask is not None
+    assert core.views["r1"].subtask.subtask_id == first[0].subtask_id
+    assert core.kept == 1
+    # Work elsewhere, or a robot that has finished, is sent its new subtask.
+    core.on_progress(progress("r1", first[0].subtask_id, seq=2, state="done"), 2.0)
+    assert [s.robot for s in plan_round(core, 2.0, regions=(2, 1))] == ["r1", "r2"]
+    # Off by default: every plan re-issues every subtask.
+    plain = ready_core()
+    plain.on_command(Command(kind="start"), 0.0)
+    subs = plan_round(plain, 0.0)
+    plain.on_progress(progress("r1", subs[0].subtask_id, seq=1, state="exploring"), 1.0)
+    plain.on_command(Command(kind="replan", issued_by="test"), 1.0)
+    assert len(plan_round(plain, 1.0)) == 2
