@@ -144,6 +144,8 @@ class ClientCore:
     others_maps: dict[str, OccupancyGrid] = field(default_factory=dict)
     _avoiding: bool = True
     _idle_since: float = 0.0
+    failed_cells: BoolArray | None = None
+    """Regions of this subtask's goals that failed: kept out of its later local plans."""
     _periodic: bool = False
     """The plan in flight was asked for by the periodic local replan."""
 
@@ -223,6 +225,7 @@ class ClientCore:
         self.subtask = msg
         self.roi = msg.roi.to_mask()
         self.failures = 0
+        self.failed_cells = None
         self.goal = None
         self.odometry_at_start = self.pose.odometry_m if self.pose else 0.0
         if msg.regions > 0 and was_exploring and self._still_inside(previous, self.roi):
@@ -314,6 +317,11 @@ class ClientCore:
         elif msg.status != "cancelled":
             self.failures += 1
             log.info("%s: goal %d failed (%s)", self.robot, msg.goal_id, msg.status)
+            if g.region is not None and self.roi is not None and g.region.shape == self.roi.shape:
+                # Not the same goal again: its region leaves this subtask's local plans.
+                self.failed_cells = (
+                    g.region if self.failed_cells is None else self.failed_cells | g.region
+                )
             if self.failures >= self.settings.max_goal_failures:
                 self.state = "failed"
                 self._idle_since = now
@@ -349,7 +357,7 @@ class ClientCore:
             robots_xy=np.array([[self.pose.x, self.pose.y]]),
             settings=self.settings.planner(),
             seed=self.settings.seed * 100_003 + self.plan_seq,
-            roi=self.roi,
+            roi=self.roi if self.failed_cells is None else self.roi & ~self.failed_cells,
             rrg=self._rrg,
             stats=ExplorationStats(ratio * area, area),
         )

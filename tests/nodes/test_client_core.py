@@ -200,3 +200,22 @@ def test_the_periodic_local_replan_keeps_a_confirmed_goal_and_takes_a_new_target
     goals(plain.on_plan_done(fake_outcome(req, [1]), 0.1))
     plain.tick(30.0)
     assert plain.plan_request(30.0) is None
+
+
+def test_a_failed_goal_is_not_planned_again_within_its_subtask():
+    core = ready()
+    core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
+    req = core.plan_request(0.0)
+    (g,) = goals(core.on_plan_done(fake_outcome(req, [1]), 0.1))
+    target = core.goal.region.copy()
+    assert target.any()
+    core.on_nav_result(NavResult(robot="r1", goal_id=g.goal_id, t=1.0, status="blocked"), 1.0)
+    req = core.plan_request(1.0)
+    assert req is not None and req.roi is not None
+    assert not (req.roi & target).any(), "the failed goal's region is out of the next plan"
+    assert req.roi.sum() == core.roi.sum() - target.sum()
+    # A new subtask starts with a clean slate.
+    core.on_subtask(subtask(2, guide=((1.0, 1.0),)), 2.0)
+    core.on_plan_done(fake_outcome(req, [1]), 2.0)  # the plan for the old subtask: dropped
+    req = core.plan_request(2.0)
+    assert req is not None and (req.roi == core.roi).all()
