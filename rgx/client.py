@@ -75,10 +75,14 @@ class ClientSettings(NodePlanning):
     region_known_replan: float = Field(0.9, gt=0, le=1)
     """Plan again early once this share of the target region's observable unknown (what
     lay within the sensor range of a frontier when the goal was chosen) is known."""
-    local_replan_s: float | None = Field(None, gt=0)
+    local_replan_s: float | None = Field(1.5, gt=0)
     """While driving to a local goal, plan again after this long (simulated s); the new
     plan replaces the goal only when its target is another region (None: only when the
-    goal ends or its region is known)."""
+    goal ends or its region is known). 1.5 s is a quarter of the time a robot takes to
+    drive one sensor range (6 m at 1 m/s), about three of its own map updates: a target
+    that the last metres made worthless is dropped within a metre or two. Measured on
+    seeds 0-1 of 10 maps against no periodic replan (paired geometric mean of AET): 3 s
+    gave 0.91 at 2 robots and 0.98 at 4, 1.5 s 0.88 and 0.94, 0.5 s no better than 1.5 s."""
     follow_guide_path: bool = True
     """Drive a region subtask's guide path before planning locally; False: plan locally
     over the ROI at once (the local plan starts from where the robot is)."""

@@ -193,8 +193,10 @@ def test_the_periodic_local_replan_keeps_a_confirmed_goal_and_takes_a_new_target
     part = replace(outcome.parts[0], first_region=other)
     (g2,) = goals(core.on_plan_done(replace(outcome, parts=(part,)), 6.3))
     assert g2.goal_id > g.goal_id and core.goal is not None and core.goal.goal_id == g2.goal_id
-    # Without the setting, no plan while a goal is being driven.
-    plain = ready()
+    # Without it, no plan while a goal is being driven.
+    plain = ClientCore(ClientSettings(robot="r1", local_replan_s=None))
+    plain.on_map(map_msg(GLOBAL, open_room()), 0.0)
+    plain.on_pose(pose("r1", 1.0, 1.0, odo=3.0), 0.0)
     plain.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
     req = plain.plan_request(0.0)
     goals(plain.on_plan_done(fake_outcome(req, [1]), 0.1))
