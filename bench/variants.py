@@ -1,0 +1,178 @@
+"""Tune the method: benchmark-mode runs of a settings variant, for paired comparisons.
+
+    python bench/variants.py --variant base --methods rgx,ctr,mtsp,gre --seeds 0,1 \
+        --robots 2,4 --out results/tune-base.jsonl
+    python bench/variants.py --variant lr3 --methods rgx --seeds 0,1 --out results/tune-lr3.jsonl
+    python bench/variants.py --compare results/tune-base.jsonl results/tune-lr3.jsonl
+
+A variant overrides settings of rgx only (the baselines keep theirs): planner settings
+(``rgx.algo.settings.PlannerSettings``), client settings (``rgx.client.ClientSettings``)
+or center settings (``rgx.center.CenterSettings``); see :data:`VARIANTS`. Runs are plan
+time ignored (a pure function of the seed), two at a time (``--procs``), appended to the
+JSON-lines file as they finish (an interrupted sweep is continued by running it again).
+
+``--compare BASE OTHER...`` prints, for each OTHER, rgx's AET against BASE's rgx run for
+run (paired geometric mean per team size, a failed run counted at the time cap) and, when
+BASE holds baseline runs, rgx against the best baseline of each map, team size and seed.
+Tune on some seeds; report on fresh ones (``rgx bench --first-seed``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import math
+import time
+from dataclasses import replace
+from multiprocessing import Pool
+from pathlib import Path
+from typing import Any
+
+DEFAULT_MAPS = "empty,grid,random,campus," + ",".join(
+    f"../shared/maps/{m}.yaml"
+    for m in (
+        "hotel_L1",
+        "hotel_L2",
+        "depot",
+        "battle_royale",
+        "stage_cave",
+        "random_obstacles_15_crop",
+    )
+)
+VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
+    "base": {},
+    "sum": {"planner": {"objective": "sum"}},
+    "nofill": {"planner": {"fill_empty_robots": False}},
+    "noguide": {"client": {"follow_guide_path": False}},
+    "nolr": {"client": {"local_replan_s": None}},
+    "lr3": {"client": {"local_replan_s": 3.0}},
+    "lr05": {"client": {"local_replan_s": 0.5}},
+    "per6": {"center": {"periodic_replan_s": 6.0}},
+    "keep6": {"center": {"periodic_replan_s": 6.0, "keep_assignments": True}},
+}
+TIME_CAP_S = 3600.0
+_FIELDS = (
+    "method", "robots", "seed", "outcome", "aet_s", "adt_m", "aor", "coverage", "sim_time_s",
+    "wall_time_s", "robot_s", "plans_by_trigger", "reroutes", "abandoned_m",
+    "frontiers_dropped", "reason", "lower_bound_s",
+)  # fmt: skip
+
+
+def run_case(case: tuple[str, str, int, int, str]) -> dict[str, Any]:
+    method, map_name, robots, seed, variant = case
+    import rgx.evaluation.simrun as simrun
+    from rgx.center import CenterSettings
+    from rgx.client import ClientSettings
+    from rgx.planjob import PlanOutcome, PlanRequest, run_plan
+
+    over = VARIANTS[variant] if method == "rgx" else {}
+    planner, client, center = (over.get(k, {}) for k in ("planner", "client", "center"))
+    simrun.ClientSettings = (  # type: ignore[misc]
+        (lambda **kw: ClientSettings(**{**kw, **client})) if client else ClientSettings
+    )
+    simrun.CenterSettings = (  # type: ignore[misc]
+        (lambda **kw: CenterSettings(**{**kw, **center})) if center else CenterSettings
+    )
+
+    def plan_fn(request: PlanRequest) -> PlanOutcome:
+        if planner:
+            request = replace(request, settings=replace(request.settings, **planner))
+        return run_plan(request)
+
+    spec = simrun.RunSpec(
+        method=method,  # type: ignore[arg-type]
+        map_name=map_name,
+        robots=robots,
+        seed=seed,
+        compute_time="ignored",
+        reference=False,
+    )
+    record = simrun.TeamRun(spec, simrun.make_arena(spec), plan_fn=plan_fn).run().record
+    out = {k: getattr(record, k) for k in _FIELDS}
+    out["map"] = Path(map_name).stem if map_name.endswith(".yaml") else map_name
+    out["variant"] = variant
+    return out
+
+
+def _aet(d: dict[str, Any]) -> float:
+    return float(d["aet_s"]) if d["aet_s"] is not None else TIME_CAP_S
+
+
+def compare(base_path: Path, others: list[Path]) -> None:
+    rows = [json.loads(line) for line in base_path.open()]
+    base = {(d["map"], d["robots"], d["seed"]): _aet(d) for d in rows if d["method"] == "rgx"}
+    best: dict[tuple[str, int, int], float] = {}
+    for d in rows:
+        if d["method"] != "rgx":
+            key = (d["map"], d["robots"], d["seed"])
+            best[key] = min(best.get(key, math.inf), _aet(d))
+    for path in others:
+        mine = [json.loads(line) for line in path.open()]
+        paired: dict[int, list[float]] = collections.defaultdict(list)
+        against: dict[int, list[float]] = collections.defaultdict(list)
+        for d in mine:
+            if d["method"] != "rgx":
+                continue
+            key = (d["map"], d["robots"], d["seed"])
+            if key in base:
+                paired[d["robots"]].append(math.log(_aet(d) / base[key]))
+            if key in best:
+                against[d["robots"]].append(math.log(_aet(d) / best[key]))
+
+        def gm(logs: dict[int, list[float]]) -> str:
+            return ", ".join(
+                f"{k} robots {math.exp(sum(v) / len(v)):.3f} (n={len(v)})"
+                for k, v in sorted(logs.items())
+            )
+
+        print(f"{path}: rgx / base rgx: {gm(paired) or '-'}; rgx / best baseline: "
+              f"{gm(against) or '-'}")  # fmt: skip
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--variant", choices=sorted(VARIANTS), default="base")
+    ap.add_argument("--methods", default="rgx")
+    ap.add_argument("--maps", default=DEFAULT_MAPS)
+    ap.add_argument("--robots", default="2,4")
+    ap.add_argument("--seeds", default="0,1")
+    ap.add_argument("--procs", type=int, default=2)
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--compare", nargs="+", type=Path, metavar="FILE")
+    args = ap.parse_args()
+    if args.compare:
+        compare(args.compare[0], args.compare[1:])
+        return 0
+    if args.out is None:
+        ap.error("--out is needed to run a variant")
+    maps = args.maps.split(",")
+    cases = [
+        (m, mp, int(k), int(s), args.variant)
+        for s in args.seeds.split(",")
+        for mp in maps
+        for k in args.robots.split(",")
+        for m in args.methods.split(",")
+    ]
+    done = set()
+    if args.out.exists():
+        for line in args.out.open():
+            d = json.loads(line)
+            done.add((d["method"], d["map"], d["robots"], d["seed"]))
+    todo = [
+        c for c in cases if (c[0], Path(c[1]).stem if c[1].endswith(".yaml") else c[1],
+                             c[2], c[3]) not in done
+    ]  # fmt: skip
+    t0 = time.perf_counter()
+    with Pool(args.procs, maxtasksperchild=4) as pool, args.out.open("a") as f:
+        for d in pool.imap_unordered(run_case, todo):
+            f.write(json.dumps(d) + "\n")
+            f.flush()
+    print(f"{len(todo)} runs in {time.perf_counter() - t0:.0f} s -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
