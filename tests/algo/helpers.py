@@ -20,6 +20,16 @@ def rooms(seed: int, rows: int = 80, cols: int = 120) -> OccupancyGrid:
     return OccupancyGrid(d, 0.1)
 
 
+def add_pocket(d: np.ndarray, r: int, c: int) -> None:
+    """Clutter around cell (r, c) of ``d`` (in place): a 3 x 3 free pocket walled 0.2 m
+    from its centre, open at the top, with a cap above the opening so that the way out
+    turns sideways and no straight line leaves the pocket."""
+    d[r - 2 : r + 3, c - 2 : c + 3] = OCCUPIED
+    d[r - 1 : r + 2, c - 1 : c + 2] = 0
+    d[r - 2, c] = 0
+    d[r - 4, c - 2 : c + 3] = OCCUPIED
+
+
 def check_guide_path(p: Plan, a: RobotAssignment, grid: OccupancyGrid) -> FloatArray | None:
     """The assignment's guide path, checked: empty without a region, else from the robot
     to its first region's viewpoint through free cells only (None when empty)."""

@@ -9,7 +9,7 @@ from rgx.algo.planner import STAGES, plan
 from rgx.algo.sensor import partially_explored
 from rgx.algo.settings import PlannerSettings, SettingsError
 
-from .helpers import check_guide_path, rooms
+from .helpers import add_pocket, check_guide_path, rooms
 
 FAST = PlannerSettings(solver_solution_limit=20)
 
@@ -121,10 +121,7 @@ def test_a_robot_inside_the_clearance_zone_is_still_planned_for():
     d[:, :60] = 0
     d[:2, :] = d[-2:, :] = d[:, :2] = d[:, -2:] = OCCUPIED
     r, c = 40, 30
-    d[r - 2 : r + 3, c - 2 : c + 3] = OCCUPIED
-    d[r - 1 : r + 2, c - 1 : c + 2] = 0
-    d[r - 2, c] = 0
-    d[r - 4, c - 2 : c + 3] = OCCUPIED
+    add_pocket(d, r, c)
     g = OccupancyGrid(d, 0.1)
     robot = g.cell_to_world(np.array([r, c]))
     # The graph was grown before the clutter was seen (as on intel_lab, seed 1).

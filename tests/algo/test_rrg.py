@@ -6,6 +6,8 @@ from scipy.sparse.csgraph import connected_components
 from rgx.algo.grid import OCCUPIED, OccupancyGrid
 from rgx.algo.rrg import RRG, RRGParams, segments_free, traversable_mask
 
+from .helpers import add_pocket
+
 
 def walled(rows=60, cols=100, res=0.1):
     d = np.zeros((rows, cols), np.int8)
@@ -158,10 +160,7 @@ def test_a_robot_no_segment_joins_is_joined_along_free_cells():
     # A pocket around (5.05, 3.05) m open at the top, whose exit turns sideways: no
     # straight line leaves it.
     r, c = 30, 50
-    d[r - 2 : r + 3, c - 2 : c + 3] = OCCUPIED
-    d[r - 1 : r + 2, c - 1 : c + 2] = 0
-    d[r - 2, c] = 0
-    d[r - 4, c - 2 : c + 3] = OCCUPIED
+    add_pocket(d, r, c)
     g2 = OccupancyGrid(d, 0.1)
     robot = g2.cell_to_world(np.array([r, c]))
     rrg.update(g2, np.empty((0, 2)), np.random.default_rng(7))
