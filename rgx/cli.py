@@ -950,7 +950,7 @@ def bench_cmd(
         bool,
         typer.Option(
             help="Build the full-knowledge reference once per map and team size (AET / FK "
-            "in the report; a few seconds each)."
+            "in the report; seconds to a minute each)."
         ),
     ] = True,
     resume: Annotated[

@@ -35,6 +35,11 @@ from rgx.algo.sensor import scan_window
 
 LATTICE_M = 1.0
 """Spacing of the candidate viewpoints (the observable mask's own lattice)."""
+ROUTE_SOLUTIONS = 1000
+"""The routing search's budget in solutions (a count, not a time, so that the reference
+is the same on any machine). The RegionGraph's 50 gave routes up to 1.9 times longer in
+time (grid, 4 robots: 113 s against 60 s with 1000; campus: 176 s against 100 s): a
+yardstick must not be that loose. It costs seconds to a minute per map and team size."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,7 +97,7 @@ def full_knowledge_tour(
     sensor_range_m: float,
     robot_radius_m: float,
     coverage_goal: float,
-    solution_limit: int = 50,
+    solution_limit: int = ROUTE_SOLUTIONS,
 ) -> ReferenceTour:
     """The full-knowledge cover and routes (see the module docstring); deterministic."""
     starts = np.asarray(starts_xy, dtype=np.float64).reshape(-1, 2)

@@ -100,9 +100,10 @@ class RunSpec:
     """Routing search budget in solutions (None: the live team's time limits)."""
     center_solver_ms: float = 50.0
     client_solver_ms: float = 20.0
-    reference: bool = True
+    reference: bool = False
     """Build the full-knowledge reference with the arena (:mod:`rgx.evaluation.reference`:
-    a few seconds per map and team size); False leaves ``reference_s`` None."""
+    seconds to a minute per map and team size; ``rgx bench`` does by default); False
+    leaves ``reference_s`` None."""
     """Time limits: the budget when ``solver_solutions`` is None; with a solution budget,
     20 times these as a guard in ``"measured"`` mode and no wall-clock limit at all in
     ``"ignored"`` mode (see :func:`solver_time_limits_ms`)."""

@@ -4,7 +4,9 @@ from rgx.evaluation.simrun import RunSpec, make_arena, run_once
 
 
 def test_the_reference_is_built_with_the_arena_and_reported_per_run():
-    spec = RunSpec(method="mtsp", map_name="empty", robots=2, compute_time="ignored")
+    spec = RunSpec(
+        method="mtsp", map_name="empty", robots=2, compute_time="ignored", reference=True
+    )
     arena = make_arena(spec)
     assert arena.reference_s is not None and arena.reference_s > arena.bound.time_s
     rec = run_once(spec, arena).record
