@@ -41,7 +41,7 @@ import numpy as np
 from pydantic import Field
 
 from rgx.algo.baselines import Method
-from rgx.algo.grid import BoolArray, OccupancyGrid
+from rgx.algo.grid import BoolArray, OccupancyGrid, mostly_within
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.bus import Bus
@@ -425,11 +425,7 @@ class CenterCore:
             return False
         if report.state not in ("guiding", "exploring"):
             return False
-        first = part.first_region
-        if first.shape != view.roi.shape:
-            return False
-        cells = int(first.sum())
-        return cells > 0 and int((first & view.roi).sum()) >= 0.5 * cells
+        return mostly_within(part.first_region, view.roi)
 
     def on_plan_failed(self, plan_id: int, error: str, now: float) -> None:
         if plan_id != self.plan_id:

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import Field
 
-from rgx.algo.grid import UNKNOWN, BoolArray, IntArray, OccupancyGrid, merge_grids
+from rgx.algo.grid import UNKNOWN, BoolArray, IntArray, OccupancyGrid, merge_grids, mostly_within
 from rgx.algo.partition import observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
@@ -262,10 +262,7 @@ class ClientCore:
     @staticmethod
     def _still_inside(goal: Goal | None, roi: BoolArray) -> bool:
         """Whether most of the region ``goal`` heads for lies in ``roi``."""
-        if goal is None or goal.region is None or goal.region.shape != roi.shape:
-            return False
-        cells = int(goal.region.sum())
-        return cells > 0 and int((goal.region & roi).sum()) >= 0.5 * cells
+        return goal is not None and goal.region is not None and mostly_within(goal.region, roi)
 
     def on_map(self, msg: MapUpdate, now: float) -> None:
         grid = msg.grid.to_grid()
@@ -396,18 +393,10 @@ class ClientCore:
         if self.view is not None and region.shape == self.view.shape:
             region = region & observable_unknown(self.view, None, self.settings.sensor_range_m)
         g = self.goal
-        if periodic and g is not None and self._same_target(g, region):
+        if periodic and g is not None and g.region is not None and mostly_within(region, g.region):
             g.checked_t = now  # a periodic replan that confirms the goal: drive on
             return []
         return [self._send_goal(path, region, now)]
-
-    @staticmethod
-    def _same_target(goal: Goal, region: BoolArray) -> bool:
-        """Whether ``region`` is mostly the region ``goal`` heads for (half its cells)."""
-        if goal.region is None or goal.region.shape != region.shape:
-            return False
-        cells = int(region.sum())
-        return cells > 0 and int((goal.region & region).sum()) >= 0.5 * cells
 
     def on_plan_failed(self, plan_id: int, error: str, now: float) -> None:
         if plan_id == self.plan_seq:  # the latest plan (in flight, or just delivered)

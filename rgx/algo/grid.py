@@ -216,6 +216,15 @@ class OccupancyGrid:
         return float(np.count_nonzero(~self.unknown)) * self.cell_area_m2
 
 
+def mostly_within(inner: BoolArray, outer: BoolArray, share: float = 0.5) -> bool:
+    """Whether at least ``share`` of the cells of ``inner`` lie in ``outer`` (False for an
+    empty ``inner`` or masks of different shapes)."""
+    if inner.shape != outer.shape:
+        return False
+    cells = int(np.count_nonzero(inner))
+    return cells > 0 and int(np.count_nonzero(inner & outer)) >= share * cells
+
+
 def merge_grids(grids: Iterable[OccupancyGrid | None]) -> OccupancyGrid | None:
     """What the grids know together (see :meth:`OccupancyGrid.merged_with`), in the geometry
     of the first; None entries and grids of another geometry are left out; None if none."""

@@ -1,8 +1,9 @@
-"""A planner that is given the whole map: the yardstick no exploration can beat.
+"""A planner that is given the whole map: the benchmark's tight yardstick.
 
 Exploration is judged against two limits. The lower bound (:mod:`rgx.algo.bounds`) is
 physical and loose in buildings. This one is a plan a team could drive if it knew the map
-in advance:
+in advance. It is a good plan, not a bound: a method that senses more along its way can
+come close to it, or beat it on a map.
 
 1. *Cover.* Candidate viewpoints lie on a 1 m lattice of the space a robot can reach (as
    :func:`rgx.algo.bounds.observable_mask` scans it). Each candidate sees the observable
@@ -57,7 +58,7 @@ class ReferenceTour:
     viewpoints: int
     covered: float
     makespan_m: float
-    routes_cells: tuple[tuple[npt.NDArray[np.intp], ...], ...] = ()
+    routes_cells: tuple[tuple[npt.NDArray[np.intp], ...], ...]
     """Per robot and viewpoint, the observable cells (flat indices) its scan sees."""
 
 
@@ -69,7 +70,8 @@ def greedy_cover(
 
     Lazy: a set's gain only shrinks as cells get covered, so a stale gain at the top of
     the heap is re-evaluated and pushed back, and a fresh one at the top is the best.
-    Ties go to the lower index.
+    Ties between first gains go to the lower index; a re-evaluated set that still ties
+    with the next one is taken at once.
     """
     heap = [(-int(np.count_nonzero(~covered[s])), i) for i, s in enumerate(sets)]
     heapq.heapify(heap)
@@ -117,8 +119,8 @@ def full_knowledge_tour(
         covered[seen(xy)] = True
     trav = traversable_mask(truth, robot_radius_m)
     start_rc = truth.world_to_cell(starts)
-    # Navigation keeps the clearance where it can and falls back to free cells (as the
-    # simulator's does): the starts' reachable space is the free cells' component.
+    # Candidates and travel keep the robot radius from walls, as the observable mask's
+    # lattice does; the start cells join in even when a start stands closer to a wall.
     passable = trav.copy()
     passable[start_rc[:, 0], start_rc[:, 1]] = True
     reach = np.isfinite(geodesic_distance(passable, start_rc))

@@ -417,13 +417,13 @@ class RRG:
         """
         n = self.n_nodes + len(extra)
         flags = list(outgoing_only) if outgoing_only is not None else [False] * len(extra)
-        edges, lengths = self.edges, self.lengths
+        edges, edge_m = self.edges, self.lengths
         if bridged and self.bridges.shape[0]:
             edges = np.concatenate([edges, self.bridges])
-            lengths = np.concatenate([lengths, self.bridge_lengths])
+            edge_m = np.concatenate([edge_m, self.bridge_lengths])
         src = [edges[:, 0], edges[:, 1]]
         dst = [edges[:, 1], edges[:, 0]]
-        val = [lengths, lengths]
+        val = [edge_m, edge_m]
         for i, ((nodes, lengths), out_only) in enumerate(zip(extra, flags, strict=True)):
             me = np.full(nodes.shape[0], self.n_nodes + i, dtype=np.intp)
             src.append(me)

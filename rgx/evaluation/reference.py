@@ -5,9 +5,8 @@ minimum-makespan route from the ground truth. :func:`reference_time_s` drives it
 same :class:`~rgx.sim_world.WorldSim` as every benchmark run (same speed, sensor, scan
 rule and navigation; navigation is given the ground truth, as the planner was), steps of
 ``step_s``, and returns the first simulated second at which the robots' own maps hold the
-coverage goal of the observable cells, as a run's AET is measured. No exploration of the
-unknown map can be faster by more than the cover's and the route's own slack; AET / this
-is the benchmark's tight yardstick.
+coverage goal of the observable cells, as a run's AET is measured. AET / this is the
+benchmark's tight yardstick (a good plan, not a bound).
 """
 
 from __future__ import annotations
