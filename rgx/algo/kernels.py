@@ -117,15 +117,30 @@ def segments_clear(
 
 
 @njit(**_JIT)  # type: ignore[untyped-decorator]
-def _stamp(
-    cells: IntArray, off_r: IntArray, off_c: IntArray, rows: int, cols: int, out: BoolArray
-) -> None:
+def _stamp(cells: IntArray, half: IntArray, rows: int, cols: int, out: BoolArray) -> None:
+    """Mark, around each cell, the disc whose row ``r0 + dr`` spans the columns
+    ``c0 - half[dr + reach] .. c0 + half[dr + reach]`` (no row where ``half`` is -1).
+    Each row of a disc is one interval, so a run of +1 at its start and -1 past its end
+    marks it: O(cells x diameter) instead of O(cells x area), then one pass a row."""
+    reach = (half.shape[0] - 1) // 2
+    diff = np.zeros((rows, cols + 1), dtype=np.int32)
     for i in range(cells.shape[0]):
         r0, c0 = cells[i, 0], cells[i, 1]
-        for k in range(off_r.shape[0]):
-            r = r0 + off_r[k]
-            c = c0 + off_c[k]
-            if r >= 0 and r < rows and c >= 0 and c < cols:
+        for k in range(half.shape[0]):
+            w = half[k]
+            r = r0 + k - reach
+            if w < 0 or r < 0 or r >= rows:
+                continue
+            lo = max(0, c0 - w)
+            hi = min(cols, c0 + w + 1)
+            if lo < hi:
+                diff[r, lo] += 1
+                diff[r, hi] -= 1
+    for r in range(rows):
+        run = 0
+        for c in range(cols):
+            run += diff[r, c]
+            if run > 0:
                 out[r, c] = True
 
 
@@ -172,7 +187,12 @@ def within_distance(
     if cells.shape[0] == 0:
         return out
     off_r, off_c = disc_offsets(radius_m, resolution)
-    _stamp(np.ascontiguousarray(cells, dtype=np.intp), off_r, off_c, shape[0], shape[1], out)
+    # A disc's cells in one row are one interval, symmetric about the centre column
+    # (the distance grows with |dc|): keep each row's half-width, -1 for an empty row.
+    reach = int(np.abs(off_r).max())
+    half = np.full(2 * reach + 1, -1, dtype=np.intp)
+    np.maximum.at(half, off_r + reach, np.abs(off_c))
+    _stamp(np.ascontiguousarray(cells, dtype=np.intp), half, shape[0], shape[1], out)
     return out
 
 

@@ -87,7 +87,8 @@ def test_fov_counts_matches_counting_pairs() -> None:
 
 
 @pytest.mark.parametrize(
-    ("radius", "resolution"), [(0.3, 0.1), (0.75, 0.1), (0.25, 0.05), (0.0, 1.0)]
+    ("radius", "resolution"),
+    [(0.3, 0.1), (0.75, 0.1), (0.25, 0.05), (0.0, 1.0), (2.55, 0.1), (8.0, 0.1)],
 )
 def test_distance_masks_match_the_distance_transform(radius: float, resolution: float) -> None:
     rng = np.random.default_rng(11)
