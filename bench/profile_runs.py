@@ -30,6 +30,9 @@ def main() -> int:
     ap.add_argument("--robots", default="4")
     ap.add_argument("--methods", default="rgx")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--time-cap", type=float, default=3600.0, help="simulated seconds a run may last"
+    )
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--out", type=Path, help="also write the report to this file")
     ap.add_argument(
@@ -53,6 +56,7 @@ def main() -> int:
                     robots=k,
                     seed=args.seed,
                     compute_time="ignored",
+                    time_cap_s=args.time_cap,
                 )
                 arena = make_arena(spec)
                 run = TeamRun(spec, arena)
