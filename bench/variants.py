@@ -45,6 +45,9 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "sum": {"planner": {"objective": "sum"}},
     "nofill": {"planner": {"fill_empty_robots": False}},
     "noguide": {"client": {"follow_guide_path": False}},
+    "noendguide": {"client": {"end_guide_when_known": False}},
+    "nobarren": {"client": {"skip_barren_goals": False}},
+    "old": {"client": {"end_guide_when_known": False, "skip_barren_goals": False}},
     "nolr": {"client": {"local_replan_s": None}},
     "lr3": {"client": {"local_replan_s": 3.0}},
     "lr05": {"client": {"local_replan_s": 0.5}},
@@ -55,7 +58,7 @@ TIME_CAP_S = 3600.0
 _FIELDS = (
     "method", "robots", "seed", "outcome", "aet_s", "adt_m", "aor", "coverage", "sim_time_s",
     "wall_time_s", "robot_s", "plans_by_trigger", "reroutes", "abandoned_m",
-    "frontiers_dropped", "reason", "lower_bound_s",
+    "frontiers_dropped", "reason", "lower_bound_s", "barren_goals",
 )  # fmt: skip
 
 

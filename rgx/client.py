@@ -32,6 +32,7 @@ import numpy as np
 from pydantic import Field
 
 from rgx.algo.grid import UNKNOWN, BoolArray, IntArray, OccupancyGrid, merge_grids, mostly_within
+from rgx.algo.kernels import within_distance
 from rgx.algo.partition import observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
@@ -86,6 +87,18 @@ class ClientSettings(NodePlanning):
     follow_guide_path: bool = True
     """Drive a region subtask's guide path before planning locally; False: plan locally
     over the ROI at once (the local plan starts from where the robot is)."""
+    end_guide_when_known: bool = True
+    """Leave the guide path for a local plan once its target is known: the ROI's
+    observable unknown within the sensor range of the path's end, as it was when the
+    subtask came, known to the share ``region_known_replan`` (the local goals' rule).
+    Another robot, or the robot's own sensor from afar, often clears the target on the
+    way; driving on to it would be transit for nothing."""
+    skip_barren_goals: bool = True
+    """Keep a goal's region out of the later local plans (and the remaining workload)
+    for the rest of the run when the robot reached the goal and not one cell of the
+    region became known: the planner thought it visible, the sensor showed otherwise
+    (clutter, glass, a sealed pocket). Without this, such a region is chosen again and
+    again, and a run can spend its hour driving to it."""
     avoid_radius_m: float | None = Field(None, gt=0)
     """Without a center: keep out of this radius around the others' goals (default: the
     sensor range)."""
@@ -110,6 +123,11 @@ class Goal:
     every map."""
     checked_t: float = field(init=False)
     """When a plan last chose (or confirmed) this goal, for the periodic local replan."""
+    known_at_send: int = 0
+    """How many of the region's cells were known when the goal was sent."""
+    target_cells: IntArray | None = None
+    """A guide path's target (flat indices of unknown cells): once it is known, the guide
+    path ends (see ``ClientSettings.end_guide_when_known``); None: driven to its end."""
 
     def __post_init__(self) -> None:
         self.checked_t = self.sent_t
@@ -150,6 +168,15 @@ class ClientCore:
     _idle_since: float = 0.0
     failed_cells: BoolArray | None = None
     """Regions of this subtask's goals that failed: kept out of its later local plans."""
+    barren_cells: BoolArray | None = None
+    """Regions of goals that were reached and showed nothing of their region (unknown
+    within the sensor range of a frontier, but hidden from where the planner looked at
+    it: behind clutter, glass, a thin wall): kept out of every later local plan and of
+    the remaining workload, for the rest of the run (they become known, or never do)."""
+    barren: int = 0
+    """Goals that yielded nothing (see ``barren_cells``)."""
+    _judge: Goal | None = None
+    """A goal just reached, whose yield the next map tells."""
     _periodic: bool = False
     """The plan in flight was asked for by the periodic local replan."""
 
@@ -254,10 +281,23 @@ class ClientCore:
         if path.shape[0] >= 2 and self.settings.follow_guide_path:
             self.state = "guiding"
             self.need_plan = False
-            return [self._send_goal(path, None, now), self._progress(now)]
+            target = self._guide_target(path[-1]) if self.settings.end_guide_when_known else None
+            return [self._send_goal(path, None, now, target), self._progress(now)]
         self.state = "exploring"
         self.need_plan = True
         return [self._progress(now)]
+
+    def _guide_target(self, end_xy: np.ndarray) -> IntArray | None:
+        """The ROI's observable unknown within the sensor range of ``end_xy`` (flat
+        indices), or None when there is none to watch (the guide path is driven out)."""
+        view, roi = self.view, self.roi
+        if view is None or roi is None or roi.shape != view.shape:
+            return None
+        r_range = self.settings.sensor_range_m
+        end = view.world_to_cell(np.asarray(end_xy, dtype=np.float64).reshape(1, 2))
+        near = within_distance(end.astype(np.intp), view.shape, r_range, view.resolution)
+        cells = np.flatnonzero(observable_unknown(view, roi & near, r_range))
+        return cells if cells.size else None
 
     @staticmethod
     def _still_inside(goal: Goal | None, roi: BoolArray) -> bool:
@@ -275,19 +315,29 @@ class ClientCore:
             if not self.autonomous:
                 return  # the center's merged map holds it
         self.view = self._merge()
+        if self._judge is not None and msg.source == self.robot:
+            self._judge_yield()
         g = self.goal
-        if (
-            self.state == "exploring"
-            and g is not None
-            and g.region is not None
-            and self.view is not None
-            and g.region.shape == self.view.shape
-            and not self.need_plan
-        ):
-            cells = g.region_cells.size
-            known = int(np.count_nonzero(np.take(self.view.data, g.region_cells) != UNKNOWN))
-            if cells == 0 or known >= self.settings.region_known_replan * cells:
-                self.need_plan = True
+        if g is None or self.view is None or self.need_plan:
+            return
+        if self.state == "exploring":
+            if g.region is not None and g.region.shape == self.view.shape:
+                self.need_plan = self._known(g.region_cells)
+            return
+        target = g.target_cells
+        if self.state != "guiding" or target is None or self.goal_mode:
+            return
+        if target.max() < self.view.data.size and self._known(target):
+            log.debug("%s: guide path target known; planning locally", self.robot)
+            self.state = "exploring"
+            self.need_plan = True
+
+    def _known(self, cells: IntArray) -> bool:
+        """Whether the share ``region_known_replan`` of ``cells`` (flat) is known (also
+        for no cells at all)."""
+        assert self.view is not None
+        known = int(np.count_nonzero(np.take(self.view.data, cells) != UNKNOWN))
+        return cells.size == 0 or known >= self.settings.region_known_replan * cells.size
 
     def _merge(self) -> OccupancyGrid | None:
         maps = [m for m in (self.global_map, self.own_map) if m is not None]
@@ -315,6 +365,8 @@ class ClientCore:
             return [self._progress(now)]
         if msg.status == "reached":
             self.failures = 0
+            if g.region is not None and self.settings.skip_barren_goals:
+                self._judge = g  # by the next map, which holds the scan from the goal
         elif msg.status != "cancelled":
             self.failures += 1
             log.info("%s: goal %d failed (%s)", self.robot, msg.goal_id, msg.status)
@@ -332,6 +384,29 @@ class ClientCore:
             self.state = "exploring"
             self.need_plan = True
         return []
+
+    def _judge_yield(self) -> None:
+        """Blacklist the region of the goal reached last if not one of its cells became
+        known between the goal's sending and the robot's own map after its arrival."""
+        g, view, self._judge = self._judge, self.view, None
+        if g is None or g.region is None or g.region_cells.size == 0 or view is None:
+            return
+        if g.region.shape != view.shape:
+            return
+        known = int(np.count_nonzero(np.take(view.data, g.region_cells) != UNKNOWN))
+        if known > g.known_at_send:
+            return
+        self.barren += 1
+        log.info("%s: goal %d showed nothing of its region", self.robot, g.goal_id)
+        self.barren_cells = g.region if self.barren_cells is None else self.barren_cells | g.region
+
+    def _excluded(self) -> BoolArray | None:
+        """Cells kept out of the local plans: this subtask's failed goals' and every
+        barren goal's regions."""
+        parts = [m for m in (self.failed_cells, self.barren_cells) if m is not None]
+        if not parts:
+            return None
+        return parts[0] if len(parts) == 1 else parts[0] | parts[1]
 
     # -- planning -------------------------------------------------------------------------
     def plan_request(self, now: float) -> PlanRequest | None:
@@ -358,7 +433,7 @@ class ClientCore:
             robots_xy=np.array([[self.pose.x, self.pose.y]]),
             settings=self.settings.planner(),
             seed=self.settings.seed * 100_003 + self.plan_seq,
-            roi=self.roi if self.failed_cells is None else self.roi & ~self.failed_cells,
+            roi=self.roi if (out := self._excluded()) is None else self.roi & ~out,
             rrg=self._rrg,
             stats=ExplorationStats(ratio * area, area),
         )
@@ -404,10 +479,20 @@ class ClientCore:
             self.need_plan = self.state == "exploring"
             log.error("%s: local plan failed: %s", self.robot, error)
 
-    def _send_goal(self, path: np.ndarray, region: BoolArray | None, now: float) -> Out:
+    def _send_goal(
+        self,
+        path: np.ndarray,
+        region: BoolArray | None,
+        now: float,
+        target: IntArray | None = None,
+    ) -> Out:
         self.goal_seq += 1
         msg = NavGoal(robot=self.robot, goal_id=self.goal_seq, t=now, path=path_to_wire(path))
-        self.goal = Goal(self.goal_seq, path[-1], region, now, msg)
+        g = Goal(self.goal_seq, path[-1], region, now, msg, target_cells=target)
+        view = self.view
+        if region is not None and view is not None and region.shape == view.shape:
+            g.known_at_send = int(np.count_nonzero(np.take(view.data, g.region_cells) != UNKNOWN))
+        self.goal = g
         return (Keys.nav_goal(self.robot), msg)
 
     def _resend_goal(self, now: float) -> list[Out]:
@@ -457,7 +542,8 @@ class ClientCore:
             return 0.0
         if self.roi.shape != self.view.shape:
             return 0.0
-        cells = int(observable_unknown(self.view, self.roi, self.settings.sensor_range_m).sum())
+        roi = self.roi if self.barren_cells is None else self.roi & ~self.barren_cells
+        cells = int(observable_unknown(self.view, roi, self.settings.sensor_range_m).sum())
         return self._ratio() * cells * self.view.cell_area_m2
 
     def _progress(self, now: float) -> Out:

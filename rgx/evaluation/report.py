@@ -581,11 +581,12 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         "own planner, or the center's for the centralized methods). Re-routes: goals "
         "pre-empted before they ended, and the distance driven on them, per run (median). "
         "Triggers: the center's replanning triggers, summed over the runs. Dropped: "
-        "frontiers without a viewpoint per center plan, by reason.",
+        "frontiers without a viewpoint per center plan, by reason. Barren: local goals "
+        "reached without showing a cell of their region, per run (median).",
         "",
         "| method | robots | compute | runs | standing | guiding | exploring | re-routes | "
-        "abandoned [m] | triggers | dropped per plan |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "abandoned [m] | barren | triggers | dropped per plan |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     keys = sorted(
         {(r.method, r.robots, r.compute_time) for r in records if r.robot_s},
@@ -603,6 +604,7 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         )
         reroutes = statistics.median(r.reroutes for r in mine)
         abandoned = statistics.median(r.abandoned_m for r in mine)
+        barren = statistics.median(r.barren_goals for r in mine)
         triggers: Counter[str] = Counter()
         dropped: Counter[str] = Counter()
         for r in mine:
@@ -613,10 +615,10 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         drop = ", ".join(f"{k.lower()} {v / plans:.1f}" for k, v in dropped.most_common()) or "-"
         out.append(
             f"| {method} | {robots} | {mode} | {len(mine)} | {shares} | {reroutes:.0f} | "
-            f"{abandoned:.0f} | {trig} | {drop} |"
+            f"{abandoned:.0f} | {barren:.0f} | {trig} | {drop} |"
         )
     if not keys:
-        out.append("| - | - | - | 0 | - | - | - | - | - | - | - |")
+        out.append("| - | - | - | 0 | - | - | - | - | - | - | - | - |")
     return out
 
 

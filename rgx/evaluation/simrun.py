@@ -487,6 +487,7 @@ class TeamRun:
             reroutes=self.reroutes,
             abandoned_m=self.abandoned_m,
             frontiers_dropped=dict(sorted(self.dropped.items())),
+            barren_goals=sum(c.barren for c in self.clients.values()),
         )
         merged = self.center.merged or OccupancyGrid.unknown_like(self.arena.truth)
         return RunResult(

@@ -10,6 +10,7 @@ from rgx.evaluation.records import Latency, RunRecord
 from rgx.evaluation.report import (
     METHOD_COLOURS,
     ReportError,
+    diagnostics_section,
     headlines,
     plot_bars,
     plot_curves,
@@ -330,3 +331,16 @@ def test_overlap_image_colours():
     assert int(red.sum()) == 19 * 20 * scale * scale
     with pytest.raises(ValueError, match="shape"):
         overlap_image(truth, [a[:10]])
+
+
+def test_diagnostics_count_barren_goals():
+    from dataclasses import replace
+
+    runs = [
+        replace(rec(seed=0), robot_s={"exploring": 10.0}, barren_goals=2),
+        replace(rec(seed=1), robot_s={"exploring": 10.0}, barren_goals=5),
+        replace(rec(seed=2), robot_s={"exploring": 10.0}, barren_goals=0),
+    ]
+    text = "\n".join(diagnostics_section(runs))
+    (row,) = [line for line in text.splitlines() if line.startswith("| rgx |")]
+    assert [c.strip() for c in row.strip("|").split("|")][9] == "2", "the median run's count"

@@ -35,6 +35,34 @@ def test_follows_the_guide_path_then_plans_locally():
     assert g2.goal_id == g.goal_id + 1
 
 
+def test_the_guide_path_ends_once_its_target_is_known():
+    for end_early in (True, False):
+        core = ClientCore(ClientSettings(robot="r1", end_guide_when_known=end_early))
+        core.on_map(map_msg(GLOBAL, open_room()), 0.0)
+        core.on_pose(pose("r1", 1.0, 1.0), 0.0)
+        (g,) = goals(core.on_subtask(subtask(5), 0.0))
+        grid = open_room()
+        d = grid.data.copy()
+        d[20:25, :] = 0  # unknown outside the ROI (rows 25-39) becomes known: no change
+        core.on_map(map_msg("r1", grid.with_data(d), seq=2), 0.5)
+        assert core.state == "guiding" and core.plan_request(0.5) is None
+        d[25:37, :] = 0  # 80% of the ROI's unknown: not yet the 90% of the rule
+        core.on_map(map_msg("r1", grid.with_data(d), seq=3), 1.0)
+        assert core.state == "guiding"
+        d[37:, :] = 0  # the whole target seen (by another robot, or from afar)
+        core.on_map(map_msg("r1", grid.with_data(d), seq=4), 1.5)
+        if not end_early:
+            assert core.state == "guiding" and core.plan_request(1.5) is None
+            continue
+        assert core.state == "exploring"
+        req = core.plan_request(1.5)
+        assert req is not None, "plans locally instead of driving the guide path out"
+        (g2,) = goals(core.on_plan_done(fake_outcome(req, [1]), 1.6))
+        assert g2.goal_id == g.goal_id + 1  # the new goal pre-empts the guide path's
+        late = NavResult(robot="r1", goal_id=g.goal_id, t=1.7, status="cancelled")
+        assert core.on_nav_result(late, 1.7) == [] and core.goal.goal_id == g2.goal_id
+
+
 def test_late_or_repeated_subtasks_change_nothing():
     core = ready()
     core.on_subtask(subtask(5), 0.0)
@@ -220,4 +248,44 @@ def test_a_failed_goal_is_not_planned_again_within_its_subtask():
     core.on_subtask(subtask(2, guide=((1.0, 1.0),)), 2.0)
     core.on_plan_done(fake_outcome(req, [1]), 2.0)  # the plan for the old subtask: dropped
     req = core.plan_request(2.0)
+    assert req is not None and (req.roi == core.roi).all()
+
+
+def test_a_goal_that_shows_nothing_of_its_region_is_not_planned_again():
+    core = ready()
+    core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
+    req = core.plan_request(0.0)
+    (g,) = goals(core.on_plan_done(fake_outcome(req, [1]), 0.1))
+    target = core.goal.region.copy()
+    assert target.any()
+    before = core.remaining_workload_m()
+    core.on_nav_result(NavResult(robot="r1", goal_id=g.goal_id, t=1.0, status="reached"), 1.0)
+    # A map from another source says nothing of the goal's yield; the robot's own does.
+    core.on_map(map_msg(GLOBAL, open_room(), seq=2), 1.1)
+    assert core.barren == 0 and core.barren_cells is None
+    core.on_map(map_msg("r1", open_room(), seq=2), 1.2)  # not a cell of the region seen
+    assert core.barren == 1
+    req = core.plan_request(1.2)
+    assert req is not None and not (req.roi & target).any()
+    assert core.remaining_workload_m() < before, "nobody's work: out of the remaining workload"
+    # Unlike a failed goal's, the region stays out under the next subtask too.
+    core.on_subtask(subtask(2, guide=((1.0, 1.0),)), 2.0)
+    core.on_plan_done(fake_outcome(req, [1]), 2.0)  # the plan for the old subtask: dropped
+    req = core.plan_request(2.0)
+    assert req is not None and not (req.roi & target).any()
+
+
+def test_a_goal_that_shows_part_of_its_region_is_planned_again():
+    core = ready()
+    core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
+    req = core.plan_request(0.0)
+    (g,) = goals(core.on_plan_done(fake_outcome(req, [1]), 0.1))
+    rows, cols = np.nonzero(core.goal.region)
+    core.on_nav_result(NavResult(robot="r1", goal_id=g.goal_id, t=1.0, status="reached"), 1.0)
+    grid = open_room()
+    d = grid.data.copy()
+    d[rows[0], cols[0]] = 0  # one cell of the region seen: it yielded something
+    core.on_map(map_msg("r1", grid.with_data(d), seq=2), 1.2)
+    assert core.barren == 0 and core.barren_cells is None
+    req = core.plan_request(1.2)
     assert req is not None and (req.roi == core.roi).all()
