@@ -140,6 +140,9 @@ class RobotView:
     """When its current subtask was last sent (simulated s)."""
     roi: BoolArray | None = None
     """The current subtask's ROI, decoded (for :meth:`CenterCore._keeps`)."""
+    barren: BoolArray | None = None
+    """The cells of the goals it reached without seeing one of them (its latest report):
+    kept out of every plan."""
 
 
 @dataclass(frozen=True)
@@ -254,6 +257,8 @@ class CenterCore:
         if view.progress is not None and msg.seq <= view.progress.seq and msg.t <= view.progress.t:
             return  # stale or repeated
         view.progress = msg
+        if msg.barren is not None:
+            view.barren = msg.barren.to_mask()
         if msg.subtask_id > self.subtask_id:
             # A restarted center: go on numbering above every subtask the robots hold, or
             # they would ignore ours as old.
@@ -340,10 +345,22 @@ class CenterCore:
             robots_xy=xy,
             settings=self.settings.planner(),
             seed=self.settings.seed + self.plan_id,
+            roi=self._plannable(),
             rrg=self._rrg,
             stats=ExplorationStats(odometry, self.merged.known_area_m2()),
             method=self.settings.method,
         )
+
+    def _plannable(self) -> BoolArray | None:
+        """The cells plans may hand out: all but the robots' barren goals' (None: all)."""
+        assert self.merged is not None
+        barren = [
+            v.barren for v in self.views.values()
+            if v.barren is not None and v.barren.shape == self.merged.shape
+        ]  # fmt: skip
+        if not barren:
+            return None
+        return np.asarray(~np.logical_or.reduce(barren), dtype=bool)
 
     def on_plan_done(self, outcome: PlanOutcome, now: float) -> list[Out]:
         if outcome.plan_id != self.in_flight:

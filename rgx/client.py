@@ -47,6 +47,7 @@ from rgx.protocol import (
     DropCounter,
     Keys,
     MapUpdate,
+    MaskPayload,
     Message,
     NavGoal,
     NavResult,
@@ -175,6 +176,7 @@ class ClientCore:
     the remaining workload, for the rest of the run (they become known, or never do)."""
     barren: int = 0
     """Goals that yielded nothing (see ``barren_cells``)."""
+    _barren_wire: MaskPayload | None = None
     _judge: Goal | None = None
     """A goal just reached, whose yield the next map tells."""
     _periodic: bool = False
@@ -277,7 +279,8 @@ class ClientCore:
                 self.state = "done"
                 return [self._progress(now)]
             self.state = "guiding"
-            return [self._send_goal(path, None, now), self._progress(now)]
+            # The region is the goal's only (for the yield of the goal, see _judge_yield).
+            return [self._send_goal(path, self.roi, now), self._progress(now)]
         if path.shape[0] >= 2 and self.settings.follow_guide_path:
             self.state = "guiding"
             self.need_plan = False
@@ -362,6 +365,8 @@ class ClientCore:
             if msg.status == "cancelled":
                 return []  # pre-empted: a newer subtask is on its way or here
             self.state = "done" if msg.status == "reached" else "failed"
+            if msg.status == "reached" and self.settings.skip_barren_goals:
+                self._judge = g  # a goal's region is its subtask's ROI
             return [self._progress(now)]
         if msg.status == "reached":
             self.failures = 0
@@ -399,6 +404,7 @@ class ClientCore:
         self.barren += 1
         log.info("%s: goal %d showed nothing of its region", self.robot, g.goal_id)
         self.barren_cells = g.region if self.barren_cells is None else self.barren_cells | g.region
+        self._barren_wire = MaskPayload.from_mask(self.barren_cells)
 
     def _excluded(self) -> BoolArray | None:
         """Cells kept out of the local plans: this subtask's failed goals' and every
@@ -563,6 +569,7 @@ class ClientCore:
             plans=self.plans,
             last_plan_ms=self.plan_ms[-1] if self.plan_ms else 0.0,
             autonomous=self.autonomous,
+            barren=self._barren_wire,
         )
         return (Keys.progress(self.robot), msg)
 

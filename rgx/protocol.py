@@ -338,6 +338,10 @@ class Progress(Message):
     last_plan_ms: NonNegative = 0.0
     autonomous: bool = False
     """Exploring on its own (the whole map as ROI) because no center is up."""
+    barren: MaskPayload | None = None
+    """Unknown cells of the goals this robot reached without seeing one of them (all of
+    them so far; see ``rgx.client.ClientSettings.skip_barren_goals``): the center keeps
+    them out of its plans. None: no such goal."""
 
 
 CommandKind = Literal["start", "stop", "replan"]

@@ -289,3 +289,16 @@ def test_a_goal_that_shows_part_of_its_region_is_planned_again():
     assert core.barren == 0 and core.barren_cells is None
     req = core.plan_request(1.2)
     assert req is not None and (req.roi == core.roi).all()
+
+
+def test_a_goal_subtask_whose_region_shows_nothing_is_reported_barren():
+    core = ready()
+    (g,) = goals(core.on_subtask(goal_subtask(1), 0.0))
+    roi = core.roi.copy()
+    core.on_nav_result(NavResult(robot="r1", goal_id=g.goal_id, t=1.0, status="reached"), 1.0)
+    assert core.state == "done"
+    core.on_map(map_msg("r1", open_room(), seq=2), 1.2)  # nothing of the goal's ROI seen
+    assert core.barren == 1
+    ((_, msg),) = core.tick(2.0)
+    assert isinstance(msg, Progress) and msg.barren is not None
+    assert (msg.barren.to_mask() == roi).all(), "the center learns which cells"
