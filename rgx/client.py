@@ -88,12 +88,14 @@ class ClientSettings(NodePlanning):
     follow_guide_path: bool = True
     """Drive a region subtask's guide path before planning locally; False: plan locally
     over the ROI at once (the local plan starts from where the robot is)."""
-    end_guide_when_known: bool = True
+    end_guide_when_known: bool = False
     """Leave the guide path for a local plan once its target is known: the ROI's
     observable unknown within the sensor range of the path's end, as it was when the
     subtask came, known to the share ``region_known_replan`` (the local goals' rule).
-    Another robot, or the robot's own sensor from afar, often clears the target on the
-    way; driving on to it would be transit for nothing."""
+    Off by default: on tuning seeds 0-1 of 10 maps it gave no gain (rgx AET, paired
+    against it off: 1.00 at 1 robot, 1.03 at 2, 1.01 at 4). The 1.5 s local replan
+    already drops most such targets once the robot plans locally, and a robot that
+    stops short plans from where its ROI's other regions may lie behind it."""
     skip_barren_goals: bool = True
     """Keep a goal's region out of the later local plans (and the remaining workload)
     for the rest of the run when the robot reached the goal and not one cell of the
