@@ -19,6 +19,15 @@ def goals(out):
     return [m for _, m in out if isinstance(m, NavGoal)]
 
 
+def on_a_local_goal() -> tuple[ClientCore, NavGoal]:
+    """A client on a one-point guide path's subtask, driving to its first local goal."""
+    core = ready()
+    core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
+    req = core.plan_request(0.0)
+    (g,) = goals(core.on_plan_done(fake_outcome(req, [1]), 0.1))
+    return core, g
+
+
 def test_follows_the_guide_path_then_plans_locally():
     core = ready()
     out = core.on_subtask(subtask(5), 0.0)
@@ -233,10 +242,7 @@ def test_the_periodic_local_replan_keeps_a_confirmed_goal_and_takes_a_new_target
 
 
 def test_a_failed_goal_is_not_planned_again_within_its_subtask():
-    core = ready()
-    core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
-    req = core.plan_request(0.0)
-    (g,) = goals(core.on_plan_done(fake_outcome(req, [1]), 0.1))
+    core, g = on_a_local_goal()
     target = core.goal.region.copy()
     assert target.any()
     core.on_nav_result(NavResult(robot="r1", goal_id=g.goal_id, t=1.0, status="blocked"), 1.0)
@@ -252,10 +258,7 @@ def test_a_failed_goal_is_not_planned_again_within_its_subtask():
 
 
 def test_a_goal_that_shows_nothing_of_its_region_is_not_planned_again():
-    core = ready()
-    core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
-    req = core.plan_request(0.0)
-    (g,) = goals(core.on_plan_done(fake_outcome(req, [1]), 0.1))
+    core, g = on_a_local_goal()
     target = core.goal.region.copy()
     assert target.any()
     before = core.remaining_workload_m()
@@ -276,10 +279,7 @@ def test_a_goal_that_shows_nothing_of_its_region_is_not_planned_again():
 
 
 def test_a_goal_that_shows_part_of_its_region_is_planned_again():
-    core = ready()
-    core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
-    req = core.plan_request(0.0)
-    (g,) = goals(core.on_plan_done(fake_outcome(req, [1]), 0.1))
+    core, g = on_a_local_goal()
     rows, cols = np.nonzero(core.goal.region)
     core.on_nav_result(NavResult(robot="r1", goal_id=g.goal_id, t=1.0, status="reached"), 1.0)
     grid = open_room()
