@@ -140,9 +140,9 @@ class RobotView:
     """When its current subtask was last sent (simulated s)."""
     roi: BoolArray | None = None
     """The current subtask's ROI, decoded (for :meth:`CenterCore._keeps`)."""
-    barren: BoolArray | None = None
-    """The cells of the goals it reached without seeing one of them (its latest report):
-    kept out of every plan."""
+    barren: list[tuple[float, float]] = field(default_factory=list)
+    """The goals it reached without seeing a cell of their region (its latest report):
+    no plan chooses a viewpoint near one."""
 
 
 @dataclass(frozen=True)
@@ -257,8 +257,8 @@ class CenterCore:
         if view.progress is not None and msg.seq <= view.progress.seq and msg.t <= view.progress.t:
             return  # stale or repeated
         view.progress = msg
-        if msg.barren is not None:
-            view.barren = msg.barren.to_mask()
+        if msg.barren:
+            view.barren = list(msg.barren)
         if msg.subtask_id > self.subtask_id:
             # A restarted center: go on numbering above every subtask the robots hold, or
             # they would ignore ours as old.
@@ -345,22 +345,16 @@ class CenterCore:
             robots_xy=xy,
             settings=self.settings.planner(),
             seed=self.settings.seed + self.plan_id,
-            roi=self._plannable(),
             rrg=self._rrg,
             stats=ExplorationStats(odometry, self.merged.known_area_m2()),
             method=self.settings.method,
+            avoid_xy=self._barren_xy(),
         )
 
-    def _plannable(self) -> BoolArray | None:
-        """The cells plans may hand out: all but the robots' barren goals' (None: all)."""
-        assert self.merged is not None
-        barren = [
-            v.barren for v in self.views.values()
-            if v.barren is not None and v.barren.shape == self.merged.shape
-        ]  # fmt: skip
-        if not barren:
-            return None
-        return np.asarray(~np.logical_or.reduce(barren), dtype=bool)
+    def _barren_xy(self) -> np.ndarray | None:
+        """Every robot's barren goals, (m, 2), or None without one."""
+        points = [p for v in self.views.values() for p in v.barren]
+        return np.array(points, dtype=np.float64) if points else None
 
     def on_plan_done(self, outcome: PlanOutcome, now: float) -> list[Out]:
         if outcome.plan_id != self.in_flight:

@@ -42,12 +42,12 @@ from rgx.node import NodePlanning, PlanFn, SimClock, publish_all, serve_core
 from rgx.planjob import PlanOutcome, PlanRequest, run_plan
 from rgx.protocol import (
     GLOBAL,
+    MAX_PATH_POINTS,
     ClientState,
     Command,
     DropCounter,
     Keys,
     MapUpdate,
-    MaskPayload,
     Message,
     NavGoal,
     NavResult,
@@ -97,11 +97,12 @@ class ClientSettings(NodePlanning):
     already drops most such targets once the robot plans locally, and a robot that
     stops short plans from where its ROI's other regions may lie behind it."""
     skip_barren_goals: bool = True
-    """Keep a goal's region out of the later local plans (and the remaining workload)
-    for the rest of the run when the robot reached the goal and not one cell of the
-    region became known: the planner thought it visible, the sensor showed otherwise
-    (clutter, glass, a sealed pocket). Without this, such a region is chosen again and
-    again, and a run can spend its hour driving to it."""
+    """When the robot reached a goal and not one cell of its region became known (the
+    planner thought the region visible from there; clutter, glass or a thin wall said
+    otherwise), no later plan, local or the center's, chooses a viewpoint near that goal
+    (``PlannerSettings.barren_radius_m``): the region is looked at from elsewhere.
+    Without this, the same viewpoint is chosen again and again, and a run can spend its
+    hour driving to it."""
     avoid_radius_m: float | None = Field(None, gt=0)
     """Without a center: keep out of this radius around the others' goals (default: the
     sensor range)."""
@@ -171,14 +172,9 @@ class ClientCore:
     _idle_since: float = 0.0
     failed_cells: BoolArray | None = None
     """Regions of this subtask's goals that failed: kept out of its later local plans."""
-    barren_cells: BoolArray | None = None
-    """Regions of goals that were reached and showed nothing of their region (unknown
-    within the sensor range of a frontier, but hidden from where the planner looked at
-    it: behind clutter, glass, a thin wall): kept out of every later local plan and of
-    the remaining workload, for the rest of the run (they become known, or never do)."""
-    barren: int = 0
-    """Goals that yielded nothing (see ``barren_cells``)."""
-    _barren_wire: MaskPayload | None = None
+    barren_xy: list[tuple[float, float]] = field(default_factory=list)
+    """Goals reached that showed nothing of their region (see
+    ``ClientSettings.skip_barren_goals``), for the rest of the run."""
     _judge: Goal | None = None
     """A goal just reached, whose yield the next map tells."""
     _periodic: bool = False
@@ -401,20 +397,15 @@ class ClientCore:
         if g.region.shape != view.shape:
             return
         known = int(np.count_nonzero(np.take(view.data, g.region_cells) != UNKNOWN))
-        if known > g.known_at_send:
+        if known > g.known_at_send or len(self.barren_xy) >= MAX_PATH_POINTS:
             return
-        self.barren += 1
         log.info("%s: goal %d showed nothing of its region", self.robot, g.goal_id)
-        self.barren_cells = g.region if self.barren_cells is None else self.barren_cells | g.region
-        self._barren_wire = MaskPayload.from_mask(self.barren_cells)
+        self.barren_xy.append((float(g.target_xy[0]), float(g.target_xy[1])))
 
-    def _excluded(self) -> BoolArray | None:
-        """Cells kept out of the local plans: this subtask's failed goals' and every
-        barren goal's regions."""
-        parts = [m for m in (self.failed_cells, self.barren_cells) if m is not None]
-        if not parts:
-            return None
-        return parts[0] if len(parts) == 1 else parts[0] | parts[1]
+    @property
+    def barren(self) -> int:
+        """Goals that yielded nothing (see ``barren_xy``)."""
+        return len(self.barren_xy)
 
     # -- planning -------------------------------------------------------------------------
     def plan_request(self, now: float) -> PlanRequest | None:
@@ -441,9 +432,10 @@ class ClientCore:
             robots_xy=np.array([[self.pose.x, self.pose.y]]),
             settings=self.settings.planner(),
             seed=self.settings.seed * 100_003 + self.plan_seq,
-            roi=self.roi if (out := self._excluded()) is None else self.roi & ~out,
+            roi=self.roi if self.failed_cells is None else self.roi & ~self.failed_cells,
             rrg=self._rrg,
             stats=ExplorationStats(ratio * area, area),
+            avoid_xy=np.array(self.barren_xy, dtype=np.float64) if self.barren_xy else None,
         )
 
     def on_plan_done(self, outcome: PlanOutcome, now: float) -> list[Out]:
@@ -550,8 +542,7 @@ class ClientCore:
             return 0.0
         if self.roi.shape != self.view.shape:
             return 0.0
-        roi = self.roi if self.barren_cells is None else self.roi & ~self.barren_cells
-        cells = int(observable_unknown(self.view, roi, self.settings.sensor_range_m).sum())
+        cells = int(observable_unknown(self.view, self.roi, self.settings.sensor_range_m).sum())
         return self._ratio() * cells * self.view.cell_area_m2
 
     def _progress(self, now: float) -> Out:
@@ -571,7 +562,7 @@ class ClientCore:
             plans=self.plans,
             last_plan_ms=self.plan_ms[-1] if self.plan_ms else 0.0,
             autonomous=self.autonomous,
-            barren=self._barren_wire,
+            barren=list(self.barren_xy),
         )
         return (Keys.progress(self.robot), msg)
 

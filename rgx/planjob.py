@@ -37,6 +37,8 @@ class PlanRequest:
     stats: ExplorationStats | None = None
     method: Method = "rgx"
     """The planner behind the seam (:func:`rgx.algo.baselines.plan_method`)."""
+    avoid_xy: FloatArray | None = None
+    """(m, 2) viewpoints that showed nothing: no viewpoint is chosen near one."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,6 +87,7 @@ def run_plan(request: PlanRequest) -> PlanOutcome:
         roi=request.roi,
         rrg=request.rrg,
         stats=request.stats,
+        avoid_xy=request.avoid_xy,
     )
     parts = []
     for a in p.assignments:

@@ -338,10 +338,10 @@ class Progress(Message):
     last_plan_ms: NonNegative = 0.0
     autonomous: bool = False
     """Exploring on its own (the whole map as ROI) because no center is up."""
-    barren: MaskPayload | None = None
-    """Unknown cells of the goals this robot reached without seeing one of them (all of
-    them so far; see ``rgx.client.ClientSettings.skip_barren_goals``): the center keeps
-    them out of its plans. None: no such goal."""
+    barren: list[Point] = Field(default_factory=list, max_length=MAX_PATH_POINTS)
+    """The goals (viewpoints, world metres) this robot reached without seeing a cell of
+    their region, all of them so far (see ``rgx.client.ClientSettings.skip_barren_goals``):
+    the center's plans choose no viewpoint near one."""
 
 
 CommandKind = Literal["start", "stop", "replan"]

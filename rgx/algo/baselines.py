@@ -91,6 +91,7 @@ def plan_mtsp(
     roi: BoolArray | None = None,
     rrg: RRG | None = None,
     stats: ExplorationStats | None = None,
+    avoid_xy: npt.ArrayLike | None = None,
 ) -> Plan:
     """MTSP baseline: geodesic Voronoi cells by robot, then one open TSP per robot.
 
@@ -99,7 +100,9 @@ def plan_mtsp(
     ``solver_solution_limit``. Empty cells: see the module docstring.
     """
     s = settings or PlannerSettings()
-    basis = plan_basis(grid, robots_xy, rng=rng, settings=s, roi=roi, rrg=rrg, stats=stats)
+    basis = plan_basis(
+        grid, robots_xy, rng=rng, settings=s, roi=roi, rrg=rrg, stats=stats, avoid_xy=avoid_xy
+    )
     timings = dict(basis.timings_s)
     t = time.perf_counter()
     problem = travel_problem(basis)
@@ -190,6 +193,7 @@ def plan_greedy(
     roi: BoolArray | None = None,
     rrg: RRG | None = None,
     stats: ExplorationStats | None = None,
+    avoid_xy: npt.ArrayLike | None = None,
 ) -> Plan:
     """GRE baseline: one goal region per robot by coordinated greedy utility.
 
@@ -200,7 +204,9 @@ def plan_greedy(
     Robots left over (more robots than reachable regions) get no region.
     """
     s = settings or PlannerSettings()
-    basis = plan_basis(grid, robots_xy, rng=rng, settings=s, roi=roi, rrg=rrg, stats=stats)
+    basis = plan_basis(
+        grid, robots_xy, rng=rng, settings=s, roi=roi, rrg=rrg, stats=stats, avoid_xy=avoid_xy
+    )
     timings = dict(basis.timings_s)
     t = time.perf_counter()
     problem = travel_problem(basis)
@@ -238,6 +244,7 @@ def plan_method(
     roi: BoolArray | None = None,
     rrg: RRG | None = None,
     stats: ExplorationStats | None = None,
+    avoid_xy: npt.ArrayLike | None = None,
 ) -> Plan:
     """Plan with the method called ``method`` (one of :data:`PLANNER_METHODS`).
 
@@ -258,5 +265,6 @@ def plan_method(
             f"unknown planner method {method!r}; choose one of {', '.join(PLANNER_METHODS)}"
         )
     return planners[method](
-        grid, robots_xy, rng=rng, settings=settings, roi=roi, rrg=rrg, stats=stats
-    )
+        grid, robots_xy, rng=rng, settings=settings, roi=roi, rrg=rrg, stats=stats,
+        avoid_xy=avoid_xy,
+    )  # fmt: skip

@@ -169,6 +169,7 @@ def plan_basis(
     roi: BoolArray | None = None,
     rrg: RRG | None = None,
     stats: ExplorationStats | None = None,
+    avoid_xy: npt.ArrayLike | None = None,
 ) -> PlanBasis:
     """The front half of :func:`plan` (same arguments): stages 'rrg' to 'graph'."""
     s = settings or PlannerSettings()
@@ -205,6 +206,8 @@ def plan_basis(
             samples=s.viewpoint_samples,
             fov_threshold=s.fov_threshold,
             probe_cells=s.fov_probe_cells,
+            avoid_xy=None if avoid_xy is None else np.asarray(avoid_xy, np.float64).reshape(-1, 2),
+            avoid_radius_m=s.barren_radius_m,
         )
         timings["viewpoints"] += clock() - t
         enough = len(selection.viewpoints) >= robots.shape[0]
@@ -330,6 +333,7 @@ def plan(
     rrg: RRG | None = None,
     stats: ExplorationStats | None = None,
     solver: RoutingSolver | None = None,
+    avoid_xy: npt.ArrayLike | None = None,
 ) -> Plan:
     """Plan the exploration of the unknown cells of ``grid`` inside ``roi``.
 
@@ -343,9 +347,13 @@ def plan(
             incrementally; it is updated in place and returned in ``Plan.rrg``.
         stats: distance travelled and area explored so far, for the workload ratio.
         solver: routing back end (default: the one named in ``settings``).
+        avoid_xy: (m, 2) viewpoints that showed nothing (world metres): no viewpoint is
+            chosen within ``settings.barren_radius_m`` of one.
     """
     s = settings or PlannerSettings()
-    basis = plan_basis(grid, robots_xy, rng=rng, settings=s, roi=roi, rrg=rrg, stats=stats)
+    basis = plan_basis(
+        grid, robots_xy, rng=rng, settings=s, roi=roi, rrg=rrg, stats=stats, avoid_xy=avoid_xy
+    )
     timings = dict(basis.timings_s)
 
     t = time.perf_counter()

@@ -36,6 +36,10 @@ class PlannerSettings:
     """t_fov: least share of a frontier's cells a viewpoint must see (0..1, exclusive)."""
     fov_probe_cells: int = 16
     """Frontier cells sampled (evenly) per cluster to estimate FOV(p, f)."""
+    barren_radius_m: float = 1.0
+    """No viewpoint within this distance of one that a robot reached without seeing a cell
+    of its region: from so near, clutter hides the same space again (1 m is a little over
+    three robot radii, well under the 6 m sensor range)."""
     rrg_step_m: float = 1.5
     """RRG steering distance: how far a new node goes from its nearest node."""
     rrg_connect_radius_m: float = 3.0
@@ -93,6 +97,7 @@ class PlannerSettings:
             "min_split_width_m",
             "greedy_distance_weight_m2_per_m",
             "greedy_spread_radius_m",
+            "barren_radius_m",
         )
         for name in positive:
             value = getattr(self, name)

@@ -29,6 +29,7 @@ class DropReason(Enum):
     NO_ACCESSIBLE_SAMPLE = "no accessible cell within the sensor radius"
     LOW_FOV = "no sample sees more than t_fov of the frontier"
     NOT_CONNECTED = "no good sample can be joined to the RRG"
+    BARREN = "every accessible sample is near a viewpoint that showed nothing"
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,8 +126,12 @@ def select_viewpoints(
     samples: int,
     fov_threshold: float,
     probe_cells: int,
+    avoid_xy: FloatArray | None = None,
+    avoid_radius_m: float = 1.0,
 ) -> ViewpointSelection:
-    """Choose a viewpoint per frontier (``rrg`` is read, not changed)."""
+    """Choose a viewpoint per frontier (``rrg`` is read, not changed). No candidate lies
+    within ``avoid_radius_m`` of a point of ``avoid_xy`` (viewpoints a robot reached
+    without seeing anything of their region: the next one looks from elsewhere)."""
     assert rrg.traversable is not None, "update() the RRG with this grid first"
     trav = rrg.traversable
     free = grid.free
@@ -152,6 +157,12 @@ def select_viewpoints(
         if cand_xy.shape[0] == 0:
             dropped[f.index] = DropReason.NO_ACCESSIBLE_SAMPLE
             continue
+        if avoid_xy is not None and avoid_xy.shape[0]:
+            gap = np.linalg.norm(cand_xy[:, None, :] - avoid_xy[None, :, :], axis=2)
+            cand_xy = cand_xy[~(gap <= avoid_radius_m).any(axis=1)]
+            if cand_xy.shape[0] == 0:
+                dropped[f.index] = DropReason.BARREN
+                continue
         pick = rng.choice(cand_xy.shape[0], size=min(samples, cand_xy.shape[0]), replace=False)
         cand_xy = cand_xy[np.sort(pick)]
         all_candidates.append(cand_xy)

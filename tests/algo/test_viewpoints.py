@@ -71,3 +71,25 @@ def test_frontiers_without_a_viewpoint_are_dropped_with_the_reason():
     )
     assert sel.viewpoints == ()
     assert sel.dropped == {0: DropReason.NO_ACCESSIBLE_SAMPLE}
+
+
+def test_no_viewpoint_near_one_that_showed_nothing():
+    g = corridor()
+    frontiers = cluster_frontiers(g, detect_frontier_cells(g), max_width_m=6.0)
+    kw = {"sensor_range_m": 6.0, "samples": 30, "fov_threshold": 0.3, "probe_cells": 16}
+
+    def chosen(avoid=None):
+        rrg = RRG(RRGParams(robot_radius_m=0.3))
+        rng = np.random.default_rng(5)
+        rrg.update(g, np.array([[1.0, 1.5]]), rng)
+        return select_viewpoints(g, frontiers, rrg, rng, avoid_xy=avoid, avoid_radius_m=1.0, **kw)
+
+    first = chosen().viewpoints[0].xy
+    again = chosen(np.array([first]))
+    assert len(again.viewpoints) == 1
+    assert np.linalg.norm(again.viewpoints[0].xy - first) > 1.0, "looks from elsewhere"
+    # With every accessible cell within range near a barren viewpoint: dropped, and why.
+    xs, ys = np.meshgrid(np.arange(0.0, 10.1, 0.5), np.arange(0.0, 3.1, 0.5))
+    everywhere = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    none = chosen(everywhere)
+    assert none.viewpoints == () and none.dropped == {0: DropReason.BARREN}

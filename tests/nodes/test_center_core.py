@@ -253,24 +253,18 @@ def test_an_unchanged_assignment_is_not_re_issued():
     assert len(plan_round(plain, 1.0)) == 2
 
 
-def test_cells_of_a_robots_barren_goals_stay_out_of_every_plan():
-    import numpy as np
-
-    from rgx.protocol import MaskPayload
-
+def test_every_robots_barren_goals_go_to_every_plan():
     core = ready_core()
     core.on_command(Command(kind="start"), 0.0)
     subs = plan_round(core, 0.0)
-    req = None
-    barren = np.zeros((40, 60), bool)
-    barren[30:35, 10:20] = True
     report = progress("r1", subs[0].subtask_id, seq=2, state="done")
-    core.on_progress(report.model_copy(update={"barren": MaskPayload.from_mask(barren)}), 1.0)
+    core.on_progress(report.model_copy(update={"barren": [(1.5, 3.0)]}), 1.0)
     req = core.plan_request(1.0)
-    assert req is not None and req.roi is not None
-    assert not (req.roi & barren).any() and (req.roi | barren).all()
-    # A later report without new barren goals keeps what the robot said.
+    assert req is not None and req.avoid_xy is not None
+    assert req.avoid_xy.tolist() == [[1.5, 3.0]] and req.roi is None
+    # A later report without barren goals keeps what the robot said.
     core.on_plan_done(fake_outcome(req, [1, 1]), 1.0)
+    core.on_progress(progress("r2", subs[1].subtask_id + 2, seq=3, state="done"), 2.0)
     core.on_progress(progress("r1", subs[0].subtask_id + 2, seq=3, state="done"), 2.0)
     req = core.plan_request(2.0)
-    assert req is not None and req.roi is not None and not (req.roi & barren).any()
+    assert req is not None and req.avoid_xy is not None and req.avoid_xy.tolist() == [[1.5, 3.0]]

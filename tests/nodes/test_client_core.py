@@ -257,25 +257,26 @@ def test_a_failed_goal_is_not_planned_again_within_its_subtask():
     assert req is not None and (req.roi == core.roi).all()
 
 
-def test_a_goal_that_shows_nothing_of_its_region_is_not_planned_again():
+def test_a_goal_that_shows_nothing_of_its_region_is_not_looked_from_again():
     core, g = on_a_local_goal()
-    target = core.goal.region.copy()
-    assert target.any()
-    before = core.remaining_workload_m()
+    assert core.goal.region.any()
     core.on_nav_result(NavResult(robot="r1", goal_id=g.goal_id, t=1.0, status="reached"), 1.0)
     # A map from another source says nothing of the goal's yield; the robot's own does.
     core.on_map(map_msg(GLOBAL, open_room(), seq=2), 1.1)
-    assert core.barren == 0 and core.barren_cells is None
+    assert core.barren == 0
     core.on_map(map_msg("r1", open_room(), seq=2), 1.2)  # not a cell of the region seen
-    assert core.barren == 1
+    assert core.barren_xy == [g.path[-1]]
     req = core.plan_request(1.2)
-    assert req is not None and not (req.roi & target).any()
-    assert core.remaining_workload_m() < before, "nobody's work: out of the remaining workload"
-    # Unlike a failed goal's, the region stays out under the next subtask too.
+    assert req is not None and req.avoid_xy is not None
+    assert req.avoid_xy.tolist() == [list(g.path[-1])]
+    assert (req.roi == core.roi).all(), "the region stays: it is looked at from elsewhere"
+    # The viewpoint stays avoided under the next subtask too, and the center hears of it.
     core.on_subtask(subtask(2, guide=((1.0, 1.0),)), 2.0)
     core.on_plan_done(fake_outcome(req, [1]), 2.0)  # the plan for the old subtask: dropped
     req = core.plan_request(2.0)
-    assert req is not None and not (req.roi & target).any()
+    assert req is not None and req.avoid_xy is not None and len(req.avoid_xy) == 1
+    ((_, msg),) = core.tick(3.0)
+    assert isinstance(msg, Progress) and msg.barren == [g.path[-1]]
 
 
 def test_a_goal_that_shows_part_of_its_region_is_planned_again():
@@ -286,19 +287,16 @@ def test_a_goal_that_shows_part_of_its_region_is_planned_again():
     d = grid.data.copy()
     d[rows[0], cols[0]] = 0  # one cell of the region seen: it yielded something
     core.on_map(map_msg("r1", grid.with_data(d), seq=2), 1.2)
-    assert core.barren == 0 and core.barren_cells is None
+    assert core.barren == 0
     req = core.plan_request(1.2)
-    assert req is not None and (req.roi == core.roi).all()
+    assert req is not None and req.avoid_xy is None
 
 
 def test_a_goal_subtask_whose_region_shows_nothing_is_reported_barren():
     core = ready()
     (g,) = goals(core.on_subtask(goal_subtask(1), 0.0))
-    roi = core.roi.copy()
     core.on_nav_result(NavResult(robot="r1", goal_id=g.goal_id, t=1.0, status="reached"), 1.0)
     assert core.state == "done"
     core.on_map(map_msg("r1", open_room(), seq=2), 1.2)  # nothing of the goal's ROI seen
-    assert core.barren == 1
     ((_, msg),) = core.tick(2.0)
-    assert isinstance(msg, Progress) and msg.barren is not None
-    assert (msg.barren.to_mask() == roi).all(), "the center learns which cells"
+    assert isinstance(msg, Progress) and msg.barren == [g.path[-1]], "the center learns"
