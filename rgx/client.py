@@ -118,7 +118,8 @@ class Goal:
     goal_id: int
     target_xy: np.ndarray
     region: BoolArray | None
-    """Unknown cells of the region this goal is for (None for a guide path)."""
+    """Unknown cells of the region this goal is for (a goal subtask's: its ROI; None for a
+    region subtask's guide path)."""
     sent_t: float
     msg: NavGoal | None = None
     """The message, to send again if the robot does not take it up."""
@@ -337,7 +338,7 @@ class ClientCore:
         """Whether the share ``region_known_replan`` of ``cells`` (flat) is known (also
         for no cells at all)."""
         assert self.view is not None
-        known = int(np.count_nonzero(np.take(self.view.data, cells) != UNKNOWN))
+        known = _known_count(self.view, cells)
         return cells.size == 0 or known >= self.settings.region_known_replan * cells.size
 
     def _merge(self) -> OccupancyGrid | None:
@@ -389,15 +390,17 @@ class ClientCore:
         return []
 
     def _judge_yield(self) -> None:
-        """Blacklist the region of the goal reached last if not one of its cells became
-        known between the goal's sending and the robot's own map after its arrival."""
+        """Record the goal reached last as barren (its point, to be avoided by later
+        viewpoints) if not one cell of its region became known between the goal's sending
+        and the robot's own map after its arrival."""
         g, view, self._judge = self._judge, self.view, None
         if g is None or g.region is None or g.region_cells.size == 0 or view is None:
             return
         if g.region.shape != view.shape:
             return
-        known = int(np.count_nonzero(np.take(view.data, g.region_cells) != UNKNOWN))
-        if known > g.known_at_send or len(self.barren_xy) >= MAX_PATH_POINTS:
+        if _known_count(view, g.region_cells) > g.known_at_send:
+            return
+        if len(self.barren_xy) >= MAX_PATH_POINTS:
             return
         log.info("%s: goal %d showed nothing of its region", self.robot, g.goal_id)
         self.barren_xy.append((float(g.target_xy[0]), float(g.target_xy[1])))
@@ -491,7 +494,7 @@ class ClientCore:
         g = Goal(self.goal_seq, path[-1], region, now, msg, target_cells=target)
         view = self.view
         if region is not None and view is not None and region.shape == view.shape:
-            g.known_at_send = int(np.count_nonzero(np.take(view.data, g.region_cells) != UNKNOWN))
+            g.known_at_send = _known_count(view, g.region_cells)
         self.goal = g
         return (Keys.nav_goal(self.robot), msg)
 
@@ -565,6 +568,11 @@ class ClientCore:
             barren=list(self.barren_xy),
         )
         return (Keys.progress(self.robot), msg)
+
+
+def _known_count(view: OccupancyGrid, cells: IntArray) -> int:
+    """How many of ``cells`` (flat indices into ``view``) are known."""
+    return int(np.count_nonzero(np.take(view.data, cells) != UNKNOWN))
 
 
 # -- runner -------------------------------------------------------------------------------

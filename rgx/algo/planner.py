@@ -190,6 +190,7 @@ def plan_basis(
     # Frontiers no wider than r; while there are fewer viewpoints than robots (early on,
     # when little is known), split the clusters finer so that no robot is left idle.
     frontier_cells = detect_frontier_cells(grid, roi)
+    avoid = None if avoid_xy is None else np.asarray(avoid_xy, np.float64).reshape(-1, 2)
     width = s.sensor_range_m
     timings["frontiers"] = timings["viewpoints"] = 0.0
     while True:
@@ -206,7 +207,7 @@ def plan_basis(
             samples=s.viewpoint_samples,
             fov_threshold=s.fov_threshold,
             probe_cells=s.fov_probe_cells,
-            avoid_xy=None if avoid_xy is None else np.asarray(avoid_xy, np.float64).reshape(-1, 2),
+            avoid_xy=avoid,
             avoid_radius_m=s.barren_radius_m,
         )
         timings["viewpoints"] += clock() - t

@@ -98,8 +98,8 @@ class RunRecord:
     frontiers_dropped: dict[str, int] = field(default_factory=dict)
     """Frontiers without a viewpoint in the center's plans, by reason, summed over plans."""
     barren_goals: int = 0
-    """Local goals reached without showing a cell of their region (then kept out of the
-    robot's later plans; see ``rgx.client.ClientSettings.skip_barren_goals``)."""
+    """Goals reached without showing a cell of their region (no later viewpoint is chosen
+    near one; see ``rgx.client.ClientSettings.skip_barren_goals``)."""
     reference_s: float | None = None
     """AET of the full-knowledge reference on this map, team and starts (a cover of
     viewpoints and a minimum-makespan route, driven in the same simulator); None when it

@@ -581,7 +581,7 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         "own planner, or the center's for the centralized methods). Re-routes: goals "
         "pre-empted before they ended, and the distance driven on them, per run (median). "
         "Triggers: the center's replanning triggers, summed over the runs. Dropped: "
-        "frontiers without a viewpoint per center plan, by reason. Barren: local goals "
+        "frontiers without a viewpoint per center plan, by reason. Barren: goals "
         "reached without showing a cell of their region, per run (median).",
         "",
         "| method | robots | compute | runs | standing | guiding | exploring | re-routes | "
