@@ -52,6 +52,10 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "lr05": {"client": {"local_replan_s": 0.5}},
     "per6": {"center": {"periodic_replan_s": 6.0}},
     "keep6": {"center": {"periodic_replan_s": 6.0, "keep_assignments": True}},
+    "keep": {"center": {"keep_assignments": True}},
+    "sw6": {"center": {"switch_cost_m": 6.0}},
+    "sw12": {"center": {"switch_cost_m": 12.0}},
+    "sw6keep": {"center": {"switch_cost_m": 6.0, "keep_assignments": True}},
 }
 TIME_CAP_S = 3600.0
 _FIELDS = (

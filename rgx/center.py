@@ -34,7 +34,7 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -44,6 +44,7 @@ from rgx.algo.baselines import Method
 from rgx.algo.grid import BoolArray, OccupancyGrid, mostly_within
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
+from rgx.algo.settings import PlannerSettings
 from rgx.bus import Bus
 from rgx.node import NodePlanning, PlanFn, SimClock, logs_on_bus, publish_all, serve_core
 from rgx.planjob import PlanOutcome, PlanRequest, RobotPart, run_plan
@@ -106,11 +107,25 @@ class CenterSettings(NodePlanning):
     keep_assignments: bool = False
     """rgx: a plan does not re-issue a robot's subtask when the robot is still working on
     it and the new first region lies mostly in its current ROI (see
-    :meth:`CenterCore._keeps`)."""
+    :meth:`CenterCore._keeps`). Off: on tuning seeds 0-1 of 10 maps it gave rgx AET 0.996
+    at 2 robots and 1.086 at 4 (paired against off): a kept subtask keeps its old ROI,
+    and the robot works through a partition that the map has outgrown."""
     periodic_replan_s: float | None = Field(None, gt=0)
     """rgx: plan again when no plan was made this long (simulated s), so that the regions
     and their owners follow the map as it grows (None: only on the other triggers). The
     centralized baselines replan at every goal anyway."""
+
+    switch_cost_m: float = Field(0.0, ge=0)
+    """rgx: what changing a working robot's target costs in the routing (metres on its
+    first arc; see :func:`rgx.algo.routing.switch_penalty`). 0: nothing, the default.
+    Measured on tuning seeds 0-1 of 10 maps (rgx AET paired against 0, geometric mean):
+    6 m (the sensor range, about how far a viewpoint moves between two plans) gave 1.016
+    at 2 robots and 1.018 at 4, 12 m 1.024 and 1.075. It stops the targets flapping
+    between plans late in a run (hotel_L2, 4 robots: 73 to 66 s, 70 to 66 s), but on the
+    whole the center's changes of target pay for themselves."""
+
+    def planner(self) -> PlannerSettings:
+        return replace(super().planner(), switch_cost_m=self.switch_cost_m)
 
     @property
     def centralized(self) -> bool:
@@ -349,7 +364,31 @@ class CenterCore:
             stats=ExplorationStats(odometry, self.merged.known_area_m2()),
             method=self.settings.method,
             avoid_xy=self._barren_xy(),
+            owner=self._owner(robots),
         )
+
+    def _owner(self, robots: Sequence[str]) -> np.ndarray | None:
+        """rgx: each cell's robot (its position in ``robots``) in the subtasks the robots
+        are working on (guiding or exploring, by their latest reports), -1 for nobody's;
+        None when no robot is at work, or without a switch cost."""
+        if self.settings.centralized or self.settings.switch_cost_m <= 0:
+            return None
+        owner: np.ndarray | None = None
+        for v, robot in enumerate(robots):
+            view = self.views[robot]
+            current, report = view.subtask, view.progress
+            if current is None or view.roi is None or current.regions == 0 or report is None:
+                continue
+            if report.subtask_id != current.subtask_id or report.state not in (
+                "guiding",
+                "exploring",
+            ):
+                continue
+            if owner is None:
+                owner = np.full(view.roi.shape, -1, dtype=np.int16)
+            if view.roi.shape == owner.shape:
+                owner[view.roi] = v
+        return owner
 
     def _barren_xy(self) -> np.ndarray | None:
         """Every robot's barren goals, (m, 2), or None without one."""

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rgx.algo.baselines import Method, plan_method
-from rgx.algo.grid import BoolArray, FloatArray, OccupancyGrid
+from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.algo.settings import PlannerSettings
@@ -39,6 +39,9 @@ class PlanRequest:
     """The planner behind the seam (:func:`rgx.algo.baselines.plan_method`)."""
     avoid_xy: FloatArray | None = None
     """(m, 2) viewpoints that showed nothing: no viewpoint is chosen near one."""
+    owner: IntArray | None = None
+    """Each cell's robot (row of ``robots_xy``) in the subtasks being worked on, -1 for
+    nobody's (the switch cost of :func:`rgx.algo.planner.plan`)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,6 +91,7 @@ def run_plan(request: PlanRequest) -> PlanOutcome:
         rrg=request.rrg,
         stats=request.stats,
         avoid_xy=request.avoid_xy,
+        owner=request.owner,
     )
     parts = []
     for a in p.assignments:

@@ -36,7 +36,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from rgx.algo.grid import BoolArray, FloatArray, OccupancyGrid
+from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
 from rgx.algo.planner import Plan, PlanBasis, assemble_plan, plan, plan_basis
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.routing import (
@@ -245,6 +245,7 @@ def plan_method(
     rrg: RRG | None = None,
     stats: ExplorationStats | None = None,
     avoid_xy: npt.ArrayLike | None = None,
+    owner: IntArray | None = None,
 ) -> Plan:
     """Plan with the method called ``method`` (one of :data:`PLANNER_METHODS`).
 
@@ -264,7 +265,8 @@ def plan_method(
         raise ValueError(
             f"unknown planner method {method!r}; choose one of {', '.join(PLANNER_METHODS)}"
         )
+    extra = {"owner": owner} if owner is not None and method in ("rgx", "ctr") else {}
     return planners[method](
         grid, robots_xy, rng=rng, settings=settings, roi=roi, rrg=rrg, stats=stats,
-        avoid_xy=avoid_xy,
+        avoid_xy=avoid_xy, **extra,
     )  # fmt: skip

@@ -27,6 +27,7 @@ from rgx.algo.routing import (
     fill_empty_routes,
     make_solver,
     solve_open_vrp,
+    switch_penalty,
 )
 from rgx.algo.rrg import RRG, RRGParams, RRGUpdate, segments_free
 from rgx.algo.settings import PlannerSettings
@@ -335,6 +336,7 @@ def plan(
     stats: ExplorationStats | None = None,
     solver: RoutingSolver | None = None,
     avoid_xy: npt.ArrayLike | None = None,
+    owner: IntArray | None = None,
 ) -> Plan:
     """Plan the exploration of the unknown cells of ``grid`` inside ``roi``.
 
@@ -350,6 +352,10 @@ def plan(
         solver: routing back end (default: the one named in ``settings``).
         avoid_xy: (m, 2) viewpoints that showed nothing (world metres): no viewpoint is
             chosen within ``settings.barren_radius_m`` of one.
+        owner: each cell's robot (row of ``robots_xy``) in the subtasks being worked on,
+            -1 for nobody's: a robot at work pays ``settings.switch_cost_m`` to be given
+            a first region that is not mostly its own (see
+            :func:`rgx.algo.routing.switch_penalty`).
     """
     s = settings or PlannerSettings()
     basis = plan_basis(
@@ -364,15 +370,24 @@ def plan(
         count_end_workloads=s.count_end_workloads,
         idle_cost_m=s.idle_robot_cost_m,
     )
+    solved = problem
+    if owner is not None and s.switch_cost_m > 0:
+        penalty = switch_penalty(
+            basis.labels, basis.region_labels, owner, basis.n_robots, s.switch_cost_m
+        )
+        solved = replace(problem, start_cost_m=problem.start_cost_m + penalty)
     routes = solve_open_vrp(
-        problem,
+        solved,
         objective=s.objective,
         solver=solver or make_solver(s.solver),
         time_limit_s=s.solver_time_limit_s,
         solution_limit=s.solver_solution_limit,
     )
-    if s.fill_empty_robots and any(not q for q in routes.sequences):
-        seqs = fill_empty_routes(routes.sequences, problem.start_cost_m)
+    seqs = [list(q) for q in routes.sequences]
+    if s.fill_empty_robots and any(not q for q in seqs):
+        seqs = fill_empty_routes(seqs, problem.start_cost_m)
+    if solved is not problem or seqs != [list(q) for q in routes.sequences]:
+        # Costs as the robots will drive them: without the switch charge.
         routes = replace(
             routes,
             sequences=tuple(tuple(q) for q in seqs),

@@ -22,9 +22,10 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from rgx.algo.grid import BoolArray, FloatArray
 from rgx.algo.region_graph import RegionGraph
@@ -122,6 +123,46 @@ def build_routing_problem(
         start = start + w[None, :] / 2.0
         end = w / 2.0
     return RoutingProblem(region_cost, start, end, idle_cost_m)
+
+
+def switch_penalty(
+    labels: npt.NDArray[np.integer[Any]],
+    region_labels: npt.NDArray[np.integer[Any]],
+    owner: npt.NDArray[np.integer[Any]],
+    n_robots: int,
+    cost_m: float,
+) -> FloatArray:
+    """(k, n) the cost of giving robot v region j as its first: ``cost_m`` when v is at
+    work on a subtask (some cell of ``owner`` is v) and less than half of region j's cells
+    are v's, 0 otherwise.
+
+    ``labels`` is the partition (a region's cells carry its label), ``region_labels[j]``
+    region j's label, ``owner`` (same shape) each cell's robot index in the current
+    subtasks (-1: nobody's). Charged on the first arc only, this is what changing a
+    robot's target costs: the path already driven towards the old one is lost, and a new
+    guide path begins.
+    """
+    n = len(region_labels)
+    out = np.zeros((n_robots, n))
+    if n == 0 or cost_m <= 0:
+        return out
+    if labels.shape != owner.shape:
+        raise ValueError(f"owner shape {owner.shape} differs from the partition's {labels.shape}")
+    index = np.full(int(max(labels.max(initial=-1), region_labels.max(initial=-1))) + 2, -1)
+    index[np.asarray(region_labels, dtype=np.intp)] = np.arange(n)
+    inside = labels >= 0
+    region = index[labels[inside]]
+    keep = region >= 0
+    region = region[keep]
+    who = np.asarray(owner[inside][keep], dtype=np.intp)
+    who = np.where((who >= 0) & (who < n_robots), who, n_robots)
+    counts = np.bincount(region * (n_robots + 1) + who, minlength=n * (n_robots + 1))
+    counts = counts.reshape(n, n_robots + 1)
+    total = counts.sum(axis=1)
+    working = np.isin(np.arange(n_robots), owner)
+    for v in np.flatnonzero(working):
+        out[v, 2 * counts[:, v] < total] = cost_m
+    return out
 
 
 @dataclass(frozen=True)

@@ -65,6 +65,9 @@ class PlannerSettings:
     fill_empty_robots: bool = True
     """After routing, a robot the solution leaves empty takes the nearest region that is no
     other robot's next goal (:func:`rgx.algo.routing.fill_empty_routes`)."""
+    switch_cost_m: float = 0.0
+    """rgx: what changing a working robot's target costs in the center's routing (metres
+    on its first arc, see :func:`rgx.algo.routing.switch_penalty`); 0: nothing."""
     objective: Objective = "makespan"
     """'makespan': minimise the longest route (then the total); 'sum': the total."""
     solver: SolverName = "ortools"

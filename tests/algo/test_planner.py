@@ -196,3 +196,34 @@ def test_no_robot_is_left_empty_while_it_could_take_a_region(seed):
         settings=PlannerSettings(solver_solution_limit=20, fill_empty_robots=False),
     )
     assert any(not a.regions for a in off.assignments), "the routing alone leaves one empty"
+
+
+def test_a_working_robot_keeps_its_target_under_a_switch_cost_and_costs_stay_true():
+    truth = rooms(0)
+    starts = np.array([[0.6, 0.6], [1.2, 0.6], [0.6, 1.2]])
+    known = partially_explored(truth, starts, 0.4)
+    free = plan(known, starts, rng=np.random.default_rng(3), settings=FAST)
+    firsts = [a.regions[0] for a in free.assignments if a.regions]
+    assert len(firsts) >= 2
+    # Give every robot, as "its work", the region the free plan gives the next robot.
+    owner = np.full(known.shape, -1, dtype=np.int16)
+    k = len(starts)
+    for v, a in enumerate(free.assignments):
+        if a.regions:
+            owner[free.labels == free.graph.regions[a.regions[0]].label] = (v + 1) % k
+
+    def own_first(pl, v):
+        a = pl.assignments[v]
+        first = pl.labels == pl.graph.regions[a.regions[0]].label
+        return (owner[first] == v).mean() >= 0.5
+
+    assert not any(own_first(free, v) for v, a in enumerate(free.assignments) if a.regions)
+    strong = PlannerSettings(**{**FAST.__dict__, "switch_cost_m": 1000.0})
+    p = plan(known, starts, rng=np.random.default_rng(3), settings=strong, owner=owner)
+    assert np.array_equal(p.labels, free.labels), "the same basis"
+    for v, a in enumerate(p.assignments):
+        if a.regions and (owner == v).any():
+            assert own_first(p, v), f"robot {v} keeps its work"
+        # The charge steers the routing; a route's cost is what the robot will drive.
+        assert a.cost_m == pytest.approx(p.problem.route_cost(v, list(a.regions)))
+    check_plan(p, known)

@@ -14,6 +14,7 @@ from rgx.algo.routing import (
     make_solver,
     makespan_lower_bound,
     solve_open_vrp,
+    switch_penalty,
 )
 
 
@@ -172,3 +173,34 @@ def test_an_empty_robot_takes_the_nearest_region_that_is_nobodys_next_goal():
     # Nothing to take: every region it can reach is somebody's next goal.
     assert fill_empty_routes([(0,), (1,), ()], start[:, :2]) == [[0], [1], []]
     assert fill_empty_routes([(0, 1), (2,)], start[:2, :3]) == [[0, 1], [2]], "none empty"
+
+
+def test_a_working_robot_pays_to_be_given_a_first_region_not_mostly_its_own():
+    # Three regions (labels 4, 7, 9); robot 0 works on a subtask holding region 4 and a
+    # quarter of region 7, robot 1 on the rest of 7; robot 2 has no subtask.
+    labels = np.array([[4, 4, 7, 7], [4, 4, 7, 7], [-1, -1, 9, 9]])
+    owner = np.array([[0, 0, 0, 1], [0, 0, 1, 1], [-1, -1, -1, -1]])
+    pen = switch_penalty(labels, np.array([4, 7, 9]), owner, 3, 5.0)
+    assert pen.tolist() == [[0, 5, 5], [5, 0, 5], [0, 0, 0]]
+    # Exactly half is still its own.
+    half = np.array([[0, 0, 0, 0], [0, 0, 1, 1], [-1, -1, -1, -1]])
+    assert switch_penalty(labels, np.array([4, 7, 9]), half, 2, 5.0)[0, 1] == 0
+    assert not switch_penalty(labels, np.array([4, 7, 9]), owner, 3, 0.0).any()
+    with pytest.raises(ValueError, match="shape"):
+        switch_penalty(labels, np.array([4, 7, 9]), owner[:2], 3, 5.0)
+
+
+def test_the_switch_charge_keeps_a_target_unless_a_change_saves_more():
+    # Two robots on a line, two regions: the cheapest plan swaps their targets (robot 0
+    # is nearer region 1 by a little); with robot 0 working on region 0 and robot 1 on
+    # region 1, a 4 m charge on changing keeps both.
+    pts = [[0.0, 0.0], [10.0, 0.0]]
+    robots = [[6.0, 0.0], [4.5, 0.0]]
+    p = problem(pts, robots, [1.0, 1.0])
+    free = solve_open_vrp(p, objective="makespan", solution_limit=50, time_limit_s=10)
+    assert free.sequences == ((1,), (0,))
+    own = np.array([[0, 1]])
+    pen = switch_penalty(np.array([[0, 1]]), np.array([0, 1]), own, 2, 4.0)
+    charged = RoutingProblem(p.region_cost_m, p.start_cost_m + pen, p.end_cost_m, 0.0)
+    kept = solve_open_vrp(charged, objective="makespan", solution_limit=50, time_limit_s=10)
+    assert kept.sequences == ((0,), (1,))

@@ -268,3 +268,31 @@ def test_every_robots_barren_goals_go_to_every_plan():
     core.on_progress(progress("r1", subs[0].subtask_id + 2, seq=3, state="done"), 2.0)
     req = core.plan_request(2.0)
     assert req is not None and req.avoid_xy is not None and req.avoid_xy.tolist() == [[1.5, 3.0]]
+
+
+def test_a_plan_knows_which_robot_works_on_which_cells_for_the_switch_cost():
+    core = ready_core(switch_cost_m=6.0)
+    core.on_command(Command(kind="start"), 0.0)
+    first = plan_round(core, 0.0, regions=(2, 1))
+    req = core.plan_request(0.0)
+    assert req is None, "no trigger pending"
+    # r1 works on its subtask; r2 has not taken its subtask up: only r1 owns cells.
+    core.on_progress(progress("r1", first[0].subtask_id, seq=1, state="exploring"), 1.0)
+    core.on_command(Command(kind="replan", issued_by="test"), 1.0)
+    req = core.plan_request(1.0)
+    assert req is not None and req.owner is not None
+    assert req.settings.switch_cost_m == 6.0
+    roi = first[0].roi.to_mask()
+    assert (req.owner[roi] == 0).all() and (req.owner[~roi] == -1).all()
+    # A finished robot owns nothing; without a switch cost nothing is sent.
+    core.on_plan_done(fake_outcome(req, [2, 1]), 1.0)
+    sub = core.views["r1"].subtask
+    core.on_progress(progress("r1", sub.subtask_id, seq=2, state="done"), 2.0)
+    req = core.plan_request(2.0)
+    assert req is not None and req.owner is None
+    plain = ready_core()
+    plain.on_command(Command(kind="start"), 0.0)
+    subs = plan_round(plain, 0.0)
+    plain.on_progress(progress("r1", subs[0].subtask_id, seq=1, state="exploring"), 1.0)
+    plain.on_command(Command(kind="replan", issued_by="test"), 1.0)
+    assert plain.plan_request(1.0).owner is None
