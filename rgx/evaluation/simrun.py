@@ -370,7 +370,12 @@ class TeamRun:
                 version = self.sim.map_version(r)
                 cached = self._map_cache.get(r)
                 if cached is None or cached[0] != version:
-                    cached = (version, GridPayload.from_grid(self.sim.known(r)))
+                    # Without an observer the bytes never leave this process, and every
+                    # reader takes the grid the payload keeps: store them uncompressed
+                    # (zlib level 0 costs a copy; level 1 was 2.8% of the profiled time of
+                    # the 48 built-in runs, about 1% of a run's CPU time measured whole).
+                    level = 1 if self.observer is not None else 0
+                    cached = (version, GridPayload.from_grid(self.sim.known(r), level))
                     self._map_cache[r] = cached
                 msg = MapUpdate(source=r, seq=self._map_seq, t=t, grid=cached[1])
                 if self.observer is not None:
