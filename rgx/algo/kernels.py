@@ -1,4 +1,5 @@
-"""Compiled inner loops (numba) for the grid queries the planner and the simulator repeat.
+"""Compiled inner loops (numba) for the grid queries the planner and the simulator repeat,
+and the exact open-path TSP of a client's local route.
 
 Each kernel computes exactly what the numpy expression it replaces computes, with the
 same float operations in the same order (numba compiles without ``fastmath``, so no
@@ -488,3 +489,75 @@ def connected_to(mask: BoolArray, seeds_rc: IntArray) -> BoolArray:
             out,
         )
     return out
+
+
+# -- routing -------------------------------------------------------------------------------
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _held_karp(start: FloatArray, region: FloatArray, end: FloatArray, seq: IntArray) -> float:
+    """Held-Karp dynamic programme over subsets: the cheapest open path from the robot
+    through every one of the n nodes (``start[j]`` to enter j first, ``region[i, j]`` from
+    i to j, ``end[j]`` to stop at j). Writes the order into ``seq``; returns its cost (inf
+    when none is finite). Ties go to the lowest index met first."""
+    n = start.shape[0]
+    full = 1 << n
+    dp = np.full((full, n), np.inf)
+    parent = np.full((full, n), -1, dtype=np.int64)
+    for j in range(n):
+        dp[1 << j, j] = start[j]
+    for mask in range(1, full):  # every subset before its supersets
+        for j in range(n):
+            cur = dp[mask, j]
+            if (mask >> j) & 1 == 0 or cur == np.inf:
+                continue
+            for k in range(n):
+                if (mask >> k) & 1:
+                    continue
+                nxt = mask | (1 << k)
+                c = cur + region[j, k]
+                if c < dp[nxt, k]:
+                    dp[nxt, k] = c
+                    parent[nxt, k] = j
+    best = np.inf
+    last = -1
+    for j in range(n):
+        c = dp[full - 1, j] + end[j]
+        if c < best:
+            best = c
+            last = j
+    mask = full - 1
+    i = n - 1
+    j = last
+    while j >= 0 and i >= 0:
+        seq[i] = j
+        prev = parent[mask, j]
+        mask ^= 1 << j
+        j = prev
+        i -= 1
+    return best
+
+
+HELD_KARP_MAX_NODES = 13
+"""Above this many nodes the table (2^n x n) outgrows a few milliseconds."""
+
+
+def open_path_held_karp(
+    start: FloatArray, region: FloatArray, end: FloatArray
+) -> tuple[IntArray, float]:
+    """The exact cheapest open path through every node (see :func:`_held_karp`) and its
+    cost, for at most :data:`HELD_KARP_MAX_NODES` nodes; the cost is inf (and the order
+    meaningless) when no path has a finite cost."""
+    n = int(start.shape[0])
+    if n > HELD_KARP_MAX_NODES:
+        raise ValueError(f"Held-Karp is for at most {HELD_KARP_MAX_NODES} nodes, got {n}")
+    seq = np.zeros(n, dtype=np.intp)
+    if n == 0:
+        return seq, 0.0
+    cost = _held_karp(
+        np.ascontiguousarray(start, dtype=np.float64),
+        np.ascontiguousarray(region, dtype=np.float64),
+        np.ascontiguousarray(end, dtype=np.float64),
+        seq,
+    )
+    return seq, float(cost)

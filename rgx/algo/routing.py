@@ -28,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rgx.algo.grid import BoolArray, FloatArray
+from rgx.algo.kernels import HELD_KARP_MAX_NODES, open_path_held_karp
 from rgx.algo.region_graph import RegionGraph
 from rgx.algo.settings import Objective
 
@@ -308,14 +309,51 @@ class OrToolsSolver:
         return routes
 
 
+class HeldKarpSolver:
+    """Exact for one robot and at most :data:`~rgx.algo.kernels.HELD_KARP_MAX_NODES`
+    regions (Held-Karp, on the costs in metres); OR-Tools otherwise.
+
+    A client's local plan is such an open TSP. Held-Karp takes under 5 ms for it where
+    OR-Tools' search (50 solutions) took 6-27 ms, and its route is the cheapest one, not a
+    local optimum. Its routes differ from OR-Tools' wherever that search stopped short or
+    broke a tie otherwise, so every run that uses it changes (see
+    ``PlannerSettings.solver``).
+    """
+
+    name = "held-karp"
+
+    def __init__(self, fallback: RoutingSolver | None = None) -> None:
+        self.fallback = fallback or OrToolsSolver()
+
+    def solve(
+        self,
+        problem: RoutingProblem,
+        *,
+        objective: Objective,
+        time_limit_s: float,
+        solution_limit: int | None,
+    ) -> list[list[int]]:
+        if problem.n_robots == 1 and problem.n_regions <= HELD_KARP_MAX_NODES:
+            order, cost = open_path_held_karp(
+                problem.start_cost_m[0], problem.region_cost_m, problem.end_cost_m
+            )
+            if math.isfinite(cost):
+                return [[int(j) for j in order]]
+        return self.fallback.solve(
+            problem, objective=objective, time_limit_s=time_limit_s, solution_limit=solution_limit
+        )
+
+
 def make_solver(name: str) -> RoutingSolver:
     """The back end called ``name`` (one of :data:`SOLVERS`)."""
     if name == "ortools":
         return OrToolsSolver()
+    if name == "held-karp":
+        return HeldKarpSolver()
     raise ValueError(f"unknown routing solver {name!r}; choose one of {', '.join(SOLVERS)}")
 
 
-SOLVERS = ("ortools",)
+SOLVERS = ("ortools", "held-karp")
 
 
 def solve_open_vrp(

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 Objective = Literal["makespan", "sum"]
-SolverName = Literal["ortools"]
+SolverName = Literal["ortools", "held-karp"]
 
 
 class SettingsError(ValueError):
@@ -71,7 +71,12 @@ class PlannerSettings:
     objective: Objective = "makespan"
     """'makespan': minimise the longest route (then the total); 'sum': the total."""
     solver: SolverName = "ortools"
-    """Routing back end (see rgx.algo.routing.SOLVERS)."""
+    """Routing back end (see rgx.algo.routing.SOLVERS): "ortools", or "held-karp" (exact
+    for one robot and up to 13 regions, a client's local route; OR-Tools otherwise). Left
+    at "ortools": with held-karp one rgx run (campus, 2 robots) took 0.79 of the CPU time
+    and simulated 281 s instead of 261 s; being another search, it changed 23 of 40
+    tuning runs, rgx AET 1.022 at 2 robots and 1.025 at 4 (95% intervals 0.995-1.050 and
+    0.986-1.066): faster, and no better."""
     solver_time_limit_s: float = 0.05
     """Wall-clock budget of the routing solver per plan. ``math.inf`` (only together with
     ``solver_solution_limit``): no wall-clock limit at all, so that the plan is a pure
@@ -130,7 +135,7 @@ class PlannerSettings:
             raise SettingsError("rrg_connect_radius_m must be >= rrg_step_m")
         if self.objective not in ("makespan", "sum"):
             raise SettingsError(f"objective must be 'makespan' or 'sum', got {self.objective!r}")
-        if self.solver not in ("ortools",):
-            raise SettingsError(f"solver must be 'ortools', got {self.solver!r}")
+        if self.solver not in ("ortools", "held-karp"):
+            raise SettingsError(f"solver must be 'ortools' or 'held-karp', got {self.solver!r}")
         if self.solver_solution_limit is not None and self.solver_solution_limit < 1:
             raise SettingsError("solver_solution_limit must be >= 1 or None")

@@ -5,6 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from rgx.algo.kernels import open_path_held_karp
 from rgx.algo.region_graph import RegionGraph
 from rgx.algo.routing import (
     OrToolsSolver,
@@ -204,3 +205,40 @@ def test_the_switch_charge_keeps_a_target_unless_a_change_saves_more():
     charged = RoutingProblem(p.region_cost_m, p.start_cost_m + pen, p.end_cost_m, 0.0)
     kept = solve_open_vrp(charged, objective="makespan", solution_limit=50, time_limit_s=10)
     assert kept.sequences == ((0,), (1,))
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 7))
+def test_held_karp_finds_the_cheapest_open_path(seed, n):
+    rng = np.random.default_rng(seed)
+    start, region, end = rng.random(n) * 10, rng.random((n, n)) * 10, rng.random(n)
+    np.fill_diagonal(region, 0.0)
+    order, cost = open_path_held_karp(start, region, end)
+    p = RoutingProblem(region, start[None, :], end, 0.0)
+    assert sorted(order.tolist()) == list(range(n))
+    assert p.route_cost(0, order.tolist()) == pytest.approx(cost)
+    best = min(p.route_cost(0, list(q)) for q in itertools.permutations(range(n)))
+    assert cost == pytest.approx(best)
+
+
+def test_the_held_karp_back_end_is_exact_for_one_robot_and_ortools_otherwise():
+    pts = [[0, 0], [1, 0], [2, 0], [3, 0], [10, 0]]
+    one = problem(pts, [[4.0, 0.0]], [0.0] * 5)
+    hk = make_solver("held-karp")
+    assert hk.name == "held-karp"
+    routes = solve_open_vrp(one, solver=hk, solution_limit=10, time_limit_s=10)
+    assert routes.sequences == ((3, 2, 1, 0, 4),) or routes.sequences == ((4, 3, 2, 1, 0),)
+    assert routes.costs_m[0] == pytest.approx(min(4 + 10, 1 + 3 + 10))
+    # Two robots, or more regions than the table holds: OR-Tools' answer, unchanged.
+    two = problem(pts, [[4.0, 0.0], [9.0, 0.0]], [0.0] * 5)
+    ort = OrToolsSolver()
+    for p in (two, problem([[float(i), 0.0] for i in range(15)], [[0.0, 0.0]], [0.0] * 15)):
+        a = solve_open_vrp(p, solver=hk, solution_limit=20, time_limit_s=10).sequences
+        assert a == solve_open_vrp(p, solver=ort, solution_limit=20, time_limit_s=10).sequences
+    # No finite route (a region that cannot be left for another): OR-Tools decides.
+    cut = RoutingProblem(np.array([[0.0, np.inf], [np.inf, 0.0]]), np.ones((1, 2)), np.zeros(2))
+    assert hk.solve(cut, objective="makespan", time_limit_s=1.0, solution_limit=5) == (
+        ort.solve(cut, objective="makespan", time_limit_s=1.0, solution_limit=5)
+    )
+    with pytest.raises(ValueError, match="at most"):
+        open_path_held_karp(np.zeros(14), np.zeros((14, 14)), np.zeros(14))
