@@ -62,7 +62,8 @@ TIME_CAP_S = 3600.0
 _FIELDS = (
     "method", "robots", "seed", "outcome", "aet_s", "adt_m", "aor", "coverage", "sim_time_s",
     "wall_time_s", "robot_s", "plans_by_trigger", "reroutes", "abandoned_m",
-    "frontiers_dropped", "reason", "lower_bound_s", "barren_goals",
+    "frontiers_dropped", "reason", "lower_bound_s", "barren_goals", "subtasks_cut",
+    "subtask_cost_ratios",
 )  # fmt: skip
 
 

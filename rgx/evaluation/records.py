@@ -7,6 +7,7 @@ from a results folder without rerunning anything.
 
 from __future__ import annotations
 
+import statistics
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
@@ -100,6 +101,14 @@ class RunRecord:
     barren_goals: int = 0
     """Goals reached without showing a cell of their region (no later viewpoint is chosen
     near one; see ``rgx.client.ClientSettings.skip_barren_goals``)."""
+    subtasks_cut: int = 0
+    """rgx: region subtasks that a newer subtask replaced before the robot reported them
+    done."""
+    subtask_cost_ratios: list[float] = field(default_factory=list)
+    """rgx: for each region subtask the robot worked through (reported done before another
+    came), the distance it drove from the subtask's arrival to its end over the cost the
+    center predicted for it (``Subtask.expected_workload_m``, travel plus workloads).
+    Above 1: the plan underestimated the work."""
     reference_s: float | None = None
     """AET of the full-knowledge reference on this map, team and starts (a cover of
     viewpoints and a minimum-makespan route, driven in the same simulator); None when it
@@ -136,6 +145,10 @@ class RunRecord:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name in ("curve", "plans_by_trigger", "frontiers_dropped"):
+                continue
+            if f.name == "subtask_cost_ratios":
+                row["subtasks_finished"] = len(value)
+                row["subtask_cost_ratio_median"] = statistics.median(value) if value else None
                 continue
             if f.name == "robot_s":
                 for activity in ACTIVITIES:

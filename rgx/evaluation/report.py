@@ -582,11 +582,15 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         "pre-empted before they ended, and the distance driven on them, per run (median). "
         "Triggers: the center's replanning triggers, summed over the runs. Dropped: "
         "frontiers without a viewpoint per center plan, by reason. Barren: goals "
-        "reached without showing a cell of their region, per run (median).",
+        "reached without showing a cell of their region, per run (median). Subtasks (rgx): "
+        "region subtasks worked through to the end against those a newer one cut short, "
+        "summed over the runs, and for the finished ones the distance driven over the "
+        "center's predicted cost (median; above 1 the plan underestimated the work).",
         "",
         "| method | robots | compute | runs | standing | guiding | exploring | re-routes | "
-        "abandoned [m] | barren | triggers | dropped per plan |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "abandoned [m] | barren | triggers | dropped per plan | subtasks finished / cut | "
+        "driven / predicted |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     keys = sorted(
         {(r.method, r.robots, r.compute_time) for r in records if r.robot_s},
@@ -613,12 +617,16 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         plans = sum(r.center_plans for r in mine) or 1
         trig = ", ".join(f"{k} {v}" for k, v in triggers.most_common()) or "-"
         drop = ", ".join(f"{k.lower()} {v / plans:.1f}" for k, v in dropped.most_common()) or "-"
+        ratios = [x for r in mine for x in r.subtask_cost_ratios]
+        cut = sum(r.subtasks_cut for r in mine)
+        subtasks = f"{len(ratios)} / {cut}" if ratios or cut else "-"
+        ratio = f"{statistics.median(ratios):.2f}" if ratios else "-"
         out.append(
             f"| {method} | {robots} | {mode} | {len(mine)} | {shares} | {reroutes:.0f} | "
-            f"{abandoned:.0f} | {barren:.0f} | {trig} | {drop} |"
+            f"{abandoned:.0f} | {barren:.0f} | {trig} | {drop} | {subtasks} | {ratio} |"
         )
     if not keys:
-        out.append("| - | - | - | 0 | - | - | - | - | - | - | - | - |")
+        out.append("| - | - | - | 0 | - | - | - | - | - | - | - | - | - | - |")
     return out
 
 

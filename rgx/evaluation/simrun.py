@@ -275,6 +275,11 @@ class TeamRun:
         self.abandoned_m = 0.0
         self.dropped: Counter[str] = Counter()
         self._goal_start_m: dict[tuple[str, int], float] = {}
+        # rgx's region subtasks in progress: robot -> (subtask id, odometry at arrival,
+        # predicted cost); each ends done (its cost ratio kept) or cut by a newer one.
+        self._open_subtask: dict[str, tuple[int, float, float]] = {}
+        self.subtasks_cut = 0
+        self.subtask_cost_ratios: list[float] = []
 
     # -- message routing ------------------------------------------------------------------
     def _route(self, out: Iterable[Out]) -> None:
@@ -288,6 +293,7 @@ class TeamRun:
     def _deliver(self, msg: Message) -> list[Out]:
         t = self.t
         if isinstance(msg, Subtask):
+            self._track_subtask(msg)
             return self.clients[msg.robot].on_subtask(msg, t)
         if isinstance(msg, NavGoal):
             outcome = self.sim.handle_goal(msg, t)
@@ -302,6 +308,8 @@ class TeamRun:
                         self.abandoned_m += self.sim.odometry(res.robot) - start
             return [o for res in outcome.results for o in self._nav_result(res)]
         if isinstance(msg, Progress):
+            if msg.state == "done":
+                self._subtask_done(msg)
             self.center.on_progress(msg, t)
         elif isinstance(msg, MapUpdate) and msg.source == GLOBAL:
             for c in self.clients.values():
@@ -310,6 +318,25 @@ class TeamRun:
         elif isinstance(msg, CenterStatus):
             self.status = msg
         return []
+
+    def _track_subtask(self, msg: Subtask) -> None:
+        """A region subtask starts (the one it replaces, if still open, was cut)."""
+        current = self.clients[msg.robot].subtask
+        if current is not None and msg.subtask_id <= current.subtask_id:
+            return  # late or repeated: the client ignores it
+        if self._open_subtask.pop(msg.robot, None) is not None:
+            self.subtasks_cut += 1
+        if msg.mode == "region" and msg.regions > 0 and msg.expected_workload_m > 0:
+            start = self.sim.odometry(msg.robot)
+            self._open_subtask[msg.robot] = (msg.subtask_id, start, msg.expected_workload_m)
+
+    def _subtask_done(self, msg: Progress) -> None:
+        open_ = self._open_subtask.get(msg.robot)
+        if open_ is None or open_[0] != msg.subtask_id:
+            return
+        del self._open_subtask[msg.robot]
+        driven = self.sim.odometry(msg.robot) - open_[1]
+        self.subtask_cost_ratios.append(driven / open_[2])
 
     def _nav_result(self, res: NavResult) -> list[Out]:
         return self.clients[res.robot].on_nav_result(res, self.t)
@@ -493,6 +520,8 @@ class TeamRun:
             abandoned_m=self.abandoned_m,
             frontiers_dropped=dict(sorted(self.dropped.items())),
             barren_goals=sum(c.barren for c in self.clients.values()),
+            subtasks_cut=self.subtasks_cut,
+            subtask_cost_ratios=list(self.subtask_cost_ratios),
         )
         merged = self.center.merged or OccupancyGrid.unknown_like(self.arena.truth)
         return RunResult(

@@ -344,3 +344,25 @@ def test_diagnostics_count_barren_goals():
     text = "\n".join(diagnostics_section(runs))
     (row,) = [line for line in text.splitlines() if line.startswith("| rgx |")]
     assert [c.strip() for c in row.strip("|").split("|")][9] == "2", "the median run's count"
+
+
+def test_diagnostics_compare_finished_subtasks_with_their_predicted_cost():
+    from dataclasses import replace
+
+    runs = [
+        replace(rec(seed=0), robot_s={"exploring": 10.0}, subtasks_cut=3,
+                subtask_cost_ratios=[0.5, 2.0]),
+        replace(rec(seed=1), robot_s={"exploring": 10.0}, subtasks_cut=1,
+                subtask_cost_ratios=[0.9]),
+        replace(rec(method="gre", seed=0), robot_s={"exploring": 10.0}),
+    ]  # fmt: skip
+    text = "\n".join(diagnostics_section(runs))
+    rows = {line.split("|")[1].strip(): line for line in text.splitlines() if "| 2 |" in line}
+    cells = [c.strip() for c in rows["rgx"].strip("|").split("|")]
+    assert cells[12:] == ["3 / 4", "0.90"], "all finished subtasks' median, and the counts"
+    assert [c.strip() for c in rows["gre"].strip("|").split("|")][12:] == ["-", "-"]
+    csv = runs[0].csv_row()
+    assert csv["subtasks_finished"] == 2 and csv["subtask_cost_ratio_median"] == 1.25
+    assert "subtask_cost_ratios" not in csv
+    again = RunRecord.from_json(runs[0].to_json())
+    assert again.subtask_cost_ratios == [0.5, 2.0] and again.subtasks_cut == 3

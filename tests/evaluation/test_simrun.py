@@ -127,3 +127,55 @@ def test_goals_that_fail_at_once_do_not_stop_the_clock(rooms: str) -> None:
     rec = TeamRun(spec, make_arena(spec), plan_fn=unreachable).run().record
     assert rec.outcome == "time cap", rec.reason
     assert 5 <= rec.center_plans <= 5 / spec.step_s + 2
+
+
+@pytest.mark.parametrize("method", ["rgx", "gre"])
+def test_region_subtasks_are_counted_finished_or_cut(rooms: str, method: str) -> None:
+    from rgx.protocol import Subtask
+
+    sent: list[Subtask] = []
+    # Seed 2: both robots' ROIs run out, so both report their subtask done.
+    spec = RunSpec(method=method, map_name=rooms, robots=2, compute_time="ignored", seed=2)
+
+    def watch(key: str, msg: object) -> None:
+        if isinstance(msg, Subtask):
+            sent.append(msg)
+
+    rec = TeamRun(spec, make_arena(spec), observer=watch).run().record
+    assert rec.outcome == "complete", rec.reason
+    region = [m for m in sent if m.mode == "region" and m.regions > 0]
+    if method != "rgx":
+        assert sent and not region, "the centralized methods send goals"
+        assert rec.subtasks_cut == 0 and rec.subtask_cost_ratios == []
+        return
+    finished = len(rec.subtask_cost_ratios)
+    # Every region subtask ends finished, cut, or still open at the end (one a robot).
+    assert len(region) - spec.robots <= finished + rec.subtasks_cut <= len(sent)
+    assert finished == 2 and all(0 < x < 5 for x in rec.subtask_cost_ratios)
+
+
+def test_a_subtask_replaced_before_it_is_done_counts_as_cut(rooms: str) -> None:
+    from rgx.protocol import MaskPayload, Progress, Subtask
+
+    spec = RunSpec(map_name=rooms, robots=2, compute_time="ignored")
+    run = TeamRun(spec, make_arena(spec))
+    robot = run.robots[0]
+    roi = MaskPayload.from_mask(np.ones(run.arena.truth.shape, dtype=bool))
+
+    def subtask(sid: int) -> Subtask:
+        return Subtask(robot=robot, subtask_id=sid, plan_id=sid, t=0.0, roi=roi,
+                       guide_path=[], expected_workload_m=10.0, regions=1)  # fmt: skip
+
+    def done(sid: int, seq: int) -> Progress:
+        return Progress(robot=robot, seq=seq, t=0.0, subtask_id=sid, state="done",
+                        explored_workload_m=0.0, remaining_workload_m=0.0,
+                        expected_workload_m=10.0)  # fmt: skip
+
+    run._deliver(subtask(1))
+    run._deliver(subtask(2))  # replaces 1 before it was done
+    run._deliver(subtask(2))  # a repeat changes nothing
+    run._deliver(done(1, 1))  # a report on the old one: nothing
+    assert run.subtasks_cut == 1 and run.subtask_cost_ratios == []
+    run._deliver(done(2, 2))
+    run._deliver(done(2, 3))  # done reports repeat: counted once
+    assert run.subtask_cost_ratios == [0.0], "it drove nothing of its predicted 10 m"
