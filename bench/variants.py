@@ -56,6 +56,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "sw6": {"center": {"switch_cost_m": 6.0}},
     "sw12": {"center": {"switch_cost_m": 12.0}},
     "sw6keep": {"center": {"switch_cost_m": 6.0, "keep_assignments": True}},
+    "own": {"center": {"ratio_area": "own"}},
     "hk": {"planner": {"solver": "held-karp"}},
 }
 TIME_CAP_S = 3600.0

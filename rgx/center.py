@@ -115,6 +115,15 @@ class CenterSettings(NodePlanning):
     and their owners follow the map as it grows (None: only on the other triggers). The
     centralized baselines replan at every goal anyway."""
 
+    ratio_area: Literal["team", "own"] = "team"
+    """The area under the travel-per-area ratio: "team", what the merged map knows (the
+    paper's); "own", the sum of what each robot's own map knows, so that a robot's drive
+    through space a teammate has seen counts the area it sees again, as a region's
+    workload does (a robot must see the region itself). Left at "team": on tuning seeds
+    0-1 of 10 maps, "own" brought the finished subtasks' driven / predicted cost from
+    0.43 to 0.62 at 4 robots (fewer cut, 252 against 301; abnormal plans 24 against 38),
+    but rgx AET moved by 1.005 at 2 robots and 1.006 at 4 (paired; intervals 0.98-1.03,
+    0.97-1.05)."""
     switch_cost_m: float = Field(0.0, ge=0)
     """rgx: what changing a working robot's target costs in the routing (metres on its
     first arc; see :func:`rgx.algo.routing.switch_penalty`). 0: nothing, the default.
@@ -354,6 +363,14 @@ class CenterCore:
         poses = [self.views[r].pose for r in robots]
         xy = np.array([[p.x, p.y] for p in poses if p is not None])
         odometry = sum(v.pose.odometry_m for v in self.views.values() if v.pose is not None)
+        area = self.merged.known_area_m2()
+        if self.settings.ratio_area == "own":
+            own = [
+                self.local_maps[r].known_area_m2()
+                for r, v in self.views.items()
+                if v.pose is not None and r in self.local_maps
+            ]
+            area = max(area, sum(own))
         return PlanRequest(
             plan_id=self.plan_id,
             grid=self.merged,
@@ -361,7 +378,7 @@ class CenterCore:
             settings=self.settings.planner(),
             seed=self.settings.seed + self.plan_id,
             rrg=self._rrg,
-            stats=ExplorationStats(odometry, self.merged.known_area_m2()),
+            stats=ExplorationStats(odometry, area),
             method=self.settings.method,
             avoid_xy=self._barren_xy(),
             owner=self._owner(robots),

@@ -296,3 +296,19 @@ def test_a_plan_knows_which_robot_works_on_which_cells_for_the_switch_cost():
     plain.on_progress(progress("r1", subs[0].subtask_id, seq=1, state="exploring"), 1.0)
     plain.on_command(Command(kind="replan", issued_by="test"), 1.0)
     assert plain.plan_request(1.0).owner is None
+
+
+def test_the_workload_ratio_counts_each_robots_own_area_when_asked():
+    for mode in ("team", "own"):
+        core = CenterCore(CenterSettings(min_replan_interval_s=0.0, ratio_area=mode), ROBOTS)
+        room = open_room()  # 20 known rows and the side walls: 1,240 cells, 12.4 m^2
+        core.on_map(map_msg("r1", room), 0.0)
+        core.on_map(map_msg("r2", room), 0.0)  # the same space, seen by both
+        core.on_pose(pose("r1", 1.0, 1.0, odo=30.0), 0.0)
+        core.on_pose(pose("r2", 2.0, 1.0, odo=18.0), 0.0)
+        core.on_command(Command(kind="start"), 0.0)
+        req = core.plan_request(0.0)
+        assert req is not None and req.stats is not None
+        assert req.stats.distance_travelled_m == 48.0
+        expected = 12.4 if mode == "team" else 24.8
+        assert req.stats.explored_area_m2 == pytest.approx(expected)
