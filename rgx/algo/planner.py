@@ -383,10 +383,11 @@ def plan(
         time_limit_s=s.solver_time_limit_s,
         solution_limit=s.solver_solution_limit,
     )
-    seqs = [list(q) for q in routes.sequences]
-    if s.fill_empty_robots and any(not q for q in seqs):
+    seqs: list[list[int]] = [list(q) for q in routes.sequences]
+    filled = s.fill_empty_robots and any(not q for q in seqs)
+    if filled:
         seqs = fill_empty_routes(seqs, problem.start_cost_m)
-    if solved is not problem or seqs != [list(q) for q in routes.sequences]:
+    if filled or solved is not problem:
         # Costs as the robots will drive them: without the switch charge.
         routes = replace(
             routes,

@@ -293,8 +293,12 @@ class TeamRun:
     def _deliver(self, msg: Message) -> list[Out]:
         t = self.t
         if isinstance(msg, Subtask):
-            self._track_subtask(msg)
-            return self.clients[msg.robot].on_subtask(msg, t)
+            client = self.clients[msg.robot]
+            before = client.subtask
+            out = client.on_subtask(msg, t)
+            if client.subtask is not before:  # taken up (not late or repeated)
+                self._track_subtask(msg)
+            return out
         if isinstance(msg, NavGoal):
             outcome = self.sim.handle_goal(msg, t)
             if outcome.decision == "accepted":
@@ -320,10 +324,8 @@ class TeamRun:
         return []
 
     def _track_subtask(self, msg: Subtask) -> None:
-        """A region subtask starts (the one it replaces, if still open, was cut)."""
-        current = self.clients[msg.robot].subtask
-        if current is not None and msg.subtask_id <= current.subtask_id:
-            return  # late or repeated: the client ignores it
+        """A subtask the client took up starts (the one it replaces, if still open, was
+        cut); only a region subtask with work is followed."""
         if self._open_subtask.pop(msg.robot, None) is not None:
             self.subtasks_cut += 1
         if msg.mode == "region" and msg.regions > 0 and msg.expected_workload_m > 0:
