@@ -54,6 +54,7 @@ def main(argv: list[str] | None = None) -> None:
 class ObjectiveOpt(StrEnum):
     makespan = "makespan"
     sum = "sum"
+    latency = "latency"
 
 
 class MethodOpt(StrEnum):

@@ -370,6 +370,15 @@ def plan(
         count_end_workloads=s.count_end_workloads,
         idle_cost_m=s.idle_robot_cost_m,
     )
+    if s.objective == "latency":
+        # The mean arrival time is taken over the whole map: the known part and the
+        # regions' observable part, in workload metres (see RoutingProblem.weight_total).
+        graph = basis.graph
+        observable = sum(r.observable_m2 for r in graph.regions)
+        known = grid.known_area_m2()
+        problem = replace(
+            problem, weight_total=graph.travel_per_area_m_per_m2 * (known + observable)
+        )
     solved = problem
     if owner is not None and s.switch_cost_m > 0:
         penalty = switch_penalty(

@@ -54,6 +54,13 @@ class RoutingProblem:
     idle_cost_m: float = 0.0
     """Charged in the objective (not in any route's cost) for each robot with no region:
     a robot left idle until the next plan wastes time the plan's makespan does not see."""
+    weight: FloatArray | None = None
+    """(n,) what each region is worth to the 'latency' objective (its workload); None:
+    the objective weighs every region alike."""
+    weight_total: float | None = None
+    """What the whole map is worth in the same unit (at least the regions' sum): the
+    'latency' objective's mean arrival time is taken over it, with what is already known
+    arriving at 0, so that it fades as the map fills in. None: the regions' sum."""
 
     @property
     def n_regions(self) -> int:
@@ -123,7 +130,7 @@ def build_routing_problem(
     if count_end_workloads:
         start = start + w[None, :] / 2.0
         end = w / 2.0
-    return RoutingProblem(region_cost, start, end, idle_cost_m)
+    return RoutingProblem(region_cost, start, end, idle_cost_m, weight=w.copy())
 
 
 def switch_penalty(
@@ -174,6 +181,7 @@ class Routes:
         sequences: per robot, the region indices in visiting order.
         costs_m: per robot, the route cost (metres).
         unassigned: regions that no robot can reach (left out of every route).
+
         solver: back end name. objective: what it minimised. solve_time_s: wall time.
     """
 
@@ -220,11 +228,55 @@ def to_centimetres(cost_m: FloatArray) -> np.ndarray:
     return out
 
 
+LATENCY_SCALE = 1000
+"""'latency' in OR-Tools: the arc costs are multiplied by this, and the regions' weights,
+as shares of ``RoutingProblem.weight_total``, times this become integer coefficients on
+their arrival times."""
+
+
+def _latency_shares(problem: RoutingProblem) -> FloatArray:
+    """(n,) each region's share of the map's worth for the 'latency' objective (summing to
+    at most 1; all zero when no region has any weight)."""
+    n = problem.n_regions
+    w = np.ones(n) if problem.weight is None else np.asarray(problem.weight, dtype=np.float64)
+    w = np.where(np.isfinite(w) & (w > 0), w, 0.0)
+    total = float(w.sum())
+    if problem.weight_total is not None and math.isfinite(problem.weight_total):
+        total = max(total, float(problem.weight_total))
+    return w / total if total > 0 else np.zeros(n)
+
+
+def latency_weights(problem: RoutingProblem) -> npt.NDArray[np.int64]:
+    """(n,) integer coefficients on the regions' arrival times for the 'latency'
+    objective: their shares (:func:`_latency_shares`) times :data:`LATENCY_SCALE`."""
+    return np.rint(LATENCY_SCALE * _latency_shares(problem)).astype(np.int64)
+
+
+def latency_cost(problem: RoutingProblem, sequences: Sequence[Sequence[int]]) -> float:
+    """The 'latency' objective of a solution, in metres: the routes' total cost plus the
+    mean arrival time over the map's worth (``RoutingProblem.weight_total``; a region's
+    arrival is its route's cost up to and including the arc into it, which with
+    ``count_end_workloads`` ends halfway through its workload; what is known counts 0)."""
+    share = _latency_shares(problem)
+    total, mean_arrival = 0.0, 0.0
+    for v, seq in enumerate(sequences):
+        t = 0.0
+        for i, j in enumerate(seq):
+            arc = problem.start_cost_m[v, j] if i == 0 else problem.region_cost_m[seq[i - 1], j]
+            t += float(arc)
+            mean_arrival += share[j] * t
+        total += problem.route_cost(v, seq)
+    return total + mean_arrival
+
+
 class OrToolsSolver:
     """OR-Tools routing: parallel cheapest insertion, then guided local search.
 
     'makespan' adds a cost dimension with a global span cost (coefficient
     ``span_coefficient``) so the longest route dominates and the total breaks ties.
+    'latency' adds the mean time at which the map's area becomes known to the total (see
+    :func:`latency_cost`): a route that reaches the heavy regions early wins among routes
+    of about the same length, the more so the more of the map is still unknown.
     """
 
     name = "ortools"
@@ -257,17 +309,31 @@ class OrToolsSolver:
         manager = pywrapcp.RoutingIndexManager(size, k, [n + v for v in range(k)], [end] * k)
         routing = pywrapcp.RoutingModel(manager)
         transit = routing.RegisterTransitMatrix(cm.tolist())
-        if problem.idle_cost_m > 0:
+        latency = objective == "latency"
+        # 'latency': LATENCY_SCALE x (the routes' total + the mean arrival time). A span
+        # cost on top (the makespan in the total's place) was tried: it gave later
+        # exploration times (see PlannerSettings.objective).
+        scale = LATENCY_SCALE if latency else 1
+        if problem.idle_cost_m > 0 or scale != 1:
             # The arc cost (the objective) charges an empty route start -> end; the
-            # dimension (the makespan) keeps the true, zero cost.
+            # dimension (the makespan, or the arrival times) keeps the true, zero cost.
             arc = cm.copy()
-            arc[n:end, end] = round(problem.idle_cost_m * CENTIMETRES_PER_METRE)
+            if problem.idle_cost_m > 0:
+                arc[n:end, end] = round(problem.idle_cost_m * CENTIMETRES_PER_METRE)
+            arc = np.minimum(arc * scale, _FORBIDDEN_CM * scale)
             routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitMatrix(arc.tolist()))
         else:
             routing.SetArcCostEvaluatorOfAllVehicles(transit)
-        if objective == "makespan" and k > 1:
+        if (objective == "makespan" and k > 1) or latency:
             routing.AddDimension(transit, 0, 2**62, True, "cost")
-            routing.GetDimensionOrDie("cost").SetGlobalSpanCostCoefficient(self.span_coefficient)
+            dimension = routing.GetDimensionOrDie("cost")
+            if latency:
+                for j, coefficient in enumerate(latency_weights(problem)):
+                    if coefficient > 0:
+                        index = manager.NodeToIndex(j)
+                        dimension.SetCumulVarSoftUpperBound(index, 0, int(coefficient))
+            else:
+                dimension.SetGlobalSpanCostCoefficient(self.span_coefficient)
         reach = problem.reachable
         for j in range(n):
             if not reach[:, j].all():
@@ -333,7 +399,11 @@ class HeldKarpSolver:
         time_limit_s: float,
         solution_limit: int | None,
     ) -> list[list[int]]:
-        if problem.n_robots == 1 and problem.n_regions <= HELD_KARP_MAX_NODES:
+        if (
+            objective != "latency"
+            and problem.n_robots == 1
+            and problem.n_regions <= HELD_KARP_MAX_NODES
+        ):
             order, cost = open_path_held_karp(
                 problem.start_cost_m[0], problem.region_cost_m, problem.end_cost_m
             )
@@ -388,6 +458,8 @@ def solve_open_vrp(
             problem.start_cost_m[:, keep],
             problem.end_cost_m[keep],
             problem.idle_cost_m,
+            weight=None if problem.weight is None else problem.weight[keep],
+            weight_total=problem.weight_total,
         )
         local = solver.solve(
             sub, objective=objective, time_limit_s=time_limit_s, solution_limit=solution_limit

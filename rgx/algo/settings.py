@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-Objective = Literal["makespan", "sum"]
+Objective = Literal["makespan", "sum", "latency"]
 SolverName = Literal["ortools", "held-karp"]
 
 
@@ -69,7 +69,11 @@ class PlannerSettings:
     """rgx: what changing a working robot's target costs in the center's routing (metres
     on its first arc, see :func:`rgx.algo.routing.switch_penalty`); 0: nothing."""
     objective: Objective = "makespan"
-    """'makespan': minimise the longest route (then the total); 'sum': the total."""
+    """'makespan': minimise the longest route (then the total); 'sum': the total;
+    'latency': the makespan plus the mean time at which the map's area becomes known (the
+    regions' arrival times weighted by their workloads, over the whole map's; see
+    :func:`rgx.algo.routing.latency_cost`): the large regions first, the more so the more
+    of the map is unknown."""
     solver: SolverName = "ortools"
     """Routing back end (see rgx.algo.routing.SOLVERS): "ortools", or "held-karp" (exact
     for one robot and up to 13 regions, a client's local route; OR-Tools otherwise). Left
@@ -133,8 +137,10 @@ class PlannerSettings:
             raise SettingsError("rrg_max_rounds must be >= 0")
         if self.rrg_connect_radius_m < self.rrg_step_m:
             raise SettingsError("rrg_connect_radius_m must be >= rrg_step_m")
-        if self.objective not in ("makespan", "sum"):
-            raise SettingsError(f"objective must be 'makespan' or 'sum', got {self.objective!r}")
+        if self.objective not in ("makespan", "sum", "latency"):
+            raise SettingsError(
+                f"objective must be 'makespan', 'sum' or 'latency', got {self.objective!r}"
+            )
         if self.solver not in ("ortools", "held-karp"):
             raise SettingsError(f"solver must be 'ortools' or 'held-karp', got {self.solver!r}")
         if self.solver_solution_limit is not None and self.solver_solution_limit < 1:

@@ -227,3 +227,21 @@ def test_a_working_robot_keeps_its_target_under_a_switch_cost_and_costs_stay_tru
         # The charge steers the routing; a route's cost is what the robot will drive.
         assert a.cost_m == pytest.approx(p.problem.route_cost(v, list(a.regions)))
     check_plan(p, known)
+
+
+def test_a_latency_plan_covers_every_region_and_weighs_them_against_the_whole_map():
+    truth = rooms(0)
+    starts = np.array([[0.6, 0.6], [1.2, 0.6]])
+    known = partially_explored(truth, starts, 0.4)
+    settings = PlannerSettings(solver_solution_limit=20, objective="latency")
+    p = plan(known, starts, rng=np.random.default_rng(0), settings=settings)
+    check_plan(p, known)
+    observable = sum(r.observable_m2 for r in p.graph.regions)
+    ratio = p.graph.travel_per_area_m_per_m2
+    assert p.problem.weight_total == pytest.approx(ratio * (known.known_area_m2() + observable))
+    assert p.problem.weight.sum() < p.problem.weight_total
+    # The other objectives leave the map's worth unset.
+    assert (
+        plan(known, starts, rng=np.random.default_rng(0), settings=FAST).problem.weight_total
+        is None
+    )

@@ -12,6 +12,7 @@ from rgx.algo.routing import (
     RoutingProblem,
     build_routing_problem,
     fill_empty_routes,
+    latency_cost,
     make_solver,
     makespan_lower_bound,
     solve_open_vrp,
@@ -106,7 +107,7 @@ def test_trivial_instances():
     st.integers(0, 2**32 - 1),
     st.integers(2, 14),
     st.integers(1, 4),
-    st.sampled_from(["makespan", "sum"]),
+    st.sampled_from(["makespan", "sum", "latency"]),
     st.booleans(),
 )
 def test_every_region_in_exactly_one_sequence_and_costs_add_up(seed, n, k, objective, ends):
@@ -242,3 +243,62 @@ def test_the_held_karp_back_end_is_exact_for_one_robot_and_ortools_otherwise():
     )
     with pytest.raises(ValueError, match="at most"):
         open_path_held_karp(np.zeros(14), np.zeros((14, 14)), np.zeros(14))
+
+
+def test_latency_goes_first_where_the_work_is_when_the_detour_is_small():
+    # The robot at 0 between a light region 1 m east and a heavy one 2 m west: the
+    # shortest route takes the light one first; 'latency' starts on the heavy one, for
+    # 1 m more driven.
+    p = problem([[1.0, 0.0], [-2.0, 0.0]], [[0.0, 0.0]], [0.1, 10.0])
+    short = solve_open_vrp(p, objective="sum", solution_limit=50, time_limit_s=10)
+    early = solve_open_vrp(p, objective="latency", solution_limit=50, time_limit_s=10)
+    assert short.sequences == ((0, 1),)
+    assert early.sequences == ((1, 0),)
+    assert early.costs_m[0] == pytest.approx(short.costs_m[0] + 1.0)
+    assert latency_cost(p, early.sequences) < latency_cost(p, short.sequences)
+    # A heavy region far behind is not worth the detour: the total still counts.
+    far = problem([[1.0, 0.0], [2.0, 0.0], [-30.0, 0.0]], [[0.0, 0.0]], [0.1, 0.1, 3.0])
+    route = solve_open_vrp(far, objective="latency", solution_limit=50, time_limit_s=10)
+    assert route.sequences == ((0, 1, 2),)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 6))
+def test_latency_finds_the_best_route_of_one_robot_on_small_problems(seed, n):
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, 20, (n, 2))
+    p = problem(pts, rng.uniform(0, 20, (1, 2)), rng.uniform(0, 10, n))
+    r = solve_open_vrp(p, objective="latency", solution_limit=200, time_limit_s=10)
+    best = min(latency_cost(p, [list(q)]) for q in itertools.permutations(range(n)))
+    # Integer centimetres and rounded weights: within a few centimetres of the optimum.
+    assert latency_cost(p, r.sequences) == pytest.approx(best, abs=0.05 * n)
+
+
+def test_latency_weighs_regions_alike_without_weights_and_held_karp_defers_to_ortools():
+    p = problem([[1.0, 0.0], [-2.0, 0.0]], [[0.0, 0.0]], [0.1, 10.0])
+    plain = RoutingProblem(p.region_cost_m, p.start_cost_m, p.end_cost_m)
+    assert latency_cost(plain, [[0, 1]]) == pytest.approx(
+        plain.route_cost(0, [0, 1])
+        + (plain.start_cost_m[0, 0] + plain.route_cost(0, [0, 1]) - plain.end_cost_m[1]) / 2
+    )
+    hk = solve_open_vrp(p, objective="latency", solver=make_solver("held-karp"), solution_limit=50)
+    assert hk.sequences == ((1, 0),)
+
+
+def test_the_latency_term_fades_as_the_map_fills_in():
+    # The same two regions as above; the map's worth around them grows (more of it known):
+    # the mean arrival time over the whole map moves less, and the shortest route wins.
+    p = problem([[1.0, 0.0], [-2.0, 0.0]], [[0.0, 0.0]], [0.1, 10.0])
+    routes = {}
+    for total in (None, 10.1, 50.0, 10_000.0):
+        q = RoutingProblem(
+            p.region_cost_m, p.start_cost_m, p.end_cost_m, weight=p.weight, weight_total=total
+        )
+        routes[total] = solve_open_vrp(q, objective="latency", solution_limit=50).sequences
+        if total is not None:
+            # the mean arrival over the map is the regions' shares of it times their arrivals
+            arrivals = {0: q.start_cost_m[0, 0], 1: q.start_cost_m[0, 0] + q.region_cost_m[0, 1]}
+            mean = sum(q.weight[j] / max(total, q.weight.sum()) * t for j, t in arrivals.items())
+            assert latency_cost(q, [[0, 1]]) == pytest.approx(q.route_cost(0, [0, 1]) + mean)
+    assert routes[None] == routes[10.1] == ((1, 0),), "all of the map's worth is here"
+    assert routes[10_000.0] == ((0, 1),), "almost all is known: the shortest route"
