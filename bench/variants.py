@@ -6,8 +6,9 @@
     python bench/variants.py --compare results/tune-base.jsonl results/tune-lr3.jsonl
 
 A variant overrides settings of rgx only (the baselines keep theirs): planner settings
-(``rgx.algo.settings.PlannerSettings``), client settings (``rgx.client.ClientSettings``)
-or center settings (``rgx.center.CenterSettings``); see :data:`VARIANTS`. Runs are plan
+(``rgx.algo.settings.PlannerSettings``; "planner" for every plan, "local" for the
+clients' plans only), client settings (``rgx.client.ClientSettings``) or center settings
+(``rgx.center.CenterSettings``); see :data:`VARIANTS`. Runs are plan
 time ignored (a pure function of the seed), two at a time (``--procs``), appended to the
 JSON-lines file as they finish (an interrupted sweep is continued by running it again).
 
@@ -58,13 +59,17 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "sw6keep": {"center": {"switch_cost_m": 6.0, "keep_assignments": True}},
     "own": {"center": {"ratio_area": "own"}},
     "hk": {"planner": {"solver": "held-karp"}},
+    "lat": {"client": {"objective": "latency"}},
+    "latall": {"planner": {"objective": "latency"}},
+    "latc": {"center": {"objective": "latency"}},
+    "latlocal": {"local": {"objective": "latency"}},
 }
 TIME_CAP_S = 3600.0
 _FIELDS = (
     "method", "robots", "seed", "outcome", "aet_s", "adt_m", "aor", "coverage", "sim_time_s",
     "wall_time_s", "robot_s", "plans_by_trigger", "reroutes", "abandoned_m",
     "frontiers_dropped", "reason", "lower_bound_s", "barren_goals", "subtasks_cut",
-    "subtask_cost_ratios",
+    "subtask_cost_ratios", "curve", "observable_m2",
 )  # fmt: skip
 
 
@@ -76,7 +81,9 @@ def run_case(case: tuple[str, str, int, int, str]) -> dict[str, Any]:
     from rgx.planjob import PlanOutcome, PlanRequest, run_plan
 
     over = VARIANTS[variant] if method == "rgx" else {}
-    planner, client, center = (over.get(k, {}) for k in ("planner", "client", "center"))
+    planner, client, center, local = (
+        over.get(k, {}) for k in ("planner", "client", "center", "local")
+    )
     simrun.ClientSettings = (  # type: ignore[misc]
         (lambda **kw: ClientSettings(**{**kw, **client})) if client else ClientSettings
     )
@@ -87,6 +94,8 @@ def run_case(case: tuple[str, str, int, int, str]) -> dict[str, Any]:
     def plan_fn(request: PlanRequest) -> PlanOutcome:
         if planner:
             request = replace(request, settings=replace(request.settings, **planner))
+        if local and request.roi is not None:  # a client's plan (the center's has none)
+            request = replace(request, settings=replace(request.settings, **local))
         return run_plan(request)
 
     spec = simrun.RunSpec(
