@@ -181,7 +181,6 @@ class Routes:
         sequences: per robot, the region indices in visiting order.
         costs_m: per robot, the route cost (metres).
         unassigned: regions that no robot can reach (left out of every route).
-
         solver: back end name. objective: what it minimised. solve_time_s: wall time.
     """
 

@@ -70,10 +70,13 @@ class PlannerSettings:
     on its first arc, see :func:`rgx.algo.routing.switch_penalty`); 0: nothing."""
     objective: Objective = "makespan"
     """'makespan': minimise the longest route (then the total); 'sum': the total;
-    'latency': the makespan plus the mean time at which the map's area becomes known (the
+    'latency': the total plus the mean time at which the map's area becomes known (the
     regions' arrival times weighted by their workloads, over the whole map's; see
     :func:`rgx.algo.routing.latency_cost`): the large regions first, the more so the more
-    of the map is unknown."""
+    of the map is unknown. For missions that want a map soon. On tuning seeds 0-1 of 10
+    maps, against the makespan (rgx, every plan, paired): AET 0.996 at 2 robots and
+    0.997 at 4, half the building known 5% sooner at both; with the makespan in place of
+    the total, AET 1.042 and 1.030."""
     solver: SolverName = "ortools"
     """Routing back end (see rgx.algo.routing.SOLVERS): "ortools", or "held-karp" (exact
     for one robot and up to 13 regions, a client's local route; OR-Tools otherwise). Left
