@@ -357,10 +357,18 @@ async def test_namespaces_separate_teams_on_one_router(net: Net) -> None:
             mine = team1.subscribe("pose/*")
             outside = net.b.subscribe("team1/pose/*")
             await until_connected(team1, [mine, outside], "pose/r1")
-            team1.publish("pose/r1", b"data")
-            team1.publish("pose/r1", END)
-            assert [s.key for s in await read_until_end(mine)] == ["pose/r1"]
-            assert [s.key for s in await read_until_end(outside)] == ["team1/pose/r1"]
+            # Sent until both have it: a single message can be lost under load (congestion
+            # control DROP), and what is tested here is where messages go, not how many.
+            seen: dict[Subscription, set[str]] = {mine: set(), outside: set()}
+            for _ in range(200):
+                team1.publish("pose/r1", b"data")
+                await asyncio.sleep(0.02)
+                for sub, keys in seen.items():
+                    while (sample := sub.get_nowait()) is not None:
+                        keys.update([sample.key] if sample.payload == b"data" else [])
+                if all(seen.values()):
+                    break
+            assert seen == {mine: {"pose/r1"}, outside: {"team1/pose/r1"}}
             leaked = []  # team2 may still hold its own late probes, but nothing of team1's
             while (sample := theirs.get_nowait()) is not None:
                 leaked += [sample] if sample.key != "pose/r9" else []
