@@ -44,14 +44,15 @@ def time_to(curve: list[list[float]], share: float, aet: float) -> float:
     return aet
 
 
+def gmean(values: list[float]) -> float:
+    return math.exp(sum(math.log(v) for v in values) / len(values))
+
+
 def summarise(rows: list[dict[str, Any]]) -> list[str]:
     groups: dict[tuple[int, str], list[dict[str, Any]]] = collections.defaultdict(list)
     for d in rows:
         if d.get("outcome") == "complete" and d.get("aet_s") and d.get("curve"):
             groups[(int(d["robots"]), str(d["method"]))].append(d)
-
-    def gmean(values: list[float]) -> float:
-        return math.exp(sum(math.log(v) for v in values) / len(values))
 
     head = " | ".join(f"to {round(100 * s)}% [s]" for s in SHARES)
     out = [
@@ -80,19 +81,22 @@ def paired(base: list[dict[str, Any]], rows: list[dict[str, Any]]) -> list[str]:
         return d["method"] == "rgx" and d.get("outcome") == "complete" and bool(d.get("curve"))
 
     before = {key(d): d for d in base if ok(d)}
-    logs: dict[int, list[list[float]]] = collections.defaultdict(list)
+    ratios: dict[int, list[list[float]]] = collections.defaultdict(list)
     for d in rows:
         b = before.get(key(d))
         if b is None or not ok(d):
             continue
-        ratios = [
-            time_to(d["curve"], s, d["aet_s"]) / time_to(b["curve"], s, b["aet_s"]) for s in SHARES
-        ] + [d["aet_s"] / b["aet_s"]]
-        logs[int(d["robots"])].append([math.log(r) for r in ratios])
+        ratios[int(d["robots"])].append(
+            [
+                time_to(d["curve"], s, d["aet_s"]) / time_to(b["curve"], s, b["aet_s"])
+                for s in SHARES
+            ]
+            + [d["aet_s"] / b["aet_s"]]
+        )
     head = " | ".join(f"to {round(100 * s)}%" for s in SHARES)
     out = [f"| robots | pairs | {head} | AET |", "|---|---|" + "---|" * (len(SHARES) + 1)]
-    for k, rs in sorted(logs.items()):
-        means = [math.exp(sum(r[i] for r in rs) / len(rs)) for i in range(len(SHARES) + 1)]
+    for k, rs in sorted(ratios.items()):
+        means = [gmean([r[i] for r in rs]) for i in range(len(SHARES) + 1)]
         out.append(f"| {k} | {len(rs)} | " + " | ".join(f"{m:.3f}" for m in means) + " |")
     return out
 

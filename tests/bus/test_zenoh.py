@@ -362,10 +362,12 @@ async def test_namespaces_separate_teams_on_one_router(net: Net) -> None:
             seen: dict[Subscription, set[str]] = {mine: set(), outside: set()}
             for _ in range(200):
                 team1.publish("pose/r1", b"data")
-                await asyncio.sleep(0.02)
                 for sub, keys in seen.items():
-                    while (sample := sub.get_nowait()) is not None:
+                    # Wait for a sample only where none has come yet; then take what is queued.
+                    sample = sub.get_nowait() if keys else await sub.get(0.02)
+                    while sample is not None:
                         keys.update([sample.key] if sample.payload == b"data" else [])
+                        sample = sub.get_nowait()
                 if all(seen.values()):
                     break
             assert seen == {mine: {"pose/r1"}, outside: {"team1/pose/r1"}}
