@@ -268,6 +268,40 @@ def latency_cost(problem: RoutingProblem, sequences: Sequence[Sequence[int]]) ->
     return total + mean_arrival
 
 
+NO_WALL_CLOCK_S = 10**9
+"""The wall-clock limits OR-Tools gets when a plan must not depend on time (about 32
+years: never reached)."""
+
+
+def search_parameters(time_limit_s: float, solution_limit: int | None) -> Any:
+    """OR-Tools' search parameters: parallel cheapest insertion, then guided local search,
+    stopped after ``time_limit_s`` or ``solution_limit`` solutions.
+
+    With ``time_limit_s`` infinite nothing in the search depends on the wall clock: not
+    the search, and not the large-neighbourhood sub-searches, which OR-Tools otherwise
+    stops after 100 ms each (``lns_time_limit``) however long the search may run. On a
+    loaded machine that limit could bind and change a benchmark run that is meant to be a
+    pure function of its seed; on an idle one it never binds for rgx's problem sizes, so
+    lifting it changes no result.
+    """
+    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = (
+        routing_enums_pb2.FirstSolutionStrategy.PARALLEL_CHEAPEST_INSERTION
+    )
+    params.local_search_metaheuristic = (
+        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+    )
+    if math.isfinite(time_limit_s):
+        params.time_limit.FromMilliseconds(max(1, round(time_limit_s * 1000)))
+    else:
+        params.lns_time_limit.FromSeconds(NO_WALL_CLOCK_S)
+    if solution_limit is not None:
+        params.solution_limit = solution_limit
+    return params
+
+
 class OrToolsSolver:
     """OR-Tools routing: parallel cheapest insertion, then guided local search.
 
@@ -291,7 +325,7 @@ class OrToolsSolver:
         time_limit_s: float,
         solution_limit: int | None,
     ) -> list[list[int]]:
-        from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+        from ortools.constraint_solver import pywrapcp
 
         n, k = problem.n_regions, problem.n_robots
         size = n + k + 1
@@ -339,17 +373,7 @@ class OrToolsSolver:
                 banned = [int(v) for v in np.flatnonzero(~reach[:, j])]
                 routing.VehicleVar(manager.NodeToIndex(j)).RemoveValues(banned)
 
-        params = pywrapcp.DefaultRoutingSearchParameters()
-        params.first_solution_strategy = (
-            routing_enums_pb2.FirstSolutionStrategy.PARALLEL_CHEAPEST_INSERTION
-        )
-        params.local_search_metaheuristic = (
-            routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
-        )
-        if math.isfinite(time_limit_s):
-            params.time_limit.FromMilliseconds(max(1, round(time_limit_s * 1000)))
-        if solution_limit is not None:
-            params.solution_limit = solution_limit
+        params = search_parameters(time_limit_s, solution_limit)
         solution = routing.SolveWithParameters(params)
         if solution is None:
             # The time limit ran out before the first solution was built (a starved CPU):

@@ -1,4 +1,5 @@
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -8,6 +9,7 @@ from hypothesis import strategies as st
 from rgx.algo.kernels import open_path_held_karp
 from rgx.algo.region_graph import RegionGraph
 from rgx.algo.routing import (
+    NO_WALL_CLOCK_S,
     OrToolsSolver,
     RoutingProblem,
     build_routing_problem,
@@ -15,6 +17,7 @@ from rgx.algo.routing import (
     latency_cost,
     make_solver,
     makespan_lower_bound,
+    search_parameters,
     solve_open_vrp,
     switch_penalty,
 )
@@ -157,6 +160,19 @@ def test_a_time_limit_too_short_for_a_first_solution_still_gives_a_route():
     # 1 ms: far less than building a first solution for 400 regions and 6 robots takes.
     seqs = solver.solve(p, objective="makespan", time_limit_s=1e-6, solution_limit=None)
     assert sorted(i for s in seqs for i in s) == list(range(n))
+
+
+def test_without_a_time_limit_nothing_in_the_search_depends_on_the_wall_clock():
+    """The benchmark's ignored mode (no time limit, a solution budget): OR-Tools' own
+    100 ms limit on each large-neighbourhood sub-search is lifted too, so a loaded
+    machine cannot cut one short; with a time limit the live defaults stay."""
+    timed = search_parameters(0.05, None)
+    assert timed.time_limit.ToMilliseconds() == 50
+    assert timed.lns_time_limit.ToMilliseconds() == 100
+    pure = search_parameters(math.inf, 50)
+    assert pure.solution_limit == 50
+    assert not pure.HasField("time_limit")
+    assert pure.lns_time_limit.ToSeconds() >= NO_WALL_CLOCK_S
 
 
 def test_an_empty_robot_takes_the_nearest_region_that_is_nobodys_next_goal():
