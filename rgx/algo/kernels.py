@@ -118,6 +118,59 @@ def segments_clear(
 
 
 @njit(**_JIT)  # type: ignore[untyped-decorator]
+def _beam_walk(
+    blocking: BoolArray,
+    base_r: float,
+    base_c: float,
+    off_x: FloatArray,
+    off_y: FloatArray,
+    r0: int,
+    c0: int,
+    size: int,
+    seen: BoolArray,
+) -> None:
+    n_beams, steps = off_x.shape
+    for b in range(n_beams):
+        for k in range(steps):
+            r = math.floor(base_r + off_y[b, k])
+            c = math.floor(base_c + off_x[b, k])
+            i = (r - r0) * size + (c - c0)
+            seen[i] = True
+            if blocking[i]:
+                break
+
+
+def beam_walk(
+    blocking: BoolArray,
+    base_rc: tuple[float, float],
+    offsets: tuple[FloatArray, FloatArray],
+    corner: tuple[int, int],
+) -> BoolArray:
+    """The cells a fan of beams sees in a square window: each beam's samples, at cell
+    ``floor(base + offset)`` (``base_rc`` and the (beams, steps) ``offsets`` in x and y,
+    in cells of the grid), in order until and including the first ``blocking`` one.
+
+    ``blocking`` is the (size, size) window whose top-left cell is ``corner`` (row, col of
+    the grid); every sample must land in it. A beam stops at its first blocking sample,
+    where the vectorised form looks at every sample of every beam.
+    """
+    size = blocking.shape[0]
+    seen = np.zeros(size * size, dtype=np.bool_)
+    _beam_walk(
+        np.ascontiguousarray(blocking, dtype=np.bool_).reshape(-1),
+        float(base_rc[0]),
+        float(base_rc[1]),
+        offsets[0],
+        offsets[1],
+        int(corner[0]),
+        int(corner[1]),
+        size,
+        seen,
+    )
+    return seen.reshape(size, size)
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
 def _stamp(cells: IntArray, half: IntArray, rows: int, cols: int, out: BoolArray) -> None:
     """Mark, around each cell, the disc whose row ``r0 + dr`` spans the columns
     ``c0 - half[dr + reach] .. c0 + half[dr + reach]`` (no row where ``half`` is -1).

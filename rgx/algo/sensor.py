@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from rgx.algo.geodesic import geodesic_distance
 from rgx.algo.grid import OCCUPIED, UNKNOWN, BoolArray, FloatArray, OccupancyGrid
+from rgx.algo.kernels import beam_walk
 from rgx.algo.rrg import traversable_mask
 
 Window = tuple[slice, slice]
@@ -50,27 +50,13 @@ def scan_window(
     n_beams = beams or max(8, math.ceil(2 * math.pi * range_m / res))
     steps = max(2, math.ceil(range_m / (0.5 * res)) + 1)
     p = np.asarray(xy, dtype=np.float64)
-    rr: npt.NDArray[np.floating[Any]] | npt.NDArray[np.integer[Any]]
-    cc: npt.NDArray[np.floating[Any]] | npt.NDArray[np.integer[Any]]
-    if truth.origin[2] == 0.0:
-        # Beam samples as offsets in cells from the sensor (cached): the same cells as
-        # converting every sample point, without building the points. The cells stay
-        # floats (whole numbers) until they are one flat index.
-        off_x, off_y = _beam_offsets(range_m, res, n_beams, steps)
+    rotated = truth.origin[2] != 0.0
+    if not rotated:
         inv = 1.0 / res
         base_r = (p[1] - truth.origin[1]) * inv
         base_c = (p[0] - truth.origin[0]) * inv
-        rr = np.add(base_r, off_y)
-        cc = np.add(base_c, off_x)
-        np.floor(rr, out=rr)
-        np.floor(cc, out=cc)
         r_s, c_s = math.floor(base_r), math.floor(base_c)
     else:
-        ang = np.linspace(0.0, 2 * math.pi, n_beams, endpoint=False)
-        dist = np.linspace(0.0, range_m, steps)
-        dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        rc = truth.world_to_cell(p[None, None, :] + dist[None, :, None] * dirs[:, None, :])
-        rr, cc = rc[..., 0], rc[..., 1]
         r_s, c_s = (int(v) for v in truth.world_to_cell(p))
     # Every sample lies within `reach` cells of the sensor's cell: at most range_m / res
     # away, plus one cell for the floor and one for rounding.
@@ -84,17 +70,22 @@ def scan_window(
     blocking = np.ones((size, size), dtype=bool)
     inner = (slice(rows.start - r0, rows.stop - r0), slice(cols.start - c0, cols.stop - c0))
     blocking[inner] = truth.data[rows, cols] == OCCUPIED
-    # Flat indices into the square (exact: whole numbers far below 2**53).
-    rr *= size
-    rr += cc
-    rr -= r0 * size + c0
-    idx = rr.astype(np.intp)
+    if not rotated:
+        # Beam samples as offsets in cells from the sensor (cached), walked beam by beam
+        # up to the first blocking one: the same cells as converting every sample point.
+        # Outside samples land in the square's margin, which is cut off below.
+        offsets = _beam_offsets(range_m, res, n_beams, steps)
+        return (rows, cols), beam_walk(blocking, (base_r, base_c), offsets, (r0, c0))[inner]
+    ang = np.linspace(0.0, 2 * math.pi, n_beams, endpoint=False)
+    dist = np.linspace(0.0, range_m, steps)
+    dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    rc = truth.world_to_cell(p[None, None, :] + dist[None, :, None] * dirs[:, None, :])
+    idx = ((rc[..., 0] - r0) * size + (rc[..., 1] - c0)).astype(np.intp)
     blocked = blocking.reshape(-1).take(idx)
     # Index of the first blocking sample per beam (steps if none).
     first = blocked.argmax(axis=1)
     first[~blocked[np.arange(n_beams), first]] = steps
     upto = _upto(steps).take(first, axis=0)
-    # Outside samples land in the square's margin, which is cut off below.
     seen = np.zeros(size * size, dtype=bool)
     seen[idx[upto]] = True
     return (rows, cols), seen.reshape(size, size)[inner]

@@ -77,3 +77,16 @@ def test_scan_matches_the_plain_model_near_edges_and_outside():
         window, part = scan_window(truth, xy, 1.2)
         assert part.shape == truth.data[window].shape
         assert part.sum() == seen.sum() and seen[window][part].all()
+
+
+def test_the_beam_walk_sees_what_the_plain_model_sees_wherever_the_sensor_stands():
+    """The scan walks each beam only up to its first wall; the cells it sees must be
+    those of the plain model, sample by sample, at every position, range and resolution
+    (the benchmark's results depend on every one of them)."""
+    rng = np.random.default_rng(11)
+    for res, range_m in ((0.1, 1.5), (0.05, 1.0), (0.2, 6.0)):
+        d = np.where(rng.random((50, 70)) < 0.06, 100, 0).astype(np.int8)
+        truth = OccupancyGrid(d, res, (0.3, -0.7, 0.0))
+        for _ in range(25):
+            xy = [0.3 + rng.uniform(-1, 71) * res, -0.7 + rng.uniform(-1, 51) * res]
+            assert (scan(truth, xy, range_m) == _reference_scan(truth, xy, range_m)).all(), xy
