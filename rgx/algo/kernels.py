@@ -14,6 +14,7 @@ it is ever used on the machine.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -178,6 +179,8 @@ def _stamp(cells: IntArray, half: IntArray, rows: int, cols: int, out: BoolArray
     marks it: O(cells x diameter) instead of O(cells x area), then one pass a row."""
     reach = (half.shape[0] - 1) // 2
     diff = np.zeros((rows, cols + 1), dtype=np.int32)
+    # Only the rows and columns some disc touches need the pass at the end.
+    r_lo, r_hi, c_lo, c_hi = rows, 0, cols, 0
     for i in range(cells.shape[0]):
         r0, c0 = cells[i, 0], cells[i, 1]
         for k in range(half.shape[0]):
@@ -190,9 +193,11 @@ def _stamp(cells: IntArray, half: IntArray, rows: int, cols: int, out: BoolArray
             if lo < hi:
                 diff[r, lo] += 1
                 diff[r, hi] -= 1
-    for r in range(rows):
+                r_lo, r_hi = min(r_lo, r), max(r_hi, r + 1)
+                c_lo, c_hi = min(c_lo, lo), max(c_hi, hi)
+    for r in range(r_lo, r_hi):
         run = 0
-        for c in range(cols):
+        for c in range(c_lo, c_hi):
             run += diff[r, c]
             if run > 0:
                 out[r, c] = True
@@ -231,6 +236,20 @@ def disc_offsets(radius_m: float, resolution: float) -> tuple[IntArray, IntArray
     return dr[near].astype(np.intp), dc[near].astype(np.intp)
 
 
+@functools.lru_cache(maxsize=64)
+def _disc_half_widths(radius_m: float, resolution: float) -> IntArray:
+    """Per row of :func:`disc_offsets`' disc (row ``dr + reach``), its half-width in
+    columns, -1 for an empty row: a disc's cells in one row are one interval, symmetric
+    about the centre column (the distance grows with ``|dc|``). Cached (read-only): every
+    mask of one map is stamped with the same few discs."""
+    off_r, off_c = disc_offsets(radius_m, resolution)
+    reach = int(np.abs(off_r).max())
+    half = np.full(2 * reach + 1, -1, dtype=np.intp)
+    np.maximum.at(half, off_r + reach, np.abs(off_c))
+    half.flags.writeable = False
+    return half
+
+
 def within_distance(
     cells: IntArray, shape: tuple[int, int], radius_m: float, resolution: float
 ) -> BoolArray:
@@ -240,12 +259,7 @@ def within_distance(
     out = np.zeros(shape, dtype=bool)
     if cells.shape[0] == 0:
         return out
-    off_r, off_c = disc_offsets(radius_m, resolution)
-    # A disc's cells in one row are one interval, symmetric about the centre column
-    # (the distance grows with |dc|): keep each row's half-width, -1 for an empty row.
-    reach = int(np.abs(off_r).max())
-    half = np.full(2 * reach + 1, -1, dtype=np.intp)
-    np.maximum.at(half, off_r + reach, np.abs(off_c))
+    half = _disc_half_widths(float(radius_m), float(resolution))
     _stamp(np.ascontiguousarray(cells, dtype=np.intp), half, shape[0], shape[1], out)
     return out
 

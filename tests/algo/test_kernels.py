@@ -103,6 +103,19 @@ def test_distance_masks_match_the_distance_transform(radius: float, resolution: 
     ).any()
 
 
+@pytest.mark.parametrize("cells", [[(2, 3)], [(0, 0), (89, 109)], [(45, 108), (47, 109), (88, 1)]])
+def test_a_few_discs_near_the_edges_match_the_distance_transform(cells: list) -> None:
+    """Only the rows and columns the discs touch are swept: a disc cut by an edge, and
+    discs far apart, come out as the transform has them."""
+    mask = np.zeros((90, 110), dtype=bool)
+    for r, c in cells:
+        mask[r, c] = True
+    for radius in (0.35, 1.2):
+        reference = ~(ndimage.distance_transform_edt(~mask) * 0.1 > radius)
+        got = within_distance(np.argwhere(mask), mask.shape, radius, 0.1)
+        assert np.array_equal(got, reference)
+
+
 def test_valid_cells() -> None:
     data = np.array([[0, 100], [-1, 0]], dtype=np.int8)
     assert valid_cells(data)
