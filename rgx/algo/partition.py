@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -32,10 +33,23 @@ def observable_unknown(grid: OccupancyGrid, roi: BoolArray | None, range_m: floa
     uncover now, which is what a region's workload counts (see
     :mod:`rgx.algo.region_graph`)."""
     target = open_unknown(grid, roi)
-    if not target.any():
+    rows = np.flatnonzero(target.any(axis=1))
+    if rows.size == 0:
         return target
-    frontier = detect_frontier_cells(grid)
-    return np.asarray(target & near_mask(frontier, range_m, grid.resolution), dtype=bool)
+    cols = np.flatnonzero(target.any(axis=0))
+    # Only frontier cells within range of a target cell matter, and they lie in the
+    # target's bounding box grown by the range: the distances are taken in that window
+    # (the same cells, the same answer; a small ROI costs a small window).
+    pad = math.ceil(range_m / grid.resolution) + 2
+    n_rows, n_cols = grid.shape
+    window = (
+        slice(max(0, int(rows[0]) - pad), min(n_rows, int(rows[-1]) + pad + 1)),
+        slice(max(0, int(cols[0]) - pad), min(n_cols, int(cols[-1]) + pad + 1)),
+    )
+    frontier = detect_frontier_cells(grid)[window]
+    out = np.zeros_like(target)
+    out[window] = target[window] & near_mask(frontier, range_m, grid.resolution)
+    return out
 
 
 def partition_unknown(

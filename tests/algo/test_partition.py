@@ -94,3 +94,25 @@ def test_observable_unknown_is_the_open_unknown_within_range_of_a_frontier():
     roi[:, 20:] = True  # an ROI that starts 1 m beyond the frontier still has some
     assert (observable_unknown(g, roi, 2.0) == (seen & roi)).all()
     assert observable_unknown(g, roi, 2.0)[:, 20:30].all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), range_m=st.sampled_from([0.35, 1.0, 2.5]))
+def test_observable_unknown_in_a_small_roi_is_the_whole_maps_answer_cut_to_it(seed, range_m):
+    """The distances are taken only around the ROI's unknown cells: the answer must be
+    the one over the whole map, cut to the ROI, with frontiers outside the ROI counted."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(seed)
+    d = np.full((60, 80), -1, np.int8)
+    for _ in range(3):  # known rooms in the unknown, a few walls
+        r, c = rng.integers(0, 50), rng.integers(0, 70)
+        d[r : r + rng.integers(3, 25), c : c + rng.integers(3, 25)] = 0
+    d[rng.random(d.shape) < 0.03] = 100
+    g = OccupancyGrid(d, 0.1)
+    roi = np.zeros(g.shape, bool)
+    r, c = rng.integers(0, 60), rng.integers(0, 80)
+    roi[r : r + rng.integers(1, 20), c : c + rng.integers(1, 20)] = True
+    frontier = detect_frontier_cells(g)
+    near = ~(ndimage.distance_transform_edt(~frontier) * 0.1 > range_m)
+    assert (observable_unknown(g, roi, range_m) == (open_unknown(g, roi) & near)).all()
