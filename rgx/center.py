@@ -99,6 +99,10 @@ class CenterSettings(NodePlanning):
     for rgx; 0 for the centralized baselines, which replan at every goal reached."""
     map_publish_hz: float = Field(1.0, gt=0)
     """Merged map rate, per simulated second."""
+    map_compression: int = Field(1, ge=0, le=9)
+    """zlib level of the merged map's payload: 1 (fast, and the map's long runs of one
+    value compress well) on a bus; the benchmark passes 0 when no byte leaves its process
+    (every reader takes the grid the payload keeps)."""
     status_hz: float = Field(1.0, gt=0)
     idle_replan_s: float = Field(10.0, gt=0)
     """A robot left without a region asks for a new plan this often (simulated s)."""
@@ -520,7 +524,10 @@ class CenterCore:
             self._next_map_t = now + 1.0 / self.settings.map_publish_hz
             self._map_seq += 1
             grid_msg = MapUpdate(
-                source=GLOBAL, seq=self._map_seq, t=now, grid=GridPayload.from_grid(self.merged)
+                source=GLOBAL,
+                seq=self._map_seq,
+                t=now,
+                grid=GridPayload.from_grid(self.merged, self.settings.map_compression),
             )
             out.append((Keys.MAPS_GLOBAL, grid_msg))
         if now >= self._next_status_t:

@@ -249,7 +249,14 @@ class TeamRun:
         }
         center_ms, client_ms = solver_time_limits_ms(spec)
         self.center = CenterCore(
-            CenterSettings(method=spec.method, solver_time_limit_ms=center_ms, **common), robots
+            CenterSettings(
+                method=spec.method,
+                solver_time_limit_ms=center_ms,
+                # Without an observer the merged map's bytes never leave this process.
+                map_compression=1 if observer is not None else 0,
+                **common,
+            ),
+            robots,
         )
         self.clients = {
             r: ClientCore(ClientSettings(robot=r, solver_time_limit_ms=client_ms, **common))
