@@ -67,15 +67,33 @@ def partition_unknown(
 def partition_with_depth(
     grid: OccupancyGrid, frontiers: Sequence[Frontier], roi: BoolArray | None = None
 ) -> tuple[npt.NDArray[np.int32], FloatArray]:
-    """:func:`partition_unknown`, and for every cell its distance (metres) to the nearest
-    frontier cell, which is a cell of its region's frontier (inf with no frontier)."""
+    """:func:`partition_unknown`, and for every labelled cell its distance (metres) to the
+    nearest frontier cell, which is a cell of its region's frontier (inf with no frontier).
+
+    The distances are taken in the bounding box of the frontier cells and the open unknown
+    cells inside ``roi``, which holds every labelled cell and every cell it can be nearest
+    to: a client's ROI costs a transform of about its size, not of the whole map. Cells
+    outside that box get inf.
+    """
     labels = np.full(grid.shape, NO_REGION, dtype=np.int32)
+    depth = np.full(grid.shape, np.inf)
     if not frontiers:
-        return labels, np.full(grid.shape, np.inf)
-    owner = np.full(grid.shape, NO_REGION, dtype=np.int32)
-    for i, f in enumerate(frontiers):
-        owner[f.cells[:, 0], f.cells[:, 1]] = i
-    dist, (near_r, near_c) = ndimage.distance_transform_edt(owner == NO_REGION, return_indices=True)
+        return labels, depth
     target = open_unknown(grid, roi)
-    labels[target] = owner[near_r[target], near_c[target]]
-    return labels, np.asarray(dist, dtype=np.float64) * grid.resolution
+    cells = np.concatenate([f.cells for f in frontiers])
+    t_rows = np.flatnonzero(target.any(axis=1))
+    t_cols = np.flatnonzero(target.any(axis=0))
+    r0, r1 = int(cells[:, 0].min()), int(cells[:, 0].max()) + 1
+    c0, c1 = int(cells[:, 1].min()), int(cells[:, 1].max()) + 1
+    if t_rows.size:
+        r0, r1 = min(r0, int(t_rows[0])), max(r1, int(t_rows[-1]) + 1)
+        c0, c1 = min(c0, int(t_cols[0])), max(c1, int(t_cols[-1]) + 1)
+    window = (slice(r0, r1), slice(c0, c1))
+    owner = np.full((r1 - r0, c1 - c0), NO_REGION, dtype=np.int32)
+    for i, f in enumerate(frontiers):
+        owner[f.cells[:, 0] - r0, f.cells[:, 1] - c0] = i
+    dist, (near_r, near_c) = ndimage.distance_transform_edt(owner == NO_REGION, return_indices=True)
+    inside = target[window]
+    labels[window][inside] = owner[near_r[inside], near_c[inside]]
+    depth[window] = np.asarray(dist, dtype=np.float64) * grid.resolution
+    return labels, depth

@@ -4,7 +4,13 @@ from hypothesis import strategies as st
 
 from rgx.algo.frontiers import cluster_frontiers, detect_frontier_cells
 from rgx.algo.grid import OccupancyGrid, grid_from_strings
-from rgx.algo.partition import NO_REGION, observable_unknown, open_unknown, partition_unknown
+from rgx.algo.partition import (
+    NO_REGION,
+    observable_unknown,
+    open_unknown,
+    partition_unknown,
+    partition_with_depth,
+)
 
 
 def picture(labels):
@@ -116,3 +122,43 @@ def test_observable_unknown_in_a_small_roi_is_the_whole_maps_answer_cut_to_it(se
     frontier = detect_frontier_cells(g)
     near = ~(ndimage.distance_transform_edt(~frontier) * 0.1 > range_m)
     assert (observable_unknown(g, roi, range_m) == (open_unknown(g, roi) & near)).all()
+
+
+def _whole_map_partition(grid, frontiers, roi):
+    """The partition with the distance transform over the whole map (the plain form)."""
+    from scipy import ndimage
+
+    owner = np.full(grid.shape, NO_REGION, dtype=np.int32)
+    for i, f in enumerate(frontiers):
+        owner[f.cells[:, 0], f.cells[:, 1]] = i
+    dist, (near_r, near_c) = ndimage.distance_transform_edt(owner == NO_REGION, return_indices=True)
+    target = open_unknown(grid, roi)
+    labels = np.full(grid.shape, NO_REGION, dtype=np.int32)
+    labels[target] = owner[near_r[target], near_c[target]]
+    return labels, dist * grid.resolution
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), with_roi=st.booleans())
+def test_the_partition_in_the_frontiers_box_is_the_whole_maps_partition(seed, with_roi):
+    """The transform runs in the box of the frontiers and the ROI's unknown cells: every
+    label, and the depth of every labelled cell, must be those of the whole map's
+    transform, ties between equally near frontiers included."""
+    rng = np.random.default_rng(seed)
+    d = np.full((60, 80), -1, np.int8)
+    for _ in range(4):
+        r, c = rng.integers(0, 55), rng.integers(0, 75)
+        d[r : r + rng.integers(2, 20), c : c + rng.integers(2, 20)] = 0
+    d[rng.random(d.shape) < 0.03] = 100
+    g = OccupancyGrid(d, 0.1)
+    roi = None
+    if with_roi:
+        roi = np.zeros(g.shape, bool)
+        r, c = rng.integers(0, 50), rng.integers(0, 70)
+        roi[r : r + rng.integers(5, 40), c : c + rng.integers(5, 40)] = True
+    frontiers = cluster_frontiers(g, detect_frontier_cells(g, roi), 1.0, 1)
+    labels, depth = partition_with_depth(g, frontiers, roi)
+    ref_labels, ref_depth = _whole_map_partition(g, frontiers, roi)
+    assert (labels == ref_labels).all()
+    inside = labels >= 0
+    assert (depth[inside] == ref_depth[inside]).all()
