@@ -18,39 +18,26 @@ import sys
 import time
 from pathlib import Path
 
+from cases import add_case_options, cases
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--maps", default="empty,grid,random,campus")
-    ap.add_argument("--robots", default="1,2,4")
-    ap.add_argument("--methods", default="rgx,ctr,mtsp,gre")
-    ap.add_argument("--seed", type=int, default=0)
+    add_case_options(ap)
     ap.add_argument("--out", type=Path, required=True, help="results folder (must not exist)")
     args = ap.parse_args()
 
-    from rgx.evaluation.bench import expand_maps
-    from rgx.evaluation.simrun import RunSpec, TeamRun, make_arena
+    from rgx.evaluation.simrun import TeamRun
 
     args.out.mkdir(parents=True)
     t0 = time.perf_counter()
     with (args.out / "runs.jsonl").open("w") as f:
-        for name in expand_maps(args.maps.split(",")):
-            for k in (int(v) for v in args.robots.split(",")):
-                arena = None
-                for method in args.methods.split(","):
-                    spec = RunSpec(
-                        method=method,  # type: ignore[arg-type]
-                        map_name=name,
-                        robots=k,
-                        seed=args.seed,
-                        compute_time="ignored",
-                    )
-                    arena = arena or make_arena(spec)
-                    record = TeamRun(spec, arena).run().record
-                    f.write(json.dumps(record.to_json(), separators=(",", ":")) + "\n")
-                    f.flush()
+        for spec, arena in cases(args):
+            record = TeamRun(spec, arena).run().record
+            f.write(json.dumps(record.to_json(), separators=(",", ":")) + "\n")
+            f.flush()
     print(f"{args.out}: sweep in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     return 0
 

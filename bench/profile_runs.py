@@ -21,15 +21,14 @@ import sys
 import time
 from pathlib import Path
 
+from cases import add_case_options, cases
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--maps", default="grid")
-    ap.add_argument("--robots", default="4")
-    ap.add_argument("--methods", default="rgx")
-    ap.add_argument("--seed", type=int, default=0)
+    add_case_options(ap, maps="grid", robots="4", methods="rgx")
     ap.add_argument(
         "--time-cap", type=float, default=3600.0, help="simulated seconds a run may last"
     )
@@ -40,42 +39,30 @@ def main() -> int:
     )
     args = ap.parse_args()
 
-    from rgx.evaluation.bench import expand_maps
-    from rgx.evaluation.simrun import RunSpec, TeamRun, make_arena
+    from rgx.evaluation.simrun import TeamRun
 
     text = io.StringIO()
     total = cProfile.Profile()
     command = "python bench/profile_runs.py " + " ".join(sys.argv[1:])
     print(f"# {command}\n", file=text)
-    for name in expand_maps(args.maps.split(",")):
-        for k in (int(v) for v in args.robots.split(",")):
-            for method in args.methods.split(","):
-                spec = RunSpec(
-                    method=method,  # type: ignore[arg-type]
-                    map_name=name,
-                    robots=k,
-                    seed=args.seed,
-                    compute_time="ignored",
-                    time_cap_s=args.time_cap,
-                )
-                arena = make_arena(spec)
-                run = TeamRun(spec, arena)
-                prof = total if args.aggregate else cProfile.Profile()
-                t0 = time.perf_counter()
-                prof.enable()
-                result = run.run()
-                prof.disable()
-                wall = time.perf_counter() - t0
-                rec = result.record
-                print(
-                    f"## {spec.label}: {rec.outcome}, {rec.sim_time_s:.1f} simulated s in "
-                    f"{wall:.2f} s ({rec.sim_time_s / wall:.1f}x real time, profiled); "
-                    f"AET {rec.aet_s}, {rec.center_plans} center and {rec.client_plans} "
-                    "client plans\n",
-                    file=text,
-                )
-                if not args.aggregate:
-                    _print_stats(prof, args.top, text)
+    for spec, arena in cases(args, time_cap_s=args.time_cap):
+        run = TeamRun(spec, arena)
+        prof = total if args.aggregate else cProfile.Profile()
+        t0 = time.perf_counter()
+        prof.enable()
+        result = run.run()
+        prof.disable()
+        wall = time.perf_counter() - t0
+        rec = result.record
+        print(
+            f"## {spec.label}: {rec.outcome}, {rec.sim_time_s:.1f} simulated s in "
+            f"{wall:.2f} s ({rec.sim_time_s / wall:.1f}x real time, profiled); "
+            f"AET {rec.aet_s}, {rec.center_plans} center and {rec.client_plans} "
+            "client plans\n",
+            file=text,
+        )
+        if not args.aggregate:
+            _print_stats(prof, args.top, text)
     if args.aggregate:
         print("## All the runs together\n", file=text)
         _print_stats(total, args.top, text)

@@ -22,22 +22,20 @@ import sys
 import time
 from pathlib import Path
 
+from cases import add_case_options, cases
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--maps", default="empty,grid,random,campus")
-    ap.add_argument("--robots", default="1,2,4")
-    ap.add_argument("--methods", default="rgx,ctr,mtsp,gre")
-    ap.add_argument("--seed", type=int, default=0)
+    add_case_options(ap)
     ap.add_argument("--solutions", type=int, default=None, help="routing search budget")
     ap.add_argument("--out", type=Path, help="also write the report to this file")
     args = ap.parse_args()
 
     from rgx.algo import routing
-    from rgx.evaluation.bench import expand_maps
-    from rgx.evaluation.simrun import RunSpec, TeamRun, make_arena
+    from rgx.evaluation.simrun import TeamRun
 
     spent = [0.0]
     solve = routing.OrToolsSolver.solve
@@ -60,34 +58,24 @@ def main() -> int:
     speed: dict[str, list[float]] = {}
     ceiling: dict[str, list[float]] = {}
     halved: dict[str, list[float]] = {}
-    for name in expand_maps(args.maps.split(",")):
-        for k in (int(v) for v in args.robots.split(",")):
-            for method in args.methods.split(","):
-                extra = {} if args.solutions is None else {"solver_solutions": args.solutions}
-                spec = RunSpec(
-                    method=method,  # type: ignore[arg-type]
-                    map_name=name,
-                    robots=k,
-                    seed=args.seed,
-                    compute_time="ignored",
-                    **extra,  # type: ignore[arg-type]
-                )
-                run = TeamRun(spec, make_arena(spec))
-                spent[0] = 0.0
-                t0 = time.perf_counter()
-                rec = run.run().record
-                wall = time.perf_counter() - t0
-                x = rec.sim_time_s / wall
-                bound = rec.sim_time_s / spent[0] if spent[0] > 0 else float("inf")
-                half = rec.sim_time_s / (spent[0] + (wall - spent[0]) / 2)
-                speed.setdefault(method, []).append(x)
-                halved.setdefault(method, []).append(half)
-                ceiling.setdefault(method, []).append(bound)
-                lines.append(
-                    f"| {spec.label} | {rec.sim_time_s:.0f} | {wall:.2f} | "
-                    f"{spent[0] / wall:.0%} | {x:.1f} | {half:.1f} | {bound:.1f} |"
-                )
-                print(lines[-1], flush=True)
+    extra = {} if args.solutions is None else {"solver_solutions": args.solutions}
+    for spec, arena in cases(args, **extra):
+        run = TeamRun(spec, arena)
+        spent[0] = 0.0
+        t0 = time.perf_counter()
+        rec = run.run().record
+        wall = time.perf_counter() - t0
+        x = rec.sim_time_s / wall
+        bound = rec.sim_time_s / spent[0] if spent[0] > 0 else float("inf")
+        half = rec.sim_time_s / (spent[0] + (wall - spent[0]) / 2)
+        speed.setdefault(spec.method, []).append(x)
+        halved.setdefault(spec.method, []).append(half)
+        ceiling.setdefault(spec.method, []).append(bound)
+        lines.append(
+            f"| {spec.label} | {rec.sim_time_s:.0f} | {wall:.2f} | "
+            f"{spent[0] / wall:.0%} | {x:.1f} | {half:.1f} | {bound:.1f} |"
+        )
+        print(lines[-1], flush=True)
     every = [v for vs in speed.values() for v in vs]
     halves = [v for vs in halved.values() for v in vs]
     bounds = [v for vs in ceiling.values() for v in vs]
