@@ -102,7 +102,8 @@ class CenterSettings(NodePlanning):
     map_compression: int = Field(1, ge=0, le=9)
     """zlib level of the merged map's payload: 1 (fast, and the map's long runs of one
     value compress well) on a bus; the benchmark passes 0 when no byte leaves its process
-    (every reader takes the grid the payload keeps)."""
+    (every reader takes the grid the payload keeps). Never 0 on a bus: an uncompressed
+    map of more than 16 Mi cells is over the payload limit and receivers drop it."""
     status_hz: float = Field(1.0, gt=0)
     idle_replan_s: float = Field(10.0, gt=0)
     """A robot left without a region asks for a new plan this often (simulated s)."""

@@ -136,6 +136,8 @@ def _beam_walk(
             r = math.floor(base_r + off_y[b, k])
             c = math.floor(base_c + off_x[b, k])
             i = (r - r0) * size + (c - c0)
+            if r < r0 or r >= r0 + size or c < c0 or c >= c0 + size:
+                raise IndexError("a beam sample lies outside the scan window")
             seen[i] = True
             if blocking[i]:
                 break
@@ -152,8 +154,8 @@ def beam_walk(
     in cells of the grid), in order until and including the first ``blocking`` one.
 
     ``blocking`` is the (size, size) window whose top-left cell is ``corner`` (row, col of
-    the grid); every sample must land in it. A beam stops at its first blocking sample,
-    where the vectorised form looks at every sample of every beam.
+    the grid); every sample must land in it (IndexError otherwise). A beam stops at its
+    first blocking sample, where the vectorised form looks at every sample of every beam.
     """
     size = blocking.shape[0]
     seen = np.zeros(size * size, dtype=np.bool_)

@@ -79,8 +79,10 @@ def partition_with_depth(
     depth = np.full(grid.shape, np.inf)
     if not frontiers:
         return labels, depth
-    target = open_unknown(grid, roi)
     cells = np.concatenate([f.cells for f in frontiers])
+    if cells.shape[0] == 0:
+        return labels, depth
+    target = open_unknown(grid, roi)
     t_rows = np.flatnonzero(target.any(axis=1))
     t_cols = np.flatnonzero(target.any(axis=0))
     r0, r1 = int(cells[:, 0].min()), int(cells[:, 0].max()) + 1

@@ -164,3 +164,14 @@ def test_connected_to_matches_labelling() -> None:
         keep[labels[seeds[:, 0], seeds[:, 1]]] = True
         keep[0] = False
         assert np.array_equal(connected_to(mask, seeds), keep[labels])
+
+
+def test_a_beam_sample_outside_its_window_is_an_error_not_a_stray_write() -> None:
+    from rgx.algo.kernels import beam_walk
+
+    blocking = np.zeros((5, 5), dtype=bool)
+    off = np.array([[0.0, 1.0, 2.0, 3.0]])
+    seen = beam_walk(blocking, (2.0, 2.0), (off * 0.0, off * 0.0), (0, 0))
+    assert seen.sum() == 1 and seen[2, 2]
+    with pytest.raises(IndexError):
+        beam_walk(blocking, (2.0, 2.0), (off, off * 0.0), (0, 0))
