@@ -180,21 +180,26 @@ def executing_runs(client: Any) -> dict[str, list[str]]:
 
 def test_a_worker_killed_mid_run_costs_only_a_retry(cluster: Cluster, tmp_path: Path) -> None:
     home = client_folder(tmp_path)
+    # 120 simulated seconds: every run lasts a few wall seconds, even the fastest method's
+    # on a fast machine (at 40 s an MTSP run could end within the pause below).
     args = ("--maps", "empty", "--robots", "1", "--methods", "rgx,mtsp", "--trials", "2",
-            "--compute-time", "ignored", "--time-cap-s", "40", "--no-pictures")  # fmt: skip
+            "--compute-time", "ignored", "--time-cap-s", "120", "--no-pictures")  # fmt: skip
     proc = bench(home, "r", *args, "--scheduler", cluster.address)
     try:
         with cluster.client() as client:
-            busy: dict[str, list[str]] = {}
+            victim = ""
 
-            def running() -> bool:
-                busy.update({w: k for w, k in executing_runs(client).items() if k})
-                return bool(busy)
+            def running_after_a_pause() -> bool:
+                # A worker that was running a run, and still runs one a moment later: the
+                # kill lands in the middle of a run, not between two.
+                nonlocal victim
+                before = {w for w, k in executing_runs(client).items() if k}
+                time.sleep(0.3)
+                still = sorted(w for w, k in executing_runs(client).items() if k and w in before)
+                victim = still[0] if still else ""
+                return bool(victim)
 
-            wait_until("a run on a worker", running, 90)
-            victim = sorted(busy)[0]
-            time.sleep(1.0)  # well into the run (each takes several seconds)
-            assert executing_runs(client)[victim], "the run is still on the worker"
+            wait_until("a run well under way on a worker", running_after_a_pause, 90)
             pid = client.run(os.getpid, workers=[victim])[victim]
             os.kill(pid, signal.SIGKILL)
         code, text = finish(proc, 150)
