@@ -135,9 +135,9 @@ def _beam_walk(
         for k in range(steps):
             r = math.floor(base_r + off_y[b, k])
             c = math.floor(base_c + off_x[b, k])
-            i = (r - r0) * size + (c - c0)
             if r < r0 or r >= r0 + size or c < c0 or c >= c0 + size:
                 raise IndexError("a beam sample lies outside the scan window")
+            i = (r - r0) * size + (c - c0)
             seen[i] = True
             if blocking[i]:
                 break

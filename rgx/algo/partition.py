@@ -16,6 +16,16 @@ from rgx.algo.kernels import near_mask, open_unknown_cells
 NO_REGION = -1
 
 
+def _bounding_box(mask: BoolArray) -> tuple[int, int, int, int] | None:
+    """``(r0, r1, c0, c1)``: rows ``r0..r1 - 1`` and columns ``c0..c1 - 1`` hold every cell
+    of ``mask``; None for an empty mask."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
 def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray:
     """Unknown cells inside ``roi`` that a robot could still uncover: those 4-connected,
     through unknown cells (anywhere in the map), to an unknown cell beside a free cell.
@@ -33,18 +43,18 @@ def observable_unknown(grid: OccupancyGrid, roi: BoolArray | None, range_m: floa
     uncover now, which is what a region's workload counts (see
     :mod:`rgx.algo.region_graph`)."""
     target = open_unknown(grid, roi)
-    rows = np.flatnonzero(target.any(axis=1))
-    if rows.size == 0:
+    box = _bounding_box(target)
+    if box is None:
         return target
-    cols = np.flatnonzero(target.any(axis=0))
     # Only frontier cells within range of a target cell matter, and they lie in the
     # target's bounding box grown by the range: the distances are taken in that window
     # (the same cells, the same answer; a small ROI costs a small window).
+    r0, r1, c0, c1 = box
     pad = math.ceil(range_m / grid.resolution) + 2
     n_rows, n_cols = grid.shape
     window = (
-        slice(max(0, int(rows[0]) - pad), min(n_rows, int(rows[-1]) + pad + 1)),
-        slice(max(0, int(cols[0]) - pad), min(n_cols, int(cols[-1]) + pad + 1)),
+        slice(max(0, r0 - pad), min(n_rows, r1 + pad)),
+        slice(max(0, c0 - pad), min(n_cols, c1 + pad)),
     )
     frontier = detect_frontier_cells(grid)[window]
     out = np.zeros_like(target)
@@ -83,13 +93,12 @@ def partition_with_depth(
     if cells.shape[0] == 0:
         return labels, depth
     target = open_unknown(grid, roi)
-    t_rows = np.flatnonzero(target.any(axis=1))
-    t_cols = np.flatnonzero(target.any(axis=0))
     r0, r1 = int(cells[:, 0].min()), int(cells[:, 0].max()) + 1
     c0, c1 = int(cells[:, 1].min()), int(cells[:, 1].max()) + 1
-    if t_rows.size:
-        r0, r1 = min(r0, int(t_rows[0])), max(r1, int(t_rows[-1]) + 1)
-        c0, c1 = min(c0, int(t_cols[0])), max(c1, int(t_cols[-1]) + 1)
+    box = _bounding_box(target)
+    if box is not None:
+        r0, r1 = min(r0, box[0]), max(r1, box[1])
+        c0, c1 = min(c0, box[2]), max(c1, box[3])
     window = (slice(r0, r1), slice(c0, c1))
     owner = np.full((r1 - r0, c1 - c0), NO_REGION, dtype=np.int32)
     for i, f in enumerate(frontiers):

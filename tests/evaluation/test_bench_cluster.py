@@ -190,12 +190,13 @@ def test_a_worker_killed_mid_run_costs_only_a_retry(cluster: Cluster, tmp_path: 
             victim = ""
 
             def running_after_a_pause() -> bool:
-                # A worker that was running a run, and still runs one a moment later: the
-                # kill lands in the middle of a run, not between two.
+                # A worker still running the same run a moment later: the kill lands in the
+                # middle of a run, not between two.
                 nonlocal victim
-                before = {w for w, k in executing_runs(client).items() if k}
+                before = executing_runs(client)
                 time.sleep(0.3)
-                still = sorted(w for w, k in executing_runs(client).items() if k and w in before)
+                now = executing_runs(client)
+                still = sorted(w for w, k in now.items() if set(k) & set(before.get(w, [])))
                 victim = still[0] if still else ""
                 return bool(victim)
 
