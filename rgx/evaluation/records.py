@@ -109,6 +109,13 @@ class RunRecord:
     came), the distance it drove from the subtask's arrival to its end over the cost the
     center predicted for it (``Subtask.expected_workload_m``, travel plus workloads).
     Above 1: the plan underestimated the work."""
+    dry_s: float = 0.0
+    """Robot-seconds (summed over the team) spent driving without showing the team
+    anything: judged once a simulated second, a robot that moved and whose map gained
+    less new observable area (not yet in the team's union at the previous second) than
+    its own footprint (pi x robot radius squared) drove that second dry. Transit through
+    known space, a detour into a room already seen through its door, a teammate's area
+    driven again: the waste that AOR and the distance alone do not show."""
     reference_s: float | None = None
     """AET of the full-knowledge reference on this map, team and starts (a cover of
     viewpoints and a minimum-makespan route, driven in the same simulator); None when it

@@ -578,7 +578,9 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         "",
         "Robot time by activity, as shares of all robot-seconds of the runs (standing: no "
         "navigation goal; guiding: on a center's guide path; exploring: on a goal of its "
-        "own planner, or the center's for the centralized methods). Re-routes: goals "
+        "own planner, or the center's for the centralized methods). Dry: the share of the "
+        "driving robot-seconds in which a robot showed the team less new area than its own "
+        "footprint. Re-routes: goals "
         "pre-empted before they ended, and the distance driven on them, per run (median). "
         "Triggers: the center's replanning triggers, summed over the runs. Dropped: "
         "frontiers without a viewpoint per center plan, by reason. Barren: goals "
@@ -587,10 +589,10 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         "summed over the runs, and for the finished ones the distance driven over the "
         "center's predicted cost (median; above 1 the plan underestimated the work).",
         "",
-        "| method | robots | compute | runs | standing | guiding | exploring | re-routes | "
+        "| method | robots | compute | runs | standing | guiding | exploring | dry | re-routes | "
         "abandoned [m] | barren | triggers | dropped per plan | subtasks finished / cut | "
         "driven / predicted |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     keys = sorted(
         {(r.method, r.robots, r.compute_time) for r in records if r.robot_s},
@@ -606,6 +608,8 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         shares = " | ".join(
             f"{100 * sum(r.robot_s.get(a, 0.0) for r in mine) / total:.0f}%" for a in ACTIVITIES
         )
+        driving = sum(r.robot_s.get("guiding", 0.0) + r.robot_s.get("exploring", 0.0) for r in mine)
+        dry = f"{100 * sum(r.dry_s for r in mine) / driving:.0f}%" if driving > 0 else "-"
         reroutes = statistics.median(r.reroutes for r in mine)
         abandoned = statistics.median(r.abandoned_m for r in mine)
         barren = statistics.median(r.barren_goals for r in mine)
@@ -622,11 +626,11 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         subtasks = f"{len(ratios)} / {cut}" if ratios or cut else "-"
         ratio = f"{statistics.median(ratios):.2f}" if ratios else "-"
         out.append(
-            f"| {method} | {robots} | {mode} | {len(mine)} | {shares} | {reroutes:.0f} | "
+            f"| {method} | {robots} | {mode} | {len(mine)} | {shares} | {dry} | {reroutes:.0f} | "
             f"{abandoned:.0f} | {barren:.0f} | {trig} | {drop} | {subtasks} | {ratio} |"
         )
     if not keys:
-        out.append("| - | - | - | 0 | - | - | - | - | - | - | - | - | - | - |")
+        out.append("| - | - | - | 0 | - | - | - | - | - | - | - | - | - | - | - |")
     return out
 
 

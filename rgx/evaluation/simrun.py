@@ -287,6 +287,11 @@ class TeamRun:
         self._open_subtask: dict[str, tuple[int, float, float]] = {}
         self.subtasks_cut = 0
         self.subtask_cost_ratios: list[float] = []
+        # Driving that showed the team nothing (see RunRecord.dry_s), judged at each
+        # coverage sample against the team's map at the previous one.
+        self.dry_s = 0.0
+        self._last_sample: tuple[float, BoolArray, dict[str, float]] | None = None
+        self._footprint_m2 = math.pi * spec.robot_radius_m**2
 
     # -- message routing ------------------------------------------------------------------
     def _route(self, out: Iterable[Out]) -> None:
@@ -444,6 +449,26 @@ class TeamRun:
         union = np.logical_or.reduce(self._known())
         return int(np.count_nonzero(union & self.arena.observable)) / self._observable_cells
 
+    def _sample(self) -> float:
+        """The coverage now, with the dry driving since the last sample accounted: a robot
+        that drove, and whose map holds less new observable area (not in the team's map
+        at the last sample) than its own footprint per second, drove dry."""
+        known = self._known()
+        union = np.logical_or.reduce(known)
+        odometry = {r: self.sim.odometry(r) for r in self.robots}
+        last = self._last_sample
+        if last is not None and self.t > last[0]:
+            dt = self.t - last[0]
+            fresh = self.arena.observable & ~last[1]
+            for r, mine in zip(self.robots, known, strict=True):
+                if odometry[r] <= last[2][r]:
+                    continue  # standing: counted as such
+                new_m2 = int(np.count_nonzero(mine & fresh)) * self.arena.truth.cell_area_m2
+                if new_m2 < self._footprint_m2 * dt:
+                    self.dry_s += dt
+        self._last_sample = (self.t, union, odometry)
+        return int(np.count_nonzero(union & self.arena.observable)) / self._observable_cells
+
     # -- the run --------------------------------------------------------------------------
     def run(self) -> RunResult:
         wall0 = time.perf_counter()
@@ -459,7 +484,7 @@ class TeamRun:
                 self._ticks()
                 self._plans()
                 if self.t + 1e-9 >= next_sample:
-                    share = self.coverage()
+                    share = self._sample()
                     self.curve.append((round(self.t, 3), share))
                     next_sample += 1.0
                     if share >= spec.coverage_goal:
@@ -531,6 +556,7 @@ class TeamRun:
             barren_goals=sum(c.barren for c in self.clients.values()),
             subtasks_cut=self.subtasks_cut,
             subtask_cost_ratios=list(self.subtask_cost_ratios),
+            dry_s=self.dry_s,
         )
         merged = self.center.merged or OccupancyGrid.unknown_like(self.arena.truth)
         return RunResult(

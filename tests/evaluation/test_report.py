@@ -343,7 +343,7 @@ def test_diagnostics_count_barren_goals():
     ]
     text = "\n".join(diagnostics_section(runs))
     (row,) = [line for line in text.splitlines() if line.startswith("| rgx |")]
-    assert [c.strip() for c in row.strip("|").split("|")][9] == "2", "the median run's count"
+    assert [c.strip() for c in row.strip("|").split("|")][10] == "2", "the median run's count"
 
 
 def test_diagnostics_compare_finished_subtasks_with_their_predicted_cost():
@@ -359,10 +359,28 @@ def test_diagnostics_compare_finished_subtasks_with_their_predicted_cost():
     text = "\n".join(diagnostics_section(runs))
     rows = {line.split("|")[1].strip(): line for line in text.splitlines() if "| 2 |" in line}
     cells = [c.strip() for c in rows["rgx"].strip("|").split("|")]
-    assert cells[12:] == ["3 / 4", "0.90"], "all finished subtasks' median, and the counts"
-    assert [c.strip() for c in rows["gre"].strip("|").split("|")][12:] == ["-", "-"]
+    assert cells[13:] == ["3 / 4", "0.90"], "all finished subtasks' median, and the counts"
+    assert [c.strip() for c in rows["gre"].strip("|").split("|")][13:] == ["-", "-"]
     csv = runs[0].csv_row()
     assert csv["subtasks_finished"] == 2 and csv["subtask_cost_ratio_median"] == 1.25
     assert "subtask_cost_ratios" not in csv
     again = RunRecord.from_json(runs[0].to_json())
     assert again.subtask_cost_ratios == [0.5, 2.0] and again.subtasks_cut == 3
+
+
+def test_diagnostics_give_the_dry_share_of_the_driving_time():
+    from dataclasses import replace
+
+    runs = [
+        replace(rec(seed=0), robot_s={"standing": 50.0, "guiding": 10.0, "exploring": 30.0},
+                dry_s=8.0),
+        replace(rec(seed=1), robot_s={"exploring": 60.0}, dry_s=22.0),
+        replace(rec(method="gre", seed=0), robot_s={"standing": 10.0}),
+    ]  # fmt: skip
+    text = "\n".join(diagnostics_section(runs))
+    rows = {line.split("|")[1].strip(): line for line in text.splitlines() if "| 2 |" in line}
+    cells = [c.strip() for c in rows["rgx"].strip("|").split("|")]
+    assert cells[7] == "30%", "30 dry of 100 driving robot-seconds; standing time is not driving"
+    assert [c.strip() for c in rows["gre"].strip("|").split("|")][7] == "-", "nobody drove"
+    assert RunRecord.from_json(runs[1].to_json()).dry_s == 22.0
+    assert runs[1].csv_row()["dry_s"] == 22.0

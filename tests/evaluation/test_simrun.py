@@ -43,6 +43,33 @@ def test_every_method_explores_two_rooms(rooms: str, method: str) -> None:
     assert rec.curve[-1][0] == pytest.approx(rec.aet_s)
 
 
+def test_dry_driving_is_counted_only_while_a_robot_shows_nothing_new(rooms: str) -> None:
+    spec = RunSpec(method="gre", map_name=rooms, robots=2, compute_time="ignored")
+    run = TeamRun(spec, make_arena(spec))
+    run._sample()  # the team's map at t = 0
+    run.t = 1.0
+    assert run._sample() >= 0 and run.dry_s == 0.0, "nobody moved: standing, not dry"
+    # r1 drives a second, through what the team knew at the last sample: dry.
+    run.sim._robots["r1"].odometry_m += 1.0
+    run.t = 2.0
+    run._sample()
+    assert run.dry_s == pytest.approx(1.0)
+    # r2 drives a second and its map gains a strip of the far room: not dry.
+    r2 = run.sim._robots["r2"]
+    r2.odometry_m += 1.0
+    fresh = run.arena.observable & np.logical_and.reduce([~k for k in run._known()])
+    cells = np.argwhere(fresh)[:200]
+    assert len(cells) == 200, "the far room is still unknown at the start"
+    r2.known[cells[:, 0], cells[:, 1]] = 0
+    r2.snapshot = None
+    run.t = 3.0
+    run._sample()
+    assert run.dry_s == pytest.approx(1.0), "2 m2 new in a second is more than a footprint"
+    rec = run_once(spec).record
+    driving = rec.robot_s["guiding"] + rec.robot_s["exploring"]
+    assert 0.0 <= rec.dry_s <= driving
+
+
 def test_compute_time_ignored_is_reproducible_from_the_seed(rooms: str) -> None:
     spec = RunSpec(map_name=rooms, robots=2, compute_time="ignored", seed=3)
     a, b = run_once(spec).record, run_once(spec).record
