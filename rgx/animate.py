@@ -256,7 +256,8 @@ def _blend(base: npt.ArrayLike, rgb: npt.ArrayLike, alpha: npt.ArrayLike) -> U8:
     a = np.asarray(alpha, np.uint16)
     b = np.asarray(base, np.uint16)
     c = np.asarray(rgb, np.uint16)
-    return ((b * (255 - a) + c * a + 127) // 255).astype(np.uint8)
+    out: U8 = ((b * (255 - a) + c * a + 127) // 255).astype(np.uint8)
+    return out
 
 
 def _blend_rgb(base: Sequence[int], rgb: Sequence[int], alpha: int) -> Rgb:
