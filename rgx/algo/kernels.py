@@ -630,3 +630,65 @@ def open_path_held_karp(
         seq,
     )
     return seq, float(cost)
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _unknown_in_view(
+    points_rc: FloatArray,
+    data: npt.NDArray[np.int8],
+    range_cells: float,
+    n_beams: int,
+    labels: npt.NDArray[np.int32],
+    want: IntArray,
+    out: FloatArray,
+) -> None:
+    rows, cols = data.shape
+    d_theta = 2.0 * math.pi / n_beams
+    steps = math.floor(range_cells)
+    for i in range(points_rc.shape[0]):
+        total = 0.0
+        for b in range(n_beams):
+            dy = math.sin(b * d_theta)
+            dx = math.cos(b * d_theta)
+            for k in range(1, steps + 1):
+                r = math.floor(points_rc[i, 0] + dy * k)
+                c = math.floor(points_rc[i, 1] + dx * k)
+                if r < 0 or r >= rows or c < 0 or c >= cols:
+                    break
+                v = data[r, c]
+                if v > 0:  # occupied: the beam stops here
+                    break
+                if v < 0 and (want[i] < 0 or labels[r, c] == want[i]):
+                    # unknown: the ring sample k cells out stands for k * dtheta cells
+                    total += k * d_theta
+        out[i] = total
+
+
+def unknown_in_view(
+    points_rc: FloatArray,
+    data: npt.NDArray[np.int8],
+    range_cells: float,
+    n_beams: int,
+    labels: npt.NDArray[np.int32] | None = None,
+    want: IntArray | None = None,
+) -> FloatArray:
+    """For each point (continuous row, col), an estimate of how many unknown cells of the
+    grid ``data`` (``rgx.algo.grid`` states) a range sensor there would see if every
+    unknown cell were free: ``n_beams`` beams, sampled every cell up to ``range_cells``,
+    each stopped by the first occupied cell or the grid's edge. A sample on an unknown cell
+    k cells out counts for the k * (2 pi / n_beams) cells of its ring segment, so the sum
+    estimates an area (in cells) whatever the beam count. With ``labels`` and ``want``
+    (one label per point), only the unknown cells labelled ``want[i]`` count for point i."""
+    pts = np.ascontiguousarray(points_rc, dtype=np.float64).reshape(-1, 2)
+    out = np.zeros(pts.shape[0], dtype=np.float64)
+    if labels is None or want is None:
+        lab = np.zeros((1, 1), dtype=np.int32)
+        wanted = np.full(pts.shape[0], -1, dtype=np.intp)
+    else:
+        lab = np.ascontiguousarray(labels, dtype=np.int32)
+        wanted = np.ascontiguousarray(want, dtype=np.intp)
+    if pts.shape[0]:
+        _unknown_in_view(
+            pts, np.ascontiguousarray(data), float(range_cells), int(n_beams), lab, wanted, out
+        )
+    return out

@@ -210,6 +210,7 @@ def plan_basis(
             probe_cells=s.fov_probe_cells,
             avoid_xy=avoid,
             avoid_radius_m=s.barren_radius_m,
+            score=s.viewpoint_score,
         )
         timings["viewpoints"] += clock() - t
         enough = len(selection.viewpoints) >= robots.shape[0]

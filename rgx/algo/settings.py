@@ -34,6 +34,13 @@ class PlannerSettings:
     """N: random candidate viewpoints drawn within r of each frontier cluster."""
     fov_threshold: float = 0.2
     """t_fov: least share of a frontier's cells a viewpoint must see (0..1, exclusive)."""
+    viewpoint_score: Literal["fov", "gain"] = "fov"
+    """How a frontier's viewpoint is chosen among the candidates that see more than t_fov
+    of it: 'fov', the one that sees most of the frontier; 'gain', the one that would see
+    the most unknown area (through unknown as if free). The closer one wins a tie.
+    'gain' is every method's shared basis, so it is left at 'fov' until the baselines are
+    measured with it too: on tuning seeds 0-4 of 10 maps, rgx alone with 'gain' gave AET
+    0.970 at 2 robots and 0.981 at 4 (paired against 'fov')."""
     fov_probe_cells: int = 16
     """Frontier cells sampled (evenly) per cluster to estimate FOV(p, f)."""
     barren_radius_m: float = 1.0
@@ -143,6 +150,10 @@ class PlannerSettings:
         if self.objective not in ("makespan", "sum", "latency"):
             raise SettingsError(
                 f"objective must be 'makespan', 'sum' or 'latency', got {self.objective!r}"
+            )
+        if self.viewpoint_score not in ("fov", "gain"):
+            raise SettingsError(
+                f"viewpoint_score must be 'fov' or 'gain', got {self.viewpoint_score!r}"
             )
         if self.solver not in ("ortools", "held-karp"):
             raise SettingsError(f"solver must be 'ortools' or 'held-karp', got {self.solver!r}")

@@ -5,8 +5,9 @@ cells within the sensor radius r of f's centroid (so every candidate is accessib
 and clear of obstacles by the robot radius). A candidate's field-of-view score FOV(p, f)
 is the share of f's probe cells that lie within r of p and in its line of sight (rays
 cross known free cells only). Candidates with FOV > t_fov that can be joined to the RRG
-compete; the highest FOV wins (the closer one on a tie) and becomes f's viewpoint, joined
-to the RRG by its collision-free links. Viewpoints are not stored in the RRG itself (the
+compete; the highest FOV wins (the closer one on a tie; or, with the score 'gain', the one
+that would see the most unknown area) and becomes f's viewpoint, joined to the RRG by its
+collision-free links. Viewpoints are not stored in the RRG itself (the
 planner adds them to each plan's graph), so repeated plans do not grow it without bound.
 A frontier without a viewpoint is dropped, with the reason recorded.
 """
@@ -16,12 +17,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
+from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from rgx.algo.frontiers import Frontier
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
-from rgx.algo.kernels import disc_cell_centres, fov_counts, segments_clear
+from rgx.algo.kernels import disc_cell_centres, fov_counts, segments_clear, unknown_in_view
 from rgx.algo.rrg import RRG
 
 
@@ -116,6 +119,27 @@ def fov_scores_through(
     return np.asarray(seen / float(q), dtype=np.float64)
 
 
+def view_gain_m2(
+    grid: OccupancyGrid,
+    points_xy: FloatArray,
+    sensor_range_m: float,
+    labels: npt.NDArray[np.int32] | None = None,
+    want: IntArray | None = None,
+) -> FloatArray:
+    """For each point, the unknown area (square metres) a scan from there would show if
+    the unknown were free space (:func:`rgx.algo.kernels.unknown_in_view`): what lies
+    beyond the frontier, seen through the gaps that the known walls leave. With
+    ``labels`` and ``want``, only the unknown cells of label ``want[i]`` count."""
+    pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+    range_cells = sensor_range_m / grid.resolution
+    # Beams no further apart than 4 cells at full range.
+    beams = max(16, math.ceil(2 * math.pi * range_cells / 4))
+    cells = unknown_in_view(
+        grid.world_to_continuous(pts), grid.data, range_cells, beams, labels, want
+    )
+    return cells * grid.cell_area_m2
+
+
 def select_viewpoints(
     grid: OccupancyGrid,
     frontiers: list[Frontier],
@@ -128,10 +152,15 @@ def select_viewpoints(
     probe_cells: int,
     avoid_xy: FloatArray | None = None,
     avoid_radius_m: float = 1.0,
+    score: Literal["fov", "gain"] = "fov",
 ) -> ViewpointSelection:
     """Choose a viewpoint per frontier (``rrg`` is read, not changed). No candidate lies
     within ``avoid_radius_m`` of a point of ``avoid_xy`` (viewpoints a robot reached
-    without seeing anything of their region: the next one looks from elsewhere)."""
+    without seeing anything of their region: the next one looks from elsewhere).
+
+    ``score`` ranks the candidates that see more than ``fov_threshold`` of the frontier:
+    'fov', by the share of it they see; 'gain', by the unknown area they would see
+    (:func:`view_gain_m2`). The closer one to the frontier's centroid wins a tie."""
     assert rrg.traversable is not None, "update() the RRG with this grid first"
     trav = rrg.traversable
     free = grid.free
@@ -172,7 +201,11 @@ def select_viewpoints(
             dropped[f.index] = DropReason.LOW_FOV
             continue
         dist = np.linalg.norm(cand_xy[good] - f.centroid_xy, axis=1)
-        order = good[np.lexsort((dist, -fov[good]))]
+        if score == "gain":
+            gain = view_gain_m2(grid, cand_xy[good], sensor_range_m)
+            order = good[np.lexsort((dist, -gain))]
+        else:
+            order = good[np.lexsort((dist, -fov[good]))]
         found = _first_connected(rrg, cand_xy[order], trav)
         if found is None:
             dropped[f.index] = DropReason.NOT_CONNECTED

@@ -14,6 +14,7 @@ from rgx.algo.kernels import (
     near_mask,
     open_unknown_cells,
     segments_clear,
+    unknown_in_view,
     valid_cells,
     within_distance,
 )
@@ -175,3 +176,35 @@ def test_a_beam_sample_outside_its_window_is_an_error_not_a_stray_write() -> Non
     assert seen.sum() == 1 and seen[2, 2]
     with pytest.raises(IndexError):
         beam_walk(blocking, (2.0, 2.0), (off, off * 0.0), (0, 0))
+
+
+def test_unknown_in_view_estimates_the_area_a_scan_would_show() -> None:
+    unknown = np.full((200, 200), -1, dtype=np.int8)
+    centre = np.array([[100.5, 100.5]])
+    # All unknown: the whole disc, about pi r^2 cells, at any beam count.
+    for beams in (32, 95, 400):
+        (area,) = unknown_in_view(centre, unknown, 60.0, beams)
+        assert area == pytest.approx(np.pi * 60**2, rel=0.03)
+    # A wall 10 cells east: the half-plane beyond it is hidden, the rest is seen.
+    walled = unknown.copy()
+    walled[:, 111] = 100
+    (area,) = unknown_in_view(centre, walled, 60.0, 400)
+    hidden = 60**2 * np.arccos(10 / 60) - 10 * np.sqrt(60**2 - 10**2)  # the circular segment
+    assert area == pytest.approx(np.pi * 60**2 - hidden, rel=0.03)
+    # Known free cells are not counted; the grid's edge stops a beam.
+    free = np.zeros((200, 200), dtype=np.int8)
+    assert unknown_in_view(centre, free, 60.0, 95)[0] == 0.0
+    (corner,) = unknown_in_view(np.array([[0.5, 0.5]]), unknown, 60.0, 400)
+    assert corner == pytest.approx(np.pi * 60**2 / 4, rel=0.05), "a quarter disc in the grid"
+    assert unknown_in_view(np.zeros((0, 2)), unknown, 60.0, 95).shape == (0,)
+
+
+def test_unknown_in_view_counts_only_the_wanted_label() -> None:
+    unknown = np.full((200, 200), -1, dtype=np.int8)
+    labels = np.zeros((200, 200), dtype=np.int32)
+    labels[:, 100:] = 1
+    centre = np.array([[100.5, 100.0]] * 3)
+    left, right, both = unknown_in_view(centre, unknown, 60.0, 400, labels, np.array([0, 1, -1]))
+    assert left == pytest.approx(np.pi * 60**2 / 2, rel=0.03)
+    assert right == pytest.approx(left, rel=0.03)
+    assert both == pytest.approx(left + right)

@@ -87,6 +87,8 @@ def test_bad_arguments():
         PlannerSettings(fov_threshold=1.5)
     with pytest.raises(SettingsError, match="sensor_range_m"):
         PlannerSettings(sensor_range_m=-1)
+    with pytest.raises(SettingsError, match="viewpoint_score"):
+        PlannerSettings(viewpoint_score="beyond")  # type: ignore[arg-type]
 
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -4,7 +4,14 @@ import pytest
 from rgx.algo.frontiers import cluster_frontiers, detect_frontier_cells
 from rgx.algo.grid import OccupancyGrid
 from rgx.algo.rrg import RRG, RRGParams
-from rgx.algo.viewpoints import DropReason, fov_scores, line_of_sight, select_viewpoints
+from rgx.algo.viewpoints import (
+    DropReason,
+    _probe_cells,
+    fov_scores,
+    line_of_sight,
+    select_viewpoints,
+    view_gain_m2,
+)
 
 
 def corridor():
@@ -93,3 +100,30 @@ def test_no_viewpoint_near_one_that_showed_nothing():
     everywhere = np.stack([xs.ravel(), ys.ravel()], axis=1)
     none = chosen(everywhere)
     assert none.viewpoints == () and none.dropped == {0: DropReason.BARREN}
+
+
+def test_the_gain_score_takes_the_candidate_that_would_see_the_most_unknown():
+    # The corridor with a known pillar just beyond the frontier: from behind it little of
+    # the unknown can be seen, from beside it a lot.
+    g = corridor()
+    d = g.data.copy()
+    d[3:18, 52:55] = 100
+    g = g.with_data(d)
+    rrg = RRG(RRGParams(robot_radius_m=0.3))
+    rrg.update(g, np.array([[1.0, 1.5]]), np.random.default_rng(5))
+    frontiers = cluster_frontiers(g, detect_frontier_cells(g), max_width_m=6.0)
+    picks = {}
+    for score in ("fov", "gain"):
+        picks[score] = select_viewpoints(
+            g, frontiers, rrg, np.random.default_rng(9), sensor_range_m=6.0, samples=30,
+            fov_threshold=0.3, probe_cells=16, score=score,
+        )  # fmt: skip
+    cand = picks["gain"].candidate_xy
+    assert np.array_equal(cand, picks["fov"].candidate_xy), "the same random candidates"
+    (f,) = [f for f in frontiers if f.index == picks["gain"].viewpoints[0].frontier]
+    good = cand[fov_scores(g, cand, _probe_cells(f, 16), 6.0) > 0.3]
+    gains = view_gain_m2(g, good, 6.0)
+    chosen = view_gain_m2(g, picks["gain"].viewpoints[0].xy[None, :], 6.0)[0]
+    assert chosen == pytest.approx(gains.max())
+    by_fov = view_gain_m2(g, picks["fov"].viewpoints[0].xy[None, :], 6.0)[0]
+    assert chosen > by_fov, "the frontier's best view is not the best view beyond it"
