@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
 
@@ -36,6 +37,7 @@ from rgx.algo.kernels import within_distance
 from rgx.algo.partition import observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
+from rgx.algo.viewpoints import view_gain_m2
 from rgx.bus import Bus, Subscription
 from rgx.center import on_map
 from rgx.node import NodePlanning, PlanFn, SimClock, publish_all, serve_core
@@ -96,6 +98,10 @@ class ClientSettings(NodePlanning):
     against it off: 1.00 at 1 robot, 1.03 at 2, 1.01 at 4). The 1.5 s local replan
     already drops most such targets once the robot plans locally, and a robot that
     stops short plans from where its ROI's other regions may lie behind it."""
+    end_unseeable_goals: bool = False
+    """Plan again once nothing more of the goal's region could be seen from its target (a
+    scan there, through unknown as if free, would show less than the robot's footprint
+    of it): the rest lies behind walls, and driving on shows nothing."""
     skip_barren_goals: bool = True
     """When the robot reached a goal and not one cell of its region became known (the
     planner thought the region visible from there; clutter, glass or a thin wall said
@@ -324,7 +330,9 @@ class ClientCore:
             return
         if self.state == "exploring":
             if g.region is not None and g.region.shape == self.view.shape:
-                self.need_plan = self._known(g.region_cells)
+                self.need_plan = self._known(g.region_cells) or (
+                    self.settings.end_unseeable_goals and self._unseeable(g)
+                )
             return
         target = g.target_cells
         if self.state != "guiding" or target is None or self.goal_mode:
@@ -333,6 +341,17 @@ class ClientCore:
             log.debug("%s: guide path target known; planning locally", self.robot)
             self.state = "exploring"
             self.need_plan = True
+
+    def _unseeable(self, g: Goal) -> bool:
+        """Whether a scan from the goal's target would show less of its region's unknown
+        than the robot's footprint (see ``ClientSettings.end_unseeable_goals``)."""
+        assert self.view is not None and g.region is not None
+        labels = np.full(self.view.shape, -1, dtype=np.int32)
+        labels.reshape(-1)[g.region_cells] = 0
+        want = np.zeros(1, dtype=np.intp)
+        target = g.target_xy[None, :]
+        gain = view_gain_m2(self.view, target, self.settings.sensor_range_m, labels, want)
+        return bool(gain[0] < math.pi * self.settings.robot_radius_m**2)
 
     def _known(self, cells: IntArray) -> bool:
         """Whether the share ``region_known_replan`` of ``cells`` (flat) is known (also

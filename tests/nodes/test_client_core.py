@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 
 from rgx.algo.grid import OccupancyGrid, merge_grids
@@ -300,3 +302,25 @@ def test_a_goal_subtask_whose_region_shows_nothing_is_reported_barren():
     core.on_map(map_msg("r1", open_room(), seq=2), 1.2)  # nothing of the goal's ROI seen
     ((_, msg),) = core.tick(2.0)
     assert isinstance(msg, Progress) and msg.barren == [g.path[-1]], "the center learns"
+
+
+def test_a_goal_whose_region_hides_behind_a_known_wall_is_planned_again():
+    for on in (False, True):
+        core = ClientCore(ClientSettings(robot="r1", end_unseeable_goals=on))
+        core.on_map(map_msg(GLOBAL, open_room()), 0.0)
+        core.on_pose(pose("r1", 1.0, 1.0), 0.0)
+        core.on_subtask(subtask(1, guide=((1.0, 1.0),)), 0.0)
+        req = core.plan_request(0.0)
+        outcome = fake_outcome(req, [1])
+        region = np.zeros((40, 60), dtype=bool)
+        region[30:, 1:21] = True  # 2 m2 of unknown, 2-3 m from the target at (1.5, 1.0)
+        part = replace(outcome.parts[0], first_region=region)
+        (g,) = goals(core.on_plan_done(replace(outcome, parts=(part,)), 0.1))
+        core.on_map(map_msg("r1", open_room()), 0.2)
+        assert core.plan_request(0.2) is None, "the region is in view from the target"
+        walled = open_room()
+        d = walled.data.copy()
+        d[25, :] = 100  # a wall seen between the target and the region (rows 35-39)
+        core.on_map(map_msg("r1", walled.with_data(d), seq=2), 0.3)
+        assert core.goal is not None and core.goal.goal_id == g.goal_id
+        assert (core.plan_request(0.3) is not None) == on, "nothing more to see from there"
