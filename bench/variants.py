@@ -5,7 +5,8 @@
     python bench/variants.py --variant lr3 --methods rgx --seeds 0,1 --out results/tune-lr3.jsonl
     python bench/variants.py --compare results/tune-base.jsonl results/tune-lr3.jsonl
 
-A variant overrides settings of rgx only (the baselines keep theirs): planner settings
+A variant overrides settings of rgx only (the baselines keep theirs; with ``--shared`` its
+planner settings go to every method, for a change to the shared basis): planner settings
 (``rgx.algo.settings.PlannerSettings``; "planner" for every plan, "local" for the
 clients' plans only), client settings (``rgx.client.ClientSettings``) or center settings
 (``rgx.center.CenterSettings``); see :data:`VARIANTS`. Runs are plan
@@ -63,24 +64,29 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "latall": {"planner": {"objective": "latency"}},
     "latc": {"center": {"objective": "latency"}},
     "latlocal": {"local": {"objective": "latency"}},
+    "gain": {"planner": {"viewpoint_score": "gain"}},
+    "unseen": {"client": {"end_unseeable_goals": True}},
+    "gainlocal": {"local": {"viewpoint_score": "gain"}},
 }
 TIME_CAP_S = 3600.0
 _FIELDS = (
     "method", "robots", "seed", "outcome", "aet_s", "adt_m", "aor", "coverage", "sim_time_s",
     "wall_time_s", "robot_s", "plans_by_trigger", "reroutes", "abandoned_m",
     "frontiers_dropped", "reason", "lower_bound_s", "barren_goals", "subtasks_cut",
-    "subtask_cost_ratios", "curve", "observable_m2",
+    "subtask_cost_ratios", "curve", "observable_m2", "dry_s",
 )  # fmt: skip
 
 
-def run_case(case: tuple[str, str, int, int, str]) -> dict[str, Any]:
-    method, map_name, robots, seed, variant = case
+def run_case(case: tuple[str, str, int, int, str, bool]) -> dict[str, Any]:
+    method, map_name, robots, seed, variant, shared = case
     import rgx.evaluation.simrun as simrun
     from rgx.center import CenterSettings
     from rgx.client import ClientSettings
     from rgx.planjob import PlanOutcome, PlanRequest, run_plan
 
     over = VARIANTS[variant] if method == "rgx" else {}
+    if shared and method != "rgx":
+        over = {"planner": VARIANTS[variant].get("planner", {})}
     planner, client, center, local = (
         over.get(k, {}) for k in ("planner", "client", "center", "local")
     )
@@ -110,6 +116,7 @@ def run_case(case: tuple[str, str, int, int, str]) -> dict[str, Any]:
     out = {k: getattr(record, k) for k in _FIELDS}
     out["map"] = Path(map_name).stem if map_name.endswith(".yaml") else map_name
     out["variant"] = variant
+    out["shared"] = shared
     return out
 
 
@@ -117,24 +124,37 @@ def _aet(d: dict[str, Any]) -> float:
     return float(d["aet_s"]) if d["aet_s"] is not None else TIME_CAP_S
 
 
-def compare(base_path: Path, others: list[Path]) -> None:
-    rows = [json.loads(line) for line in base_path.open()]
-    base = {(d["map"], d["robots"], d["seed"]): _aet(d) for d in rows if d["method"] == "rgx"}
+def _best(rows: list[dict[str, Any]]) -> dict[tuple[str, int, int], float]:
+    """The best baseline's AET per map, team size and seed."""
     best: dict[tuple[str, int, int], float] = {}
     for d in rows:
         if d["method"] != "rgx":
             key = (d["map"], d["robots"], d["seed"])
             best[key] = min(best.get(key, math.inf), _aet(d))
+    return best
+
+
+def compare(base_path: Path, others: list[Path]) -> None:
+    rows = [json.loads(line) for line in base_path.open()]
+    base = {(d["method"], d["map"], d["robots"], d["seed"]): _aet(d) for d in rows}
     for path in others:
         mine = [json.loads(line) for line in path.open()]
+        # A shared-basis variant holds its own baselines: rgx is judged against those.
+        best = _best(mine) or _best(rows)
         paired: dict[int, list[float]] = collections.defaultdict(list)
         against: dict[int, list[float]] = collections.defaultdict(list)
+        others_paired: dict[str, list[float]] = collections.defaultdict(list)
         for d in mine:
-            if d["method"] != "rgx":
-                continue
             key = (d["map"], d["robots"], d["seed"])
-            if key in base:
-                paired[d["robots"]].append(math.log(_aet(d) / base[key]))
+            own = (d["method"], *key)
+            if d["method"] != "rgx":
+                if own in base:
+                    others_paired[f"{d['method']} {d['robots']}r"].append(
+                        math.log(_aet(d) / base[own])
+                    )
+                continue
+            if own in base:
+                paired[d["robots"]].append(math.log(_aet(d) / base[own]))
             if key in best:
                 against[d["robots"]].append(math.log(_aet(d) / best[key]))
 
@@ -146,6 +166,11 @@ def compare(base_path: Path, others: list[Path]) -> None:
 
         print(f"{path}: rgx / base rgx: {gm(paired) or '-'}; rgx / best baseline: "
               f"{gm(against) or '-'}")  # fmt: skip
+        if others_paired:
+            print("  baselines / base: " + ", ".join(
+                f"{k} {math.exp(sum(v) / len(v)):.3f} (n={len(v)})"
+                for k, v in sorted(others_paired.items())
+            ))  # fmt: skip
 
 
 def main() -> int:
@@ -159,6 +184,11 @@ def main() -> int:
     ap.add_argument("--seeds", default="0,1")
     ap.add_argument("--procs", type=int, default=2)
     ap.add_argument("--out", type=Path)
+    ap.add_argument(
+        "--shared",
+        action="store_true",
+        help="the variant's planner settings are the shared basis: every method gets them",
+    )
     ap.add_argument("--compare", nargs="+", type=Path, metavar="FILE")
     args = ap.parse_args()
     if args.compare:
@@ -168,7 +198,7 @@ def main() -> int:
         ap.error("--out is needed to run a variant")
     maps = args.maps.split(",")
     cases = [
-        (m, mp, int(k), int(s), args.variant)
+        (m, mp, int(k), int(s), args.variant, args.shared)
         for s in args.seeds.split(",")
         for mp in maps
         for k in args.robots.split(",")
