@@ -98,14 +98,15 @@ class ClientSettings(NodePlanning):
     against it off: 1.00 at 1 robot, 1.03 at 2, 1.01 at 4). The 1.5 s local replan
     already drops most such targets once the robot plans locally, and a robot that
     stops short plans from where its ROI's other regions may lie behind it."""
-    end_unseeable_goals: bool = True
+    end_unseeable_goals: bool = False
     """Plan again once nothing more of the goal's region could be seen from its target (a
     scan there, through unknown as if free, would show less than the robot's footprint
     of it): the rest lies behind walls that are known by now, and driving on shows
-    nothing. The footprint is the smallest area worth the drive whatever the building:
-    less than it cannot hide anything a robot must know. Paired against the rule off,
-    rgx's AET on tuning seeds 0-4 of 10 maps was 0.971 at 2 robots and 0.981 at 4, and
-    on fresh seeds 5-9 0.958 and 0.958 (no run failed either way)."""
+    nothing. Off by default: paired against it off, rgx's AET on 10 maps was 0.971 at 2
+    robots and 0.981 at 4 on tuning seeds 0-4, and 0.958 and 0.958 on fresh seeds 5-9
+    (0.935 with 1 robot, seeds 5-6), but on the cluttered intel_lab, which the tuning did
+    not use, 1.39 and 1.13 at 2 robots (seeds 5, 6) and 1.56 and 0.95 at 4: among clutter
+    what a scan from the target would see is no guide to what driving there shows."""
     skip_barren_goals: bool = True
     """When the robot reached a goal and not one cell of its region became known (the
     planner thought the region visible from there; clutter, glass or a thin wall said
