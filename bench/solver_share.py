@@ -44,7 +44,7 @@ def main() -> int:
     from rgx.evaluation.simrun import TeamRun
 
     spent = [0.0]
-    seen: dict[str, float] = {}
+    seen: set[str] = set()
     repeated = [0, 0.0]  # solves of a problem seen before in the run, and their time
     solves = [0]
     solve = routing.OrToolsSolver.solve
@@ -62,7 +62,7 @@ def main() -> int:
                 if key in seen:
                     repeated[0] += 1
                     repeated[1] += took
-                seen[key] = took
+                seen.add(key)
 
     routing.OrToolsSolver.solve = timed  # type: ignore[method-assign]
 

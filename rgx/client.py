@@ -351,11 +351,8 @@ class ClientCore:
         """Whether a scan from the goal's target would show less of its region's unknown
         than the robot's footprint (see ``ClientSettings.end_unseeable_goals``)."""
         assert self.view is not None and g.region is not None
-        labels = np.full(self.view.shape, -1, dtype=np.int32)
-        labels.reshape(-1)[g.region_cells] = 0
-        want = np.zeros(1, dtype=np.intp)
         target = g.target_xy[None, :]
-        gain = view_gain_m2(self.view, target, self.settings.sensor_range_m, labels, want)
+        gain = view_gain_m2(self.view, target, self.settings.sensor_range_m, g.region)
         return bool(gain[0] < math.pi * self.settings.robot_radius_m**2)
 
     def _known(self, cells: IntArray) -> bool:

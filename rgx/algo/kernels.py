@@ -638,8 +638,8 @@ def _unknown_in_view(
     data: npt.NDArray[np.int8],
     range_cells: float,
     n_beams: int,
-    labels: npt.NDArray[np.int32],
-    want: IntArray,
+    mask: BoolArray,
+    masked: bool,
     out: FloatArray,
 ) -> None:
     rows, cols = data.shape
@@ -658,7 +658,7 @@ def _unknown_in_view(
                 v = data[r, c]
                 if v > 0:  # occupied: the beam stops here
                     break
-                if v < 0 and (want[i] < 0 or labels[r, c] == want[i]):
+                if v < 0 and (not masked or mask[r, c]):
                     # unknown: the ring sample k cells out stands for k * dtheta cells
                     total += k * d_theta
         out[i] = total
@@ -669,26 +669,21 @@ def unknown_in_view(
     data: npt.NDArray[np.int8],
     range_cells: float,
     n_beams: int,
-    labels: npt.NDArray[np.int32] | None = None,
-    want: IntArray | None = None,
+    mask: BoolArray | None = None,
 ) -> FloatArray:
     """For each point (continuous row, col), an estimate of how many unknown cells of the
     grid ``data`` (``rgx.algo.grid`` states) a range sensor there would see if every
     unknown cell were free: ``n_beams`` beams, sampled every cell up to ``range_cells``,
     each stopped by the first occupied cell or the grid's edge. A sample on an unknown cell
     k cells out counts for the k * (2 pi / n_beams) cells of its ring segment, so the sum
-    estimates an area (in cells) whatever the beam count. With ``labels`` and ``want``
-    (one label per point), only the unknown cells labelled ``want[i]`` count for point i."""
+    estimates an area (in cells) whatever the beam count. With ``mask`` (the grid's
+    shape), only the unknown cells inside it count."""
     pts = np.ascontiguousarray(points_rc, dtype=np.float64).reshape(-1, 2)
     out = np.zeros(pts.shape[0], dtype=np.float64)
-    if labels is None or want is None:
-        lab = np.zeros((1, 1), dtype=np.int32)
-        wanted = np.full(pts.shape[0], -1, dtype=np.intp)
-    else:
-        lab = np.ascontiguousarray(labels, dtype=np.int32)
-        wanted = np.ascontiguousarray(want, dtype=np.intp)
+    masked = mask is not None
+    inside = np.ascontiguousarray(mask, dtype=np.bool_) if masked else np.zeros((1, 1), np.bool_)
     if pts.shape[0]:
         _unknown_in_view(
-            pts, np.ascontiguousarray(data), float(range_cells), int(n_beams), lab, wanted, out
+            pts, np.ascontiguousarray(data), float(range_cells), int(n_beams), inside, masked, out
         )
     return out

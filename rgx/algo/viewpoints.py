@@ -20,7 +20,6 @@ from enum import Enum
 from typing import Literal
 
 import numpy as np
-import numpy.typing as npt
 
 from rgx.algo.frontiers import Frontier
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
@@ -123,20 +122,17 @@ def view_gain_m2(
     grid: OccupancyGrid,
     points_xy: FloatArray,
     sensor_range_m: float,
-    labels: npt.NDArray[np.int32] | None = None,
-    want: IntArray | None = None,
+    mask: BoolArray | None = None,
 ) -> FloatArray:
     """For each point, the unknown area (square metres) a scan from there would show if
     the unknown were free space (:func:`rgx.algo.kernels.unknown_in_view`): what lies
-    beyond the frontier, seen through the gaps that the known walls leave. With
-    ``labels`` and ``want``, only the unknown cells of label ``want[i]`` count."""
+    beyond the frontier, seen through the gaps that the known walls leave. With ``mask``,
+    only the unknown cells inside it count."""
     pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
     range_cells = sensor_range_m / grid.resolution
     # Beams no further apart than 4 cells at full range.
     beams = max(16, math.ceil(2 * math.pi * range_cells / 4))
-    cells = unknown_in_view(
-        grid.world_to_continuous(pts), grid.data, range_cells, beams, labels, want
-    )
+    cells = unknown_in_view(grid.world_to_continuous(pts), grid.data, range_cells, beams, mask)
     return cells * grid.cell_area_m2
 
 

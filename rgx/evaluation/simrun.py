@@ -446,7 +446,10 @@ class TeamRun:
         return [np.asarray(~self.sim.known(r).unknown, dtype=bool) for r in self.robots]
 
     def coverage(self) -> float:
-        union = np.logical_or.reduce(self._known())
+        return self._share(np.logical_or.reduce(self._known()))
+
+    def _share(self, union: BoolArray) -> float:
+        """The known share of the observable area, for the team's union of maps."""
         return int(np.count_nonzero(union & self.arena.observable)) / self._observable_cells
 
     def _sample(self) -> float:
@@ -467,7 +470,7 @@ class TeamRun:
                 if new_m2 < self._footprint_m2 * dt:
                     self.dry_s += dt
         self._last_sample = (self.t, union, odometry)
-        return int(np.count_nonzero(union & self.arena.observable)) / self._observable_cells
+        return self._share(union)
 
     # -- the run --------------------------------------------------------------------------
     def run(self) -> RunResult:

@@ -199,12 +199,14 @@ def test_unknown_in_view_estimates_the_area_a_scan_would_show() -> None:
     assert unknown_in_view(np.zeros((0, 2)), unknown, 60.0, 95).shape == (0,)
 
 
-def test_unknown_in_view_counts_only_the_wanted_label() -> None:
+def test_unknown_in_view_counts_only_the_masked_cells() -> None:
     unknown = np.full((200, 200), -1, dtype=np.int8)
-    labels = np.zeros((200, 200), dtype=np.int32)
-    labels[:, 100:] = 1
-    centre = np.array([[100.5, 100.0]] * 3)
-    left, right, both = unknown_in_view(centre, unknown, 60.0, 400, labels, np.array([0, 1, -1]))
+    west = np.zeros((200, 200), dtype=bool)
+    west[:, :100] = True
+    centre = np.array([[100.5, 100.0]])
+    (left,) = unknown_in_view(centre, unknown, 60.0, 400, west)
+    (right,) = unknown_in_view(centre, unknown, 60.0, 400, ~west)
+    (both,) = unknown_in_view(centre, unknown, 60.0, 400)
     assert left == pytest.approx(np.pi * 60**2 / 2, rel=0.03)
     assert right == pytest.approx(left, rel=0.03)
     assert both == pytest.approx(left + right)
