@@ -234,17 +234,18 @@ def test_ctrl_c_stops_the_runs_in_progress_and_writes_the_report(tmp_path: Path)
     import time
 
     out = tmp_path / "interrupted"
+    room = small_room(tmp_path)  # a first run of a few seconds
     proc = subprocess.Popen(
-        [sys.executable, "-m", "rgx", "bench", "--maps", "empty,campus", "--robots", "1",
+        [sys.executable, "-m", "rgx", "bench", "--maps", f"{room},campus", "--robots", "1",
          "--trials", "1", "--methods", "rgx", "--compute-time", "ignored", "--workers", "1",
-         "--out", str(out), "--no-progress", "--no-pictures"],
+         "--out", str(out), "--no-progress", "--no-pictures", "--no-reference"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     deadline = time.monotonic() + 120
     jsonl = out / "runs.jsonl"
     while time.monotonic() < deadline and not (jsonl.exists() and jsonl.read_text()):
         time.sleep(0.2)
-    assert jsonl.read_text(), "the first run (empty) finished"
+    assert jsonl.read_text(), "the first run (the room) finished"
     time.sleep(1.0)  # campus runs now: about 10 s more
     sent = time.monotonic()
     proc.send_signal(signal.SIGINT)

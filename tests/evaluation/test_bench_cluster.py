@@ -183,7 +183,8 @@ def test_a_worker_killed_mid_run_costs_only_a_retry(cluster: Cluster, tmp_path: 
     # 120 simulated seconds: every run lasts a few wall seconds, even the fastest method's
     # on a fast machine (at 40 s an MTSP run could end within the pause below).
     args = ("--maps", "empty", "--robots", "1", "--methods", "rgx,mtsp", "--trials", "2",
-            "--compute-time", "ignored", "--time-cap-s", "120", "--no-pictures")  # fmt: skip
+            "--compute-time", "ignored", "--time-cap-s", "120", "--no-pictures",
+            "--no-reference")  # fmt: skip
     proc = bench(home, "r", *args, "--scheduler", cluster.address)
     try:
         with cluster.client() as client:

@@ -37,10 +37,11 @@ def replans_after_loss(center_log: str, robot: str) -> list[str]:
     return re.findall(rf"plan \d+: .*\({robot} lost[;)]", center_log)
 
 
-@pytest.mark.parametrize("action", ["kill", "stop"])
-def test_a_dead_or_hung_client_is_dropped_and_the_others_finish_the_map(tmp_path, action):
+@pytest.mark.parametrize(("action", "extra"), [("kill", ("--secure",)), ("stop", ())])
+def test_a_dead_or_hung_client_is_dropped_and_the_others_finish_the_map(tmp_path, action, extra):
+    # The killed client's team runs secure (TLS, access rules): one run covers both.
     out = tmp_path / "run"
-    m = faulty_team(out, f"{action}:r2@25")
+    m = faulty_team(out, f"{action}:r2@25", extra=extra)
     (ev,) = [e for e in m["faults"] if e["event"] == action]
     # SIGKILL: the token goes at once; SIGSTOP: at the 1 s Zenoh lease.
     assert ev["center_noticed_after_s"] <= 2.0, ev
@@ -49,19 +50,26 @@ def test_a_dead_or_hung_client_is_dropped_and_the_others_finish_the_map(tmp_path
     assert replans_after_loss(center, "r2"), "a plan without r2 follows"
     assert m["exit_codes"]["client-r2"] == (-9 if action == "kill" else 0)
     assert all(code == 0 for name, code in m["exit_codes"].items() if name != "client-r2")
+    if "--secure" in extra:
+        assert not any(p.name.endswith((".pem", ".key")) for p in out.rglob("*")), "no secrets"
 
 
-@pytest.mark.parametrize("fault", ["stop:r2@25+40", "restart:r2@25+10"])
-def test_a_client_that_comes_back_rejoins_and_is_planned_for(tmp_path, fault):
+def test_clients_that_come_back_rejoin_and_are_planned_for(tmp_path):
+    # Two faults in one team: r2 hangs for 40 s (SIGSTOP, then SIGCONT), r3 is killed and
+    # started again 10 s later.
     out = tmp_path / "run"
-    m = faulty_team(out, fault)
+    m = faulty_team(out, "stop:r2@25+40", "restart:r3@25+10")
     center = log(out, "center")
-    lost = center.index("robot r2 lost")
-    back = center.index("robot r2 rejoined (client liveliness)", lost)
-    assert "replanning with r1, r2, r3" in center[back : back + 200]
-    assert re.search(r"plan \d+: .*\(.*r2 rejoined", center[back:]), "a plan with r2 again"
-    (ev,) = [e for e in m["faults"] if e["event"] in ("stop", "restart")]
-    assert ev["token_back_after_s"] > ev["token_gone_after_s"]
+    for robot in ("r2", "r3"):
+        lost = center.index(f"robot {robot} lost")
+        back = center.index(f"robot {robot} rejoined (client liveliness)", lost)
+        replanning = re.search(r"replanning with ([r\d, ]+)", center[back:])
+        assert replanning is not None and robot in replanning.group(1).split(", ")
+        assert re.search(rf"plan \d+: .*\(.*{robot} rejoined", center[back:]), robot
+    events = [e for e in m["faults"] if e["event"] in ("stop", "restart")]
+    assert len(events) == 2
+    for ev in events:
+        assert ev["token_back_after_s"] > ev["token_gone_after_s"], ev
 
 
 def test_a_restarted_center_takes_over_and_the_exploration_completes(tmp_path):
@@ -82,10 +90,3 @@ def test_without_a_center_the_clients_explore_on_their_own_to_the_end(tmp_path):
         client = log(out, f"client-{r}")
         assert "the center is gone" in client and "exploring on my own" in client
     assert m["exploration_time_s"] is not None
-
-
-def test_a_secure_team_explores(tmp_path):
-    out = tmp_path / "run"
-    m = faulty_team(out, extra=("--secure",))
-    assert all(code == 0 for code in m["exit_codes"].values()), m["exit_codes"]
-    assert not any(p.name.endswith((".pem", ".key")) for p in out.rglob("*")), "no secrets"

@@ -19,18 +19,54 @@ from rgx.maps import load_map
 from rgx.record import TOPIC_LOG, TOPIC_MAP, pose_topic, read_recording, recording_counts
 from rgx.team import free_port
 
-from .test_team import run_team
-
 pytestmark = pytest.mark.slow
 
 
-def test_a_recorded_live_team_reads_back_with_every_channel(tmp_path: Path) -> None:
-    # A recording named inside the results folder is written with the results.
+def _wait_for_port(port: int, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+    pytest.fail(f"nothing listens on port {port}")
+
+
+def test_a_live_team_records_itself_and_rgx_view_records_it_too(tmp_path: Path) -> None:
+    """One team, two recorders: the team's own (``--record`` inside its results folder,
+    with a live view) and ``rgx view``, which joins the team's router over Zenoh."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
     out = tmp_path / "run"
     rec = out / "run.mcap"
-    r = run_team(out, "--record", str(rec), "--live", "--live-port", "0", "--no-progress")
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "Foxglove WebSocket, ws://127.0.0.1:" in r.stderr
+    team = subprocess.Popen(
+        [sys.executable, "-m", "rgx", "team", "--map", "empty", "--robots", "2", "--speed",
+         "25", "--router", endpoint, "--out", str(out), "--no-progress", "--timeout-s", "200",
+         "--record", str(rec), "--live", "--live-port", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    view = None
+    viewed = tmp_path / "view.mcap"
+    try:
+        _wait_for_port(port)
+        view = subprocess.Popen(
+            [sys.executable, "-m", "rgx", "view", "--connect", endpoint, "--port", "0",
+             "--record", str(viewed), "--map", "empty", "--robots", "2"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        )  # fmt: skip
+        _, team_err = team.communicate(timeout=230)
+        assert team.returncode == 0, team_err[-3000:]
+        view.send_signal(signal.SIGINT)
+        view_out, view_err = view.communicate(timeout=30)
+        assert view.returncode == 0, view_err[-3000:]
+    finally:
+        for p in (team, view):
+            if p is not None and p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.communicate()
+
+    # The team's own recording, named inside the results folder, is written with them.
+    assert "Foxglove WebSocket, ws://127.0.0.1:" in team_err
     m = json.loads((out / "metrics.json").read_text())
     counts = recording_counts(rec)
     messages = [(x.topic, x.log_time_ns, x.message) for x in read_recording(rec)]
@@ -62,50 +98,12 @@ def test_a_recorded_live_team_reads_back_with_every_channel(tmp_path: Path) -> N
     assert r.returncode == 0, r.stderr
     assert "frames" in r.stdout and (tmp_path / "run.gif").stat().st_size > 10_000
 
-
-def _wait_for_port(port: int, timeout_s: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.1)
-    pytest.fail(f"nothing listens on port {port}")
-
-
-def test_rgx_view_records_a_team_it_joins_over_zenoh(tmp_path: Path) -> None:
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    team = subprocess.Popen(
-        [sys.executable, "-m", "rgx", "team", "--map", "empty", "--robots", "2", "--speed",
-         "25", "--router", endpoint, "--out", str(tmp_path / "run"), "--no-progress",
-         "--timeout-s", "200"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-    )  # fmt: skip
-    view = None
-    try:
-        _wait_for_port(port)
-        rec = tmp_path / "view.mcap"
-        view = subprocess.Popen(
-            [sys.executable, "-m", "rgx", "view", "--connect", endpoint, "--port", "0",
-             "--record", str(rec), "--map", "empty", "--robots", "2"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-        )  # fmt: skip
-        _, team_err = team.communicate(timeout=230)
-        assert team.returncode == 0, team_err[-3000:]
-        view.send_signal(signal.SIGINT)
-        view_out, view_err = view.communicate(timeout=30)
-        assert view.returncode == 0, view_err[-3000:]
-    finally:
-        for p in (team, view):
-            if p is not None and p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.communicate()
+    # rgx view's recording, made from outside the team.
     assert "Foxglove WebSocket, ws://127.0.0.1:" in view_err
-    assert f"in {rec}" in view_out
-    messages = [(x.topic, x.log_time_ns, x.message) for x in read_recording(rec)]
-    topics = {t for t, _, _ in messages}
+    assert f"in {viewed}" in view_out
+    seen = [(x.topic, x.log_time_ns, x.message) for x in read_recording(viewed)]
+    topics = {t for t, _, _ in seen}
     assert {TOPIC_MAP, TOPIC_LOG, pose_topic("r1"), pose_topic("r2")} <= topics
-    stats = [msg for t, _, msg in messages if t == "/stats"]
+    stats = [msg for t, _, msg in seen if t == "/stats"]
     assert stats[-1]["explored_share"] > 0.95  # --map gives the observable area
-    assert any("plan" in msg.message for t, _, msg in messages if t == TOPIC_LOG)
+    assert any("plan" in msg.message for t, _, msg in seen if t == TOPIC_LOG)
