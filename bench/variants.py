@@ -67,13 +67,14 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "gain": {"planner": {"viewpoint_score": "gain"}},
     "unseen": {"client": {"end_unseeable_goals": True}},
     "gainlocal": {"local": {"viewpoint_score": "gain"}},
+    "noassign": {"center": {"progress_over_assignment": False}},
 }
 TIME_CAP_S = 3600.0
 _FIELDS = (
     "method", "robots", "seed", "outcome", "aet_s", "adt_m", "aor", "coverage", "sim_time_s",
     "wall_time_s", "robot_s", "plans_by_trigger", "reroutes", "abandoned_m",
     "frontiers_dropped", "reason", "lower_bound_s", "barren_goals", "subtasks_cut",
-    "subtask_cost_ratios", "curve", "observable_m2", "dry_s",
+    "subtask_cost_ratios", "curve", "observable_m2", "dry_s", "subtasks_sent", "assignments",
 )  # fmt: skip
 
 

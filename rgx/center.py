@@ -7,7 +7,9 @@ keeps receiving while OR-Tools works) and publishes what the core returns.
 
 Replanning triggers: the start command or a ``replan`` command; a robot's current subtask
 reported done or failed; abnormal progress, ``explored + remaining - expected >=
-abnormal_threshold_m`` (workloads in metres, see :class:`rgx.protocol.Progress`).
+abnormal_threshold_m`` (workloads in metres, see :class:`rgx.protocol.Progress`), summed
+over the subtasks of one assignment (a plan that hands a robot its current region again
+continues the assignment: ``Subtask.assignment_id``, matched by overlap).
 Triggers that arrive while a plan is running are merged into one plan after it.
 
 Faults. A robot takes part in plans while its client's liveliness token
@@ -138,6 +140,17 @@ class CenterSettings(NodePlanning):
     between plans late in a run (hotel_L2, 4 robots: 73 to 66 s, 70 to 66 s), but on the
     whole the center's changes of target pay for themselves."""
 
+    progress_over_assignment: bool = True
+    """rgx: the abnormal-progress signal spans an assignment, not one subtask. A plan
+    that hands a working robot its current region again (the new first region lies mostly
+    in the current one: the same work, matched by overlap) continues the assignment: the
+    excess that the robot's reports showed on the subtask it replaces (explored + remaining
+    - expected, signed) is carried into the new one, so a robot that drives on and on
+    without clearing its region reaches the threshold even though every plan re-issues its
+    subtask. An abnormal trigger resets the carry: the plan it causes is the new judgment.
+    False: every subtask starts from 0 (the signal then can only fire within one subtask,
+    a few seconds between two plans)."""
+
     def planner(self) -> PlannerSettings:
         return replace(super().planner(), switch_cost_m=self.switch_cost_m)
 
@@ -169,6 +182,13 @@ class RobotView:
     """When its current subtask was last sent (simulated s)."""
     roi: BoolArray | None = None
     """The current subtask's ROI, decoded (for :meth:`CenterCore._keeps`)."""
+    first_region: BoolArray | None = None
+    """The cells of the current subtask's first region when it was planned: the
+    assignment's region, for matching the next plan's (see :meth:`CenterCore._continues`)."""
+    assignment_id: int = -1
+    """The current subtask's assignment (``Subtask.assignment_id``)."""
+    carried_excess_m: float = 0.0
+    """The abnormal-progress excess of the assignment's earlier subtasks (metres)."""
     barren: list[tuple[float, float]] = field(default_factory=list)
     """The goals it reached without seeing a cell of their region (its latest report):
     no plan chooses a viewpoint near one."""
@@ -201,6 +221,10 @@ class CenterCore:
     triggers: list[tuple[float, str]] = field(default_factory=list)
     kept: int = 0
     """Subtasks a plan did not re-issue because the robot kept its work (keep_assignments)."""
+    assignment_seq: int = 0
+    """The last assignment id handed out (an id names a robot's work on one region)."""
+    continued: int = 0
+    """Subtasks that continued the robot's assignment (the same region again)."""
     trigger_counts: Counter[TriggerKind] = field(default_factory=Counter)
     """How often each kind of trigger fired (triggers merged into one plan all count)."""
     history: list[PlanRecord] = field(default_factory=list)
@@ -318,7 +342,7 @@ class CenterCore:
             return
         if current.mode == "goal":
             return  # a goal has no workload to watch: its end triggers the next plan
-        excess = msg.explored_workload_m + msg.remaining_workload_m - msg.expected_workload_m
+        excess = view.carried_excess_m + _excess(msg)
         if excess >= self.settings.abnormal_threshold_m and not view.abnormal_reported:
             view.abnormal_reported = True
             self._trigger(now, f"{msg.robot} abnormal progress (+{excess:.1f} m)", "abnormal")
@@ -453,6 +477,20 @@ class CenterCore:
                 self.kept += 1
                 continue
             self.subtask_id += 1
+            continues = not goal_mode and self._continues(view, part)
+            if continues:
+                self.continued += 1
+                report = view.progress
+                if view.abnormal_reported or not self.settings.progress_over_assignment:
+                    view.carried_excess_m = 0.0  # the plan that it caused is the new judgment
+                elif report is not None and _working_on(report, view.subtask):
+                    view.carried_excess_m += _excess(report)
+            else:
+                view.carried_excess_m = 0.0
+                view.assignment_id = -1
+                if not goal_mode and part.regions > 0:
+                    self.assignment_seq += 1
+                    view.assignment_id = self.assignment_seq
             msg = Subtask(
                 robot=robot,
                 subtask_id=self.subtask_id,
@@ -465,9 +503,11 @@ class CenterCore:
                 regions=min(part.regions, 1) if goal_mode else part.regions,
                 travel_per_area_m_per_m2=outcome.travel_per_area_m_per_m2,
                 mode="goal" if goal_mode else "region",
+                assignment_id=view.assignment_id,
             )
             view.subtask = msg
             view.roi = None if goal_mode else part.roi
+            view.first_region = None if goal_mode or part.regions == 0 else part.first_region
             view.sent_t = now
             view.abnormal_reported = False
             view.finish_reported = False
@@ -498,6 +538,17 @@ class CenterCore:
         if report.state not in ("guiding", "exploring"):
             return False
         return mostly_within(part.first_region, view.roi)
+
+    @staticmethod
+    def _continues(view: RobotView, part: RobotPart) -> bool:
+        """Whether ``part`` continues the robot's assignment: the robot holds a region
+        subtask and at least half the cells of the new first region lie in the current
+        first region as it was planned (a region shrinks as it is seen, and a partition of
+        a grown map may split it, so the match is by overlap, not equality)."""
+        current = view.subtask
+        if current is None or current.regions == 0 or view.first_region is None:
+            return False
+        return part.regions > 0 and mostly_within(part.first_region, view.first_region)
 
     def on_plan_failed(self, plan_id: int, error: str, now: float) -> None:
         if plan_id != self.plan_id:
@@ -679,3 +730,18 @@ async def run_center(
             plan_fn=plan_fn,
             tick_s=tick_s,
         )
+
+
+def _excess(report: Progress) -> float:
+    """How far a report's subtask runs over the center's estimate, metres: what the robot
+    drove on it plus what is left minus what the plan expected (signed)."""
+    return report.explored_workload_m + report.remaining_workload_m - report.expected_workload_m
+
+
+def _working_on(report: Progress, subtask: Subtask | None) -> bool:
+    """Whether the report is on ``subtask`` and the robot is still at it."""
+    return (
+        subtask is not None
+        and report.subtask_id == subtask.subtask_id
+        and report.state in ("guiding", "exploring")
+    )

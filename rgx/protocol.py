@@ -310,6 +310,10 @@ class Subtask(Message):
     travel_per_area_m_per_m2: NonNegative = 1.0 / 12.0
     """The center's workload ratio, so that clients report workloads in the same unit."""
     mode: SubtaskMode = "region"
+    assignment_id: int = Field(-1, ge=-1)
+    """The robot's work on one region across plans: a re-issue that hands the robot its
+    current region again keeps the id (see ``rgx.center.CenterCore._continues``); -1 for
+    a goal or when the sender keeps no identity."""
 
 
 ClientState = Literal["idle", "guiding", "exploring", "done", "failed"]

@@ -109,6 +109,12 @@ class RunRecord:
     came), the distance it drove from the subtask's arrival to its end over the cost the
     center predicted for it (``Subtask.expected_workload_m``, travel plus workloads).
     Above 1: the plan underestimated the work."""
+    subtasks_sent: int = 0
+    """rgx: region subtasks with work that the center sent."""
+    assignments: int = 0
+    """rgx: the assignments among them (a robot's work on one region across plans,
+    ``Subtask.assignment_id``): subtasks sent over assignments is how often a plan handed a
+    robot the same work again."""
     dry_s: float = 0.0
     """Robot-seconds (summed over the team) spent driving without showing the team
     anything: judged once a simulated second, a robot that moved and whose map gained

@@ -587,12 +587,14 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         "reached without showing a cell of their region, per run (median). Subtasks (rgx): "
         "region subtasks worked through to the end against those a newer one cut short, "
         "summed over the runs, and for the finished ones the distance driven over the "
-        "center's predicted cost (median; above 1 the plan underestimated the work).",
+        "center's predicted cost (median; above 1 the plan underestimated the work). "
+        "Per assignment (rgx): region subtasks sent over assignments, a robot's work on one "
+        "region across plans (above 1: plans handed robots the same work again).",
         "",
         "| method | robots | compute | runs | standing | guiding | exploring | dry | re-routes | "
         "abandoned [m] | barren | triggers | dropped per plan | subtasks finished / cut | "
-        "driven / predicted |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "driven / predicted | per assignment |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     keys = sorted(
         {(r.method, r.robots, r.compute_time) for r in records if r.robot_s},
@@ -625,12 +627,15 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         cut = sum(r.subtasks_cut for r in mine)
         subtasks = f"{len(ratios)} / {cut}" if ratios or cut else "-"
         ratio = f"{statistics.median(ratios):.2f}" if ratios else "-"
+        assignments = sum(r.assignments for r in mine)
+        sent = sum(r.subtasks_sent for r in mine)
+        per = f"{sent / assignments:.2f}" if assignments else "-"
         out.append(
             f"| {method} | {robots} | {mode} | {len(mine)} | {shares} | {dry} | {reroutes:.0f} | "
-            f"{abandoned:.0f} | {barren:.0f} | {trig} | {drop} | {subtasks} | {ratio} |"
+            f"{abandoned:.0f} | {barren:.0f} | {trig} | {drop} | {subtasks} | {ratio} | {per} |"
         )
     if not keys:
-        out.append("| - | - | - | 0 | - | - | - | - | - | - | - | - | - | - | - |")
+        out.append("| - | - | - | 0 | - | - | - | - | - | - | - | - | - | - | - | - |")
     return out
 
 

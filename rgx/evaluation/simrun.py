@@ -285,6 +285,8 @@ class TeamRun:
         # rgx's region subtasks in progress: robot -> (subtask id, odometry at arrival,
         # predicted cost); each ends done (its cost ratio kept) or cut by a newer one.
         self._open_subtask: dict[str, tuple[int, float, float]] = {}
+        self.subtasks_sent = 0
+        self._assignments: set[tuple[str, int]] = set()
         self.subtasks_cut = 0
         self.subtask_cost_ratios: list[float] = []
         # Driving that showed the team nothing (see RunRecord.dry_s), judged at each
@@ -340,6 +342,10 @@ class TeamRun:
         cut); only a region subtask with work is followed."""
         if self._open_subtask.pop(msg.robot, None) is not None:
             self.subtasks_cut += 1
+        if msg.mode == "region" and msg.regions > 0:
+            self.subtasks_sent += 1
+            if msg.assignment_id >= 0:
+                self._assignments.add((msg.robot, msg.assignment_id))
         if msg.mode == "region" and msg.regions > 0 and msg.expected_workload_m > 0:
             start = self.sim.odometry(msg.robot)
             self._open_subtask[msg.robot] = (msg.subtask_id, start, msg.expected_workload_m)
@@ -559,6 +565,8 @@ class TeamRun:
             barren_goals=sum(c.barren for c in self.clients.values()),
             subtasks_cut=self.subtasks_cut,
             subtask_cost_ratios=list(self.subtask_cost_ratios),
+            subtasks_sent=self.subtasks_sent,
+            assignments=len(self._assignments),
             dry_s=self.dry_s,
         )
         merged = self.center.merged or OccupancyGrid.unknown_like(self.arena.truth)

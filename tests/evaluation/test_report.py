@@ -351,21 +351,22 @@ def test_diagnostics_compare_finished_subtasks_with_their_predicted_cost():
 
     runs = [
         replace(rec(seed=0), robot_s={"exploring": 10.0}, subtasks_cut=3,
-                subtask_cost_ratios=[0.5, 2.0]),
+                subtask_cost_ratios=[0.5, 2.0], subtasks_sent=6, assignments=2),
         replace(rec(seed=1), robot_s={"exploring": 10.0}, subtasks_cut=1,
-                subtask_cost_ratios=[0.9]),
+                subtask_cost_ratios=[0.9], subtasks_sent=4, assignments=2),
         replace(rec(method="gre", seed=0), robot_s={"exploring": 10.0}),
     ]  # fmt: skip
     text = "\n".join(diagnostics_section(runs))
     rows = {line.split("|")[1].strip(): line for line in text.splitlines() if "| 2 |" in line}
     cells = [c.strip() for c in rows["rgx"].strip("|").split("|")]
-    assert cells[13:] == ["3 / 4", "0.90"], "all finished subtasks' median, and the counts"
-    assert [c.strip() for c in rows["gre"].strip("|").split("|")][13:] == ["-", "-"]
+    assert cells[13:] == ["3 / 4", "0.90", "2.50"], "the finished median, counts, re-issues"
+    assert [c.strip() for c in rows["gre"].strip("|").split("|")][13:] == ["-", "-", "-"]
     csv = runs[0].csv_row()
     assert csv["subtasks_finished"] == 2 and csv["subtask_cost_ratio_median"] == 1.25
     assert "subtask_cost_ratios" not in csv
     again = RunRecord.from_json(runs[0].to_json())
     assert again.subtask_cost_ratios == [0.5, 2.0] and again.subtasks_cut == 3
+    assert (again.subtasks_sent, again.assignments) == (6, 2)
 
 
 def test_diagnostics_give_the_dry_share_of_the_driving_time():

@@ -174,7 +174,13 @@ def test_region_subtasks_are_counted_finished_or_cut(rooms: str, method: str) ->
     if method != "rgx":
         assert sent and not region, "the centralized methods send goals"
         assert rec.subtasks_cut == 0 and rec.subtask_cost_ratios == []
+        assert rec.subtasks_sent == rec.assignments == 0
+        assert {m.assignment_id for m in sent} == {-1}, "a goal has no assignment"
         return
+    # Assignments: every region subtask has one; a re-issue of a robot's work keeps it.
+    assert rec.subtasks_sent == len(region)
+    assert rec.assignments == len({(m.robot, m.assignment_id) for m in region})
+    assert all(m.assignment_id >= 1 for m in region)
     finished = len(rec.subtask_cost_ratios)
     # Every region subtask ends finished, cut, or still open at the end (one a robot).
     assert len(region) - spec.robots <= finished + rec.subtasks_cut <= len(sent)

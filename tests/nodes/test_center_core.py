@@ -1,3 +1,6 @@
+from dataclasses import replace
+
+import numpy as np
 import pytest
 
 from rgx.center import CenterCore, CenterSettings
@@ -73,6 +76,61 @@ def test_abnormal_progress_triggers_once_per_subtask():
     core.on_progress(progress("r2", sid, 3, explored=12.0, remaining=6.0, expected=10.0), 2.5)
     assert [r for _, r in core.triggers if "abnormal" in r] == ["r2 abnormal progress (+5.0 m)"]
     assert core.plan_request(3.0) is not None
+
+
+def _replan(core: CenterCore, now: float, regions=(2, 1), shift: int = 0) -> list[Subtask]:
+    """A replan command and its plan; ``shift`` moves r2's regions that many columns to the
+    left (0: the same first regions as before)."""
+    core.on_command(Command(kind="replan", issued_by="test"), now)
+    req = core.plan_request(now)
+    assert req is not None
+    outcome = fake_outcome(req, list(regions))
+    if shift:
+        part = outcome.parts[1]
+        moved = np.roll(part.roi, -shift, axis=1)
+        parts = (outcome.parts[0], replace(part, roi=moved, first_region=moved))
+        outcome = replace(outcome, parts=parts)
+    return [m for _, m in core.on_plan_done(outcome, now) if isinstance(m, Subtask)]
+
+
+def test_abnormal_progress_spans_the_re_issues_of_one_assignment():
+    # A robot that drives on without clearing its region: every plan hands it the same
+    # region again, and each subtask alone stays under the threshold.
+    core = ready_core(abnormal_threshold_m=5.0)
+    core.on_command(Command(kind="start"), 0.0)
+    sid = plan_round(core, 0.0)[1].subtask_id
+    core.on_progress(progress("r2", sid, 1, explored=6.0, remaining=8.0, expected=10.0), 1.0)
+    assert not any("abnormal" in r for _, r in core.triggers), "+4 m: normal"
+    again = _replan(core, 1.0)
+    assert again[1].assignment_id == core.views["r2"].assignment_id
+    assert -1 < again[0].assignment_id != again[1].assignment_id
+    assert core.continued == 2, "both robots were handed their regions again"
+    core.on_progress(progress("r2", again[1].subtask_id, 2, explored=3.0, remaining=8.0), 2.0)
+    assert [r for _, r in core.triggers if "abnormal" in r] == ["r2 abnormal progress (+5.0 m)"]
+    # The plan it causes is the new judgment: the next subtask starts from zero again.
+    third = _replan(core, 3.0)
+    core.on_progress(progress("r2", third[1].subtask_id, 3, explored=3.0, remaining=8.0), 4.0)
+    assert sum("abnormal" in r for _, r in core.triggers) == 1
+    # Off, each subtask is judged alone, and the same robot never reaches the threshold.
+    alone = ready_core(abnormal_threshold_m=5.0, progress_over_assignment=False)
+    alone.on_command(Command(kind="start"), 0.0)
+    sid = plan_round(alone, 0.0)[1].subtask_id
+    alone.on_progress(progress("r2", sid, 1, explored=6.0, remaining=8.0), 1.0)
+    again = _replan(alone, 1.0)
+    alone.on_progress(progress("r2", again[1].subtask_id, 2, explored=3.0, remaining=8.0), 2.0)
+    assert not any("abnormal" in r for _, r in alone.triggers)
+
+
+def test_work_on_another_region_is_a_new_assignment_and_starts_from_zero():
+    core = ready_core(abnormal_threshold_m=5.0)
+    core.on_command(Command(kind="start"), 0.0)
+    first = plan_round(core, 0.0)
+    core.on_progress(progress("r2", first[1].subtask_id, 1, explored=6.0, remaining=8.0), 1.0)
+    moved = _replan(core, 1.0, shift=5)  # r2's first region now lies beside its old one
+    assert moved[1].assignment_id not in (first[1].assignment_id, -1)
+    assert moved[0].assignment_id == first[0].assignment_id, "r1 keeps its region"
+    core.on_progress(progress("r2", moved[1].subtask_id, 2, explored=3.0, remaining=8.0), 2.0)
+    assert not any("abnormal" in r for _, r in core.triggers), "+1 m on the new work"
 
 
 def test_triggers_during_a_plan_are_merged_into_one_plan_after_it():
