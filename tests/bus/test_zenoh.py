@@ -454,6 +454,7 @@ async def vanish_latency(net: Net, sig: signal.Signals) -> float:
 
 
 @pytest.mark.slow
+@pytest.mark.processes
 @pytest.mark.asyncio
 async def test_killed_process_token_vanishes_within_3_s(net: Net) -> None:
     async with asyncio.timeout(SETUP_S):
@@ -463,6 +464,7 @@ async def test_killed_process_token_vanishes_within_3_s(net: Net) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.processes
 @pytest.mark.asyncio
 async def test_frozen_process_token_vanishes_at_lease_expiry(net: Net) -> None:
     async with asyncio.timeout(SETUP_S):
@@ -494,6 +496,7 @@ asyncio.run(main())
 
 
 @pytest.mark.slow
+@pytest.mark.processes
 @pytest.mark.asyncio
 async def test_a_process_that_closes_its_bus_exits_promptly(net: Net) -> None:
     nobody = net.endpoint.replace("router.sock", "nobody.sock")

@@ -225,6 +225,7 @@ def test_a_live_view_port_in_use_fails_before_any_process_starts(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.processes
 def test_stop_without_a_router_is_one_line():
     """The client session waits 10 s for a router, then the command gives up cleanly."""
     line = one_error_line(runner.invoke(app, ["stop", "--connect", "tcp/127.0.0.1:1"]))
@@ -232,6 +233,7 @@ def test_stop_without_a_router_is_one_line():
 
 
 @pytest.mark.slow
+@pytest.mark.processes
 @pytest.mark.asyncio
 async def test_rogue_publishes_over_zenoh_and_prints_a_summary(tmp_path):
     import asyncio

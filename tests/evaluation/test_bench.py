@@ -133,6 +133,7 @@ def test_bench_records_every_run_on_request(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.processes
 def test_workers_end_when_the_benchmark_process_is_killed(tmp_path: Path) -> None:
     """The LocalCluster's worker processes (spawned by the nannies that live in the rgx
     bench process) end when it is SIGKILLed: dask's worker process watches its parent."""
@@ -227,6 +228,7 @@ def test_resume_keeps_finished_runs_and_runs_only_the_rest(tmp_path: Path) -> No
 
 
 @pytest.mark.slow
+@pytest.mark.processes
 def test_ctrl_c_stops_the_runs_in_progress_and_writes_the_report(tmp_path: Path) -> None:
     import signal
     import subprocess
@@ -307,6 +309,7 @@ def _profiling() -> bool:
 
 
 @pytest.mark.slow
+@pytest.mark.processes
 def test_local_workers_run_with_the_default_malloc_trimming(tmp_path: Path) -> None:
     """dask's nanny would set MALLOC_TRIM_THRESHOLD_=65536 in every worker: glibc then
     returns memory at every free, and a run took twice as long on a loaded machine. Nor

@@ -23,7 +23,7 @@ from rgx.evaluation.report import read_jsonl
 
 from .test_bench import small_room
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.processes]
 
 REPO = Path(rgx.__file__).resolve().parents[1]
 # What a run computes; wall times and retries are the machine's, not the run's.

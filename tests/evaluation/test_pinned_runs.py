@@ -82,6 +82,7 @@ def _run(method: str, cwd: Path) -> dict[str, object]:
 
 
 @pytest.mark.slow
+@pytest.mark.processes
 @pytest.mark.parametrize("method", ["rgx"])
 def test_an_ignored_mode_run_is_the_same_beside_a_cpu_hog(method: str, tmp_path: Path) -> None:
     alone = _run(method, tmp_path)

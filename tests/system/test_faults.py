@@ -12,7 +12,7 @@ import pytest
 
 from .test_team import run_team
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.processes]
 
 TEAM = ("--map", "grid", "--robots", "3", "--speed", "10", "--no-progress")
 

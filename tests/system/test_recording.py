@@ -19,7 +19,7 @@ from rgx.maps import load_map
 from rgx.record import TOPIC_LOG, TOPIC_MAP, pose_topic, read_recording, recording_counts
 from rgx.team import free_port
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.processes]
 
 
 def _wait_for_port(port: int, timeout_s: float = 30.0) -> None:

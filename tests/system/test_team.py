@@ -12,7 +12,7 @@ import pytest
 
 from rgx.evaluation.simrun import RunSpec, TeamRun, live_like, make_arena
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.processes]
 
 
 def run_team(out: Path, *extra: str, timeout: float = 240.0) -> subprocess.CompletedProcess[str]:
