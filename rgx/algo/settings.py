@@ -38,9 +38,11 @@ class PlannerSettings:
     """How a frontier's viewpoint is chosen among the candidates that see more than t_fov
     of it: 'fov', the one that sees most of the frontier; 'gain', the one that would see
     the most unknown area (through unknown as if free). The closer one wins a tie.
-    'gain' is every method's shared basis, so it is left at 'fov' until the baselines are
-    measured with it too: on tuning seeds 0-4 of 10 maps, rgx alone with 'gain' gave AET
-    0.970 at 2 robots and 0.981 at 4 (paired against 'fov')."""
+    Left at 'fov' for every method: on tuning seeds 0-4 of 10 maps (AET paired against
+    'fov', 2 / 4 robots) 'gain' gave rgx 0.970 / 0.981 and the baselines 0.94-0.96 /
+    0.99-1.00, so it helps them as much; and with 1 robot on the cluttered intel_lab
+    (seed 1) rgx needed 896 s instead of 611 s: among clutter a scan through unknown as if
+    free overrates every spot."""
     fov_probe_cells: int = 16
     """Frontier cells sampled (evenly) per cluster to estimate FOV(p, f)."""
     barren_radius_m: float = 1.0

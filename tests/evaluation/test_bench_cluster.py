@@ -142,7 +142,8 @@ def by_key(folder: Path) -> dict[tuple[Any, ...], dict[str, Any]]:
 
 
 SWEEP = ("--maps", "maps/room.yaml,empty", "--robots", "1", "--methods", "rgx,gre",
-         "--trials", "1", "--compute-time", "ignored", "--time-cap-s", "25")  # fmt: skip
+         "--trials", "1", "--compute-time", "ignored", "--time-cap-s", "25",
+         "--no-reference")  # fmt: skip
 
 
 def test_a_sweep_on_a_cluster_gives_the_records_of_the_local_cluster(
