@@ -75,6 +75,7 @@ _FIELDS = (
     "wall_time_s", "robot_s", "plans_by_trigger", "reroutes", "abandoned_m",
     "frontiers_dropped", "reason", "lower_bound_s", "barren_goals", "subtasks_cut",
     "subtask_cost_ratios", "curve", "observable_m2", "dry_s", "subtasks_sent", "assignments",
+    "assignments_cut", "assignment_cost_ratios",
 )  # fmt: skip
 
 

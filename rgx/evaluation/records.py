@@ -115,6 +115,14 @@ class RunRecord:
     """rgx: the assignments among them (a robot's work on one region across plans,
     ``Subtask.assignment_id``): subtasks sent over assignments is how often a plan handed a
     robot the same work again."""
+    assignments_cut: int = 0
+    """rgx: assignments that a subtask of another assignment replaced before the robot
+    reported the work done."""
+    assignment_cost_ratios: list[float] = field(default_factory=list)
+    """rgx: for each assignment the robot worked through (reported its last subtask done),
+    the distance it drove from the assignment's first subtask to the end over the cost the
+    center predicted in that first subtask: predicted against actual over the life of an
+    assignment, across the plans that handed the same work out again."""
     dry_s: float = 0.0
     """Robot-seconds (summed over the team) spent driving without showing the team
     anything: judged once a simulated second, a robot that moved and whose map gained
@@ -159,9 +167,10 @@ class RunRecord:
             value = getattr(self, f.name)
             if f.name in ("curve", "plans_by_trigger", "frontiers_dropped"):
                 continue
-            if f.name == "subtask_cost_ratios":
-                row["subtasks_finished"] = len(value)
-                row["subtask_cost_ratio_median"] = statistics.median(value) if value else None
+            if f.name in ("subtask_cost_ratios", "assignment_cost_ratios"):
+                unit = f.name.split("_")[0]
+                row[f"{unit}s_finished"] = len(value)
+                row[f"{unit}_cost_ratio_median"] = statistics.median(value) if value else None
                 continue
             if f.name == "robot_s":
                 for activity in ACTIVITIES:

@@ -584,15 +584,16 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         "pre-empted before they ended, and the distance driven on them, per run (median). "
         "Triggers: the center's replanning triggers, summed over the runs. Dropped: "
         "frontiers without a viewpoint per center plan, by reason. Barren: goals "
-        "reached without showing a cell of their region, per run (median). Subtasks (rgx): "
-        "region subtasks worked through to the end against those a newer one cut short, "
-        "summed over the runs, and for the finished ones the distance driven over the "
-        "center's predicted cost (median; above 1 the plan underestimated the work). "
-        "Per assignment (rgx): region subtasks sent over assignments, a robot's work on one "
-        "region across plans (above 1: plans handed robots the same work again).",
+        "reached without showing a cell of their region, per run (median). Assignments (rgx): "
+        "a robot's work on one region across plans; those worked through to the end "
+        "against those that other work cut short, summed over the runs, and for the "
+        "finished ones the distance driven from the assignment's first subtask over the "
+        "cost the center predicted in it (median; above 1 the plan underestimated the "
+        "work). Per assignment: region subtasks sent over assignments (above 1: plans "
+        "handed robots the same work again).",
         "",
         "| method | robots | compute | runs | standing | guiding | exploring | dry | re-routes | "
-        "abandoned [m] | barren | triggers | dropped per plan | subtasks finished / cut | "
+        "abandoned [m] | barren | triggers | dropped per plan | assignments finished / cut | "
         "driven / predicted | per assignment |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -623,16 +624,16 @@ def diagnostics_section(records: Sequence[RunRecord]) -> list[str]:
         plans = sum(r.center_plans for r in mine) or 1
         trig = ", ".join(f"{k} {v}" for k, v in triggers.most_common()) or "-"
         drop = ", ".join(f"{k.lower()} {v / plans:.1f}" for k, v in dropped.most_common()) or "-"
-        ratios = [x for r in mine for x in r.subtask_cost_ratios]
-        cut = sum(r.subtasks_cut for r in mine)
-        subtasks = f"{len(ratios)} / {cut}" if ratios or cut else "-"
+        ratios = [x for r in mine for x in r.assignment_cost_ratios]
+        cut = sum(r.assignments_cut for r in mine)
+        finished = f"{len(ratios)} / {cut}" if ratios or cut else "-"
         ratio = f"{statistics.median(ratios):.2f}" if ratios else "-"
         assignments = sum(r.assignments for r in mine)
         sent = sum(r.subtasks_sent for r in mine)
         per = f"{sent / assignments:.2f}" if assignments else "-"
         out.append(
             f"| {method} | {robots} | {mode} | {len(mine)} | {shares} | {dry} | {reroutes:.0f} | "
-            f"{abandoned:.0f} | {barren:.0f} | {trig} | {drop} | {subtasks} | {ratio} | {per} |"
+            f"{abandoned:.0f} | {barren:.0f} | {trig} | {drop} | {finished} | {ratio} | {per} |"
         )
     if not keys:
         out.append("| - | - | - | 0 | - | - | - | - | - | - | - | - | - | - | - | - |")

@@ -289,6 +289,12 @@ class TeamRun:
         self._assignments: set[tuple[str, int]] = set()
         self.subtasks_cut = 0
         self.subtask_cost_ratios: list[float] = []
+        # rgx's assignments in progress: robot -> (assignment id, its latest subtask's id,
+        # odometry at its first subtask's arrival, the cost predicted then); each ends done
+        # or cut by a subtask of another assignment, and re-issues carry it on.
+        self._open_assignment: dict[str, tuple[int, int, float, float]] = {}
+        self.assignments_cut = 0
+        self.assignment_cost_ratios: list[float] = []
         # Driving that showed the team nothing (see RunRecord.dry_s), judged at each
         # coverage sample against the team's map at the previous one.
         self.dry_s = 0.0
@@ -349,8 +355,31 @@ class TeamRun:
         if msg.mode == "region" and msg.regions > 0 and msg.expected_workload_m > 0:
             start = self.sim.odometry(msg.robot)
             self._open_subtask[msg.robot] = (msg.subtask_id, start, msg.expected_workload_m)
+        self._track_assignment(msg)
+
+    def _track_assignment(self, msg: Subtask) -> None:
+        open_ = self._open_assignment.get(msg.robot)
+        work = msg.mode == "region" and msg.regions > 0 and msg.assignment_id >= 0
+        if open_ is not None and work and msg.assignment_id == open_[0]:
+            self._open_assignment[msg.robot] = (open_[0], msg.subtask_id, open_[2], open_[3])
+            return  # the same work handed out again
+        if self._open_assignment.pop(msg.robot, None) is not None:
+            self.assignments_cut += 1
+        if work and msg.expected_workload_m > 0:
+            start = self.sim.odometry(msg.robot)
+            self._open_assignment[msg.robot] = (
+                msg.assignment_id,
+                msg.subtask_id,
+                start,
+                msg.expected_workload_m,
+            )
 
     def _subtask_done(self, msg: Progress) -> None:
+        assignment = self._open_assignment.get(msg.robot)
+        if assignment is not None and assignment[1] == msg.subtask_id:
+            del self._open_assignment[msg.robot]
+            driven = self.sim.odometry(msg.robot) - assignment[2]
+            self.assignment_cost_ratios.append(driven / assignment[3])
         open_ = self._open_subtask.get(msg.robot)
         if open_ is None or open_[0] != msg.subtask_id:
             return
@@ -567,6 +596,8 @@ class TeamRun:
             subtask_cost_ratios=list(self.subtask_cost_ratios),
             subtasks_sent=self.subtasks_sent,
             assignments=len(self._assignments),
+            assignments_cut=self.assignments_cut,
+            assignment_cost_ratios=list(self.assignment_cost_ratios),
             dry_s=self.dry_s,
         )
         merged = self.center.merged or OccupancyGrid.unknown_like(self.arena.truth)

@@ -346,14 +346,15 @@ def test_diagnostics_count_barren_goals():
     assert [c.strip() for c in row.strip("|").split("|")][10] == "2", "the median run's count"
 
 
-def test_diagnostics_compare_finished_subtasks_with_their_predicted_cost():
+def test_diagnostics_compare_finished_assignments_with_their_predicted_cost():
     from dataclasses import replace
 
     runs = [
-        replace(rec(seed=0), robot_s={"exploring": 10.0}, subtasks_cut=3,
-                subtask_cost_ratios=[0.5, 2.0], subtasks_sent=6, assignments=2),
-        replace(rec(seed=1), robot_s={"exploring": 10.0}, subtasks_cut=1,
-                subtask_cost_ratios=[0.9], subtasks_sent=4, assignments=2),
+        replace(rec(seed=0), robot_s={"exploring": 10.0}, assignments_cut=3,
+                assignment_cost_ratios=[0.5, 2.0], subtasks_sent=6, assignments=2,
+                subtasks_cut=7, subtask_cost_ratios=[9.0]),
+        replace(rec(seed=1), robot_s={"exploring": 10.0}, assignments_cut=1,
+                assignment_cost_ratios=[0.9], subtasks_sent=4, assignments=2),
         replace(rec(method="gre", seed=0), robot_s={"exploring": 10.0}),
     ]  # fmt: skip
     text = "\n".join(diagnostics_section(runs))
@@ -362,10 +363,12 @@ def test_diagnostics_compare_finished_subtasks_with_their_predicted_cost():
     assert cells[13:] == ["3 / 4", "0.90", "2.50"], "the finished median, counts, re-issues"
     assert [c.strip() for c in rows["gre"].strip("|").split("|")][13:] == ["-", "-", "-"]
     csv = runs[0].csv_row()
-    assert csv["subtasks_finished"] == 2 and csv["subtask_cost_ratio_median"] == 1.25
-    assert "subtask_cost_ratios" not in csv
+    assert csv["assignments_finished"] == 2 and csv["assignment_cost_ratio_median"] == 1.25
+    assert csv["subtasks_finished"] == 1 and csv["subtask_cost_ratio_median"] == 9.0
+    assert "subtask_cost_ratios" not in csv and "assignment_cost_ratios" not in csv
     again = RunRecord.from_json(runs[0].to_json())
-    assert again.subtask_cost_ratios == [0.5, 2.0] and again.subtasks_cut == 3
+    assert again.assignment_cost_ratios == [0.5, 2.0] and again.assignments_cut == 3
+    assert again.subtask_cost_ratios == [9.0] and again.subtasks_cut == 7
     assert (again.subtasks_sent, again.assignments) == (6, 2)
 
 

@@ -187,6 +187,41 @@ def test_region_subtasks_are_counted_finished_or_cut(rooms: str, method: str) ->
     assert finished == 2 and all(0 < x < 5 for x in rec.subtask_cost_ratios)
 
 
+def test_an_assignment_spans_its_re_issues_and_ends_done_or_cut(rooms: str) -> None:
+    from rgx.protocol import MaskPayload, Progress, Subtask
+
+    spec = RunSpec(map_name=rooms, robots=2, compute_time="ignored")
+    run = TeamRun(spec, make_arena(spec))
+    robot = run.robots[0]
+    roi = MaskPayload.from_mask(np.ones(run.arena.truth.shape, dtype=bool))
+
+    def subtask(sid: int, assignment: int, expected: float = 10.0) -> Subtask:
+        return Subtask(robot=robot, subtask_id=sid, plan_id=sid, t=0.0, roi=roi,
+                       guide_path=[], expected_workload_m=expected, regions=1,
+                       assignment_id=assignment)  # fmt: skip
+
+    def done(sid: int, seq: int) -> Progress:
+        return Progress(robot=robot, seq=seq, t=0.0, subtask_id=sid, state="done",
+                        explored_workload_m=0.0, remaining_workload_m=0.0,
+                        expected_workload_m=10.0)  # fmt: skip
+
+    odometry = {robot: 0.0}
+    run.sim.odometry = odometry.__getitem__  # type: ignore[method-assign]
+    run._deliver(subtask(1, assignment=1))
+    run._deliver(subtask(2, assignment=1, expected=4.0))  # the same work again
+    assert run.assignments_cut == 0 and run.subtasks_cut == 1
+    run._deliver(done(1, 1))  # a report on the replaced subtask: nothing
+    assert run.assignment_cost_ratios == []
+    run._deliver(subtask(3, assignment=2))  # other work: assignment 1 was cut
+    assert run.assignments_cut == 1
+    odometry[robot] = 3.0
+    run._deliver(subtask(4, assignment=2, expected=2.0))
+    odometry[robot] = 8.0
+    run._deliver(done(4, 2))
+    assert run.assignment_cost_ratios == [0.8], "8 m driven since its first subtask, of 10 m"
+    assert run.subtask_cost_ratios == [2.5], "and 5 m of its last subtask's 2 m"
+
+
 def test_a_subtask_replaced_before_it_is_done_counts_as_cut(rooms: str) -> None:
     from rgx.protocol import MaskPayload, Progress, Subtask
 
