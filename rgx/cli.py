@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import signal
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, NoReturn
@@ -1053,6 +1054,10 @@ def bench_cmd(
 
     where = f"the dask cluster at {scheduler}" if scheduler else f"{workers} local workers"
     typer.echo(f"{total} runs on {where}; results in {folder}", err=True)
+    # SIGINT (Ctrl-C, kill -INT) stops the runs and writes the report, as every other rgx
+    # command stops on it, also when the shell started the benchmark in the background,
+    # where a non-interactive shell's children inherit SIGINT ignored.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         result = run_bench(opts, command=command, on_done=on_done)
     except BenchError as exc:

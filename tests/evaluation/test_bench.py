@@ -227,6 +227,14 @@ def test_resume_keeps_finished_runs_and_runs_only_the_rest(tmp_path: Path) -> No
         run_bench(replace(first, out=tmp_path / "none", resume=True), command="x")
 
 
+def sigint_ignored() -> None:
+    """In a child before exec: SIGINT ignored, as a non-interactive shell starts a job in
+    the background (the child inherits it)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 @pytest.mark.slow
 @pytest.mark.processes
 def test_ctrl_c_stops_the_runs_in_progress_and_writes_the_report(tmp_path: Path) -> None:
@@ -237,11 +245,13 @@ def test_ctrl_c_stops_the_runs_in_progress_and_writes_the_report(tmp_path: Path)
 
     out = tmp_path / "interrupted"
     room = small_room(tmp_path)  # a first run of a few seconds
+    # Started with SIGINT ignored, as a script's background job is: it still stops.
     proc = subprocess.Popen(
         [sys.executable, "-m", "rgx", "bench", "--maps", f"{room},campus", "--robots", "1",
          "--trials", "1", "--methods", "rgx", "--compute-time", "ignored", "--workers", "1",
          "--out", str(out), "--no-progress", "--no-pictures", "--no-reference"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        preexec_fn=sigint_ignored,
     )  # fmt: skip
     deadline = time.monotonic() + 120
     jsonl = out / "runs.jsonl"

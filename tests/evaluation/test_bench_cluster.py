@@ -21,7 +21,7 @@ import pytest
 import rgx
 from rgx.evaluation.report import read_jsonl
 
-from .test_bench import small_room
+from .test_bench import sigint_ignored, small_room
 
 pytestmark = [pytest.mark.slow, pytest.mark.processes]
 
@@ -122,6 +122,7 @@ def bench(home: Path, out: str, *args: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "rgx", "bench", *args, "--out", out],
         cwd=home, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=sigint_ignored,  # however the tests were started: SIGINT must still work
     )  # fmt: skip
 
 
