@@ -68,6 +68,8 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "unseen": {"client": {"end_unseeable_goals": True}},
     "gainlocal": {"local": {"viewpoint_score": "gain"}},
     "noassign": {"center": {"progress_over_assignment": False}},
+    "stale25": {"center": {"replan_work_share": 0.25}},
+    "stale50": {"center": {"replan_work_share": 0.5}},
 }
 TIME_CAP_S = 3600.0
 _FIELDS = (

@@ -44,6 +44,7 @@ from pydantic import Field
 
 from rgx.algo.baselines import Method
 from rgx.algo.grid import BoolArray, OccupancyGrid, mostly_within
+from rgx.algo.partition import observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.algo.settings import PlannerSettings
@@ -79,10 +80,12 @@ TriggerKind = Literal[
     "command",
     "retry",
     "periodic",
+    "stale",
 ]
 """Why the center planned: the start command, a robot lost or back, a restarted center
 taking over, an empty robot asking again, a subtask done or failed, abnormal progress, a
-replan command, a failed plan retried, or the periodic replan."""
+replan command, a failed plan retried, the periodic replan, or a plan made stale by the
+work done since it (``replan_work_share``)."""
 
 log = logging.getLogger("rgx.center")
 
@@ -122,6 +125,17 @@ class CenterSettings(NodePlanning):
     and their owners follow the map as it grows (None: only on the other triggers). The
     centralized baselines replan at every goal anyway."""
 
+    replan_work_share: float | None = Field(None, gt=0, le=1)
+    """rgx: plan again once the team has made this share of the last plan's work known:
+    the observable unknown area of the merged map when the plan was asked for (the area
+    its regions' workloads count), against the area known since. The plan's partition and
+    routes were made for a map that has changed by that much. With more robots the map
+    changes faster, so the plans come more often in time. None: off, the default.
+    Measured on tuning seeds 0-4 of 10 maps (rgx AET paired against off, 2 / 4 robots;
+    about 30 runs each before the sweeps were stopped): 0.25 gave 1.064 / 0.990 (plans per
+    run 4.2 -> 14.4 and 5.9 -> 15.6), 0.5 gave 1.032 / 1.002. As with a plan every 6 s
+    (``periodic_replan_s``), the fresher plans help a little at 4 robots and cost more at
+    2, where a plan re-routes robots that were working through large ROIs."""
     ratio_area: Literal["team", "own"] = "team"
     """The area under the travel-per-area ratio: "team", what the merged map knows (the
     paper's); "own", the sum of what each robot's own map knows, so that a robot's drive
@@ -238,6 +252,10 @@ class CenterCore:
     _next_status_t: float = 0.0
     _map_dirty: bool = False
     _in_flight_robots: tuple[str, ...] = ()
+    _planned_known_m2: float = 0.0
+    """The merged map's known area when the last plan was asked for."""
+    _planned_work_m2: float = math.inf
+    """Its observable unknown area then (see ``CenterSettings.replan_work_share``)."""
     _map_seqs: dict[str, int] = field(default_factory=dict)
     taking_over: bool = False
     """Started while the clients were already exploring (a restarted center)."""
@@ -393,6 +411,10 @@ class CenterCore:
         xy = np.array([[p.x, p.y] for p in poses if p is not None])
         odometry = sum(v.pose.odometry_m for v in self.views.values() if v.pose is not None)
         area = self.merged.known_area_m2()
+        if self.settings.replan_work_share is not None and not self.settings.centralized:
+            self._planned_known_m2 = area
+            work = observable_unknown(self.merged, None, self.settings.sensor_range_m)
+            self._planned_work_m2 = int(np.count_nonzero(work)) * self.merged.cell_area_m2
         if self.settings.ratio_area == "own":
             own = [
                 self.local_maps[r].known_area_m2()
@@ -571,6 +593,18 @@ class CenterCore:
             and now - self.last_plan_t >= period
         ):
             self._trigger(now, f"no plan for {period:g} s", "periodic")
+        share = self.settings.replan_work_share
+        if (
+            share is not None
+            and not self.settings.centralized
+            and self.state == "exploring"
+            and not self.pending
+            and self.in_flight is None
+            and self.merged is not None
+        ):
+            done = self.merged.known_area_m2() - self._planned_known_m2
+            if done >= share * self._planned_work_m2:
+                self._trigger(now, f"{done:.0f} m2 known since the last plan", "stale")
         if self.merged is not None and self._map_dirty and now >= self._next_map_t:
             self._map_dirty = False
             self._next_map_t = now + 1.0 / self.settings.map_publish_hz

@@ -133,6 +133,33 @@ def test_work_on_another_region_is_a_new_assignment_and_starts_from_zero():
     assert not any("abnormal" in r for _, r in core.triggers), "+1 m on the new work"
 
 
+def test_a_plan_made_stale_by_the_work_done_since_is_made_again():
+    # open_room: the lower half (11.6 m2 of open unknown, all within the sensor range of
+    # the frontier) is the plan's work; half of it known again asks for a new plan.
+    def grown(rows: int, seq: int):
+        grid = open_room()
+        grid.data[20 : 20 + rows, 1:-1] = 0
+        return map_msg("r1", grid, seq=seq)
+
+    core = ready_core(replan_work_share=0.5)
+    core.on_command(Command(kind="start"), 0.0)
+    plan_round(core, 0.0)
+    core.on_map(grown(5, seq=2), 1.0)  # 2.9 m2: a quarter
+    core.tick(1.0)
+    assert core.plan_request(1.0) is None
+    core.on_map(grown(10, seq=3), 2.0)  # 5.8 m2: half
+    core.tick(2.0)
+    assert [r for _, r in core.triggers][-1] == "6 m2 known since the last plan"
+    assert core.trigger_counts["stale"] == 1 and core.plan_request(2.0) is not None
+    for kw in ({}, {"method": "ctr"}):  # off by default, and for the centralized methods
+        other = ready_core(**kw, **({"replan_work_share": 0.5} if kw else {}))
+        other.on_command(Command(kind="start"), 0.0)
+        plan_round(other, 0.0)
+        other.on_map(grown(10, seq=3), 2.0)
+        other.tick(2.0)
+        assert other.trigger_counts["stale"] == 0
+
+
 def test_triggers_during_a_plan_are_merged_into_one_plan_after_it():
     core = ready_core()
     core.on_command(Command(kind="start"), 0.0)
