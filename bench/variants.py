@@ -70,6 +70,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "noassign": {"center": {"progress_over_assignment": False}},
     "stale25": {"center": {"replan_work_share": 0.25}},
     "stale50": {"center": {"replan_work_share": 0.5}},
+    "stale25keep": {"center": {"replan_work_share": 0.25, "keep_assignments": True}},
 }
 TIME_CAP_S = 3600.0
 _FIELDS = (
