@@ -583,25 +583,17 @@ class CenterCore:
     # -- periodic output ------------------------------------------------------------------
     def tick(self, now: float) -> list[Out]:
         out: list[Out] = self._resend(now)
-        period = self.settings.periodic_replan_s
-        if (
-            period is not None
-            and not self.settings.centralized
+        period, share = self.settings.periodic_replan_s, self.settings.replan_work_share
+        # rgx's own triggers, while no plan is asked for or running:
+        quiet = (
+            not self.settings.centralized
             and self.state == "exploring"
             and not self.pending
             and self.in_flight is None
-            and now - self.last_plan_t >= period
-        ):
+        )
+        if quiet and period is not None and now - self.last_plan_t >= period:
             self._trigger(now, f"no plan for {period:g} s", "periodic")
-        share = self.settings.replan_work_share
-        if (
-            share is not None
-            and not self.settings.centralized
-            and self.state == "exploring"
-            and not self.pending
-            and self.in_flight is None
-            and self.merged is not None
-        ):
+        elif quiet and share is not None and self.merged is not None:
             done = self.merged.known_area_m2() - self._planned_known_m2
             if done >= share * self._planned_work_m2:
                 self._trigger(now, f"{done:.0f} m2 known since the last plan", "stale")
