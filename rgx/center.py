@@ -444,13 +444,10 @@ class CenterCore:
         owner: np.ndarray | None = None
         for v, robot in enumerate(robots):
             view = self.views[robot]
-            current, report = view.subtask, view.progress
-            if current is None or view.roi is None or current.regions == 0 or report is None:
+            current = view.subtask
+            if current is None or view.roi is None or current.regions == 0:
                 continue
-            if report.subtask_id != current.subtask_id or report.state not in (
-                "guiding",
-                "exploring",
-            ):
+            if not _working_on(view.progress, current):
                 continue
             if owner is None:
                 owner = np.full(view.roi.shape, -1, dtype=np.int16)
@@ -552,14 +549,10 @@ class CenterCore:
         still working on it (its latest report is on it, guiding or exploring) and most of
         the new first region (half its cells) lies in its current ROI. Re-issuing the same
         work would restart its guide path and reset its progress to the new plan's."""
-        current, report = view.subtask, view.progress
+        current = view.subtask
         if current is None or current.regions == 0 or view.roi is None or part.regions == 0:
             return False
-        if report is None or report.subtask_id != current.subtask_id:
-            return False
-        if report.state not in ("guiding", "exploring"):
-            return False
-        return mostly_within(part.first_region, view.roi)
+        return _working_on(view.progress, current) and mostly_within(part.first_region, view.roi)
 
     @staticmethod
     def _continues(view: RobotView, part: RobotPart) -> bool:
@@ -764,10 +757,11 @@ def _excess(report: Progress) -> float:
     return report.explored_workload_m + report.remaining_workload_m - report.expected_workload_m
 
 
-def _working_on(report: Progress, subtask: Subtask | None) -> bool:
-    """Whether the report is on ``subtask`` and the robot is still at it."""
+def _working_on(report: Progress | None, subtask: Subtask | None) -> bool:
+    """Whether the robot's latest report is on ``subtask`` and it is still at it."""
     return (
-        subtask is not None
+        report is not None
+        and subtask is not None
         and report.subtask_id == subtask.subtask_id
         and report.state in ("guiding", "exploring")
     )
