@@ -320,6 +320,8 @@ class MapVerdict:
     """rgx's mean AET is below every baseline's that has a successful run."""
     some_failed: bool
     """Some run of rgx or of the best baseline on this map did not succeed."""
+    against: dict[Method, float] = field(default_factory=dict)
+    """rgx mean AET / each baseline's mean AET on this map (baselines with a success)."""
 
 
 @dataclass(frozen=True)
@@ -331,6 +333,62 @@ class Headline:
     maps: tuple[MapVerdict, ...]
     left_out: tuple[str, ...]
     """Maps without a successful rgx run or without any successful baseline run."""
+    spread: float | None = None
+    """The runs' spread over seeds: the root mean square, over every method and map with
+    two or more successes, of AET's coefficient of variation (about the standard
+    deviation of log AET)."""
+    seeds: int = 0
+    """The median number of successful runs of a method on a map."""
+
+    def against_each(self) -> dict[Method, float]:
+        """Geometric mean over the maps of rgx AET / each baseline's AET (over the maps
+        where that baseline succeeded), the paper's comparison: against each baseline,
+        not the best of them on each map."""
+        out: dict[Method, float] = {}
+        for m in BASELINES:
+            logs = [math.log(v.against[m]) for v in self.maps if m in v.against]
+            if logs:
+                out[m] = math.exp(statistics.fmean(logs))
+        return out
+
+    def behind(self) -> list[MapVerdict]:
+        """The maps where rgx is slower than the best baseline, the farthest behind first."""
+        return sorted((v for v in self.maps if v.ratio > 1), key=lambda v: -v.ratio)
+
+    def tie_ratio(self) -> float | None:
+        """What the geometric mean of rgx / best baseline would be, in expectation, if
+        every method were equally fast on every map: the best of several noisy means is
+        biased low. With spread s (of log AET) and n seeds, each mean's noise is s/sqrt(n),
+        and the least of b such means lies E[min of b standard normals] x s/sqrt(n) below
+        their common value (0.846 for b = 3). None without a spread."""
+        if self.spread is None or self.seeds < 1 or not self.maps:
+            return None
+        rivals = round(statistics.fmean(len(v.against) for v in self.maps))
+        return math.exp(_expected_max_normal(rivals) * self.spread / math.sqrt(self.seeds))
+
+    def details(self) -> list[str]:
+        """Sub-lines of :meth:`line`: rgx against each baseline, the maps where it is
+        behind, and the bias of the best-of-baselines statistic."""
+        out = []
+        each = self.against_each()
+        if each:
+            out.append(
+                "rgx AET / each baseline's (geometric mean over the maps): "
+                + ", ".join(f"{m} {r:.3f}" for m, r in each.items())
+            )
+        behind = self.behind()
+        out.append(
+            "rgx behind the best baseline on: "
+            + (", ".join(f"{v.map} ({v.ratio:.2f}, {v.best_baseline})" for v in behind) or "none")
+        )
+        tie = self.tie_ratio()
+        if tie is not None and self.spread is not None:
+            out.append(
+                f"four equally fast methods would show {tie:.3f} x best baseline here: "
+                f"the best of noisy means is biased low (spread of AET over seeds "
+                f"{self.spread:.3f}, {self.seeds} seeds)"
+            )
+        return out
 
     @property
     def geomean_ratio(self) -> float | None:
@@ -374,6 +432,33 @@ def _plural(n: int, word: str) -> str:
     return word if n == 1 else word + "s"
 
 
+def _expected_max_normal(b: int) -> float:
+    """E[max of ``b`` independent standard normal values] (0 for one; 0.5642 for two,
+    0.8463 for three), by quadrature of ``x b phi(x) Phi(x)^(b - 1)``."""
+    if b <= 1:
+        return 0.0
+    from scipy import integrate, stats
+
+    value, _ = integrate.quad(
+        lambda x: x * b * stats.norm.pdf(x) * stats.norm.cdf(x) ** (b - 1), -12.0, 12.0
+    )
+    return float(value)
+
+
+def _spread(groups: Sequence[Group]) -> tuple[float | None, int]:
+    """(spread, seeds) of :class:`Headline` over ``groups``."""
+    cvs = [
+        s.aet.std / s.aet.mean
+        for g in groups
+        for s in g.methods.values()
+        if s.aet is not None and s.aet.n >= 2 and s.aet.mean > 0
+    ]
+    counts = [s.aet.n for g in groups for s in g.methods.values() if s.aet is not None]
+    if not cvs:
+        return None, 0
+    return math.sqrt(statistics.fmean(c * c for c in cvs)), int(statistics.median(counts))
+
+
 def headlines(groups: Sequence[Group]) -> list[Headline]:
     """One :class:`Headline` per (team size, compute-time mode); see :meth:`Headline.line`.
 
@@ -411,9 +496,16 @@ def headlines(groups: Sequence[Group]) -> list[Headline]:
                     ratio=rgx_aet.mean / best_aet,
                     rgx_fastest=rgx_aet.mean < best_aet,
                     some_failed=not (ours.all_succeeded and g.methods[best].all_succeeded),
+                    against={m: rgx_aet.mean / a for a, m in rivals if a > 0},
                 )
             )
-        out.append(Headline(robots, mode, tuple(verdicts), tuple(left_out)))
+        counted = [
+            g
+            for g in groups
+            if (g.robots, g.compute_time) == (robots, mode) and g.map not in left_out
+        ]
+        spread, seeds = _spread(counted)
+        out.append(Headline(robots, mode, tuple(verdicts), tuple(left_out), spread, seeds))
     return out
 
 
@@ -534,8 +626,12 @@ def summary_markdown(
         "geometric mean over the maps where rgx and at least one baseline succeeded.",
         "",
     ]
-    lines = [h.line() for h in headlines(groups)]
-    parts += [f"- {x}" for x in lines] if lines else ["No runs."]
+    heads = headlines(groups)
+    for h in heads:
+        parts.append(f"- {h.line()}")
+        parts += [f"  - {x}" for x in h.details()]
+    if not heads:
+        parts.append("No runs.")
     if records:
         parts += ["", *reference_section(records)]
         parts += ["", *diagnostics_section(records)]

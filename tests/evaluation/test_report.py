@@ -201,6 +201,50 @@ def test_headline_geometric_mean_over_maps():
     )
 
 
+def test_headline_details_each_baseline_and_the_maps_behind():
+    h2, _ = headlines(summarise(headline_runs()))
+    # map a: rgx 100 against ctr 200 and gre 150; map b: rgx 80 against ctr 40.
+    assert h2.maps[0].against == {"ctr": pytest.approx(0.5), "gre": pytest.approx(2 / 3)}
+    assert h2.against_each() == {"ctr": pytest.approx(1.0), "gre": pytest.approx(2 / 3)}
+    assert [v.map for v in h2.behind()] == ["b"]
+    assert h2.tie_ratio() is None  # one run per method and map: no spread to judge by
+    details = h2.details()
+    assert details[0] == (
+        "rgx AET / each baseline's (geometric mean over the maps): ctr 1.000, gre 0.667"
+    )
+    assert details[1] == "rgx behind the best baseline on: b (2.00, ctr)"
+    assert len(details) == 2
+
+
+def test_expected_maximum_of_standard_normals():
+    from rgx.evaluation.report import _expected_max_normal
+
+    assert _expected_max_normal(1) == 0.0
+    assert _expected_max_normal(2) == pytest.approx(1 / math.sqrt(math.pi), abs=1e-6)
+    assert _expected_max_normal(3) == pytest.approx(0.846284, abs=1e-5)
+
+
+def test_tie_ratio_is_what_equally_fast_methods_show():
+    # Four methods with the same expected AET on every map, noisy over 5 seeds: the
+    # headline's rgx / best baseline lies above 1 by what tie_ratio predicts.
+    rng = np.random.default_rng(7)
+    sigma, seeds, maps = 0.12, 5, 400
+    runs = [
+        rec(m, f"map{i}", seed=s, aet=float(100.0 * math.exp(sigma * rng.standard_normal())))
+        for i in range(maps)
+        for m in ("rgx", "ctr", "mtsp", "gre")
+        for s in range(seeds)
+    ]
+    (h,) = headlines(summarise(runs))
+    assert h.seeds == seeds
+    assert h.spread == pytest.approx(sigma, rel=0.05)
+    tie = h.tie_ratio()
+    assert tie == pytest.approx(math.exp(0.8463 * sigma / math.sqrt(seeds)), rel=0.01)
+    assert h.geomean_ratio == pytest.approx(tie, abs=0.015)
+    assert h.geomean_ratio > 1.02  # the bias is real, not rounding
+    assert "four equally fast methods would show" in h.details()[-1]
+
+
 def test_summary_markdown_has_tables_failures_and_headline():
     groups = summarise(one_group() + headline_runs())
     md = summary_markdown(
@@ -232,6 +276,7 @@ def test_summary_markdown_has_tables_failures_and_headline():
     assert md.index("## Headline") > md.index(ctr_row)
     assert "- 2 robots, compute measured: rgx AET = " in md
     assert "- 4 robots, compute measured: rgx AET = 0.50 x best baseline" in md
+    assert "  - rgx behind the best baseline on: b (2.00, ctr)" in md
 
 
 def _rgb(hex_colour):
