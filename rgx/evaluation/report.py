@@ -196,6 +196,9 @@ class MethodSummary:
     """Largest center planning latency of any run."""
     client_plan_median_ms: float | None
     client_plan_max_ms: float | None
+    aet_capped: Stat | None = None
+    """AET over every run, a failed one counted at its time cap (issue 13's rule for its
+    targets)."""
 
     @property
     def all_succeeded(self) -> bool:
@@ -274,6 +277,10 @@ def _summarise_method(method: Method, runs: Sequence[RunRecord]) -> MethodSummar
         center_plan_max_ms=max(x.max_ms for x in center) if center else None,
         client_plan_median_ms=statistics.median(x.median_ms for x in client) if client else None,
         client_plan_max_ms=max(x.max_ms for x in client) if client else None,
+        aet_capped=Stat.of(
+            r.aet_s if r.outcome == "complete" and r.aet_s is not None else r.time_cap_s
+            for r in runs
+        ),
     )
 
 
@@ -339,6 +346,10 @@ class Headline:
     deviation of log AET)."""
     seeds: int = 0
     """The median number of successful runs of a method on a map."""
+    capped: tuple[float, ...] = ()
+    """Per map (every map with rgx and a baseline, left-out ones too), rgx / best baseline
+    with every run counted, a failed one at its time cap (the best baseline by that mean):
+    issue 13's rule for its targets."""
 
     def against_each(self) -> dict[Method, float]:
         """Geometric mean over the maps of rgx AET / each baseline's AET (over the maps
@@ -381,6 +392,13 @@ class Headline:
             "rgx behind the best baseline on: "
             + (", ".join(f"{v.map} ({v.ratio:.2f}, {v.best_baseline})" for v in behind) or "none")
         )
+        if self.capped and (any(v.some_failed for v in self.maps) or self.left_out):
+            ratio = math.exp(statistics.fmean(math.log(c) for c in self.capped))
+            n = len(self.capped)
+            out.append(
+                f"with every run counted, a failed one at the time cap: {ratio:.3f} x best "
+                f"baseline (over {n} {_plural(n, 'map')})"
+            )
         tie = self.tie_ratio()
         if tie is not None and self.spread is not None:
             out.append(
@@ -430,6 +448,15 @@ class Headline:
 
 def _plural(n: int, word: str) -> str:
     return word if n == 1 else word + "s"
+
+
+def _capped_ratio(g: Group) -> float | None:
+    """rgx / best baseline of ``g`` with failed runs at the time cap (see MapVerdict)."""
+    ours = g.methods.get("rgx")
+    rivals = [s.aet_capped.mean for m, s in g.methods.items() if m in BASELINES and s.aet_capped]
+    if ours is None or ours.aet_capped is None or not rivals or min(rivals) <= 0:
+        return None
+    return ours.aet_capped.mean / min(rivals)
 
 
 def _expected_max_normal(b: int) -> float:
@@ -499,13 +526,10 @@ def headlines(groups: Sequence[Group]) -> list[Headline]:
                     against={m: rgx_aet.mean / a for a, m in rivals if a > 0},
                 )
             )
-        counted = [
-            g
-            for g in groups
-            if (g.robots, g.compute_time) == (robots, mode) and g.map not in left_out
-        ]
-        spread, seeds = _spread(counted)
-        out.append(Headline(robots, mode, tuple(verdicts), tuple(left_out), spread, seeds))
+        mine = [g for g in groups if (g.robots, g.compute_time) == (robots, mode)]
+        spread, seeds = _spread([g for g in mine if g.map not in left_out])
+        capped = tuple(c for g in mine if (c := _capped_ratio(g)) is not None)
+        out.append(Headline(robots, mode, tuple(verdicts), tuple(left_out), spread, seeds, capped))
     return out
 
 

@@ -213,7 +213,13 @@ def test_headline_details_each_baseline_and_the_maps_behind():
         "rgx AET / each baseline's (geometric mean over the maps): ctr 1.000, gre 0.667"
     )
     assert details[1] == "rgx behind the best baseline on: b (2.00, ctr)"
-    assert len(details) == 2
+    # Failed runs at the time cap (300 s): a: rgx 100, mtsp 300 -> best gre 150 (2/3);
+    # b: rgx 80, ctr 40; c: rgx 300 (failed), ctr 10.
+    assert h2.capped == pytest.approx((2 / 3, 2.0, 30.0))
+    assert details[2] == (
+        "with every run counted, a failed one at the time cap: 3.420 x best baseline (over 3 maps)"
+    )
+    assert len(details) == 3
 
 
 def test_expected_maximum_of_standard_normals():
