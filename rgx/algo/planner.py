@@ -31,7 +31,7 @@ from rgx.algo.routing import (
 )
 from rgx.algo.rrg import RRG, RRGParams, RRGUpdate, segments_free
 from rgx.algo.settings import PlannerSettings
-from rgx.algo.viewpoints import ViewpointSelection, select_viewpoints
+from rgx.algo.viewpoints import DropReason, ViewpointSelection, select_viewpoints
 
 STAGES = ("rrg", "frontiers", "viewpoints", "partition", "distances", "graph", "routing", "paths")
 
@@ -188,35 +188,51 @@ def plan_basis(
     update = graph_rrg.update(grid, robots, rng)
     timings["rrg"] = clock() - t
 
-    # Frontiers no wider than r; while there are fewer viewpoints than robots (early on,
-    # when little is known), split the clusters finer so that no robot is left idle.
     frontier_cells = detect_frontier_cells(grid, roi)
     avoid = None if avoid_xy is None else np.asarray(avoid_xy, np.float64).reshape(-1, 2)
-    width = s.sensor_range_m
     timings["frontiers"] = timings["viewpoints"] = 0.0
-    while True:
+
+    def select(graph_rrg: RRG) -> tuple[list[Frontier], ViewpointSelection]:
+        # Frontiers no wider than r; while there are fewer viewpoints than robots (early
+        # on, when little is known), split the clusters finer so that no robot is idle.
+        width = s.sensor_range_m
+        while True:
+            t = clock()
+            frontiers = cluster_frontiers(grid, frontier_cells, width, s.min_frontier_cells)
+            timings["frontiers"] += clock() - t
+            t = clock()
+            selection = select_viewpoints(
+                grid,
+                frontiers,
+                graph_rrg,
+                rng,
+                sensor_range_m=s.sensor_range_m,
+                samples=s.viewpoint_samples,
+                fov_threshold=s.fov_threshold,
+                probe_cells=s.fov_probe_cells,
+                avoid_xy=avoid,
+                avoid_radius_m=s.barren_radius_m,
+                score=s.viewpoint_score,
+            )
+            timings["viewpoints"] += clock() - t
+            enough = len(selection.viewpoints) >= robots.shape[0]
+            if enough or width / 2 < s.min_split_width_m or len(frontiers) == 0:
+                return frontiers, selection
+            width /= 2
+
+    frontiers, selection = select(graph_rrg)
+    if _graph_misses_everything(selection) and rrg is not None and roi is None:
+        # No frontier left that the graph reaches, but some that it does not: the plan
+        # would declare the exploration complete. An incremental graph can miss space
+        # that pruning cut off or its growth never reached (on the cluttered intel_lab
+        # and sri_kwing, 9 of 60 baseline runs stopped so at 98.1-99.0%, where a graph
+        # grown afresh on the same map reached 5 regions), so grow one afresh first. Only
+        # a whole-map plan (the center's) ends the exploration, so only it does this.
         t = clock()
-        frontiers = cluster_frontiers(grid, frontier_cells, width, s.min_frontier_cells)
-        timings["frontiers"] += clock() - t
-        t = clock()
-        selection = select_viewpoints(
-            grid,
-            frontiers,
-            graph_rrg,
-            rng,
-            sensor_range_m=s.sensor_range_m,
-            samples=s.viewpoint_samples,
-            fov_threshold=s.fov_threshold,
-            probe_cells=s.fov_probe_cells,
-            avoid_xy=avoid,
-            avoid_radius_m=s.barren_radius_m,
-            score=s.viewpoint_score,
-        )
-        timings["viewpoints"] += clock() - t
-        enough = len(selection.viewpoints) >= robots.shape[0]
-        if enough or width / 2 < s.min_split_width_m or len(frontiers) == 0:
-            break
-        width /= 2
+        graph_rrg = RRG(rrg_params(s))
+        update = graph_rrg.update(grid, robots, rng)
+        timings["rrg"] += clock() - t
+        frontiers, selection = select(graph_rrg)
 
     t = clock()
     vps = selection.viewpoints
@@ -282,6 +298,14 @@ def plan_basis(
         sources=sources,
         node_xy=np.vstack([graph_rrg.nodes, robots, vp_xy]),
         grid=grid,
+    )
+
+
+def _graph_misses_everything(selection: ViewpointSelection) -> bool:
+    """Whether no frontier got a viewpoint and some were dropped because no good sample
+    could be joined to the graph."""
+    return not selection.viewpoints and any(
+        reason is DropReason.NOT_CONNECTED for reason in selection.dropped.values()
     )
 
 

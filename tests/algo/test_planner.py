@@ -5,9 +5,11 @@ from hypothesis import strategies as st
 
 from rgx.algo.grid import OCCUPIED, OccupancyGrid
 from rgx.algo.partition import NO_REGION, open_unknown
-from rgx.algo.planner import STAGES, plan
+from rgx.algo.planner import STAGES, plan, rrg_params
+from rgx.algo.rrg import RRG, RRGUpdate, traversable_mask
 from rgx.algo.sensor import partially_explored
 from rgx.algo.settings import PlannerSettings, SettingsError
+from rgx.algo.viewpoints import DropReason
 
 from .helpers import add_pocket, check_guide_path, rooms
 
@@ -136,6 +138,49 @@ def test_a_robot_inside_the_clearance_zone_is_still_planned_for():
     assert p.graph.size > 0 and not p.complete
     assert p.assignments[0].regions, "the robot gets the work"
     # Its guide path leaves the pocket along free cells (no hop through the clutter).
+    check_plan(p, g)
+
+
+class _FrozenRRG(RRG):
+    """A graph that no longer grows (its update only takes the new map): an incremental
+    graph whose growth missed part of the free space."""
+
+    def update(self, grid, roots_xy, rng):
+        self._grid = grid
+        self.traversable = traversable_mask(grid, self.params.robot_radius_m)
+        return RRGUpdate(0, 0, 0, 0)
+
+
+def _two_rooms(door_open: bool) -> OccupancyGrid:
+    # A 4 x 22 m corridor: a left room up to x = 4 m, a wall with a 1 m door, and a
+    # right room known up to x = 18 m (unknown beyond: the frontier), or shut and unknown.
+    d = np.zeros((40, 220), np.int8)
+    d[:, 180:] = -1
+    d[:2, :] = d[-2:, :] = d[:, :2] = d[:, -2:] = OCCUPIED
+    d[:, 40] = OCCUPIED
+    if door_open:
+        d[15:25, 40] = 0
+    else:
+        d[2:-2, 41:-2] = -1
+    return OccupancyGrid(d, 0.1)
+
+
+def test_a_graph_that_reaches_no_frontier_is_grown_afresh_before_the_plan_ends_it():
+    left, right = np.array([[2.0, 2.0]]), np.array([[15.0, 2.0]])
+    old = RRG(rrg_params(FAST))
+    old.update(_two_rooms(door_open=False), left, np.random.default_rng(0))
+    assert old.nodes[:, 0].max() < 4.0, "the graph covers the left room only"
+    frozen = _FrozenRRG(old.params, old.nodes.copy(), old.edges.copy(), old.lengths.copy())
+    g = _two_rooms(door_open=True)
+    # A client's plan (with an ROI) keeps its graph: it cannot end the exploration, and
+    # its "done" asks the center, which plans over the whole map.
+    local = plan(g, right, rng=np.random.default_rng(1), settings=FAST, rrg=frozen, roi=g.unknown)
+    assert local.complete and local.rrg is frozen
+    assert set(local.viewpoints.dropped.values()) == {DropReason.NOT_CONNECTED}
+    # The center's plan would declare the exploration complete: it grows a graph afresh.
+    p = plan(g, right, rng=np.random.default_rng(1), settings=FAST, rrg=frozen)
+    assert not p.complete and p.assignments[0].regions
+    assert p.rrg is not frozen and p.rrg.nodes[:, 0].max() > 12.0
     check_plan(p, g)
 
 
