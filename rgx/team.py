@@ -306,6 +306,13 @@ class Monitor:
             )
         )
 
+    @property
+    def elapsed(self) -> float:
+        """Simulated seconds since the exploration started; 0 before it starts.
+
+        A start at exactly t = 0 is a start: ``start_t or ...`` would read it as none."""
+        return 0.0 if self.start_t is None else self.sim_t - self.start_t
+
     def time_to_share(self, share: float) -> float | None:
         """Simulated seconds from the start until the team map first held ``share`` of the
         observable area (the benchmark's AET at that coverage goal), or None."""
@@ -670,7 +677,7 @@ class _Team:
                 self.recorder.advance(monitor.sim_t)
             display.update()
             if started:
-                await self._faults(monitor.sim_t - (monitor.start_t or 0.0))
+                await self._faults(monitor.elapsed)
             if monitor.center is not None and monitor.center.state == "complete":
                 return "complete"
             if started and monitor.explored_alone(self.alive):
@@ -694,7 +701,7 @@ class _Team:
             "event": what,
             "target": target,
             "real_s": round(time.monotonic() - self.started, 3),
-            "sim_s": round(m.sim_t - (m.start_t or m.sim_t), 2),
+            "sim_s": round(m.elapsed, 2),
             **extra,
         }
         m.events.append(ev)
@@ -851,7 +858,7 @@ class _Display:
 
     def _info(self) -> str:
         m = self.monitor
-        t = m.sim_t - (m.start_t or m.sim_t)
+        t = m.elapsed
         states = " ".join(f"{r}:{tr.state}" for r, tr in m.tracks.items())
         return f"t={t:6.0f} s  {states}"
 

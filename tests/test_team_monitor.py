@@ -1,0 +1,45 @@
+"""The team's bus monitor: pure bookkeeping, fed samples by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rgx.algo.grid import FREE, OccupancyGrid
+from rgx.bus import Sample
+from rgx.protocol import CenterStatus, Clock, Keys, encode
+from rgx.team import Monitor, _Display
+
+
+def _monitor() -> Monitor:
+    truth = OccupancyGrid(np.full((4, 4), FREE, dtype=np.int8), 0.5)
+    return Monitor(robots=["r1"], observable=np.ones((4, 4), bool), truth=truth, started_real=0.0)
+
+
+def _status(t: float) -> Sample:
+    msg = CenterStatus(seq=0, t=t, state="exploring", plans=0, explored_area_m2=0.0, regions=0)
+    return Sample(Keys.STATUS, encode(msg))
+
+
+def _clock(t: float) -> Sample:
+    return Sample(Keys.CLOCK, encode(Clock(t=t, speed=1.0)))
+
+
+def test_a_start_at_exactly_zero_is_a_start():
+    # `start_t or sim_t` read a start at t = 0 as no start: the progress line showed t=0
+    # for the whole run and every fault's sim_s was 0.
+    m = _monitor()
+    assert m.elapsed == 0.0
+    m.feed(_status(0.0))
+    m.feed(_clock(12.5))
+    assert m.start_t == 0.0
+    assert m.elapsed == 12.5
+    assert _Display(False, m)._info().startswith("t=    12 s")
+
+
+def test_elapsed_counts_from_a_later_start_and_is_zero_before_it():
+    m = _monitor()
+    m.feed(_clock(3.0))
+    assert m.elapsed == 0.0
+    m.feed(_status(3.0))
+    m.feed(_clock(10.0))
+    assert m.elapsed == 7.0
