@@ -17,12 +17,20 @@ from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from rgx.algo.settings import Objective, PlannerSettings
 from rgx.bus import Bus, Subscription
 from rgx.planjob import PlanOutcome, PlanRequest
-from rgx.protocol import MAX_LOG_CHARS, Clock, DropCounter, LogLine, Message, encode
+from rgx.protocol import (
+    MAX_LOG_CHARS,
+    Clock,
+    DropCounter,
+    LogLine,
+    Message,
+    ProtocolError,
+    encode,
+)
 
 log = logging.getLogger("rgx.node")
 
@@ -199,11 +207,14 @@ class PlanningCore(Protocol):
 
 def deliver_plan(core: PlanningCore, outcome: PlanOutcome, now: float) -> list[Out]:
     """Hand ``outcome`` to ``core``; a plan the core cannot turn into messages (a value the
-    protocol rejects) counts as a failed plan, so the node plans again rather than dies."""
+    protocol rejects) counts as a failed plan, so the node plans again rather than dies.
+
+    Anything else raised in the core is a bug, and is raised again: retrying it for ever
+    as a "failed plan" would hide it."""
     try:
         return core.on_plan_done(outcome, now)
-    except Exception as exc:
-        log.exception("plan %d could not be used", outcome.plan_id)
+    except (ValidationError, ProtocolError) as exc:
+        log.warning("plan %d could not be used: %s", outcome.plan_id, exc)
         core.on_plan_failed(outcome.plan_id, f"unusable plan: {type(exc).__name__}: {exc}", now)
         return []
 

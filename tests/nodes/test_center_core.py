@@ -289,6 +289,22 @@ def test_a_plan_the_protocol_rejects_is_retried_not_fatal():
     assert any("retry" in r for r in core._in_flight_reasons)
 
 
+def test_a_bug_in_the_core_is_raised_not_retried_as_a_failed_plan(monkeypatch):
+    from rgx.node import deliver_plan
+
+    core = ready_core()
+    core.on_command(Command(kind="start"), 0.0)
+    req = core.plan_request(0.0)
+    assert req is not None
+
+    def broken(outcome, now):
+        raise KeyError("a bug")
+
+    monkeypatch.setattr(core, "on_plan_done", broken)
+    with pytest.raises(KeyError):
+        deliver_plan(core, fake_outcome(req, [1, 1]), 0.5)
+
+
 def test_the_periodic_replan_fires_only_after_a_quiet_period_and_is_counted():
     core = ready_core(periodic_replan_s=6.0)
     core.on_command(Command(kind="start"), 0.0)
