@@ -27,7 +27,7 @@ def main() -> int:
     ap.add_argument("--seeds", default="0,1")
     args = ap.parse_args()
 
-    import rgx.planjob as planjob
+    import rgx.node.planjob as planjob
     from rgx.evaluation.simrun import RunSpec, TeamRun, make_arena
 
     counts: collections.Counter[str] = collections.Counter()

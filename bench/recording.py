@@ -38,7 +38,7 @@ def geo_mean(values: list[float]) -> float:
 
 
 def render_time(recording: Path, out: Path) -> dict[str, Any]:
-    from rgx.animate import render_recording
+    from rgx.recording.video import render_recording
 
     t0 = time.perf_counter()
     stats = render_recording(recording, out)

@@ -87,7 +87,7 @@ def run_case(case: tuple[str, str, int, int, str, bool]) -> dict[str, Any]:
     import rgx.evaluation.simrun as simrun
     from rgx.center import CenterSettings
     from rgx.client import ClientSettings
-    from rgx.planjob import PlanOutcome, PlanRequest, run_plan
+    from rgx.node.planjob import PlanOutcome, PlanRequest, run_plan
 
     over = VARIANTS[variant] if method == "rgx" else {}
     if shared and method != "rgx":

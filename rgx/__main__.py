@@ -1,4 +1,7 @@
-"""``python -m rgx``: the same command line as the ``rgx`` script."""
+"""``python -m rgx``: the same command line as the ``rgx`` script.
+
+May import: rgx.cli.
+"""
 
 from rgx.cli import main
 

@@ -26,6 +26,8 @@ map from every robot (robots publish full maps, so one of each is the whole pict
 ("ctr": the same RegionGraph plan, "mtsp", "gre") send each robot its navigation goal as a
 "goal" subtask and replan, for the whole team, whenever any robot reaches or fails its
 goal; a robot that has reached its goal waits for that plan.
+
+May import: rgx.node, rgx.transport, rgx.protocol, rgx.algo.
 """
 
 from __future__ import annotations
@@ -48,9 +50,8 @@ from rgx.algo.partition import observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.algo.settings import PlannerSettings
-from rgx.bus import Bus
-from rgx.node import NodePlanning, PlanFn, SimClock, logs_on_bus, publish_all, serve_core
-from rgx.planjob import PlanOutcome, PlanRequest, RobotPart, run_plan
+from rgx.node.planjob import PlanOutcome, PlanRequest, RobotPart, run_plan
+from rgx.node.serving import NodePlanning, PlanFn, SimClock, logs_on_bus, publish_all, serve_core
 from rgx.protocol import (
     GLOBAL,
     CenterState,
@@ -68,6 +69,7 @@ from rgx.protocol import (
     path_to_wire,
     robot_of,
 )
+from rgx.transport.bus import Bus
 
 TriggerKind = Literal[
     "start",

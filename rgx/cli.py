@@ -1,4 +1,7 @@
-"""The ``rgx`` command line: builds the configuration once and runs one job."""
+"""The ``rgx`` command line: builds the configuration once and runs one job.
+
+May import: any part of rgx.
+"""
 
 from __future__ import annotations
 
@@ -15,10 +18,10 @@ import typer
 
 from rgx.algo.grid import OccupancyGrid
 from rgx.algo.settings import PlannerSettings, SettingsError
-from rgx.bus import Bus, ZenohConfig
 from rgx.fileio import atomic_write
 from rgx.maps import BUILTIN_MAPS, MapFormatError, UnknownMapError, resolve_map, save_map
 from rgx.maps.mapserver import start_pose_comment
+from rgx.transport.bus import Bus, ZenohConfig
 
 app = typer.Typer(
     name="rgx",
@@ -137,7 +140,7 @@ def plan_cmd(
     """Plan once on a partly explored map and draw the plan (regions, RRG, routes)."""
     from rgx.algo.planner import plan
     from rgx.algo.sensor import partially_explored
-    from rgx.render import render_plan, save_png
+    from rgx.recording.render import render_plan, save_png
 
     settings = build_settings(sensor_range_m, robot_radius_m, time_limit_ms, objective)
     truth, starts = load_truth(map_name)
@@ -199,8 +202,8 @@ def bench_plan_cmd(
     out: Annotated[Path | None, typer.Option(help="Write the full results as JSON here.")] = None,
 ) -> None:
     """Time plan() per stage on half-explored maps; print Markdown tables."""
-    from rgx.bench_plan import markdown as to_markdown
-    from rgx.bench_plan import run
+    from rgx.evaluation.bench_plan import markdown as to_markdown
+    from rgx.evaluation.bench_plan import run
 
     settings = build_settings(6.0, 0.3, time_limit_ms, objective)
     try:
@@ -344,8 +347,8 @@ def router_cmd(
     import asyncio
     import signal
 
-    from rgx.bus import serve_router
-    from rgx.runtime import setup_logging, watch_parent
+    from rgx.node.process import setup_logging, watch_parent
+    from rgx.transport.bus import serve_router
 
     setup_logging("router", log_level)
     # The default endpoint applies only without a config file (whose endpoints then count).
@@ -364,7 +367,7 @@ def router_cmd(
             tg.create_task(watch_parent(exit_with_parent, stop))
             tg.create_task(serve_router(cfg, stop))
 
-    from rgx.bus import ZenohOpenError
+    from rgx.transport.bus import ZenohOpenError
 
     problem = None
     try:
@@ -414,7 +417,7 @@ def sim_cmd(
     """Run the world simulator: ground truth, robots, range sensors and navigation."""
     from pydantic import ValidationError
 
-    from rgx.runtime import run_node, setup_logging
+    from rgx.node.process import run_node, setup_logging
     from rgx.sim_world import SimSettings, WorldSim, run_sim
 
     setup_logging("sim", log_level)
@@ -469,8 +472,8 @@ def center_cmd(
     from pydantic import ValidationError
 
     from rgx.center import CenterCore, CenterSettings, run_center
-    from rgx.planjob import make_executor
-    from rgx.runtime import run_node, setup_logging
+    from rgx.node.planjob import make_executor
+    from rgx.node.process import run_node, setup_logging
 
     setup_logging("center", log_level)
     names = parse_robots(robots)
@@ -516,8 +519,8 @@ def client_cmd(
     from pydantic import ValidationError
 
     from rgx.client import ClientCore, ClientSettings, run_client
-    from rgx.planjob import make_executor
-    from rgx.runtime import run_node, setup_logging
+    from rgx.node.planjob import make_executor
+    from rgx.node.process import run_node, setup_logging
 
     setup_logging(f"client-{robot}", log_level)
     parse_robots(robot)
@@ -563,8 +566,8 @@ def stop_cmd(
 
 
 def _send_command(kind: str, connect: list[str] | None, config_file: Path | None) -> None:
-    from rgx.bus import ZenohBus
     from rgx.protocol import Command, Keys, encode
+    from rgx.transport.bus import ZenohBus
 
     # The local default router only when neither an endpoint nor a configuration file (which
     # may name its own, such as a secure team's TLS endpoint) is given.
@@ -581,7 +584,7 @@ def _send_command(kind: str, connect: list[str] | None, config_file: Path | None
         finally:
             await bus.aclose()
 
-    from rgx.bus import ZenohOpenError
+    from rgx.transport.bus import ZenohOpenError
 
     try:
         asyncio.run(main())
@@ -641,8 +644,8 @@ def view_cmd(
     """Watch a running team in Foxglove: serve its channels over WebSocket (and record)."""
     import signal
 
-    from rgx.bus import ZenohBus, ZenohOpenError
-    from rgx.record import RecordSession, run_view
+    from rgx.recording.record import RecordSession, run_view
+    from rgx.transport.bus import ZenohBus, ZenohOpenError
 
     _check_record_path(record)
     default = ["tcp/127.0.0.1:7447"] if config_file is None else []
@@ -699,8 +702,8 @@ def render_cmd(
     max_frames: Annotated[int, typer.Option(min=1, help="At most this many frames.")] = 3000,
 ) -> None:
     """Animate a recorded run: map, regions, robots, trajectories, time and explored share."""
-    from rgx.animate import render_recording
-    from rgx.record import find_recording
+    from rgx.recording.record import find_recording
+    from rgx.recording.video import render_recording
 
     if out.suffix.lower() not in (".gif", ".mp4"):
         fail(f"--out must end in .gif or .mp4, got {out}")
@@ -728,8 +731,8 @@ def export_ros_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="The rosbag2 folder (must not exist).")],
 ) -> None:
     """Export a recorded run as a ROS 2 bag: /map, /<robot>/pose and /<robot>/path."""
-    from rgx.record import find_recording
-    from rgx.rosbag import export_rosbag
+    from rgx.recording.record import find_recording
+    from rgx.recording.rosbag import export_rosbag
 
     try:
         stats = export_rosbag(find_recording(recording), out)
@@ -1119,8 +1122,8 @@ def rogue_cmd(
     message, never a command); print what was sent as one JSON line."""
     import math
 
-    from rgx.rogue import RogueStats, rogue_keys, run_rogue
-    from rgx.runtime import run_node, setup_logging
+    from rgx.node.process import run_node, setup_logging
+    from rgx.tools.rogue import RogueStats, rogue_keys, run_rogue
 
     setup_logging("rogue", log_level)
     names = parse_robots(robots)

@@ -19,6 +19,9 @@ merges every robot's map (``maps/*``), since nobody publishes the merged one. Wh
 nothing is left outside the others' discs it tries the whole map; when nothing is left at
 all it reports "done" (with ``autonomous`` set) and looks again every
 ``autonomous_retry_s``. A subtask from a (restarted) center ends the autonomy.
+
+May import: rgx.center (its settings and shared rules), rgx.node, rgx.transport,
+rgx.protocol, rgx.algo.
 """
 
 from __future__ import annotations
@@ -38,10 +41,9 @@ from rgx.algo.partition import observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.algo.viewpoints import view_gain_m2
-from rgx.bus import Bus, Subscription
 from rgx.center import on_map
-from rgx.node import NodePlanning, PlanFn, SimClock, publish_all, serve_core
-from rgx.planjob import PlanOutcome, PlanRequest, run_plan
+from rgx.node.planjob import PlanOutcome, PlanRequest, run_plan
+from rgx.node.serving import NodePlanning, PlanFn, SimClock, publish_all, serve_core
 from rgx.protocol import (
     GLOBAL,
     MAX_PATH_POINTS,
@@ -60,6 +62,7 @@ from rgx.protocol import (
     path_to_wire,
     robot_of,
 )
+from rgx.transport.bus import Bus, Subscription
 
 log = logging.getLogger("rgx.client")
 

@@ -1,4 +1,7 @@
-"""Atomic file writes: a reader never sees a half-written file, a crash leaves the old one."""
+"""Atomic file writes: a reader never sees a half-written file, a crash leaves the old one.
+
+May import: nothing of rgx.
+"""
 
 from __future__ import annotations
 

@@ -23,6 +23,8 @@ key                    message                     published by
 ``log/center``         :class:`LogLine`            center (its log, for recordings)
 ``alive/<role>/<id>``  liveliness token            every process
 =====================  ==========================  ==========================
+
+May import: rgx.algo.
 """
 
 from __future__ import annotations

@@ -18,6 +18,8 @@ may share a cell. The radius only shapes the paths that navigation plans.
 :func:`run_sim` is the asynchronous runner: it advances simulated time at ``time_scale``
 simulated seconds per real second, receives goals and commands from the bus, and
 publishes the clock, the poses, the robots' maps and navigation results.
+
+May import: rgx.node, rgx.transport, rgx.protocol, rgx.algo.
 """
 
 from __future__ import annotations
@@ -40,7 +42,6 @@ from rgx.algo.geodesic import grid_graph
 from rgx.algo.grid import OCCUPIED, UNKNOWN, BoolArray, CellArray, FloatArray, OccupancyGrid
 from rgx.algo.rrg import segments_free, traversable_mask
 from rgx.algo.sensor import scan_window
-from rgx.bus import Bus, Subscription
 from rgx.protocol import (
     GLOBAL,
     Clock,
@@ -58,6 +59,7 @@ from rgx.protocol import (
     robot_of,
     valid_robot_id,
 )
+from rgx.transport.bus import Bus, Subscription
 
 log = logging.getLogger("rgx.sim_world")
 

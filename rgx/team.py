@@ -16,6 +16,8 @@ SIGKILL at 60 simulated seconds; ``stop:client-r2@60+30``: SIGSTOP, SIGCONT 30 s
 team noticed. The results are checkpointed while the team runs (every
 ``checkpoint_s``), into a ``<folder>.partial-*`` folder renamed to the results folder at
 the end, so even a killed team process leaves what was explored.
+
+May import: rgx.recording, rgx.transport, rgx.maps, rgx.protocol, rgx.algo, rgx.fileio.
 """
 
 from __future__ import annotations
@@ -43,12 +45,12 @@ import numpy as np
 from rgx.algo.baselines import Method
 from rgx.algo.bounds import observable_mask
 from rgx.algo.grid import OccupancyGrid, merge_grids
-from rgx.bus import Sample, Subscription, ZenohBus, ZenohConfig
 from rgx.maps import resolve_map, save_map
+from rgx.transport.bus import Sample, Subscription, ZenohBus, ZenohConfig
 
 if TYPE_CHECKING:
-    from rgx.record import RecordSession
-    from rgx.secure import SecureSetup
+    from rgx.recording.record import RecordSession
+    from rgx.transport.secure import SecureSetup
 from rgx.protocol import (
     GLOBAL,
     CenterStatus,
@@ -142,9 +144,9 @@ class TeamOptions:
     """Real seconds between two checkpoints of the results."""
     secure: bool = False
     """Run on TLS with client certificates, passwords and the router's access rules
-    (throwaway credentials, see :mod:`rgx.secure`); deleted at the end."""
+    (throwaway credentials, see :mod:`rgx.transport.secure`); deleted at the end."""
     record: Path | None = None
-    """Write the run as an MCAP file here (see :mod:`rgx.record`); must not exist. A file
+    """Write the run as an MCAP file here (see :mod:`rgx.recording.record`); must not exist. A file
     directly in the results folder (``out/run.mcap``) is written with the results."""
     live: tuple[str, int] | None = None
     """Serve the run live over the Foxglove WebSocket protocol on (host, port)."""
@@ -493,7 +495,7 @@ async def run_team(opts: TeamOptions) -> TeamReport:
     monitor = Monitor(robots, obs, truth, started)
     session = None
     if record_to is not None or opts.live is not None:
-        from rgx.record import RecordSession
+        from rgx.recording.record import RecordSession
 
         try:
             info = {"map": opts.map_name, "method": opts.method, "seed": str(opts.seed),
@@ -606,7 +608,7 @@ class _Team:
         opts = self.opts
         team_config: str | None = None
         if opts.secure:
-            from rgx.secure import make_secure_setup
+            from rgx.transport.secure import make_secure_setup
 
             # Outside the results folder: the secrets must not end up among the results.
             self.creds = Path(tempfile.mkdtemp(prefix="rgx-secure-"))
@@ -883,7 +885,7 @@ def _write_results(
     from PIL import ImageDraw
 
     from rgx.fileio import atomic_write
-    from rgx.render import ROBOT_RGB, map_image, save_png
+    from rgx.recording.render import ROBOT_RGB, map_image, save_png
 
     grid = monitor.team_map()
     save_map(grid, folder / "map.yaml")

@@ -1,4 +1,4 @@
-"""Videos of recordings (rgx.animate): frames, geometry, formats and bad inputs."""
+"""Videos of recordings (rgx.recording.video): frames, geometry, formats and bad inputs."""
 
 import math
 import shutil
@@ -14,11 +14,10 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from PIL import Image
 
-from rgx import animate
 from rgx.algo.grid import FREE, UNKNOWN, OccupancyGrid
-from rgx.animate import RenderStats, find_recording, render_recording
 from rgx.evaluation.simrun import RunSpec, run_once
-from rgx.record import (
+from rgx.recording import video as animate
+from rgx.recording.record import (
     TOPIC_MAP,
     TOPIC_STATS,
     RecordingError,
@@ -26,7 +25,8 @@ from rgx.record import (
     pose_topic,
     robot_colour,
 )
-from rgx.render import FREE_RGB, UNKNOWN_RGB
+from rgx.recording.render import FREE_RGB, UNKNOWN_RGB
+from rgx.recording.video import RenderStats, find_recording, render_recording
 
 
 @pytest.fixture(scope="module")
@@ -230,7 +230,7 @@ def test_a_recording_cut_short_renders_up_to_the_cut(recording, facts, tmp_path,
     assert 0 < st.sim_span_s < full
     assert st.frames == math.ceil(st.sim_span_s / 2.0 - 1e-9) + 1
     assert "cut short" in caplog.text
-    # What a killed writer leaves (rgx.record.open_recording) is taken as it is.
+    # What a killed writer leaves (rgx.recording.record.open_recording) is taken as it is.
     partial = tmp_path / ".run.mcap.partial"
     cut.rename(partial)
     assert find_recording(partial) == partial

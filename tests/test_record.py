@@ -17,9 +17,8 @@ import pytest
 from mcap.reader import make_reader
 
 from rgx.algo.grid import OccupancyGrid
-from rgx.bus import Sample
 from rgx.evaluation.simrun import RunSpec, TeamRun, make_arena
-from rgx.node import forward_logs
+from rgx.node.serving import forward_logs
 from rgx.protocol import (
     GridPayload,
     Keys,
@@ -31,7 +30,7 @@ from rgx.protocol import (
     Subtask,
     encode,
 )
-from rgx.record import (
+from rgx.recording.record import (
     METADATA_NAME,
     TOPIC_GOALS,
     TOPIC_LOG,
@@ -51,6 +50,7 @@ from rgx.record import (
     recording_counts,
     robot_colour,
 )
+from rgx.transport.bus import Sample
 
 
 def read_all(path: Path) -> tuple[dict[str, int], list[tuple[str, int, Any]]]:

@@ -5,7 +5,7 @@ from rgx.algo.grid import OCCUPIED, OccupancyGrid
 from rgx.algo.planner import plan
 from rgx.algo.sensor import partially_explored
 from rgx.algo.settings import PlannerSettings
-from rgx.render import (
+from rgx.recording.render import (
     FREE_RGB,
     ROBOT_RGB,
     UNKNOWN_RGB,

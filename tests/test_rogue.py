@@ -13,9 +13,8 @@ import msgpack
 import pytest
 
 from rgx import protocol
-from rgx.bus import InMemoryBus, Sample, Subscription
 from rgx.protocol import Command, Keys, ProtocolError, decode
-from rgx.rogue import (
+from rgx.tools.rogue import (
     KINDS,
     OVERSIZED_EVERY_S,
     ROGUE_KEYS,
@@ -26,6 +25,7 @@ from rgx.rogue import (
     rogue_keys,
     run_rogue,
 )
+from rgx.transport.bus import InMemoryBus, Sample, Subscription
 
 TEAM = ["r1", "r2", "robot_7"]
 KEYS = rogue_keys(TEAM)

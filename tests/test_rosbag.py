@@ -1,4 +1,4 @@
-"""rgx.rosbag: a recording exported as a ROS 2 bag, read back with rosbags' own reader.
+"""rgx.recording.rosbag: a recording exported as a ROS 2 bag, read back with rosbags' own reader.
 
 The recording comes from a short simulated run (:func:`rgx.evaluation.simrun.run_once`) on a
 map with a non-zero origin and an odd size; the expected values are read from the MCAP file
@@ -30,8 +30,15 @@ from rosbags.typesys import Stores, get_typestore
 from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 from rgx.evaluation.simrun import RunSpec, run_once
 from rgx.maps import builtin_map, save_map, start_pose_comment
-from rgx.record import TOPIC_MAP, map_grid_message, ns, open_recording, path_topic, pose_topic
-from rgx.rosbag import (
+from rgx.recording.record import (
+    TOPIC_MAP,
+    map_grid_message,
+    ns,
+    open_recording,
+    path_topic,
+    pose_topic,
+)
+from rgx.recording.rosbag import (
     BAG_VERSION,
     RosExportStats,
     export_rosbag,

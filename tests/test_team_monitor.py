@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from rgx.algo.grid import FREE, OccupancyGrid
-from rgx.bus import Sample
 from rgx.protocol import CenterStatus, Clock, Keys, encode
 from rgx.team import Monitor, _Display
+from rgx.transport.bus import Sample
 
 
 def _monitor() -> Monitor:

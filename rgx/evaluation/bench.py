@@ -92,7 +92,7 @@ class BenchOptions:
     resume: bool = False
     """Continue the benchmark in ``out`` (it must hold a ``runs.jsonl``)."""
     record: bool = False
-    """An MCAP recording of every run (see :mod:`rgx.record`), in ``out/recordings``."""
+    """An MCAP recording of every run (see :mod:`rgx.recording.record`), in ``out/recordings``."""
     scheduler: str | None = None
     """A dask scheduler's address (``tcp://host:8786``) to run on; None: a LocalCluster
     of ``workers`` processes."""
@@ -213,7 +213,7 @@ def run_spec(
     bad run: :meth:`TeamRun.run` turns a failure into an "error" record. ``start_topic``:
     announce the start on this dask event topic, so the client can count a run started
     again after its worker died."""
-    from rgx.render import overlap_image
+    from rgx.recording.render import overlap_image
 
     attempt = uuid.uuid4().hex
     if start_topic is not None:

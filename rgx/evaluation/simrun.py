@@ -1,7 +1,7 @@
 """The fast, deterministic benchmark mode: a whole team in one process on a simulated clock.
 
 The same :class:`~rgx.center.CenterCore`, :class:`~rgx.client.ClientCore`, planner
-(:func:`rgx.planjob.run_plan`) and :class:`~rgx.sim_world.WorldSim` as the live team; only
+(:func:`rgx.node.planjob.run_plan`) and :class:`~rgx.sim_world.WorldSim` as the live team; only
 the transport and the clock differ. Messages go from core to core directly and at once
 (the live team's runners only parse them and check their keys), and simulated time
 advances in steps of ``step_s``, or to the moment a plan's result is due, whichever comes
@@ -50,8 +50,8 @@ from rgx.evaluation.records import (
 )
 from rgx.evaluation.reference import reference_time_s
 from rgx.maps import resolve_map
-from rgx.node import PlanningCore, deliver_plan
-from rgx.planjob import PlanOutcome, PlanRequest, run_plan
+from rgx.node.planjob import PlanOutcome, PlanRequest, run_plan
+from rgx.node.serving import PlanningCore, deliver_plan
 from rgx.protocol import (
     GLOBAL,
     CenterStatus,
@@ -641,14 +641,14 @@ def latency(values_ms: list[float]) -> Latency | None:
 
 def run_once(spec: RunSpec, arena: Arena | None = None, record: Path | None = None) -> RunResult:
     """Run ``spec`` (building its arena unless given); ``record``: write the run as an MCAP
-    file there (see :mod:`rgx.record`), with the center's log."""
+    file there (see :mod:`rgx.recording.record`), with the center's log."""
     arena = arena or make_arena(spec)
     if record is None:
         return TeamRun(spec, arena).run()
     import foxglove
 
-    from rgx.node import forward_logs
-    from rgx.record import METADATA_NAME, Recorder, open_recording
+    from rgx.node.serving import forward_logs
+    from rgx.recording.record import METADATA_NAME, Recorder, open_recording
 
     context = foxglove.Context()
     with open_recording(record, context, overwrite=True) as writer:

@@ -1,4 +1,7 @@
-"""Maps: ROS map_server files and the built-in simulation environments."""
+"""Maps: ROS map_server files and the built-in simulation environments.
+
+May import: rgx.maps, rgx.algo, rgx.fileio.
+"""
 
 from rgx.maps.builtin import (
     BUILTIN_MAPS,

@@ -6,7 +6,7 @@ import asyncio
 
 import pytest
 
-from rgx.bus import InMemoryHub, Sample, Subscription, key_matches
+from rgx.transport.bus import InMemoryHub, Sample, Subscription, key_matches
 
 TIMEOUT_S = 2.0
 

@@ -1,6 +1,6 @@
-"""A secure team (rgx.secure) over real Zenoh sessions on loopback TLS: the right identities
-exchange messages on their own keys; a robot's forged messages, subscriptions and tokens are
-dropped at the router; sessions without valid credentials cannot open at all.
+"""A secure team (rgx.transport.secure) over real Zenoh sessions on loopback TLS: the right
+identities exchange messages on their own keys; a robot's forged messages, subscriptions and
+tokens are dropped at the router; sessions without valid credentials cannot open at all.
 
 Every negative check has a positive control: a legitimate message on the same key reaches
 the same subscriber, and the forger's own later message on an allowed key arrives (so the
@@ -24,8 +24,15 @@ from typing import Any
 import pytest
 import pytest_asyncio
 
-from rgx.bus import Sample, Subscription, ZenohBus, ZenohConfig, ZenohOpenError, serve_router
-from rgx.secure import (
+from rgx.transport.bus import (
+    Sample,
+    Subscription,
+    ZenohBus,
+    ZenohConfig,
+    ZenohOpenError,
+    serve_router,
+)
+from rgx.transport.secure import (
     ROBOT_GRANT,
     ROLE_GRANTS,
     SecureSetup,

@@ -18,7 +18,8 @@ from pathlib import Path
 import pytest
 import pytest_asyncio
 
-from rgx.bus import (
+from rgx.protocol import Keys, Pose, encode
+from rgx.transport.bus import (
     Sample,
     Subscription,
     ZenohBus,
@@ -26,7 +27,6 @@ from rgx.bus import (
     ZenohOpenError,
     serve_router,
 )
-from rgx.protocol import Keys, Pose, encode
 
 REPO = Path(__file__).resolve().parents[2]
 PROBE = b"probe"
@@ -412,7 +412,7 @@ async def test_serve_router_holds_its_token_until_stopped(endpoint: str) -> None
 
 CHILD = """
 import asyncio, sys
-from rgx.bus import ZenohBus, ZenohConfig
+from rgx.transport.bus import ZenohBus, ZenohConfig
 
 async def main() -> None:
     bus = await ZenohBus.open(ZenohConfig(connect=(sys.argv[1],), lease_ms=1000))
@@ -475,7 +475,7 @@ async def test_frozen_process_token_vanishes_at_lease_expiry(net: Net) -> None:
 
 EXITING_CHILD = """
 import asyncio, sys
-from rgx.bus import ZenohBus, ZenohConfig
+from rgx.transport.bus import ZenohBus, ZenohConfig
 
 async def main() -> None:
     try:  # an open abandoned while it waits for a router that never comes

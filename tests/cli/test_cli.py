@@ -240,7 +240,7 @@ async def test_rogue_publishes_over_zenoh_and_prints_a_summary(tmp_path):
     import sys
     import tempfile
 
-    from rgx.bus import ZenohBus, ZenohConfig
+    from rgx.transport.bus import ZenohBus, ZenohConfig
 
     with tempfile.TemporaryDirectory(prefix="rgx-") as short:  # a socket path is short
         endpoint = f"unixsock-stream/{short}/router.sock"

@@ -23,7 +23,13 @@ from rgx.evaluation.report import (
     write_report,
     write_runs,
 )
-from rgx.render import OVERLAP_RGB, OVERLAP_ROBOT_RGB, ROBOT_RGB, UNKNOWN_RGB, overlap_image
+from rgx.recording.render import (
+    OVERLAP_RGB,
+    OVERLAP_ROBOT_RGB,
+    ROBOT_RGB,
+    UNKNOWN_RGB,
+    overlap_image,
+)
 
 
 def rec(

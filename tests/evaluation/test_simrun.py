@@ -12,7 +12,7 @@ from rgx.algo.grid import OccupancyGrid
 from rgx.evaluation.simrun import RunSpec, TeamRun, make_arena, run_once
 from rgx.maps import save_map
 from rgx.maps.mapserver import start_pose_comment
-from rgx.planjob import PlanOutcome, PlanRequest, run_plan
+from rgx.node.planjob import PlanOutcome, PlanRequest, run_plan
 
 
 @pytest.fixture(scope="module")

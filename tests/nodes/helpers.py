@@ -8,8 +8,7 @@ import numpy as np
 
 from rgx.algo.grid import OccupancyGrid
 from rgx.algo.rrg import RRG, RRGParams
-from rgx.bus import Bus
-from rgx.planjob import PlanOutcome, PlanRequest, RobotPart
+from rgx.node.planjob import PlanOutcome, PlanRequest, RobotPart
 from rgx.protocol import (
     Command,
     GridPayload,
@@ -21,6 +20,7 @@ from rgx.protocol import (
     Subtask,
     encode,
 )
+from rgx.transport.bus import Bus
 
 
 def open_room(rows: int = 40, cols: int = 60) -> OccupancyGrid:

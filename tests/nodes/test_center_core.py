@@ -275,7 +275,7 @@ def test_rgx_sends_region_subtasks_and_keeps_its_replan_interval():
 def test_a_plan_the_protocol_rejects_is_retried_not_fatal():
     from dataclasses import replace
 
-    from rgx.node import deliver_plan
+    from rgx.node.serving import deliver_plan
 
     core = ready_core()
     core.on_command(Command(kind="start"), 0.0)
@@ -290,7 +290,7 @@ def test_a_plan_the_protocol_rejects_is_retried_not_fatal():
 
 
 def test_a_bug_in_the_core_is_raised_not_retried_as_a_failed_plan(monkeypatch):
-    from rgx.node import deliver_plan
+    from rgx.node.serving import deliver_plan
 
     core = ready_core()
     core.on_command(Command(kind="start"), 0.0)

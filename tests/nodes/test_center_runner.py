@@ -7,10 +7,10 @@ from collections.abc import Callable
 
 import pytest
 
-from rgx.bus import InMemoryHub, Subscription
 from rgx.center import CenterCore, CenterSettings, run_center
-from rgx.planjob import PlanOutcome, PlanRequest
+from rgx.node.planjob import PlanOutcome, PlanRequest
 from rgx.protocol import Command, DropCounter, Keys, Subtask, decode, encode
+from rgx.transport.bus import InMemoryHub, Subscription
 
 from .helpers import fake_outcome, map_msg, open_room, pose, progress
 

@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 
 from rgx.algo.bounds import observable_mask
-from rgx.bus import InMemoryBus, InMemoryHub, QueuePolicy, Subscription
 from rgx.center import CenterCore, CenterSettings, run_center
 from rgx.client import ClientCore, ClientSettings, run_client
 from rgx.maps import builtin_map
 from rgx.protocol import CenterStatus, DropCounter, Keys, decode
 from rgx.sim_world import SimSettings, WorldSim, run_sim
+from rgx.transport.bus import InMemoryBus, InMemoryHub, QueuePolicy, Subscription
 
 from .helpers import start_when_up
 

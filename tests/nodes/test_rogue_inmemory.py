@@ -1,5 +1,5 @@
 """A whole team on the in-memory bus finishes its exploration while a rogue node publishes
-garbage on every key and floods one robot's pose key (see rgx.rogue)."""
+garbage on every key and floods one robot's pose key (see rgx.tools.rogue)."""
 
 from __future__ import annotations
 
@@ -12,13 +12,13 @@ import pytest
 
 from rgx.algo.bounds import observable_mask
 from rgx.algo.grid import OccupancyGrid
-from rgx.bus import InMemoryHub
 from rgx.center import CenterCore, CenterSettings, run_center
 from rgx.client import ClientCore, ClientSettings, run_client
 from rgx.maps import builtin_map
 from rgx.protocol import CenterStatus, DropCounter, Keys, ProtocolError, decode
-from rgx.rogue import KINDS, RogueStats, run_rogue
 from rgx.sim_world import SimSettings, SimStats, WorldSim, run_sim
+from rgx.tools.rogue import KINDS, RogueStats, run_rogue
+from rgx.transport.bus import InMemoryHub
 
 from .helpers import start_when_up
 

@@ -9,13 +9,13 @@ import time
 import numpy as np
 import pytest
 
-from rgx.bus import InMemoryHub
 from rgx.center import CenterCore, CenterSettings, run_center
 from rgx.client import ClientCore, ClientSettings, run_client
 from rgx.maps import builtin_map
-from rgx.planjob import PlanOutcome, PlanRequest, run_plan
+from rgx.node.planjob import PlanOutcome, PlanRequest, run_plan
 from rgx.protocol import Command, Keys, Pose, decode, encode
 from rgx.sim_world import SimSettings, WorldSim, run_sim
+from rgx.transport.bus import InMemoryHub
 
 from .helpers import start_when_up
 

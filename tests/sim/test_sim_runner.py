@@ -9,7 +9,6 @@ from typing import TypeVar
 import pytest
 
 from rgx.algo.grid import grid_from_strings
-from rgx.bus import InMemoryBus, InMemoryHub, Subscription
 from rgx.protocol import (
     Clock,
     Command,
@@ -23,6 +22,7 @@ from rgx.protocol import (
 )
 from rgx.protocol import Keys as K
 from rgx.sim_world import SimSettings, SimStats, WorldSim, run_sim
+from rgx.transport.bus import InMemoryBus, InMemoryHub, Subscription
 
 M = TypeVar("M", bound=Message)
 

@@ -1,4 +1,4 @@
-"""Export a recording (an MCAP file of :mod:`rgx.record`) as a ROS 2 bag.
+"""Export a recording (an MCAP file of :mod:`rgx.recording.record`) as a ROS 2 bag.
 
 :func:`export_rosbag` turns the map, the robots' poses and their trajectories into the
 standard ROS 2 messages, so ``ros2 bag play``, RViz and Nav2 tools can use a run:
@@ -56,7 +56,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.stores import ros2_humble as ros2
 
 from rgx.protocol import valid_robot_id
-from rgx.record import (
+from rgx.recording.record import (
     FRAME,
     TOPIC_MAP,
     RecordingError,
@@ -157,7 +157,7 @@ def export_rosbag(recording: Path, out: Path) -> RosExportStats:
     ``out`` and renamed to ``out`` at the end, so a failure leaves nothing behind.
 
     Args:
-        recording: an MCAP file written by :mod:`rgx.record`.
+        recording: an MCAP file written by :mod:`rgx.recording.record`.
         out: the bag folder to create; its parent folder must exist.
 
     Returns:

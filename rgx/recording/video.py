@@ -1,4 +1,4 @@
-"""Videos of recordings: a run's MCAP file (see :mod:`rgx.record`) as a GIF or an MP4.
+"""Videos of recordings: a run's MCAP file (see :mod:`rgx.recording.record`) as a GIF or an MP4.
 
 :func:`render_recording` reads the recording once, in log-time order, and draws a frame
 every ``speedup / fps`` simulated seconds (the last one at the end of the recording): the
@@ -39,7 +39,7 @@ import numpy as np
 import numpy.typing as npt
 from PIL import Image, ImageDraw
 
-from rgx.record import (
+from rgx.recording.record import (
     TOPIC_MAP,
     TOPIC_REGIONS,
     TOPIC_STATS,
@@ -51,8 +51,10 @@ from rgx.record import (
     robot_colour,
     topic_robot,
 )
-from rgx.record import find_recording as find_recording  # (also rgx.animate.find_recording)
-from rgx.render import FREE_RGB, OCCUPIED_RGB, ROBOT_RGB, UNKNOWN_RGB, _font
+from rgx.recording.record import (
+    find_recording as find_recording,  # (also rgx.recording.video.find_recording)
+)
+from rgx.recording.render import FREE_RGB, OCCUPIED_RGB, ROBOT_RGB, UNKNOWN_RGB, _font
 
 log = logging.getLogger("rgx.animate")
 
@@ -108,9 +110,9 @@ def render_recording(
     about :data:`TARGET_SIDE_PX`). At most ``max_frames`` frames: a longer run is shown
     faster. The video is written next to ``out`` and moved there when complete.
 
-    ValueError for a bad argument, :class:`rgx.record.RecordingError` (a ValueError) for an
-    unusable recording (corrupt, empty, no ``/map``), FileNotFoundError for a missing one,
-    RuntimeError if ffmpeg is missing or fails.
+    ValueError for a bad argument, :class:`rgx.recording.record.RecordingError` (a
+    ValueError) for an unusable recording (corrupt, empty, no ``/map``), FileNotFoundError
+    for a missing one, RuntimeError if ffmpeg is missing or fails.
     """
     started = time.perf_counter()
     out = Path(out)

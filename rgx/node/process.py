@@ -10,7 +10,7 @@ import signal
 import sys
 from collections.abc import Awaitable, Callable
 
-from rgx.bus import Bus, ZenohBus, ZenohConfig, ZenohOpenError
+from rgx.transport.bus import Bus, ZenohBus, ZenohConfig, ZenohOpenError
 
 log = logging.getLogger("rgx.runtime")
 

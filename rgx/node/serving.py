@@ -20,8 +20,7 @@ from typing import Any, Protocol
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from rgx.algo.settings import Objective, PlannerSettings
-from rgx.bus import Bus, Subscription
-from rgx.planjob import PlanOutcome, PlanRequest
+from rgx.node.planjob import PlanOutcome, PlanRequest
 from rgx.protocol import (
     MAX_LOG_CHARS,
     Clock,
@@ -31,6 +30,7 @@ from rgx.protocol import (
     ProtocolError,
     encode,
 )
+from rgx.transport.bus import Bus, Subscription
 
 log = logging.getLogger("rgx.node")
 

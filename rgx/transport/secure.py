@@ -20,11 +20,11 @@ checked on what the router receives); an explicit deny wins over an allow. A den
 message or declaration is dropped silently at the router.
 
 Each generated configuration is a ``//`` comment header followed by plain JSON (valid JSON5)
-and composes with :class:`rgx.bus.ZenohConfig`: ``ZenohConfig(config_file=...)`` keeps the
+and composes with :class:`rgx.transport.bus.ZenohConfig`: ``ZenohConfig(config_file=...)`` keeps the
 TLS, authentication and access-control sections and only writes the mode, endpoints, lease,
 scouting and queue settings over them. Every file names its certificates by absolute path.
 
-``python -m rgx.secure FOLDER --robots r1,r2 --port 7447 --host 192.168.1.10`` writes the
+``python -m rgx.transport.secure FOLDER --robots r1,r2 --port 7447 --host 192.168.1.10`` writes the
 same files for a deployment on several machines (see deploy/README.md).
 """
 
@@ -422,7 +422,10 @@ def _bracketed(host: str) -> str:
 
 
 def _json5(conf: Mapping[str, Any], what: str) -> bytes:
-    header = f"// Zenoh configuration: {what}.\n// Written by rgx.secure; see deploy/README.md.\n"
+    header = (
+        f"// Zenoh configuration: {what}.\n"
+        "// Written by rgx.transport.secure; see deploy/README.md.\n"
+    )
     return (header + json.dumps(conf, indent=2) + "\n").encode()
 
 
@@ -436,9 +439,10 @@ def _write(path: Path, data: bytes, *, secret: bool) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m rgx.secure``: write a secure setup and say which process gets what."""
+    """``python -m rgx.transport.secure``: write a secure setup and say which process gets what."""
     parser = argparse.ArgumentParser(
-        prog="python -m rgx.secure", description="Write TLS credentials and Zenoh configs."
+        prog="python -m rgx.transport.secure",
+        description="Write TLS credentials and Zenoh configs.",
     )
     parser.add_argument("folder", type=Path, help="new (or empty) folder for the files")
     parser.add_argument(

@@ -43,7 +43,6 @@ import msgpack
 import numpy as np
 
 from rgx.algo.grid import OccupancyGrid
-from rgx.bus import Bus
 from rgx.protocol import (
     GLOBAL,
     MAX_LOG_CHARS,
@@ -67,6 +66,7 @@ from rgx.protocol import (
     robot_of,
     valid_robot_id,
 )
+from rgx.transport.bus import Bus
 
 KINDS: Final = (
     "random_bytes",

@@ -85,7 +85,6 @@ from foxglove.messages import (
 from foxglove.websocket import ServerListener, WebSocketServer
 
 from rgx.algo.grid import BoolArray, OccupancyGrid, merge_grids
-from rgx.bus import Bus, Sample
 from rgx.protocol import (
     GLOBAL,
     CenterStatus,
@@ -100,7 +99,8 @@ from rgx.protocol import (
     robot_of,
 )
 from rgx.protocol import Pose as PoseMsg
-from rgx.render import FREE_RGB, OCCUPIED_RGB, ROBOT_RGB, UNKNOWN_RGB
+from rgx.recording.render import FREE_RGB, OCCUPIED_RGB, ROBOT_RGB, UNKNOWN_RGB
+from rgx.transport.bus import Bus, Sample
 
 log = logging.getLogger("rgx.record")
 

@@ -1,0 +1,8 @@
+"""The transport: the :class:`~rgx.transport.bus.Bus` interface with its Zenoh and
+in-memory implementations (``bus``), and the TLS credentials and router access rules of a
+secure deployment (``secure``).
+
+``rgx.transport.bus`` is the only module of rgx that imports zenoh.
+
+May import: rgx.transport, rgx.protocol, rgx.fileio.
+"""
