@@ -693,23 +693,22 @@ async def run_center(
         async for s in maps:
             if s.key == Keys.MAPS_GLOBAL:
                 continue
-            msg = drops.parse(s.key, s.payload, MapUpdate)
-            if msg is None:
-                continue
-            if mine(s.key, msg.source):
+            msg = drops.sample(s.key, s.payload, MapUpdate)
+            if msg is not None and member(s.key, msg.source):
                 core.on_map(msg, clock.t)
 
-    def mine(key: str, robot: str) -> bool:
-        """A message about a robot must come on that robot's key."""
-        if robot_of(key) == robot and robot in core.views:
+    def member(key: str, robot: str) -> bool:
+        """A message about a robot (on its own key: :meth:`DropCounter.sample`) counts
+        only for a robot of the team."""
+        if robot in core.views:
             return True
         drops.drop(key, f"not a team robot's key: message for {robot}")
         return False
 
     async def read_poses() -> None:
         async for s in poses:
-            msg = drops.parse(s.key, s.payload, Pose)
-            if msg is None or not mine(s.key, msg.robot):
+            msg = drops.sample(s.key, s.payload, Pose)
+            if msg is None or not member(s.key, msg.robot):
                 continue
             if core.merged is not None and not on_map(core.merged, msg.x, msg.y):
                 drops.drop(s.key, f"pose outside the map: ({msg.x:.1f}, {msg.y:.1f})")
@@ -718,13 +717,13 @@ async def run_center(
 
     async def read_progress() -> None:
         async for s in progress:
-            msg = drops.parse(s.key, s.payload, Progress)
-            if msg is not None and mine(s.key, msg.robot):
+            msg = drops.sample(s.key, s.payload, Progress)
+            if msg is not None and member(s.key, msg.robot):
                 core.on_progress(msg, clock.t)
 
     async def read_commands() -> None:
         async for s in commands:
-            msg = drops.parse(s.key, s.payload, Command)
+            msg = drops.sample(s.key, s.payload, Command)
             if msg is not None:
                 core.on_command(msg, clock.t)
                 if core.state == "stopped":

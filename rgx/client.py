@@ -642,8 +642,8 @@ async def run_client(
             source = robot_of(s.key)
             if source is None or source == me:
                 continue  # the merged map and our own come on their own subscriptions
-            msg = drops.parse(s.key, s.payload, MapUpdate)
-            if msg is not None and msg.source == source:
+            msg = drops.sample(s.key, s.payload, MapUpdate)
+            if msg is not None:
                 core.on_map(msg, clock.t)
 
     async def read_goals() -> None:
@@ -651,25 +651,25 @@ async def run_client(
             robot = robot_of(s.key)
             if robot is None or robot == me:
                 continue
-            msg = drops.parse(s.key, s.payload, NavGoal)
-            if msg is not None and msg.robot == robot:
+            msg = drops.sample(s.key, s.payload, NavGoal)
+            if msg is not None:
                 core.on_other_goal(msg, clock.t)
 
     async def read_subtasks() -> None:
         async for s in subtasks:
-            msg = drops.parse(s.key, s.payload, Subtask)
+            msg = drops.sample(s.key, s.payload, Subtask)
             if msg is not None:
                 send(core.on_subtask(msg, clock.t))
 
-    async def read_maps(sub_: Subscription, source: str) -> None:
+    async def read_maps(sub_: Subscription) -> None:
         async for s in sub_:
-            msg = drops.parse(s.key, s.payload, MapUpdate)
-            if msg is not None and msg.source == source:
+            msg = drops.sample(s.key, s.payload, MapUpdate)
+            if msg is not None:
                 core.on_map(msg, clock.t)
 
     async def read_poses() -> None:
         async for s in poses:
-            msg = drops.parse(s.key, s.payload, Pose)
+            msg = drops.sample(s.key, s.payload, Pose)
             if msg is None:
                 continue
             if core.view is not None and not on_map(core.view, msg.x, msg.y):
@@ -679,13 +679,13 @@ async def run_client(
 
     async def read_results() -> None:
         async for s in results:
-            msg = drops.parse(s.key, s.payload, NavResult)
+            msg = drops.sample(s.key, s.payload, NavResult)
             if msg is not None:
                 send(core.on_nav_result(msg, clock.t))
 
     async def read_commands() -> None:
         async for s in commands:
-            msg = drops.parse(s.key, s.payload, Command)
+            msg = drops.sample(s.key, s.payload, Command)
             if msg is None:
                 continue
             if msg.kind == "stop":
@@ -698,8 +698,8 @@ async def run_client(
         bus,
         readers=(
             read_subtasks,
-            lambda: read_maps(global_maps, GLOBAL),
-            lambda: read_maps(own_maps, me),
+            lambda: read_maps(global_maps),
+            lambda: read_maps(own_maps),
             read_poses,
             read_results,
             read_commands,

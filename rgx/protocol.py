@@ -5,7 +5,9 @@ fields...}``. Grids and masks travel zlib-compressed with their shape and geomet
 as lists of numbers. :func:`decode` raises :class:`ProtocolError` for anything that does
 not validate; :class:`DropCounter` turns those into a count and one log line per kind.
 
-Key expressions (relative to the team's Zenoh namespace):
+Key expressions (relative to the team's Zenoh namespace); :data:`TOPICS` is the same table
+as data, and :meth:`DropCounter.sample` the one way in that holds a sample to it (the type
+for its key, and the robot the key names):
 
 =====================  ==========================  ==========================
 key                    message                     published by
@@ -34,6 +36,7 @@ import math
 import time
 import zlib
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Annotated, Any, ClassVar, Final, Literal, TypeVar
 
 import msgpack
@@ -550,6 +553,44 @@ def robot_of(key: str) -> str | None:
     return last if valid_robot_id(last) else None
 
 
+@dataclass(frozen=True)
+class Topic:
+    """What one kind of key carries: its message type, and the field that must name the
+    same robot (or node) as the key's last chunk."""
+
+    key: str
+    """An exact key, or a prefix and ``*`` for one chunk (``pose/*``)."""
+    type: type[Message]
+    names: str | None = None
+
+    def matches(self, key: str) -> bool:
+        if not self.key.endswith("*"):
+            return key == self.key
+        prefix = self.key[:-1]
+        rest = key[len(prefix) :]
+        return key.startswith(prefix) and rest != "" and "/" not in rest
+
+
+TOPICS: Final[tuple[Topic, ...]] = (
+    Topic(Keys.CLOCK, Clock),
+    Topic(Keys.CMD, Command),
+    Topic(Keys.STATUS, CenterStatus),
+    Topic(Keys.MAPS_ALL, MapUpdate, "source"),  # maps/global carries source "global"
+    Topic(Keys.POSE_ALL, Pose, "robot"),
+    Topic(Keys.PROGRESS_ALL, Progress, "robot"),
+    Topic(Keys.SUBTASK_ALL, Subtask, "robot"),
+    Topic(Keys.NAV_GOAL_ALL, NavGoal, "robot"),
+    Topic(Keys.NAV_RESULT_ALL, NavResult, "robot"),
+    Topic(Keys.LOG_ALL, LogLine, "node"),
+)
+
+
+def topic_of(key: str) -> Topic | None:
+    """The entry of :data:`TOPICS` for ``key``; None for a key that carries no message
+    (liveliness tokens) or no key of rgx."""
+    return next((t for t in TOPICS if t.matches(key)), None)
+
+
 # -- dropping bad input --------------------------------------------------------------------
 
 
@@ -600,3 +641,38 @@ class DropCounter:
         except ProtocolError as exc:
             self.drop(key, exc.problem)
             return None
+
+    def sample(self, key: str, payload: bytes, expected: type[M]) -> M | None:
+        """The one way in for a sample off the bus: the message ``key`` carries, if it is an
+        ``expected``, validates, and names the robot (or node) of its key; otherwise None,
+        counted and maybe logged."""
+        topic = topic_of(key)
+        if topic is None or topic.type is not expected:
+            self.drop(key, f"wrong key: no {expected.TYPE} message comes on {key}")
+            return None
+        msg = self.parse(key, payload, expected)
+        return msg if msg is not None and self.on_its_key(key, msg) else None
+
+    def any_sample(self, key: str, payload: bytes) -> Message | None:
+        """:meth:`sample` for whatever message ``key`` carries (a monitor, a recorder); None,
+        and nothing counted, for a key that carries no message."""
+        topic = topic_of(key)
+        if topic is None:
+            return None
+        msg = self.parse(key, payload, topic.type)
+        return msg if msg is not None and self.on_its_key(key, msg) else None
+
+    def on_its_key(self, key: str, msg: Message) -> bool:
+        """Whether ``msg`` may come on ``key`` (its type, and the robot or node it names);
+        a message that may not is counted. The check of :meth:`sample` for a message that
+        was never bytes (the benchmark routes objects)."""
+        topic = topic_of(key)
+        if topic is None or not isinstance(msg, topic.type):
+            self.drop(key, f"wrong key: no {msg.TYPE} message comes on {key}")
+            return False
+        if topic.names is not None:
+            named = getattr(msg, topic.names)
+            if named != key.rsplit("/", 1)[-1]:
+                self.drop(key, f"key mismatch: {msg.TYPE} message for {named}")
+                return False
+        return True

@@ -56,7 +56,6 @@ from rgx.protocol import (
     NavStatus,
     Pose,
     encode,
-    robot_of,
     valid_robot_id,
 )
 from rgx.transport.bus import Bus, Subscription
@@ -909,11 +908,8 @@ class _SimRunner:
             sample = await sub.get(wait_s=_POLL_S)
             if sample is None:
                 continue
-            goal = self.drops.parse(sample.key, sample.payload, NavGoal)
+            goal = self.drops.sample(sample.key, sample.payload, NavGoal)
             if goal is None:
-                continue
-            if robot_of(sample.key) != goal.robot:
-                self.drops.drop(sample.key, f"key robot mismatch: goal for {goal.robot}")
                 continue
             async with self.core:
                 t0 = time.perf_counter()
@@ -931,7 +927,7 @@ class _SimRunner:
             sample = await sub.get(wait_s=_POLL_S)
             if sample is None:
                 continue
-            msg = self.drops.parse(sample.key, sample.payload, MapUpdate)
+            msg = self.drops.sample(sample.key, sample.payload, MapUpdate)
             if msg is None:
                 continue
             if msg.source != GLOBAL or not self.sim.share_map(msg.grid.to_grid()):
@@ -955,7 +951,7 @@ class _SimRunner:
             sample = await sub.get(wait_s=_POLL_S)
             if sample is None:
                 continue
-            cmd = self.drops.parse(sample.key, sample.payload, Command)
+            cmd = self.drops.sample(sample.key, sample.payload, Command)
             if cmd is not None and cmd.kind == "stop":
                 log.info("stop command from %s", cmd.issued_by)
                 self.stopped_by = "command"

@@ -63,7 +63,6 @@ from rgx.protocol import (
     Pose,
     Progress,
     encode,
-    robot_of,
 )
 
 log = logging.getLogger("rgx.team")
@@ -206,28 +205,18 @@ class Monitor:
         st = self.keys[kind]
         st.messages += 1
         st.bytes += len(s.payload)
-        if s.key == Keys.CLOCK:
-            c = self.drops.parse(s.key, s.payload, Clock)
-            if c is not None:
-                self.sim_t = max(self.sim_t, c.t)
-            return c
-        if s.key == Keys.STATUS:
-            status = self.drops.parse(s.key, s.payload, CenterStatus)
-            self._status(status)
-            return status
-        if s.key.startswith("pose/"):
-            pose = self.drops.parse(s.key, s.payload, Pose)
-            self._pose(pose)
-            return pose
-        if s.key.startswith("progress/"):
-            progress = self.drops.parse(s.key, s.payload, Progress)
-            self._progress(progress)
-            return progress
-        if s.key.startswith("maps/"):
-            update = self.drops.parse(s.key, s.payload, MapUpdate)
-            self._map(s.key, update)
-            return update
-        return None
+        msg = self.drops.any_sample(s.key, s.payload)
+        if isinstance(msg, Clock):
+            self.sim_t = max(self.sim_t, msg.t)
+        elif isinstance(msg, CenterStatus):
+            self._status(msg)
+        elif isinstance(msg, Pose):
+            self._pose(msg)
+        elif isinstance(msg, Progress):
+            self._progress(msg)
+        elif isinstance(msg, MapUpdate):
+            self._map(msg)
+        return msg
 
     def _status(self, msg: CenterStatus | None) -> None:
         if msg is None:
@@ -267,7 +256,7 @@ class Monitor:
             tr.plans = msg.plans
             tr.plan_ms.append(msg.last_plan_ms)
 
-    def _map(self, key: str, msg: MapUpdate | None) -> None:
+    def _map(self, msg: MapUpdate | None) -> None:
         if msg is None:
             return
         grid = msg.grid.to_grid()
@@ -275,7 +264,7 @@ class Monitor:
             return
         if msg.source == GLOBAL:
             self.global_map = grid
-        elif msg.source in self.tracks and robot_of(key) == msg.source:
+        elif msg.source in self.tracks:
             self.tracks[msg.source].local_map = grid
         else:
             return

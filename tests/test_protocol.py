@@ -20,6 +20,7 @@ from rgx.maps import builtin_map
 from rgx.protocol import (
     MAX_PAYLOAD_BYTES,
     MESSAGE_TYPES,
+    TOPICS,
     CenterStatus,
     Clock,
     Command,
@@ -37,6 +38,7 @@ from rgx.protocol import (
     Subtask,
     decode,
     encode,
+    topic_of,
 )
 
 SMALL_GRID = grid_from_strings(
@@ -421,3 +423,72 @@ def test_drop_counter_logs_again_after_its_window(caplog: pytest.LogCaptureFixtu
     assert counter.counts == {"cmd: bad": 3}
     messages = [r.getMessage() for r in caplog.records]
     assert [m.endswith(f"{i} of this kind so far") for i, m in enumerate(messages, 1)] == [True] * 3
+
+
+# -- the topic table: one way in -------------------------------------------------------------
+
+KEY_OF: dict[type[Message], str] = {
+    Clock: "clock",
+    MapUpdate: "maps/global",
+    Pose: "pose/r1",
+    NavGoal: "nav/goal/r2",
+    NavResult: "nav/result/r2",
+    Subtask: "subtask/robot_7",
+    Progress: "progress/r1",
+    Command: "cmd",
+    CenterStatus: "status/center",
+    LogLine: "log/center",
+}
+
+
+def test_every_message_type_has_its_key_in_the_topic_table():
+    assert {t.type for t in TOPICS} == set(MESSAGE_TYPES.values()) == set(KEY_OF)
+    for cls, key in KEY_OF.items():
+        topic = topic_of(key)
+        assert topic is not None and topic.type is cls, key
+    for key in ("alive/client/r1", "pose", "pose/r1/x", "nav/r1", "maps/", "clocks", ""):
+        assert topic_of(key) is None, key
+
+
+@pytest.mark.parametrize("cls", list(KEY_OF))
+def test_a_message_on_its_own_key_comes_through(cls):
+    drops = DropCounter()
+    msg = EXAMPLES[cls]
+    got, anything = (
+        drops.sample(KEY_OF[cls], encode(msg), cls),
+        drops.any_sample(KEY_OF[cls], encode(msg)),
+    )
+    assert got is not None and anything is not None
+    assert encode(got) == encode(anything) == encode(msg)
+    assert drops.on_its_key(KEY_OF[cls], msg)
+    assert drops.total == 0
+
+
+def test_a_message_about_another_robot_than_its_key_is_dropped_and_counted():
+    drops = DropCounter()
+    pose = EXAMPLES[Pose]  # robot r1
+    assert drops.sample("pose/r2", encode(pose), Pose) is None
+    assert drops.any_sample("pose/r2", encode(pose)) is None
+    assert not drops.on_its_key("pose/r2", pose)
+    subtask = EXAMPLES[Subtask]  # robot robot_7: a robot's subtask on another's key
+    assert drops.sample("subtask/r1", encode(subtask), Subtask) is None
+    merged = EXAMPLES[MapUpdate]  # source global: not a robot's own map
+    assert drops.sample("maps/r1", encode(merged), MapUpdate) is None
+    own = MapUpdate(source="r1", seq=0, t=0.0, grid=GridPayload.from_grid(SMALL_GRID))
+    assert drops.sample("maps/global", encode(own), MapUpdate) is None
+    got = drops.sample("maps/r1", encode(own), MapUpdate)
+    assert got is not None and encode(got) == encode(own)
+    assert drops.total == 6
+    assert set(drops.counts) == {f"{k}: key mismatch" for k in ("pose", "subtask", "maps")}
+
+
+def test_a_message_on_a_key_of_another_type_is_dropped_and_counted():
+    drops = DropCounter()
+    pose = EXAMPLES[Pose]
+    assert drops.sample("progress/r1", encode(pose), Pose) is None  # not a progress key
+    assert drops.sample("progress/r1", encode(pose), Progress) is None  # payload of a pose
+    assert not drops.on_its_key("progress/r1", pose)
+    assert not drops.on_its_key("alive/client/r1", pose)
+    assert drops.any_sample("alive/client/r1", b"1") is None  # no message: not counted
+    assert drops.total == 4
+    assert drops.counts["progress: wrong key"] == 2

@@ -254,8 +254,9 @@ def test_garbage_on_the_bus_is_dropped_and_counted(tmp_path: Path) -> None:
                                                       odometry_m=0))))  # fmt: skip
         rec.feed_sample(Sample("nav/result/r1", b"ignored: not recorded"))
         rec.finish()
-    assert rec.drops.total == 2
-    assert rec.stats.messages == {}  # the pose of r1 on r2's key is not r2's (nor r1's)
+    # bad bytes, a pose on a map key, and r1's pose on r2's key: each dropped and counted
+    assert rec.drops.total == 3
+    assert rec.stats.messages == {}
 
 
 def test_a_recording_is_never_left_half_written(tmp_path: Path) -> None:

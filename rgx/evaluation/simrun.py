@@ -56,6 +56,7 @@ from rgx.protocol import (
     GLOBAL,
     CenterStatus,
     Command,
+    DropCounter,
     GridPayload,
     Keys,
     MapUpdate,
@@ -300,12 +301,18 @@ class TeamRun:
         self.dry_s = 0.0
         self._last_sample: tuple[float, BoolArray, dict[str, float]] | None = None
         self._footprint_m2 = math.pi * spec.robot_radius_m**2
+        self.drops = DropCounter(log)
+        """Messages a core sent on a key that may not carry them (a bug; none expected)."""
 
     # -- message routing ------------------------------------------------------------------
     def _route(self, out: Iterable[Out]) -> None:
+        """Deliver each message, held to its key as a live receiver holds a sample (see
+        :meth:`DropCounter.sample`): the cores never go through bytes here."""
         todo = list(out)
         while todo:
             key, msg = todo.pop(0)
+            if not self.drops.on_its_key(key, msg):
+                continue
             if self.observer is not None:
                 self.observer(key, msg)
             todo.extend(self._deliver(msg))

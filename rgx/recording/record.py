@@ -96,7 +96,7 @@ from rgx.protocol import (
     NavGoal,
     Progress,
     Subtask,
-    robot_of,
+    topic_of,
 )
 from rgx.protocol import Pose as PoseMsg
 from rgx.recording.render import FREE_RGB, OCCUPIED_RGB, ROBOT_RGB, UNKNOWN_RGB
@@ -362,34 +362,31 @@ class Recorder:
     # -- input ----------------------------------------------------------------------------
     def feed_sample(self, s: Sample, decoded: Message | None = None) -> None:
         """A sample off the bus; ``decoded``: its message if the caller decoded it already."""
-        expected = _EXPECTED.get(s.key.split("/", 1)[0])
-        if s.key.startswith("nav/"):
-            expected = NavGoal if s.key.startswith("nav/goal/") else None
-        if expected is None:
+        topic = topic_of(s.key)
+        if topic is None or topic.type not in _RECORDED:
             return
-        msg = decoded if isinstance(decoded, expected) else None
+        msg = decoded if isinstance(decoded, topic.type) else None
         if msg is None:
-            msg = self.drops.parse(s.key, s.payload, expected)
+            msg = self.drops.any_sample(s.key, s.payload)
         if msg is not None:
             self.feed(s.key, msg)
 
     def feed(self, key: str, msg: Message) -> None:
-        """One message of the team, with the key it came on."""
+        """One message of the team, with the key it came on (a message that may not come on
+        that key is counted and left out)."""
+        if not self.drops.on_its_key(key, msg):
+            return
         t = float(getattr(msg, "t", self.t))
         if isinstance(msg, PoseMsg):
-            if robot_of(key) == msg.robot:
-                self._pose(msg)
+            self._pose(msg)
         elif isinstance(msg, MapUpdate):
-            self._map_update(key, msg)
+            self._map_update(msg)
         elif isinstance(msg, Subtask):
-            if robot_of(key) == msg.robot:
-                self._subtask(msg)
+            self._subtask(msg)
         elif isinstance(msg, NavGoal):
-            if robot_of(key) == msg.robot:
-                self._goal(msg)
+            self._goal(msg)
         elif isinstance(msg, Progress):
-            if robot_of(key) == msg.robot:
-                self._robot(msg.robot).state = msg.state
+            self._robot(msg.robot).state = msg.state
         elif isinstance(msg, LogLine):
             self._log_line(t, msg.level, f"{msg.node}:{msg.logger}", msg.text)
         elif isinstance(msg, CenterStatus):
@@ -485,14 +482,12 @@ class Recorder:
         )
         self._emit(self._pose_channels[msg.robot], pose_topic(msg.robot), p, msg.t)
 
-    def _map_update(self, key: str, msg: MapUpdate) -> None:
+    def _map_update(self, msg: MapUpdate) -> None:
         grid = msg.grid.to_grid()
         if msg.source == GLOBAL:
             self.global_map = grid
-        elif robot_of(key) == msg.source:
-            self._robot(msg.source).local_map = grid
         else:
-            return
+            self._robot(msg.source).local_map = grid
         self._map_dirty = True
 
     def _subtask(self, msg: Subtask) -> None:
@@ -646,14 +641,16 @@ class Recorder:
             self._emit(self._path_channels[robot], path_topic(robot), msg, self.t)
 
 
-_EXPECTED: Final[dict[str, type[Message]]] = {
-    "pose": PoseMsg,
-    "maps": MapUpdate,
-    "subtask": Subtask,
-    "progress": Progress,
-    "log": LogLine,
-    "status": CenterStatus,
-}
+_RECORDED: Final[tuple[type[Message], ...]] = (
+    PoseMsg,
+    MapUpdate,
+    Subtask,
+    NavGoal,
+    Progress,
+    LogLine,
+    CenterStatus,
+)
+"""The messages a recording shows (the rest: clock, commands, navigation results)."""
 
 
 # -- sinks ----------------------------------------------------------------------------------

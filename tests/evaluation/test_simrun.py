@@ -31,7 +31,12 @@ def rooms(tmp_path_factory: pytest.TempPathFactory) -> str:
 
 @pytest.mark.parametrize("method", ["rgx", "ctr", "mtsp", "gre"])
 def test_every_method_explores_two_rooms(rooms: str, method: str) -> None:
-    rec = run_once(RunSpec(method=method, map_name=rooms, robots=2, compute_time="ignored")).record
+    spec = RunSpec(method=method, map_name=rooms, robots=2, compute_time="ignored")
+    run = TeamRun(spec, make_arena(spec))
+    rec = run.run().record
+    assert run.drops.total == 0, (
+        f"a core sent a message on a key that may not carry it: {run.drops.counts}"
+    )
     assert rec.outcome == "complete", rec.reason
     assert rec.aet_s is not None and rec.coverage >= 0.99
     assert rec.lower_bound_s <= rec.aet_s, "nothing beats the lower bound"
