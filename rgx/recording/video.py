@@ -26,7 +26,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import os
 import subprocess
 import tempfile
 import time
@@ -39,6 +38,7 @@ import numpy as np
 import numpy.typing as npt
 from PIL import Image, ImageDraw
 
+from rgx.fileio import atomic_file
 from rgx.recording.record import (
     TOPIC_MAP,
     TOPIC_REGIONS,
@@ -135,22 +135,11 @@ def render_recording(
             f"recording {reader.path} has no {TOPIC_MAP} channel (channels: {have})"
         )
     frames = _Frames(reader, fps=fps, speedup=speedup, scale=scale, max_frames=max_frames)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".partial")
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
+    with atomic_file(out, suffix=".partial") as tmp:
         if ffmpeg is None:
             _write_gif(frames, tmp, fps)
         else:
             _write_mp4(frames, tmp, fps, ffmpeg)
-        umask = os.umask(0o022)
-        os.umask(umask)
-        os.chmod(tmp, 0o644 & ~umask)
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return RenderStats(
         frames=frames.count,
         width=frames.out_size[0],
