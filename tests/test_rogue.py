@@ -5,19 +5,22 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import random
 import re
-import time
 
 import msgpack
+import numpy as np
 import pytest
 
 from rgx import protocol
 from rgx.protocol import Command, Keys, ProtocolError, decode
 from rgx.tools.rogue import (
+    _MAX_BATCH_S,
     KINDS,
     OVERSIZED_EVERY_S,
     ROGUE_KEYS,
+    _Stream,
     garbage,
     make_garbage,
     message_type,
@@ -159,12 +162,24 @@ async def settle() -> None:
         await asyncio.sleep(0)
 
 
+def test_a_stream_keeps_its_rate_and_skips_what_a_stall_missed() -> None:
+    # The schedule alone, on a timeline of its own: how fast the runner really sends
+    # depends on the machine and its load, and is `rgx rogue`'s report, not a test's.
+    stream = _Stream(800.0, start=10.0)
+    for now in np.arange(10.0, 11.0, 0.002):
+        stream.sent += stream.due(float(now))
+    assert stream.sent == pytest.approx(800, abs=2)
+    assert stream.next_at() == pytest.approx(10.0 + (stream.sent + 1) / 800)
+    cap = math.ceil(800 * _MAX_BATCH_S)
+    assert stream.due(16.0) == cap  # after a 5 s stall: a quarter second's worth, no burst
+    assert _Stream(0.0, 0.0).due(5.0) == 0 and _Stream(0.0, 0.0).next_at() == math.inf
+
+
 @pytest.mark.asyncio
-async def test_the_runner_keeps_its_rates_and_goes_round_robin() -> None:
+async def test_the_runner_goes_round_robin_and_never_outruns_its_rates() -> None:
     bus = InMemoryBus()
     everything = bus.subscribe("**", policy="fifo", depth=1 << 20)
     stop = asyncio.Event()
-    t0 = time.monotonic()
     stats = await run_rogue(
         bus,
         TEAM,
@@ -175,13 +190,13 @@ async def test_the_runner_keeps_its_rates_and_goes_round_robin() -> None:
         stop=stop,
         duration_s=1.0,
     )
-    took = time.monotonic() - t0
     await settle()
     got = drain(everything)
-    assert 0.95 < took < 1.6
+    assert stats.elapsed_s >= 1.0
     assert stats.sent == len(got) == sum(stats.keys.values())
-    assert 0.75 * 1.0 * 800 <= stats.sent - stats.flood_sent <= 1.05 * 800 + 1
-    assert 0.75 * 1.0 * 1500 <= stats.flood_sent <= 1.05 * 1500 + 1
+    # Upper bounds only: a loaded machine sends less, never more.
+    assert 0 < stats.sent - stats.flood_sent <= 800 * stats.elapsed_s + 1
+    assert 0 < stats.flood_sent <= 1500 * stats.elapsed_s + 1
     others = [n for k, n in stats.keys.items() if k != "pose/r1"]
     assert max(others) - min(others) <= 1  # round robin
     assert stats.keys["pose/r1"] - stats.flood_sent in (min(others), max(others))
@@ -225,7 +240,7 @@ async def test_the_runner_stops_on_its_event_and_checks_its_options() -> None:
     stop.set()
     async with asyncio.timeout(1.0):
         stats = await task
-    assert 50 < stats.sent < 250
+    assert 0 < stats.sent <= 500 * stats.elapsed_s + 1
     assert (await run_rogue(bus, TEAM, hz=500.0, stop=asyncio.Event(), duration_s=0.0)).sent == 0
     for kwargs, problem in [
         ({"hz": -1.0}, "hz"),

@@ -187,10 +187,28 @@ def test_ctrl_c_stops_every_process_and_keeps_the_results(tmp_path):
     assert (out / "map.yaml").is_file() and m["explored_share_of_observable"] > 0
 
 
+def _wait_for_a_checkpoint_with_progress(folder: Path, within_s: float) -> None:
+    """Until a checkpoint in ``folder``'s work folder shows explored area: the progress
+    line can come before the next checkpoint, and on a loaded machine well before."""
+    import time
+
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        for metrics in folder.parent.glob(f"{folder.name}.partial-*/metrics.json"):
+            try:
+                if json.loads(metrics.read_text())["explored_share_of_observable"] > 0:
+                    return
+            except (OSError, ValueError, KeyError):
+                pass  # not there yet (each checkpoint replaces the file atomically)
+        time.sleep(0.2)
+    pytest.fail(f"no checkpoint with explored area within {within_s} s")
+
+
 def test_a_killed_team_leaves_no_orphaned_nodes(tmp_path):
     proc = _start_and_wait_for_progress(tmp_path / "run")
     try:
         assert len(_children_of(proc.pid)) == 5  # router, sim, center, 2 clients
+        _wait_for_a_checkpoint_with_progress(tmp_path / "run", 60.0)
         proc.kill()
         proc.communicate(timeout=10)
         assert _wait_gone(proc.pid, 10.0) == []
