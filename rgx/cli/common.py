@@ -1,0 +1,270 @@
+"""What every command shares: the typer app and ``main``, one-line errors, option
+types, map loading and the Zenoh configuration from the command line.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, NoReturn
+
+import numpy as np
+import typer
+
+from rgx.algo.grid import OccupancyGrid
+from rgx.algo.settings import PlannerSettings, SettingsError
+from rgx.maps import BUILTIN_MAPS, MapFormatError, UnknownMapError, resolve_map
+from rgx.transport.bus import ZenohConfig
+
+app = typer.Typer(
+    name="rgx",
+    help="RegionGraph multi-robot exploration.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """The ``rgx`` script: ``app``, with a bad option or argument reported in one line
+    (``rgx team: error: Invalid value for '--robots' ...``) and exit status 2, rather
+    than typer's boxed usage screen."""
+    # typer >= 0.16 vendors click (typer._click); the usage error is BadParameter's base.
+    usage_error: type[Exception] = typer.BadParameter.__mro__[1]
+    try:
+        code = app(args=argv, standalone_mode=False)
+    except usage_error as exc:
+        ctx = getattr(exc, "ctx", None)
+        if type(exc).__name__ == "NoArgsIsHelpError" and ctx is not None:
+            typer.echo(ctx.get_help())  # plain "rgx": the help, as typer would show it
+            raise SystemExit(2) from None
+        where = ctx.command_path if ctx is not None else "rgx"
+        message = " ".join(str(exc.format_message()).split())  # type: ignore[attr-defined]
+        typer.echo(f"{where}: error: {message} (see {where} --help)", err=True)
+        raise SystemExit(2) from None
+    except typer.Abort:
+        typer.echo("aborted", err=True)
+        raise SystemExit(130) from None
+    raise SystemExit(code if isinstance(code, int) else 0)
+
+
+class ObjectiveOpt(StrEnum):
+    makespan = "makespan"
+    sum = "sum"
+    latency = "latency"
+
+
+class MethodOpt(StrEnum):
+    """rgx: the hierarchy; the others are the centralized baselines."""
+
+    rgx = "rgx"
+    ctr = "ctr"
+    mtsp = "mtsp"
+    gre = "gre"
+
+
+MethodArg = Annotated[
+    MethodOpt,
+    typer.Option(
+        help="Planning framework: rgx (hierarchical) or a centralized baseline: ctr "
+        "(RegionGraph without the hierarchy), mtsp (Voronoi + TSP), gre (greedy)."
+    ),
+]
+
+
+def fail(message: str) -> NoReturn:
+    """Print a one-line error and exit with status 2 (bad input), no traceback."""
+    typer.echo(f"rgx: error: {message}", err=True)
+    raise typer.Exit(2)
+
+
+def load_truth(map_name: str, seed: int | None = None) -> tuple[OccupancyGrid, np.ndarray]:
+    """Ground truth and start poses (k, 3), or a clean exit on a bad name or file."""
+    try:
+        grid, poses = resolve_map(map_name, seed=seed)
+    except (UnknownMapError, MapFormatError) as exc:
+        fail(str(exc))
+    return grid, np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+
+
+def build_settings(
+    sensor_range_m: float, robot_radius_m: float, time_limit_ms: float, objective: ObjectiveOpt
+) -> PlannerSettings:
+    try:
+        return PlannerSettings(
+            sensor_range_m=sensor_range_m,
+            robot_radius_m=robot_radius_m,
+            solver_time_limit_s=time_limit_ms / 1000.0,
+            objective=objective.value,
+        )
+    except SettingsError as exc:
+        fail(str(exc))
+
+
+MapOpt = Annotated[
+    str,
+    typer.Option(
+        "--map", "-m", help=f"Built-in map ({', '.join(BUILTIN_MAPS)}) or a map_server YAML file."
+    ),
+]
+
+
+SensorOpt = Annotated[float, typer.Option(help="Sensor range, metres.")]
+
+
+RadiusOpt = Annotated[float, typer.Option(help="Robot radius, metres.")]
+
+
+LimitOpt = Annotated[float, typer.Option(help="Routing solver time limit, milliseconds.")]
+
+
+ObjOpt = Annotated[ObjectiveOpt, typer.Option(help="Routing objective.")]
+
+
+ConnectOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--connect", "-e", help="Zenoh endpoint to connect to (repeatable), e.g. tcp/10.0.0.2:7447."
+    ),
+]
+
+
+ListenOpt = Annotated[
+    list[str] | None,
+    typer.Option("--listen", "-l", help="Zenoh endpoint to listen on (repeatable)."),
+]
+
+
+ZenohFileOpt = Annotated[
+    Path | None,
+    typer.Option("--zenoh-config", help="A Zenoh JSON5 configuration file (see deploy/)."),
+]
+
+
+LogOpt = Annotated[str, typer.Option(help="Log level: DEBUG, INFO, WARNING, ERROR.")]
+
+
+ParentOpt = Annotated[
+    int | None,
+    typer.Option(help="Stop when the process with this PID is no longer the parent (rgx team)."),
+]
+
+
+def zenoh_config(
+    connect: list[str] | None,
+    listen: list[str] | None,
+    config_file: Path | None,
+    *,
+    mode: str = "client",
+) -> ZenohConfig:
+    """The bus configuration from the command line, or a clean exit on a bad value."""
+    if config_file is not None and not config_file.is_file():
+        fail(f"--zenoh-config {config_file} is not a file")
+    try:
+        cfg = ZenohConfig(
+            mode=mode,  # type: ignore[arg-type]
+            connect=tuple(connect or ()),
+            listen=tuple(listen or ()),
+            config_file=str(config_file) if config_file else None,
+        )
+        if config_file is not None:
+            cfg.to_zenoh()  # a file Zenoh cannot parse fails here, not once the node runs
+    except ValueError as exc:
+        fail(" ".join(str(exc).split()))  # Zenoh's parse errors span several lines
+    return cfg
+
+
+def parse_robots(value: str) -> list[str]:
+    from rgx.protocol import valid_robot_id
+
+    names = [v.strip() for v in value.split(",") if v.strip()]
+    bad = [n for n in names if not valid_robot_id(n)]
+    if not names or bad or len(set(names)) != len(names):
+        fail(
+            f"--robots must be distinct robot ids (a lower-case letter, then letters, digits "
+            f"or '_'; not 'global') separated by commas, got {value!r}"
+        )
+    return names
+
+
+def send_command(kind: str, connect: list[str] | None, config_file: Path | None) -> None:
+    from rgx.protocol import Command, Keys, encode
+    from rgx.transport.bus import ZenohBus
+
+    # The local default router only when neither an endpoint nor a configuration file (which
+    # may name its own, such as a secure team's TLS endpoint) is given.
+    default = ["tcp/127.0.0.1:7447"] if config_file is None else []
+    cfg = zenoh_config(connect or default, None, config_file)
+
+    async def main() -> None:
+        bus = await ZenohBus.open(cfg)
+        try:
+            # A put before the session has met the router is lost: send a few times.
+            for _ in range(5):
+                bus.publish(Keys.CMD, encode(Command(kind=kind, issued_by="cli")))
+                await asyncio.sleep(0.2)
+        finally:
+            await bus.aclose()
+
+    from rgx.transport.bus import ZenohOpenError
+
+    try:
+        asyncio.run(main())
+    except ZenohOpenError as exc:  # no router answered
+        fail(" ".join(str(exc).split()))
+    typer.echo(f"sent {kind}")
+
+
+RecordOpt = Annotated[
+    Path | None,
+    typer.Option(
+        help="Record the run as an MCAP file (Foxglove channels: map, regions, robots, "
+        "paths, goals, subtasks, the center's log); must not exist. OUT/NAME.mcap is "
+        "written into the results folder."
+    ),
+]
+
+
+LiveHostOpt = Annotated[str, typer.Option(help="Address the live view listens on.")]
+
+
+LivePortOpt = Annotated[
+    int, typer.Option(min=0, max=65535, help="Port of the live view (0: any free port).")
+]
+
+
+def check_record_path(record: Path | None, out: Path | None = None) -> None:
+    """A new .mcap file in an existing folder, or directly in the results folder ``out``."""
+    if record is None:
+        return
+    if record.suffix != ".mcap":
+        fail(f"--record must name a .mcap file, got {record}")
+    if out is not None and record.parent.resolve() == out.resolve():
+        return  # written with the results (the folder does not exist yet)
+    if record.exists():
+        fail(f"recording {record} exists; choose another --record")
+    if not record.parent.is_dir():
+        fail(f"folder {record.parent} of --record does not exist")
+
+
+def parse_pose(text: str) -> tuple[float, float, float]:
+    import math
+
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        fail(f"--start {text!r}: expected 'x,y' or 'x,y,yaw' (numbers)")
+    if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values):
+        fail(f"--start {text!r}: expected 'x,y' or 'x,y,yaw' (finite numbers)")
+    return (values[0], values[1], values[2] if len(values) == 3 else 0.0)
+
+
+def first_error(exc: Exception) -> str:
+    from pydantic import ValidationError
+
+    if isinstance(exc, ValidationError):
+        e = exc.errors()[0]
+        where = ".".join(str(p) for p in e.get("loc", ()))
+        return f"{where}: {e.get('msg', 'invalid')}"
+    return str(exc)

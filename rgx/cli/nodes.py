@@ -1,0 +1,266 @@
+"""``rgx router``, ``rgx sim``, ``rgx center``, ``rgx client``: one process each; and
+``rgx replan`` and ``rgx stop``, commands to a running team.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from rgx.algo.settings import SettingsError
+from rgx.cli.common import (
+    ConnectOpt,
+    LimitOpt,
+    ListenOpt,
+    LogOpt,
+    MapOpt,
+    MethodArg,
+    MethodOpt,
+    ObjectiveOpt,
+    ObjOpt,
+    ParentOpt,
+    RadiusOpt,
+    SensorOpt,
+    ZenohFileOpt,
+    app,
+    fail,
+    first_error,
+    load_truth,
+    parse_pose,
+    parse_robots,
+    send_command,
+    zenoh_config,
+)
+from rgx.transport.bus import Bus
+
+
+@app.command("router")
+def router_cmd(
+    listen: ListenOpt = None,
+    config_file: ZenohFileOpt = None,
+    exit_with_parent: ParentOpt = None,
+    log_level: LogOpt = "INFO",
+) -> None:
+    """Run a Zenoh router (a Python session in router mode; no external binary)."""
+    import asyncio
+
+    from rgx.node.process import setup_logging, watch_parent
+    from rgx.transport.bus import serve_router
+
+    setup_logging("router", log_level)
+    # The default endpoint applies only without a config file (whose endpoints then count).
+    default = ["tcp/127.0.0.1:7447"] if config_file is None else None
+    cfg = zenoh_config(None, listen or default, config_file, mode="router")
+
+    async def main() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        if exit_with_parent is None:
+            await serve_router(cfg, stop)
+            return
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(watch_parent(exit_with_parent, stop))
+            tg.create_task(serve_router(cfg, stop))
+
+    from rgx.transport.bus import ZenohOpenError
+
+    problem = None
+    try:
+        asyncio.run(main())
+    except* ZenohOpenError as group:  # e.g. an address it cannot listen on
+        problem = " ".join(str(group.exceptions[0]).split())
+    if problem is not None:
+        fail(problem)
+    # The session is closed. Leave without the interpreter's finalization: a Zenoh thread
+    # that calls into Python during it is ended by a forced unwind, which aborts the process
+    # ("FATAL: exception not rethrown", exit -6; seen twice in 60 team shutdowns, after a
+    # client had been SIGSTOPped or restarted).
+    import logging
+    import sys
+
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
+
+
+@app.command("sim")
+def sim_cmd(
+    map_name: MapOpt = "campus",
+    robots: Annotated[
+        int, typer.Option("--robots", "-n", min=1, max=64, help="Team size (r1..rN).")
+    ] = 4,
+    speed: Annotated[float, typer.Option(help="Simulated seconds per real second.")] = 1.0,
+    speed_mps: Annotated[float, typer.Option(help="Robot speed, m/s.")] = 1.0,
+    sensor_range_m: SensorOpt = 6.0,
+    robot_radius_m: RadiusOpt = 0.3,
+    seed: Annotated[int, typer.Option(help="Seed of the 'random' map.")] = 0,
+    start: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Start pose 'x,y[,yaw]' in metres/radians, once per robot (r1, r2, ...); "
+            "default: the map's start area, --robots of them."
+        ),
+    ] = None,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    config_file: ZenohFileOpt = None,
+    exit_with_parent: ParentOpt = None,
+    log_level: LogOpt = "INFO",
+) -> None:
+    """Run the world simulator: ground truth, robots, range sensors and navigation."""
+    from pydantic import ValidationError
+
+    from rgx.node.process import run_node, setup_logging
+    from rgx.sim_world import SimSettings, WorldSim, run_sim
+
+    setup_logging("sim", log_level)
+    try:
+        settings = SimSettings(
+            speed_mps=speed_mps,
+            sensor_range_m=sensor_range_m,
+            robot_radius_m=robot_radius_m,
+            time_scale=speed,
+        )
+    except ValidationError as exc:
+        fail(first_error(exc))
+    truth, starts = load_truth(map_name, seed=seed)
+    if start:
+        starts = np.array([parse_pose(v) for v in start])
+        robots = len(start)
+    if robots > starts.shape[0]:
+        fail(f"the map has start poses for {starts.shape[0]} robots, not {robots}")
+    try:
+        sim = WorldSim(truth, {f"r{i + 1}": tuple(starts[i]) for i in range(robots)}, settings)
+    except ValueError as exc:
+        fail(str(exc))
+    cfg = zenoh_config(connect, listen, config_file)
+
+    async def body(bus: Bus, stop: asyncio.Event) -> None:
+        await run_sim(bus, sim, settings, stop=stop)
+
+    raise typer.Exit(run_node(cfg, body, name="sim", parent_pid=exit_with_parent))
+
+
+@app.command("center")
+def center_cmd(
+    robots: Annotated[
+        str, typer.Option(help="The team's robot ids, comma-separated.")
+    ] = "r1,r2,r3,r4",
+    sensor_range_m: SensorOpt = 6.0,
+    robot_radius_m: RadiusOpt = 0.3,
+    time_limit_ms: LimitOpt = 50.0,
+    objective: ObjOpt = ObjectiveOpt.makespan,
+    abnormal_threshold_m: Annotated[
+        float, typer.Option(help="Replan when a subtask runs this many metres over.")
+    ] = 20.0,
+    seed: Annotated[int, typer.Option(help="Seed of the planner.")] = 0,
+    method: MethodArg = MethodOpt.rgx,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    config_file: ZenohFileOpt = None,
+    exit_with_parent: ParentOpt = None,
+    log_level: LogOpt = "INFO",
+) -> None:
+    """Run the center: merge maps, plan over the whole map, send subtasks."""
+    from pydantic import ValidationError
+
+    from rgx.center import CenterCore, CenterSettings, run_center
+    from rgx.node.planjob import make_executor
+    from rgx.node.process import run_node, setup_logging
+
+    setup_logging("center", log_level)
+    names = parse_robots(robots)
+    try:
+        settings = CenterSettings(
+            sensor_range_m=sensor_range_m,
+            robot_radius_m=robot_radius_m,
+            solver_time_limit_ms=time_limit_ms,
+            objective=objective.value,
+            abnormal_threshold_m=abnormal_threshold_m,
+            seed=seed,
+            method=method.value,
+        )
+        settings.planner()
+    except (ValidationError, SettingsError) as exc:
+        fail(first_error(exc))
+    cfg = zenoh_config(connect, listen, config_file)
+
+    async def body(bus: Bus, stop: asyncio.Event) -> None:
+        executor = make_executor()
+        try:
+            await run_center(bus, CenterCore(settings, names), stop=stop, executor=executor)
+        finally:
+            executor.shutdown(wait=False, cancel_futures=True)
+
+    raise typer.Exit(run_node(cfg, body, name="center", parent_pid=exit_with_parent))
+
+
+@app.command("client")
+def client_cmd(
+    robot: Annotated[str, typer.Option(help="This client's robot id.")] = "r1",
+    sensor_range_m: SensorOpt = 6.0,
+    robot_radius_m: RadiusOpt = 0.3,
+    time_limit_ms: LimitOpt = 20.0,
+    seed: Annotated[int, typer.Option(help="Seed of the planner.")] = 0,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    config_file: ZenohFileOpt = None,
+    exit_with_parent: ParentOpt = None,
+    log_level: LogOpt = "INFO",
+) -> None:
+    """Run the client of one robot: follow subtasks, plan locally, drive the robot."""
+    from pydantic import ValidationError
+
+    from rgx.client import ClientCore, ClientSettings, run_client
+    from rgx.node.planjob import make_executor
+    from rgx.node.process import run_node, setup_logging
+
+    setup_logging(f"client-{robot}", log_level)
+    parse_robots(robot)
+    try:
+        settings = ClientSettings(
+            robot=robot,
+            sensor_range_m=sensor_range_m,
+            robot_radius_m=robot_radius_m,
+            solver_time_limit_ms=time_limit_ms,
+            seed=seed,
+        )
+        settings.planner()
+    except (ValidationError, SettingsError) as exc:
+        fail(first_error(exc))
+    cfg = zenoh_config(connect, listen, config_file)
+
+    async def body(bus: Bus, stop: asyncio.Event) -> None:
+        executor = make_executor()
+        try:
+            await run_client(bus, ClientCore(settings), stop=stop, executor=executor)
+        finally:
+            executor.shutdown(wait=False, cancel_futures=True)
+
+    raise typer.Exit(run_node(cfg, body, name=f"client-{robot}", parent_pid=exit_with_parent))
+
+
+@app.command("replan")
+def replan_cmd(
+    connect: ConnectOpt = None,
+    config_file: ZenohFileOpt = None,
+) -> None:
+    """Ask a running center to plan again now."""
+    send_command("replan", connect, config_file)
+
+
+@app.command("stop")
+def stop_cmd(
+    connect: ConnectOpt = None,
+    config_file: ZenohFileOpt = None,
+) -> None:
+    """Stop a running team (center, clients and simulator)."""
+    send_command("stop", connect, config_file)
