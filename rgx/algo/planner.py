@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -31,7 +32,7 @@ from rgx.algo.routing import (
 )
 from rgx.algo.rrg import RRG, RRGParams, RRGUpdate, segments_free
 from rgx.algo.settings import PlannerSettings
-from rgx.algo.viewpoints import DropReason, ViewpointSelection, select_viewpoints
+from rgx.algo.viewpoints import DropReason, Viewpoint, ViewpointSelection, select_viewpoints
 
 STAGES = ("rrg", "frontiers", "viewpoints", "partition", "distances", "graph", "routing", "paths")
 
@@ -193,32 +194,7 @@ def plan_basis(
     timings["frontiers"] = timings["viewpoints"] = 0.0
 
     def select(graph_rrg: RRG) -> tuple[list[Frontier], ViewpointSelection]:
-        # Frontiers no wider than r; while there are fewer viewpoints than robots (early
-        # on, when little is known), split the clusters finer so that no robot is idle.
-        width = s.sensor_range_m
-        while True:
-            t = clock()
-            frontiers = cluster_frontiers(grid, frontier_cells, width, s.min_frontier_cells)
-            timings["frontiers"] += clock() - t
-            t = clock()
-            selection = select_viewpoints(
-                grid,
-                frontiers,
-                graph_rrg,
-                rng,
-                sensor_range_m=s.sensor_range_m,
-                samples=s.viewpoint_samples,
-                fov_threshold=s.fov_threshold,
-                probe_cells=s.fov_probe_cells,
-                avoid_xy=avoid,
-                avoid_radius_m=s.barren_radius_m,
-                score=s.viewpoint_score,
-            )
-            timings["viewpoints"] += clock() - t
-            enough = len(selection.viewpoints) >= robots.shape[0]
-            if enough or width / 2 < s.min_split_width_m or len(frontiers) == 0:
-                return frontiers, selection
-            width /= 2
+        return _select(grid, frontier_cells, graph_rrg, rng, s, avoid, robots.shape[0], timings)
 
     frontiers, selection = select(graph_rrg)
     if _graph_misses_everything(selection) and rrg is not None and roi is None:
@@ -240,28 +216,7 @@ def plan_basis(
     timings["partition"] = clock() - t
 
     t = clock()
-    k, m = robots.shape[0], len(vps)
-    robot_links = graph_rrg.connections(robots, grid.free)
-    for v, (nodes, _) in enumerate(robot_links):
-        if nodes.size == 0:
-            # No straight segment out (a robot between clutter): along free cells instead.
-            robot_links[v] = graph_rrg.grid_connections(robots[v], grid.free)
-    attached = np.array([nodes.size > 0 for nodes, _ in robot_links], dtype=bool)
-    extra = robot_links + [(v.links, v.link_lengths_m) for v in vps]
-    # Robots only leave their position: no shortest path runs through another robot.
-    adjacency = graph_rrg.adjacency(extra, outgoing_only=[True] * k + [False] * m)
-    sources = graph_rrg.n_nodes + np.arange(k + m)
-    dist, pred = dijkstra(adjacency, directed=True, indices=sources, return_predecessors=True)
-    between = dist[:, sources]
-    robot_distance = between[:k, k:]
-    # Shortest paths never pass through a robot's position (so none runs through another
-    # robot), but a robot may drive back through where it stands: a robot that joins two
-    # parts of the graph otherwise leaves viewpoints on either side "unreachable" from
-    # each other, and a route that must link them gets an infinite cost.
-    via_robot = (robot_distance[:, :, None] + robot_distance[:, None, :]).min(
-        axis=0, initial=np.inf
-    )
-    vp_distance = np.minimum(between[k:, k:], via_robot)
+    attached, robot_distance, vp_distance, pred, sources = _distances(graph_rrg, grid, robots, vps)
     timings["distances"] = clock() - t
 
     t = clock()
@@ -299,6 +254,76 @@ def plan_basis(
         node_xy=np.vstack([graph_rrg.nodes, robots, vp_xy]),
         grid=grid,
     )
+
+
+def _select(
+    grid: OccupancyGrid,
+    frontier_cells: BoolArray,
+    graph_rrg: RRG,
+    rng: np.random.Generator,
+    s: PlannerSettings,
+    avoid: FloatArray | None,
+    n_robots: int,
+    timings: dict[str, float],
+) -> tuple[list[Frontier], ViewpointSelection]:
+    """Frontiers no wider than r and their viewpoints; while there are fewer viewpoints than
+    robots (early on, when little is known), the clusters are split finer so that no robot
+    is idle. Adds the stages' times to ``timings``."""
+    clock = time.perf_counter
+    width = s.sensor_range_m
+    while True:
+        t = clock()
+        frontiers = cluster_frontiers(grid, frontier_cells, width, s.min_frontier_cells)
+        timings["frontiers"] += clock() - t
+        t = clock()
+        selection = select_viewpoints(
+            grid,
+            frontiers,
+            graph_rrg,
+            rng,
+            sensor_range_m=s.sensor_range_m,
+            samples=s.viewpoint_samples,
+            fov_threshold=s.fov_threshold,
+            probe_cells=s.fov_probe_cells,
+            avoid_xy=avoid,
+            avoid_radius_m=s.barren_radius_m,
+            score=s.viewpoint_score,
+        )
+        timings["viewpoints"] += clock() - t
+        enough = len(selection.viewpoints) >= n_robots
+        if enough or width / 2 < s.min_split_width_m or len(frontiers) == 0:
+            return frontiers, selection
+        width /= 2
+
+
+def _distances(
+    graph_rrg: RRG, grid: OccupancyGrid, robots: FloatArray, vps: Sequence[Viewpoint]
+) -> tuple[BoolArray, FloatArray, FloatArray, IntArray, IntArray]:
+    """Graph distances from each robot to each viewpoint and between viewpoints, with the
+    robots that could be attached to the graph, the Dijkstra predecessors and sources."""
+    k, m = robots.shape[0], len(vps)
+    robot_links = graph_rrg.connections(robots, grid.free)
+    for v, (nodes, _) in enumerate(robot_links):
+        if nodes.size == 0:
+            # No straight segment out (a robot between clutter): along free cells instead.
+            robot_links[v] = graph_rrg.grid_connections(robots[v], grid.free)
+    attached = np.array([nodes.size > 0 for nodes, _ in robot_links], dtype=bool)
+    extra = robot_links + [(v.links, v.link_lengths_m) for v in vps]
+    # Robots only leave their position: no shortest path runs through another robot.
+    adjacency = graph_rrg.adjacency(extra, outgoing_only=[True] * k + [False] * m)
+    sources = graph_rrg.n_nodes + np.arange(k + m)
+    dist, pred = dijkstra(adjacency, directed=True, indices=sources, return_predecessors=True)
+    between = dist[:, sources]
+    robot_distance = between[:k, k:]
+    # Shortest paths never pass through a robot's position (so none runs through another
+    # robot), but a robot may drive back through where it stands: a robot that joins two
+    # parts of the graph otherwise leaves viewpoints on either side "unreachable" from
+    # each other, and a route that must link them gets an infinite cost.
+    via_robot = (robot_distance[:, :, None] + robot_distance[:, None, :]).min(
+        axis=0, initial=np.inf
+    )
+    vp_distance = np.minimum(between[k:, k:], via_robot)
+    return attached, robot_distance, vp_distance, pred, sources
 
 
 def _graph_misses_everything(selection: ViewpointSelection) -> bool:
