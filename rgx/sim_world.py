@@ -773,10 +773,6 @@ class _Every:
         return True
 
 
-_POLL_S: Final = 0.25
-"""Longest a receiving task waits before it looks at the stop flag again [real s]."""
-
-
 class _SimRunner:
     def __init__(
         self,
@@ -904,10 +900,9 @@ class _SimRunner:
         return MapUpdate(source=rid, seq=self.map_seq[rid], t=self.t, grid=cached[1])
 
     async def _goals(self, sub: Subscription) -> None:
-        while not self.done.is_set():
-            sample = await sub.get(wait_s=_POLL_S)
-            if sample is None:
-                continue
+        async for sample in sub:  # ends when _finish closes it
+            if self.done.is_set():
+                break
             goal = self.drops.sample(sample.key, sample.payload, NavGoal)
             if goal is None:
                 continue
@@ -923,10 +918,9 @@ class _SimRunner:
             log.debug("goal %s/%d: %s", goal.robot, goal.goal_id, outcome.decision)
 
     async def _shared_maps(self, sub: Subscription) -> None:
-        while not self.done.is_set():
-            sample = await sub.get(wait_s=_POLL_S)
-            if sample is None:
-                continue
+        async for sample in sub:  # ends when _finish closes it
+            if self.done.is_set():
+                break
             msg = self.drops.sample(sample.key, sample.payload, MapUpdate)
             if msg is None:
                 continue
@@ -936,9 +930,10 @@ class _SimRunner:
     async def _new_centers(self, sub: Subscription) -> None:
         """A center appeared (a restarted one): every robot's whole map at once, so it
         has the full picture without waiting for the next map period."""
-        while not self.done.is_set():
-            sample = await sub.get(wait_s=_POLL_S)
-            if sample is None or sample.payload != b"1":
+        async for sample in sub:  # ends when _finish closes it
+            if self.done.is_set():
+                break
+            if sample.payload != b"1":
                 continue
             async with self.core:
                 for rid in self.sim.robots:
@@ -947,10 +942,9 @@ class _SimRunner:
             log.info("a center is up: sent every robot's map")
 
     async def _commands(self, sub: Subscription) -> None:
-        while not self.done.is_set():
-            sample = await sub.get(wait_s=_POLL_S)
-            if sample is None:
-                continue
+        async for sample in sub:  # ends when _finish closes it
+            if self.done.is_set():
+                break
             cmd = self.drops.sample(sample.key, sample.payload, Command)
             if cmd is not None and cmd.kind == "stop":
                 log.info("stop command from %s", cmd.issued_by)
