@@ -58,19 +58,23 @@ async def serve(
     except (ZenohOpenError, ValueError) as exc:
         log.error("%s: cannot open the Zenoh session: %s", name, exc)
         return 2
-    watchdog = (
-        asyncio.create_task(watch_parent(parent_pid, stop)) if parent_pid is not None else None
-    )
+
+    async def run_body() -> None:
+        try:
+            log.info("%s up", name)
+            await body(bus, stop)
+        finally:
+            stop.set()  # the parent's watch ends with the body
+
     try:
-        log.info("%s up", name)
-        await body(bus, stop)
-    except Exception:
-        log.exception("%s failed", name)
+        async with asyncio.TaskGroup() as tg:
+            if parent_pid is not None:
+                tg.create_task(watch_parent(parent_pid, stop), name=f"{name}-parent")
+            tg.create_task(run_body(), name=f"{name}-body")
+    except* Exception as group:
+        log.error("%s failed", name, exc_info=group.exceptions[0])
         status = 1
     finally:
-        stop.set()
-        if watchdog is not None:
-            await watchdog
         await bus.aclose()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)

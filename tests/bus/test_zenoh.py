@@ -20,6 +20,7 @@ import pytest_asyncio
 
 from rgx.protocol import Keys, Pose, encode
 from rgx.transport.bus import (
+    Bus,
     Sample,
     Subscription,
     ZenohBus,
@@ -519,3 +520,21 @@ async def test_a_process_that_closes_its_bus_exits_promptly(net: Net) -> None:
         if proc.returncode is None:
             proc.kill()
             await proc.communicate()
+
+
+@pytest.mark.asyncio
+async def test_a_node_process_reports_how_its_body_ended(net: Net) -> None:
+    from rgx.node.process import serve
+
+    async def fails(bus: Bus, stop: asyncio.Event) -> None:
+        raise RuntimeError("a bug in the node")
+
+    async def waits(bus: Bus, stop: asyncio.Event) -> None:
+        await stop.wait()
+
+    async with asyncio.timeout(SETUP_S + 10):
+        assert await serve(net.client(), fails, name="broken") == 1
+        # Not our parent: the watch stops the body, which was waiting for the stop.
+        assert await serve(net.client(), waits, name="orphan", parent_pid=os.getpid()) == 0
+        ok = await serve(net.client(), lambda bus, stop: asyncio.sleep(0), name="ok")
+        assert ok == 0
