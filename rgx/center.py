@@ -336,13 +336,17 @@ class CenterCore:
             # A restarted center: go on numbering above every subtask the robots hold, or
             # they would ignore ours as old.
             self.subtask_id = msg.subtask_id
-        if self.state == "waiting" and msg.subtask_id >= 0:
+        if self.state == "waiting" and (msg.subtask_id >= 0 or msg.autonomous):
+            # A robot on a subtask, or exploring alone (which a client does only once the
+            # exploration has started and the center is gone): a restarted center. Without
+            # the second case, a center restarted after every client had finished its last
+            # subtask would wait for a start command that never comes again.
             self.state = "exploring"
             self.taking_over = True
             log.warning(
-                "%s reports subtask %d: taking over a running exploration",
+                "%s reports %s: taking over a running exploration",
                 msg.robot,
-                msg.subtask_id,
+                f"subtask {msg.subtask_id}" if msg.subtask_id >= 0 else "exploring alone",
             )
             self._trigger(now, "taking over a running exploration", "takeover")
         current = view.subtask

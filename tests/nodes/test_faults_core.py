@@ -125,6 +125,21 @@ def test_a_restarted_center_takes_over_above_the_robots_subtask_ids():
     assert min(s.subtask_id for s in subs) == 42
 
 
+def test_a_restarted_center_takes_over_from_robots_exploring_alone_without_a_subtask():
+    # Seen in a live team under load: the center came back after both clients had ended
+    # their last subtask and gone autonomous; they report subtask -1, so the center waited
+    # for a start command that had been sent long before, and the team timed out.
+    core = CenterCore(CenterSettings(min_replan_interval_s=0.0), ROBOTS)
+    core.track_liveliness()
+    core.on_robot_alive("r1", True, 50.0)
+    alone = progress("r1", -1, seq=3, state="done", t=50.0).model_copy(update={"autonomous": True})
+    core.on_progress(alone, 50.0)
+    assert core.state == "exploring" and core.taking_over
+    waiting = CenterCore(CenterSettings(), ROBOTS)
+    waiting.on_progress(progress("r1", -1, seq=3, state="idle", t=50.0), 50.0)
+    assert waiting.state == "waiting", "a robot that never started is no exploration"
+
+
 def test_a_reordered_older_map_is_not_merged():
     core = CenterCore(CenterSettings(), ["r1"])
     room = open_room()
