@@ -36,9 +36,10 @@ import sys
 import tempfile
 import time
 from collections import defaultdict
+from collections.abc import Coroutine
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -629,34 +630,90 @@ class _Team:
     async def _supervise(
         self, live: Subscription, everything: Subscription, needed: set[str], display: _Display
     ) -> str:
-        opts, monitor = self.opts, self.monitor
-        assert self.bus is not None
-        deadline = self.started + opts.timeout_s
-        start_sent = 0.0
-        next_checkpoint = time.monotonic() + opts.checkpoint_s
+        """Watch the team until one of its tasks names the outcome: a process that exits,
+        the liveliness reader, the sample pump (completion, faults on simulated time), the
+        checkpoint timer, the wall-clock limit or an interrupt. A bug in any of them ends
+        the team with that bug (the caller saves what was explored)."""
+        self._outcome: asyncio.Future[str] = asyncio.get_running_loop().create_future()
+        deadline = self.started + self.opts.timeout_s
+        try:
+            async with asyncio.TaskGroup() as tg:
+                self._group = tg
+                self._running: list[asyncio.Task[None]] = []
+                for c in self.children:
+                    self._watch_child(c)
+                self._task(self._read_liveliness(live, needed), "liveliness")
+                self._task(self._pump(everything, display), "samples")
+                self._task(self._checkpoints(), "checkpoints")
+                self._task(self._end_after(deadline - time.monotonic()), "limit")
+                self._task(self._end_on_interrupt(), "interrupt")
+                outcome = await self._outcome
+                for task in self._running:
+                    task.cancel()
+        except ExceptionGroup as group:
+            raise group.exceptions[0] from group
+        return outcome
+
+    def _task(self, work: Coroutine[Any, Any, None], name: str) -> None:
+        """One of the supervisor's tasks (cancelled once the outcome is known)."""
+        self._running.append(self._group.create_task(work, name=f"team-{name}"))
+
+    def _end(self, outcome: str) -> None:
+        """The team's outcome: the first named wins."""
+        if not self._outcome.done():
+            self._outcome.set_result(outcome)
+
+    def _watch_child(self, c: Child) -> None:
+        self._task(self._child_exit(c), f"child-{c.name}")
+
+    async def _child_exit(self, c: Child) -> None:
+        code = await c.proc.wait()
+        if c.name in ("router", "sim"):
+            self._end(f"process exited early: {c.name}")
+        elif c.name not in self.reported_dead:  # a fault's kill is no news
+            self.reported_dead.add(c.name)
+            log.warning("%s exited (%s); the team goes on", c.name, code)
+            self._event("exited", c.name, code=code)
+
+    async def _end_after(self, seconds: float) -> None:
+        await asyncio.sleep(max(0.0, seconds))
+        self._end("timeout")
+
+    async def _end_on_interrupt(self) -> None:
+        await self.interrupted.wait()
+        self._end("interrupted")
+
+    async def _checkpoints(self) -> None:
         while True:
-            if self.interrupted.is_set():
-                return "interrupted"
-            if time.monotonic() > deadline:
-                return "timeout"
-            for c in self.children:
-                if c.proc.returncode is None:
-                    continue
-                if c.name in ("router", "sim"):
-                    return f"process exited early: {c.name}"
-                if c.name not in self.reported_dead:
-                    self.reported_dead.add(c.name)
-                    log.warning("%s exited (%s); the team goes on", c.name, c.proc.returncode)
-                    self._event("exited", c.name, code=c.proc.returncode)
-            while (ev := live.get_nowait()) is not None:
-                self._liveliness(ev.key, ev.payload == b"1")
-            started = monitor.start_t is not None
-            waiting = monitor.center is None or monitor.center.state == "waiting"
-            late = time.monotonic() - start_sent > 1.0
-            if needed <= self.alive and waiting and not started and late:
-                self.bus.publish(Keys.CMD, encode(Command(kind="start", issued_by="team")))
-                start_sent = time.monotonic()
-            s = await everything.get(wait_s=0.1)
+            await asyncio.sleep(self.opts.checkpoint_s)
+            self.checkpoint()
+
+    async def _read_liveliness(self, live: Subscription, needed: set[str]) -> None:
+        """Track the tokens; once every node is up, send the start command (again every
+        second until the center has started: a command sent before its subscription is
+        known to the router is lost)."""
+        starting = False
+        async for ev in live:
+            self._liveliness(ev.key, ev.payload == b"1")
+            if not starting and needed <= self.alive:
+                starting = True
+                self._task(self._start(), "start")
+
+    async def _start(self) -> None:
+        assert self.bus is not None
+        monitor = self.monitor
+        while monitor.start_t is None and (
+            monitor.center is None or monitor.center.state == "waiting"
+        ):
+            self.bus.publish(Keys.CMD, encode(Command(kind="start", issued_by="team")))
+            await asyncio.sleep(1.0)
+
+    async def _pump(self, everything: Subscription, display: _Display) -> None:
+        """Every sample into the monitor and the recorder; after each batch, the display,
+        the faults due on simulated time, and whether the team is done."""
+        monitor = self.monitor
+        async for first in everything:
+            s: Sample | None = first
             while s is not None:
                 msg = monitor.feed(s)
                 if self.recorder is not None:
@@ -667,20 +724,18 @@ class _Team:
             if self.recorder is not None:
                 self.recorder.advance(monitor.sim_t)
             display.update()
+            started = monitor.start_t is not None
             if started:
                 await self._faults(monitor.elapsed)
             if monitor.center is not None and monitor.center.state == "complete":
-                return "complete"
-            if started and monitor.explored_alone(self.alive):
+                self._end("complete")
+            elif started and monitor.explored_alone(self.alive):
                 if monitor.complete_t is None:
                     monitor.complete_t = monitor.sim_t
                 log.info("no center, and every client found nothing left: complete")
-                return "complete"
-            if monitor.start_t is not None and monitor.sim_t - monitor.start_t > opts.max_sim_s:
-                return "simulated time limit"
-            if time.monotonic() >= next_checkpoint:
-                next_checkpoint = time.monotonic() + opts.checkpoint_s
-                self.checkpoint()
+                self._end("complete")
+            elif started and monitor.elapsed > self.opts.max_sim_s:
+                self._end("simulated time limit")
 
     # -- faults ---------------------------------------------------------------------------
     def _child(self, name: str) -> Child | None:
@@ -741,9 +796,9 @@ class _Team:
                     self.retired.append(c)
                     self.reported_dead.add(c.name)
                 n = len(self.retired)
-                self.children.append(
-                    await spawn(target, self.args[target], self.logs, self.opts.python, run=n)
-                )
+                child = await spawn(target, self.args[target], self.logs, self.opts.python, run=n)
+                self.children.append(child)
+                self._watch_child(child)
                 self._event("restarted", target)
 
     def _token(self, target: str) -> str:
