@@ -50,7 +50,7 @@ from rgx.maps import resolve_map, save_map
 from rgx.transport.bus import Sample, Subscription, ZenohBus, ZenohConfig
 
 if TYPE_CHECKING:
-    from rgx.recording.record import RecordSession
+    from rgx.recording.live import RecordSession
     from rgx.transport.secure import SecureSetup
 from rgx.protocol import (
     GLOBAL,
@@ -146,7 +146,7 @@ class TeamOptions:
     """Run on TLS with client certificates, passwords and the router's access rules
     (throwaway credentials, see :mod:`rgx.transport.secure`); deleted at the end."""
     record: Path | None = None
-    """Write the run as an MCAP file here (see :mod:`rgx.recording.record`); must not exist. A file
+    """Write the run as an MCAP file here (see :mod:`rgx.recording`); must not exist. A file
     directly in the results folder (``out/run.mcap``) is written with the results."""
     live: tuple[str, int] | None = None
     """Serve the run live over the Foxglove WebSocket protocol on (host, port)."""
@@ -485,7 +485,7 @@ async def run_team(opts: TeamOptions) -> TeamReport:
     monitor = Monitor(robots, obs, truth, started)
     session = None
     if record_to is not None or opts.live is not None:
-        from rgx.recording.record import RecordSession
+        from rgx.recording.live import RecordSession
 
         try:
             info = {"map": opts.map_name, "method": opts.method, "seed": str(opts.seed),

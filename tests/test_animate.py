@@ -17,14 +17,14 @@ from PIL import Image
 from rgx.algo.grid import FREE, UNKNOWN, OccupancyGrid
 from rgx.evaluation.simrun import RunSpec, run_once
 from rgx.recording import video as animate
-from rgx.recording.record import (
+from rgx.recording.channels import (
     TOPIC_MAP,
     TOPIC_STATS,
-    RecordingError,
     map_grid_message,
     pose_topic,
     robot_colour,
 )
+from rgx.recording.reader import RecordingError
 from rgx.recording.render import FREE_RGB, UNKNOWN_RGB
 from rgx.recording.video import RenderStats, find_recording, render_recording
 
@@ -230,7 +230,7 @@ def test_a_recording_cut_short_renders_up_to_the_cut(recording, facts, tmp_path,
     assert 0 < st.sim_span_s < full
     assert st.frames == math.ceil(st.sim_span_s / 2.0 - 1e-9) + 1
     assert "cut short" in caplog.text
-    # What a killed writer leaves (rgx.recording.record.open_recording) is taken as it is.
+    # What a killed writer leaves (rgx.recording.live.open_recording) is taken as it is.
     partial = tmp_path / ".run.mcap.partial"
     cut.rename(partial)
     assert find_recording(partial) == partial

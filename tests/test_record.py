@@ -30,7 +30,7 @@ from rgx.protocol import (
     Subtask,
     encode,
 )
-from rgx.recording.record import (
+from rgx.recording.channels import (
     METADATA_NAME,
     TOPIC_GOALS,
     TOPIC_LOG,
@@ -38,18 +38,14 @@ from rgx.recording.record import (
     TOPIC_REGIONS,
     TOPIC_STATS,
     TOPIC_SUBTASKS,
-    Recorder,
-    RecordingError,
-    RecordingReader,
-    RecordSession,
-    open_recording,
     outline_segments,
     path_topic,
     pose_topic,
-    read_recording,
-    recording_counts,
     robot_colour,
 )
+from rgx.recording.live import RecordSession, open_recording
+from rgx.recording.reader import RecordingError, RecordingReader, read_recording, recording_counts
+from rgx.recording.recorder import Recorder
 from rgx.transport.bus import Sample
 
 

@@ -30,14 +30,8 @@ from rosbags.typesys import Stores, get_typestore
 from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 from rgx.evaluation.simrun import RunSpec, run_once
 from rgx.maps import builtin_map, save_map, start_pose_comment
-from rgx.recording.record import (
-    TOPIC_MAP,
-    map_grid_message,
-    ns,
-    open_recording,
-    path_topic,
-    pose_topic,
-)
+from rgx.recording.channels import TOPIC_MAP, map_grid_message, ns, path_topic, pose_topic
+from rgx.recording.live import open_recording
 from rgx.recording.rosbag import (
     BAG_VERSION,
     RosExportStats,

@@ -48,7 +48,7 @@ def view_cmd(
 ) -> None:
     """Watch a running team in Foxglove: serve its channels over WebSocket (and record)."""
 
-    from rgx.recording.record import RecordSession, run_view
+    from rgx.recording.live import RecordSession, run_view
     from rgx.transport.bus import ZenohBus, ZenohOpenError
 
     check_record_path(record)
@@ -106,7 +106,7 @@ def render_cmd(
     max_frames: Annotated[int, typer.Option(min=1, help="At most this many frames.")] = 3000,
 ) -> None:
     """Animate a recorded run: map, regions, robots, trajectories, time and explored share."""
-    from rgx.recording.record import find_recording
+    from rgx.recording.reader import find_recording
     from rgx.recording.video import render_recording
 
     if out.suffix.lower() not in (".gif", ".mp4"):
@@ -135,7 +135,7 @@ def export_ros_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="The rosbag2 folder (must not exist).")],
 ) -> None:
     """Export a recorded run as a ROS 2 bag: /map, /<robot>/pose and /<robot>/path."""
-    from rgx.recording.record import find_recording
+    from rgx.recording.reader import find_recording
     from rgx.recording.rosbag import export_rosbag
 
     try:

@@ -92,7 +92,7 @@ class BenchOptions:
     resume: bool = False
     """Continue the benchmark in ``out`` (it must hold a ``runs.jsonl``)."""
     record: bool = False
-    """An MCAP recording of every run (see :mod:`rgx.recording.record`), in ``out/recordings``."""
+    """An MCAP recording of every run (see :mod:`rgx.recording`), in ``out/recordings``."""
     scheduler: str | None = None
     """A dask scheduler's address (``tcp://host:8786``) to run on; None: a LocalCluster
     of ``workers`` processes."""

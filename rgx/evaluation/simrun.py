@@ -648,14 +648,16 @@ def latency(values_ms: list[float]) -> Latency | None:
 
 def run_once(spec: RunSpec, arena: Arena | None = None, record: Path | None = None) -> RunResult:
     """Run ``spec`` (building its arena unless given); ``record``: write the run as an MCAP
-    file there (see :mod:`rgx.recording.record`), with the center's log."""
+    file there (see :mod:`rgx.recording`), with the center's log."""
     arena = arena or make_arena(spec)
     if record is None:
         return TeamRun(spec, arena).run()
     import foxglove
 
     from rgx.node.serving import forward_logs
-    from rgx.recording.record import METADATA_NAME, Recorder, open_recording
+    from rgx.recording.channels import METADATA_NAME
+    from rgx.recording.live import open_recording
+    from rgx.recording.recorder import Recorder
 
     context = foxglove.Context()
     with open_recording(record, context, overwrite=True) as writer:

@@ -1,4 +1,4 @@
-"""Export a recording (an MCAP file of :mod:`rgx.recording.record`) as a ROS 2 bag.
+"""Export a recording (an MCAP file of :mod:`rgx.recording`) as a ROS 2 bag.
 
 :func:`export_rosbag` turns the map, the robots' poses and their trajectories into the
 standard ROS 2 messages, so ``ros2 bag play``, RViz and Nav2 tools can use a run:
@@ -56,15 +56,8 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.stores import ros2_humble as ros2
 
 from rgx.protocol import valid_robot_id
-from rgx.recording.record import (
-    FRAME,
-    TOPIC_MAP,
-    RecordingError,
-    RecordingReader,
-    path_topic,
-    pose_topic,
-    topic_robot,
-)
+from rgx.recording.channels import FRAME, TOPIC_MAP, path_topic, pose_topic
+from rgx.recording.reader import RecordingError, RecordingReader, topic_robot
 
 __all__ = [
     "BAG_VERSION",
@@ -157,7 +150,7 @@ def export_rosbag(recording: Path, out: Path) -> RosExportStats:
     ``out`` and renamed to ``out`` at the end, so a failure leaves nothing behind.
 
     Args:
-        recording: an MCAP file written by :mod:`rgx.recording.record`.
+        recording: an MCAP file written by :mod:`rgx.recording`.
         out: the bag folder to create; its parent folder must exist.
 
     Returns:

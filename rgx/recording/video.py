@@ -1,4 +1,4 @@
-"""Videos of recordings: a run's MCAP file (see :mod:`rgx.recording.record`) as a GIF or an MP4.
+"""Videos of recordings: a run's MCAP file (see :mod:`rgx.recording`) as a GIF or an MP4.
 
 :func:`render_recording` reads the recording once, in log-time order, and draws a frame
 every ``speedup / fps`` simulated seconds (the last one at the end of the recording): the
@@ -39,21 +39,16 @@ import numpy.typing as npt
 from PIL import Image, ImageDraw
 
 from rgx.fileio import atomic_file
-from rgx.recording.record import (
+from rgx.recording.channels import (
     TOPIC_MAP,
     TOPIC_REGIONS,
     TOPIC_STATS,
     TOPIC_SUBTASKS,
-    RecordedMessage,
-    RecordingError,
-    RecordingReader,
     pose_topic,
     robot_colour,
-    topic_robot,
 )
-from rgx.recording.record import (
-    find_recording as find_recording,  # (also rgx.recording.video.find_recording)
-)
+from rgx.recording.reader import RecordedMessage, RecordingError, RecordingReader, topic_robot
+from rgx.recording.reader import find_recording as find_recording
 from rgx.recording.render import FREE_RGB, OCCUPIED_RGB, ROBOT_RGB, UNKNOWN_RGB, _font
 
 log = logging.getLogger("rgx.animate")
@@ -110,7 +105,7 @@ def render_recording(
     about :data:`TARGET_SIDE_PX`). At most ``max_frames`` frames: a longer run is shown
     faster. The video is written next to ``out`` and moved there when complete.
 
-    ValueError for a bad argument, :class:`rgx.recording.record.RecordingError` (a
+    ValueError for a bad argument, :class:`rgx.recording.reader.RecordingError` (a
     ValueError) for an unusable recording (corrupt, empty, no ``/map``), FileNotFoundError
     for a missing one, RuntimeError if ffmpeg is missing or fails.
     """

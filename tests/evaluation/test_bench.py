@@ -117,7 +117,8 @@ def test_cli_runs_a_tiny_benchmark(tmp_path: Path) -> None:
 
 
 def test_bench_records_every_run_on_request(tmp_path: Path) -> None:
-    from rgx.recording.record import TOPIC_MAP, pose_topic, read_recording
+    from rgx.recording.channels import TOPIC_MAP, pose_topic
+    from rgx.recording.reader import read_recording
 
     room = small_room(tmp_path)
     out = tmp_path / "r"

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from rgx.maps import load_map
-from rgx.recording.record import TOPIC_LOG, TOPIC_MAP, pose_topic, read_recording, recording_counts
+from rgx.recording.channels import TOPIC_LOG, TOPIC_MAP, pose_topic
+from rgx.recording.reader import read_recording, recording_counts
 from rgx.team import free_port
 
 pytestmark = [pytest.mark.slow, pytest.mark.processes]

@@ -1,0 +1,183 @@
+"""Where a recorder's channels go: an MCAP file (:func:`open_recording`), a Foxglove
+WebSocket server (:func:`start_live_view`), or both (:class:`RecordSession`); and
+``rgx view``'s loop (:func:`run_view`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import foxglove
+from foxglove.websocket import ServerListener, WebSocketServer
+
+from rgx.algo.grid import BoolArray
+from rgx.protocol import (
+    Keys,
+)
+from rgx.recording.channels import (
+    METADATA_NAME,
+)
+from rgx.recording.recorder import (
+    Recorder,
+)
+from rgx.transport.bus import Bus
+
+log = logging.getLogger("rgx.record")
+
+
+@contextmanager
+def open_recording(
+    path: str | Path, context: foxglove.Context, *, overwrite: bool = False
+) -> Iterator[foxglove.MCAPWriter]:
+    """An MCAP file receiving every channel of ``context`` while inside; closed (and
+    complete, with its summary and index) on the way out, also after an error. It is
+    written next to its final name and moved there when closed, so ``path`` is never a
+    half-written file."""
+    target = Path(path)
+    if target.exists() and not overwrite:
+        raise FileExistsError(f"recording {target} exists; choose another name")
+    if not target.parent.is_dir():
+        raise FileNotFoundError(f"folder {target.parent} of the recording does not exist")
+    part = target.with_name(f".{target.name}.partial")
+    writer = foxglove.open_mcap(part, allow_overwrite=True, context=context)
+    try:
+        yield writer
+    finally:
+        writer.close()
+        part.replace(target)
+
+
+@dataclass
+class LiveView:
+    """A Foxglove WebSocket server serving a recorder's channels."""
+
+    server: WebSocketServer
+    host: str
+
+    @property
+    def port(self) -> int:
+        return int(self.server.port)
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    def banner(self) -> str:
+        return (
+            f"live view: open Foxglove (app.foxglove.dev or the desktop app), "
+            f"'Open connection', Foxglove WebSocket, {self.url}"
+        )
+
+    def stop(self) -> None:
+        self.server.stop()
+
+
+class _Rejoin(ServerListener):
+    """Tells the recorder when a viewer subscribes, so it sends the current state."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder = recorder
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self.recorder.resend(str(channel.topic))
+
+
+def start_live_view(
+    context: foxglove.Context,
+    host: str = "127.0.0.1",
+    port: int = 8765,
+    recorder: Recorder | None = None,
+) -> LiveView:
+    """Serve ``context``'s channels over the Foxglove WebSocket protocol (port 0: any free
+    port); with ``recorder``, a viewer that subscribes gets the current map, regions,
+    subtasks and goals at once. OSError with the address if it cannot listen."""
+    try:
+        server = foxglove.start_server(
+            name="rgx",
+            host=host,
+            port=port,
+            context=context,
+            session_id=str(time.time_ns()),
+            server_listener=_Rejoin(recorder) if recorder is not None else None,
+        )
+    except Exception as exc:  # the SDK raises its own error types for bind failures
+        raise OSError(f"cannot serve the live view on {host}:{port}: {exc}") from exc
+    return LiveView(server, host)
+
+
+class RecordSession:
+    """A recorder with its sinks: an MCAP file, a live view, or both; :meth:`close` logs
+    what is pending and closes them (the file complete and in place)."""
+
+    def __init__(
+        self,
+        *,
+        record: Path | None = None,
+        live: tuple[str, int] | None = None,
+        robots: Sequence[str] = (),
+        observable: BoolArray | None = None,
+        metadata: dict[str, str] | None = None,
+    ) -> None:
+        """``metadata``: what the run is (map, method, seed...), written into the file as
+        its ``rgx`` metadata record, with the robots in colour order."""
+        self.context = foxglove.Context()
+        self.path = record
+        self.live: LiveView | None = None
+        self._sinks = ExitStack()
+        try:
+            if record is not None:
+                writer = self._sinks.enter_context(open_recording(record, self.context))
+                info = {"robots": ",".join(robots), **(metadata or {})}
+                writer.write_metadata(METADATA_NAME, {k: str(v) for k, v in info.items()})
+            self.recorder = Recorder(self.context, robots=robots, observable=observable)
+            if live is not None:
+                self.live = start_live_view(self.context, *live, recorder=self.recorder)
+                self._sinks.callback(self.live.stop)
+        except BaseException:
+            self._sinks.close()
+            raise
+        self.closed = False
+
+    def close(self) -> dict[str, object]:
+        """Finish and close; what was recorded (for the metrics)."""
+        if self.closed:
+            return {}
+        self.closed = True
+        try:
+            stats = self.recorder.finish()
+        finally:
+            self._sinks.close()
+        out: dict[str, object] = {
+            "messages": dict(sorted(stats.messages.items())),
+            "first_t_s": stats.first_t,
+            "last_t_s": stats.last_t,
+        }
+        if self.path is not None and self.path.exists():
+            out["path"] = str(self.path)
+            out["bytes"] = self.path.stat().st_size
+        return out
+
+
+async def run_view(bus: Bus, recorder: Recorder, stop: asyncio.Event) -> None:
+    """Feed ``recorder`` with everything on ``bus`` until ``stop`` is set (``rgx view``)."""
+    everything = bus.subscribe("**", policy="fifo", depth=1 << 14)
+    live = bus.watch_liveliness(Keys.ALIVE_ALL)
+    try:
+        while not stop.is_set():
+            s = await everything.get(wait_s=0.1)
+            while s is not None:
+                recorder.feed_sample(s)
+                s = everything.get_nowait()
+            while (ev := live.get_nowait()) is not None:
+                recorder.event(recorder.t, f"{ev.key} {'up' if ev.payload == b'1' else 'gone'}")
+            recorder.advance(recorder.t)
+    finally:
+        everything.close()
+        live.close()
