@@ -10,16 +10,10 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid, grid_from_strings
+from rgx.algo.navigation import NoPathError, crossed_cells, plan_path, segment_clear
 from rgx.maps import resolve_map
 from rgx.protocol import GridPayload, NavGoal, NavResult, NavStatus
-from rgx.sim_world import (
-    NoPathError,
-    SimSettings,
-    WorldSim,
-    crossed_cells,
-    plan_path,
-    segment_clear,
-)
+from rgx.sim_world import SimSettings, WorldSim
 
 STATUSES = set(typing.get_args(NavStatus))
 
