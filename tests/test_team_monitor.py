@@ -6,7 +6,8 @@ import numpy as np
 
 from rgx.algo.grid import FREE, OccupancyGrid
 from rgx.protocol import CenterStatus, Clock, Keys, encode
-from rgx.team import Monitor, _Display
+from rgx.team.display import Display
+from rgx.team.monitor import Monitor
 from rgx.transport.bus import Sample
 
 
@@ -33,7 +34,7 @@ def test_a_start_at_exactly_zero_is_a_start():
     m.feed(_clock(12.5))
     assert m.start_t == 0.0
     assert m.elapsed == 12.5
-    assert _Display(False, m)._info().startswith("t=    12 s")
+    assert Display(False, m)._info().startswith("t=    12 s")
 
 
 def test_elapsed_counts_from_a_later_start_and_is_zero_before_it():

@@ -1,0 +1,69 @@
+"""Starting and stopping the team's processes: ``python -m rgx ...`` in a session of
+its own, logging to a file, and an end that never hangs (SIGTERM, then SIGKILL).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import signal
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger("rgx.team")
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Child:
+    name: str
+    proc: asyncio.subprocess.Process
+    log_path: Path
+
+
+async def spawn(name: str, args: list[str], logs: Path, python: str, run: int = 0) -> Child:
+    """Start ``python -m rgx ARGS`` in its own session, logging to ``logs/NAME.log``
+    (``NAME.RUN.log`` for a restart)."""
+    path = logs / (f"{name}.{run}.log" if run else f"{name}.log")
+    fh = path.open("wb")
+    try:
+        proc = await asyncio.create_subprocess_exec(
+            python,
+            "-m",
+            "rgx",
+            *args,
+            "--exit-with-parent",
+            str(os.getpid()),
+            stdin=asyncio.subprocess.DEVNULL,
+            stdout=fh,
+            stderr=fh,
+            start_new_session=True,
+        )
+    finally:
+        fh.close()
+    return Child(name, proc, path)
+
+
+async def stop_children(children: list[Child], grace_s: float = 5.0) -> None:
+    """Wait up to ``grace_s`` for each child, then SIGTERM, then SIGKILL. Never hangs."""
+
+    async def finish(c: Child) -> None:
+        for sig, wait_s in ((None, grace_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            if c.proc.returncode is not None:
+                return
+            if sig is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(c.proc.pid, sig)
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(wait_s):
+                    await c.proc.wait()
+
+    await asyncio.gather(*(finish(c) for c in children))

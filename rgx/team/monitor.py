@@ -1,0 +1,267 @@
+"""What the team process observes on the bus: :class:`Monitor`, pure bookkeeping fed
+samples (positions, states, maps, the explored share, the center's plans).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import defaultdict
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from rgx.algo.grid import OccupancyGrid, merge_grids
+from rgx.protocol import (
+    GLOBAL,
+    CenterStatus,
+    Clock,
+    DropCounter,
+    Keys,
+    MapUpdate,
+    Message,
+    Pose,
+    Progress,
+)
+from rgx.transport.bus import Sample
+
+log = logging.getLogger("rgx.team")
+
+
+COVERAGE_MARKS = (0.9, 0.95, 0.99)
+"""Shares of the observable area whose first times the metrics report."""
+
+
+@dataclass
+class RobotTrack:
+    trajectory: list[tuple[float, float, float]] = field(default_factory=list)
+    odometry_m: float = 0.0
+    state: str = "-"
+    plans: int = 0
+    plan_ms: list[float] = field(default_factory=list)
+    local_map: OccupancyGrid | None = None
+    autonomous: bool = False
+    state_since: float | None = None
+    state_time_s: dict[str, float] = field(default_factory=lambda: defaultdict(float))
+    """Simulated seconds spent in each client state (from progress reports)."""
+
+
+@dataclass
+class KeyStats:
+    messages: int = 0
+    bytes: int = 0
+
+
+@dataclass
+class Monitor:
+    """What the team process observes on the bus (pure bookkeeping, fed samples)."""
+
+    robots: list[str]
+    observable: np.ndarray
+    """Cells a robot could see from somewhere reachable (see :func:`observable`)."""
+    truth: OccupancyGrid
+    started_real: float
+    tracks: dict[str, RobotTrack] = field(default_factory=dict)
+    keys: dict[str, KeyStats] = field(default_factory=lambda: defaultdict(KeyStats))
+    center: CenterStatus | None = None
+    global_map: OccupancyGrid | None = None
+    sim_t: float = 0.0
+    start_t: float | None = None
+    complete_t: float | None = None
+    explored: list[tuple[float, float, float]] = field(default_factory=list)
+    """(simulated s, known observable m2, share of the observable area)."""
+    center_plan_ms: list[float] = field(default_factory=list)
+    first_motion_real_s: float | None = None
+    drops: DropCounter = field(default_factory=lambda: DropCounter(log))
+    events: list[dict[str, object]] = field(default_factory=list)
+    """Faults injected and what the team noticed (real and simulated times)."""
+
+    def __post_init__(self) -> None:
+        self.tracks = {r: RobotTrack() for r in self.robots}
+        self.observable_cells = int(self.observable.sum())
+
+    def feed(self, s: Sample) -> Message | None:
+        """Take in one sample; the message it decoded to, if it decoded one."""
+        kind = key_kind(s.key)
+        st = self.keys[kind]
+        st.messages += 1
+        st.bytes += len(s.payload)
+        msg = self.drops.any_sample(s.key, s.payload)
+        if isinstance(msg, Clock):
+            self.sim_t = max(self.sim_t, msg.t)
+        elif isinstance(msg, CenterStatus):
+            self._status(msg)
+        elif isinstance(msg, Pose):
+            self._pose(msg)
+        elif isinstance(msg, Progress):
+            self._progress(msg)
+        elif isinstance(msg, MapUpdate):
+            self._map(msg)
+        return msg
+
+    def _status(self, msg: CenterStatus | None) -> None:
+        if msg is None:
+            return
+        prev = self.center
+        if msg.plans > 0 and (prev is None or msg.plans > prev.plans):
+            self.center_plan_ms.append(msg.last_plan_ms)
+        if msg.state == "exploring" and self.start_t is None:
+            self.start_t = msg.t
+        if msg.state == "complete" and self.complete_t is None:
+            self.complete_t = msg.t
+        self.center = msg
+
+    def _pose(self, msg: Pose | None) -> None:
+        if msg is None or msg.robot not in self.tracks:
+            return
+        tr = self.tracks[msg.robot]
+        if (
+            not tr.trajectory
+            or math.hypot(msg.x - tr.trajectory[-1][1], msg.y - tr.trajectory[-1][2]) >= 0.1
+        ):
+            tr.trajectory.append((msg.t, msg.x, msg.y))
+        tr.odometry_m = msg.odometry_m
+        if msg.odometry_m > 0 and self.first_motion_real_s is None:
+            self.first_motion_real_s = time.monotonic() - self.started_real
+
+    def _progress(self, msg: Progress | None) -> None:
+        if msg is None or msg.robot not in self.tracks:
+            return
+        tr = self.tracks[msg.robot]
+        if tr.state_since is not None and msg.t >= tr.state_since and self.complete_t is None:
+            tr.state_time_s[tr.state] += msg.t - tr.state_since
+        tr.state_since = msg.t
+        tr.state = msg.state
+        tr.autonomous = msg.autonomous
+        if msg.plans > tr.plans:
+            tr.plans = msg.plans
+            tr.plan_ms.append(msg.last_plan_ms)
+
+    def _map(self, msg: MapUpdate | None) -> None:
+        if msg is None:
+            return
+        grid = msg.grid.to_grid()
+        if not grid.same_geometry(self.truth):
+            return
+        if msg.source == GLOBAL:
+            self.global_map = grid
+        elif msg.source in self.tracks:
+            self.tracks[msg.source].local_map = grid
+        else:
+            return
+        # What the team knows: the merged map and every robot's own (there may be no center).
+        known = self.team_known()
+        cells = int(np.count_nonzero(known & self.observable))
+        share = cells / max(1, self.observable_cells)
+        if not self.explored or share > self.explored[-1][2]:
+            self.explored.append((msg.t, cells * grid.cell_area_m2, share))
+
+    def team_known(self) -> np.ndarray:
+        """Cells known in the merged map or in any robot's own map."""
+        return np.asarray(~self.team_map().unknown)
+
+    def team_map(self) -> OccupancyGrid:
+        """The merged map, with every robot's own map merged in (cells known anywhere)."""
+        maps = [self.global_map, *(tr.local_map for tr in self.tracks.values())]
+        merged = merge_grids([OccupancyGrid.unknown_like(self.truth), *maps])
+        assert merged is not None
+        return merged
+
+    def explored_alone(self, alive: set[str]) -> bool:
+        """No center, and every client that is up explores alone and found nothing left."""
+        up = [r for r in self.robots if Keys.alive("client", r) in alive]
+        return (
+            Keys.alive("center") not in alive
+            and bool(up)
+            and all(
+                self.tracks[r].autonomous and self.tracks[r].state in ("done", "failed") for r in up
+            )
+        )
+
+    @property
+    def elapsed(self) -> float:
+        """Simulated seconds since the exploration started; 0 before it starts.
+
+        A start at exactly t = 0 is a start: ``start_t or ...`` would read it as none."""
+        return 0.0 if self.start_t is None else self.sim_t - self.start_t
+
+    def time_to_share(self, share: float) -> float | None:
+        """Simulated seconds from the start until the team map first held ``share`` of the
+        observable area (the benchmark's AET at that coverage goal), or None."""
+        for t, _, s in self.explored:
+            if s >= share:
+                return t - (self.start_t or 0.0)
+        return None
+
+    @property
+    def explored_share(self) -> float:
+        return self.explored[-1][2] if self.explored else 0.0
+
+    def metrics(self) -> dict[str, object]:
+        union = None
+        per_robot = {}
+        for r, tr in self.tracks.items():
+            if tr.local_map is None:
+                continue
+            known = ~tr.local_map.unknown
+            per_robot[r] = int(known.sum())
+            union = known if union is None else union | known
+        aor = (
+            (sum(per_robot.values()) / int(union.sum()))
+            if union is not None and union.any()
+            else None
+        )
+        duration = (
+            self.complete_t - self.start_t
+            if self.complete_t is not None and self.start_t is not None
+            else None
+        )
+        res = self.truth.cell_area_m2
+        return {
+            "complete": self.complete_t is not None,
+            "exploration_time_s": duration,
+            "started_at_s": self.start_t,
+            "explored_share_of_observable": self.explored_share,
+            "observable_area_m2": self.observable_cells * res,
+            "distance_m": {r: tr.odometry_m for r, tr in self.tracks.items()},
+            "mean_distance_m": float(np.mean([tr.odometry_m for tr in self.tracks.values()])),
+            "overlap_ratio": aor,
+            "explored_m2_by_robot": {r: n * res for r, n in per_robot.items()},
+            "state_time_s": {r: dict(tr.state_time_s) for r, tr in self.tracks.items()},
+            "center_plans": len(self.center_plan_ms),
+            "center_plan_ms": _summary(self.center_plan_ms),
+            "client_plan_ms": _summary([v for tr in self.tracks.values() for v in tr.plan_ms]),
+            "first_motion_after_s": self.first_motion_real_s,
+            "time_to_coverage_s": {
+                f"{share:.2f}": self.time_to_share(share) for share in COVERAGE_MARKS
+            },
+            "explored_over_time": [
+                {"t_s": t - (self.start_t or 0.0), "area_m2": a, "share": s}
+                for t, a, s in self.explored
+            ],
+            "messages": {k: asdict(v) for k, v in sorted(self.keys.items())},
+            "dropped_messages": dict(self.drops.counts),
+            "faults": list(self.events),
+        }
+
+
+def _summary(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    v = np.asarray(values)
+    return {
+        "count": len(values),
+        "median": float(np.median(v)),
+        "p95": float(np.percentile(v, 95)),
+        "max": float(v.max()),
+    }
+
+
+def key_kind(key: str) -> str:
+    parts = key.split("/")
+    if parts[0] == "nav" and len(parts) > 1:
+        return f"nav/{parts[1]}"
+    if parts[0] == "maps" and len(parts) > 1 and parts[1] == GLOBAL:
+        return "maps/global"
+    return parts[0]
