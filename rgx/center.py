@@ -502,20 +502,7 @@ class CenterCore:
                 self.kept += 1
                 continue
             self.subtask_id += 1
-            continues = not goal_mode and self._continues(view, part)
-            if continues:
-                self.continued += 1
-                report = view.progress
-                if view.abnormal_reported or not self.settings.progress_over_assignment:
-                    view.carried_excess_m = 0.0  # the plan that it caused is the new judgment
-                elif report is not None and _working_on(report, view.subtask):
-                    view.carried_excess_m += _excess(report)
-            else:
-                view.carried_excess_m = 0.0
-                view.assignment_id = -1
-                if not goal_mode and part.regions > 0:
-                    self.assignment_seq += 1
-                    view.assignment_id = self.assignment_seq
+            self._assign(view, part, goal_mode)
             msg = Subtask(
                 robot=robot,
                 subtask_id=self.subtask_id,
@@ -548,6 +535,23 @@ class CenterCore:
             "; ".join(self._in_flight_reasons),
         )
         return out
+
+    def _assign(self, view: RobotView, part: RobotPart, goal_mode: bool) -> None:
+        """The assignment ``part`` belongs to: the robot's current one continued (its
+        abnormal-progress excess carried on), or a new one (goals have none: -1)."""
+        if not goal_mode and self._continues(view, part):
+            self.continued += 1
+            report = view.progress
+            if view.abnormal_reported or not self.settings.progress_over_assignment:
+                view.carried_excess_m = 0.0  # the plan that it caused is the new judgment
+            elif report is not None and _working_on(report, view.subtask):
+                view.carried_excess_m += _excess(report)
+            return
+        view.carried_excess_m = 0.0
+        view.assignment_id = -1
+        if not goal_mode and part.regions > 0:
+            self.assignment_seq += 1
+            view.assignment_id = self.assignment_seq
 
     @staticmethod
     def _keeps(view: RobotView, part: RobotPart) -> bool:

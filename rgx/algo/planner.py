@@ -256,6 +256,57 @@ def plan_basis(
     )
 
 
+def _route(
+    basis: PlanBasis,
+    grid: OccupancyGrid,
+    s: PlannerSettings,
+    solver: RoutingSolver | None,
+    owner: IntArray | None,
+) -> tuple[RoutingProblem, Routes]:
+    """The routing problem of ``basis`` and its solution, with the costs as the robots
+    will drive them (see :func:`plan`)."""
+    problem = build_routing_problem(
+        basis.graph,
+        basis.region_robot_distance_m,
+        count_end_workloads=s.count_end_workloads,
+        idle_cost_m=s.idle_robot_cost_m,
+    )
+    if s.objective == "latency":
+        # The mean arrival time is taken over the whole map: the known part and the
+        # regions' observable part, in workload metres (see RoutingProblem.weight_total).
+        graph = basis.graph
+        observable = sum(r.observable_m2 for r in graph.regions)
+        known = grid.known_area_m2()
+        problem = replace(
+            problem, weight_total=graph.travel_per_area_m_per_m2 * (known + observable)
+        )
+    solved = problem
+    if owner is not None and s.switch_cost_m > 0:
+        penalty = switch_penalty(
+            basis.labels, basis.region_labels, owner, basis.n_robots, s.switch_cost_m
+        )
+        solved = replace(problem, start_cost_m=problem.start_cost_m + penalty)
+    routes = solve_open_vrp(
+        solved,
+        objective=s.objective,
+        solver=solver or make_solver(s.solver),
+        time_limit_s=s.solver_time_limit_s,
+        solution_limit=s.solver_solution_limit,
+    )
+    seqs: list[list[int]] = [list(q) for q in routes.sequences]
+    filled = s.fill_empty_robots and any(not q for q in seqs)
+    if filled:
+        seqs = fill_empty_routes(seqs, problem.start_cost_m)
+    if filled or solved is not problem:
+        # Costs as the robots will drive them: without the switch charge.
+        routes = replace(
+            routes,
+            sequences=tuple(tuple(q) for q in seqs),
+            costs_m=tuple(problem.route_cost(v, q) for v, q in enumerate(seqs)),
+        )
+    return problem, routes
+
+
 def _select(
     grid: OccupancyGrid,
     frontier_cells: BoolArray,
@@ -414,45 +465,7 @@ def plan(
     timings = dict(basis.timings_s)
 
     t = time.perf_counter()
-    problem = build_routing_problem(
-        basis.graph,
-        basis.region_robot_distance_m,
-        count_end_workloads=s.count_end_workloads,
-        idle_cost_m=s.idle_robot_cost_m,
-    )
-    if s.objective == "latency":
-        # The mean arrival time is taken over the whole map: the known part and the
-        # regions' observable part, in workload metres (see RoutingProblem.weight_total).
-        graph = basis.graph
-        observable = sum(r.observable_m2 for r in graph.regions)
-        known = grid.known_area_m2()
-        problem = replace(
-            problem, weight_total=graph.travel_per_area_m_per_m2 * (known + observable)
-        )
-    solved = problem
-    if owner is not None and s.switch_cost_m > 0:
-        penalty = switch_penalty(
-            basis.labels, basis.region_labels, owner, basis.n_robots, s.switch_cost_m
-        )
-        solved = replace(problem, start_cost_m=problem.start_cost_m + penalty)
-    routes = solve_open_vrp(
-        solved,
-        objective=s.objective,
-        solver=solver or make_solver(s.solver),
-        time_limit_s=s.solver_time_limit_s,
-        solution_limit=s.solver_solution_limit,
-    )
-    seqs: list[list[int]] = [list(q) for q in routes.sequences]
-    filled = s.fill_empty_robots and any(not q for q in seqs)
-    if filled:
-        seqs = fill_empty_routes(seqs, problem.start_cost_m)
-    if filled or solved is not problem:
-        # Costs as the robots will drive them: without the switch charge.
-        routes = replace(
-            routes,
-            sequences=tuple(tuple(q) for q in seqs),
-            costs_m=tuple(problem.route_cost(v, q) for v, q in enumerate(seqs)),
-        )
+    problem, routes = _route(basis, grid, s, solver, owner)
     timings["routing"] = time.perf_counter() - t
 
     return assemble_plan(basis, problem, routes, timings)

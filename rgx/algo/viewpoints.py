@@ -160,15 +160,14 @@ def select_viewpoints(
     assert rrg.traversable is not None, "update() the RRG with this grid first"
     trav = rrg.traversable
     free = grid.free
-    res = grid.resolution
     geometry = (
-        res,
+        grid.resolution,
         grid.origin[0],
         grid.origin[1],
         math.cos(grid.origin[2]),
         math.sin(grid.origin[2]),
     )
-    r_cells = math.ceil(sensor_range_m / res)
+    r_cells = math.ceil(sensor_range_m / grid.resolution)
     rows, cols = grid.shape
     viewpoints: list[Viewpoint] = []
     dropped: dict[int, DropReason] = {}
@@ -196,12 +195,7 @@ def select_viewpoints(
         if good.size == 0:
             dropped[f.index] = DropReason.LOW_FOV
             continue
-        dist = np.linalg.norm(cand_xy[good] - f.centroid_xy, axis=1)
-        if score == "gain":
-            gain = view_gain_m2(grid, cand_xy[good], sensor_range_m)
-            order = good[np.lexsort((dist, -gain))]
-        else:
-            order = good[np.lexsort((dist, -fov[good]))]
+        order = _ranked(grid, cand_xy, good, fov, f.centroid_xy, score, sensor_range_m)
         found = _first_connected(rrg, cand_xy[order], trav)
         if found is None:
             dropped[f.index] = DropReason.NOT_CONNECTED
@@ -220,6 +214,24 @@ def select_viewpoints(
         )
     cand = np.concatenate(all_candidates) if all_candidates else np.zeros((0, 2))
     return ViewpointSelection(tuple(viewpoints), dropped, cand)
+
+
+def _ranked(
+    grid: OccupancyGrid,
+    cand_xy: FloatArray,
+    good: IntArray,
+    fov: FloatArray,
+    centroid_xy: FloatArray,
+    score: Literal["fov", "gain"],
+    sensor_range_m: float,
+) -> IntArray:
+    """The ``good`` candidates, best first by ``score`` (see :func:`select_viewpoints`);
+    the closer one to the frontier's centroid wins a tie."""
+    dist = np.linalg.norm(cand_xy[good] - centroid_xy, axis=1)
+    if score == "gain":
+        gain = view_gain_m2(grid, cand_xy[good], sensor_range_m)
+        return good[np.lexsort((dist, -gain))]
+    return good[np.lexsort((dist, -fov[good]))]
 
 
 def _first_connected(

@@ -214,6 +214,45 @@ class _Rate:
         return True
 
 
+def _cores(
+    spec: RunSpec, arena: Arena, observed: bool
+) -> tuple[WorldSim, CenterCore, dict[str, ClientCore]]:
+    """The world, the center and the clients of a run, set up as the live team's are;
+    ``observed``: an observer sees the messages (so the merged map is compressed)."""
+    robots = list(arena.starts)
+    sim = WorldSim(
+        arena.truth,
+        arena.starts,
+        SimSettings(
+            speed_mps=spec.speed_mps,
+            sensor_range_m=spec.sensor_range_m,
+            robot_radius_m=spec.robot_radius_m,
+        ),
+    )
+    common = {
+        "sensor_range_m": spec.sensor_range_m,
+        "robot_radius_m": spec.robot_radius_m,
+        "solver_solution_limit": spec.solver_solutions,
+        "seed": spec.seed,
+    }
+    center_ms, client_ms = solver_time_limits_ms(spec)
+    center = CenterCore(
+        CenterSettings(
+            method=spec.method,
+            solver_time_limit_ms=center_ms,
+            # Without an observer the merged map's bytes never leave this process.
+            map_compression=1 if observed else 0,
+            **common,
+        ),
+        robots,
+    )
+    clients = {
+        r: ClientCore(ClientSettings(robot=r, solver_time_limit_ms=client_ms, **common))
+        for r in robots
+    }
+    return sim, center, clients
+
+
 class TeamRun:
     """A team run on a simulated clock (see the module docstring)."""
 
@@ -233,36 +272,7 @@ class TeamRun:
         self.plan_fn = plan_fn
         robots = list(arena.starts)
         self.robots = robots
-        self.sim = WorldSim(
-            arena.truth,
-            arena.starts,
-            SimSettings(
-                speed_mps=spec.speed_mps,
-                sensor_range_m=spec.sensor_range_m,
-                robot_radius_m=spec.robot_radius_m,
-            ),
-        )
-        common = {
-            "sensor_range_m": spec.sensor_range_m,
-            "robot_radius_m": spec.robot_radius_m,
-            "solver_solution_limit": spec.solver_solutions,
-            "seed": spec.seed,
-        }
-        center_ms, client_ms = solver_time_limits_ms(spec)
-        self.center = CenterCore(
-            CenterSettings(
-                method=spec.method,
-                solver_time_limit_ms=center_ms,
-                # Without an observer the merged map's bytes never leave this process.
-                map_compression=1 if observer is not None else 0,
-                **common,
-            ),
-            robots,
-        )
-        self.clients = {
-            r: ClientCore(ClientSettings(robot=r, solver_time_limit_ms=client_ms, **common))
-            for r in robots
-        }
+        self.sim, self.center, self.clients = _cores(spec, arena, observer is not None)
         self.t = 0.0
         self._queue: list[_Due] = []
         self._order = itertools.count()
