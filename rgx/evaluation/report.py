@@ -580,6 +580,28 @@ _TABLE_HEAD = (
 )
 
 
+def _cost_line(
+    n_runs: int,
+    n_ok: int,
+    wall_time_s: float | None,
+    run_time_s: float | None,
+    records: Sequence[RunRecord],
+) -> str:
+    """The summary's line on what the sweep cost and how many runs succeeded."""
+    if wall_time_s is not None:
+        line = f"Wall-clock cost: {wall_time_s:.1f} s ({wall_time_s / 60:.1f} min). "
+    else:
+        line = "Wall-clock cost: not recorded (report made again from the runs). "
+    if run_time_s is not None:
+        line += (
+            f"Sum of the runs' own wall times: {run_time_s:.0f} worker-seconds "
+            f"({run_time_s / 3600:.2f} h of one core). "
+        )
+    line += f"Runs: {n_runs}, {n_ok} succeeded"
+    line += f", **{n_runs - n_ok} failed** (see below each table)." if n_ok < n_runs else "."
+    return line + _retried_note(records)
+
+
 def summary_markdown(
     groups: Sequence[Group],
     *,
@@ -605,20 +627,7 @@ def summary_markdown(
         command,
         "```",
         "",
-        (
-            f"Wall-clock cost: {wall_time_s:.1f} s ({wall_time_s / 60:.1f} min). "
-            if wall_time_s is not None
-            else "Wall-clock cost: not recorded (report made again from the runs). "
-        )
-        + (
-            f"Sum of the runs' own wall times: {run_time_s:.0f} worker-seconds "
-            f"({run_time_s / 3600:.2f} h of one core). "
-            if run_time_s is not None
-            else ""
-        )
-        + f"Runs: {n_runs}, {n_ok} succeeded"
-        + (f", **{n_runs - n_ok} failed** (see below each table)." if n_ok < n_runs else ".")
-        + _retried_note(records),
+        _cost_line(n_runs, n_ok, wall_time_s, run_time_s, records),
         "",
         "Means ± sample standard deviations are over the *successful* runs only (column "
         "*succeeded*; ⚠ marks a method with a failed run). AET: simulated seconds until the "

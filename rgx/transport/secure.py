@@ -270,24 +270,7 @@ def make_secure_setup(
     users = folder / "users.txt"
     _write(users, "".join(f"{u}:{p}\n" for u, p in passwords.items()).encode(), secret=True)
 
-    router = {
-        "mode": "router",
-        "listen": {"endpoints": [endpoint]},
-        "scouting": {"multicast": {"enabled": False}},
-        "transport": {
-            "link": {
-                "protocols": ["tls"],  # a --listen tcp/... fails instead of opening plain TCP
-                "tls": {
-                    "listen_certificate": str(router_cert),
-                    "listen_private_key": str(router_key),
-                    "root_ca_certificate": str(ca_pem),  # verifies the client certificates
-                    "enable_mtls": True,
-                },
-            },
-            "auth": {"usrpwd": {"dictionary_file": str(users)}},
-        },
-        "access_control": access_control(table),
-    }
+    router = router_config(endpoint, router_cert, router_key, ca_pem, users, table)
     router_path = folder / "router.json5"
     _write(router_path, _json5(router, "the router of a secure rgx team"), secret=False)
 
@@ -301,6 +284,37 @@ def make_secure_setup(
         _write(folder / f"{who}.json5", _json5(conf, what), secret=True)
 
     return SecureSetup(folder, endpoint, router_path, ca_pem, identities)
+
+
+def router_config(
+    endpoint: str,
+    cert: Path,
+    key: Path,
+    ca_pem: Path,
+    users: Path,
+    table: Mapping[str, Grant],
+) -> dict[str, Any]:
+    """The router's Zenoh configuration: TLS only, with client certificates checked
+    against the CA (mTLS), user names and passwords from ``users``, and the access rules
+    of ``table`` (see :func:`permissions`)."""
+    return {
+        "mode": "router",
+        "listen": {"endpoints": [endpoint]},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {
+            "link": {
+                "protocols": ["tls"],  # a --listen tcp/... fails instead of opening plain TCP
+                "tls": {
+                    "listen_certificate": str(cert),
+                    "listen_private_key": str(key),
+                    "root_ca_certificate": str(ca_pem),  # verifies the client certificates
+                    "enable_mtls": True,
+                },
+            },
+            "auth": {"usrpwd": {"dictionary_file": str(users)}},
+        },
+        "access_control": access_control(table),
+    }
 
 
 def client_config(
