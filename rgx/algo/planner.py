@@ -198,12 +198,9 @@ def plan_basis(
 
     frontiers, selection = select(graph_rrg)
     if _graph_misses_everything(selection) and rrg is not None and roi is None:
-        # No frontier left that the graph reaches, but some that it does not: the plan
-        # would declare the exploration complete. An incremental graph can miss space
-        # that pruning cut off or its growth never reached (on the cluttered intel_lab
-        # and sri_kwing, 9 of 60 baseline runs stopped so at 98.1-99.0%, where a graph
-        # grown afresh on the same map reached 5 regions), so grow one afresh first. Only
-        # a whole-map plan (the center's) ends the exploration, so only it does this.
+        # The plan would declare the exploration complete, but the graph may have missed
+        # space (see _graph_misses_everything): grow one afresh first. Only a whole-map
+        # plan (the center's) ends the exploration, so only it does this.
         t = clock()
         graph_rrg = RRG(rrg_params(s))
         update = graph_rrg.update(grid, robots, rng)
@@ -220,20 +217,8 @@ def plan_basis(
     timings["distances"] = clock() - t
 
     t = clock()
-    ratio = travel_per_area(
-        stats, s.travel_per_area_prior_m_per_m2, s.min_explored_area_for_ratio_m2
-    )
     vp_xy = np.stack([v.xy for v in vps]) if vps else np.zeros((0, 2))
-    frontier_of_label = np.array([v.frontier for v in vps], dtype=np.intp)
-    region_graph = build_region_graph(
-        labels,
-        frontier_of_label,
-        vp_xy,
-        vp_distance,
-        grid.cell_area_m2,
-        ratio,
-        observable=depth_m <= s.sensor_range_m,
-    )
+    region_graph = _region_graph(labels, depth_m, vps, vp_xy, vp_distance, grid, stats, s)
     timings["graph"] = clock() - t
 
     return PlanBasis(
@@ -305,6 +290,32 @@ def _route(
             costs_m=tuple(problem.route_cost(v, q) for v, q in enumerate(seqs)),
         )
     return problem, routes
+
+
+def _region_graph(
+    labels: npt.NDArray[np.int32],
+    depth_m: FloatArray,
+    vps: Sequence[Viewpoint],
+    vp_xy: FloatArray,
+    vp_distance: FloatArray,
+    grid: OccupancyGrid,
+    stats: ExplorationStats,
+    s: PlannerSettings,
+) -> RegionGraph:
+    """The RegionGraph of a partition: workloads from the observable part of each region
+    (cells within the sensor range of their frontier), at the travel-per-area ratio."""
+    ratio = travel_per_area(
+        stats, s.travel_per_area_prior_m_per_m2, s.min_explored_area_for_ratio_m2
+    )
+    return build_region_graph(
+        labels,
+        np.array([v.frontier for v in vps], dtype=np.intp),
+        vp_xy,
+        vp_distance,
+        grid.cell_area_m2,
+        ratio,
+        observable=depth_m <= s.sensor_range_m,
+    )
 
 
 def _select(
@@ -379,7 +390,11 @@ def _distances(
 
 def _graph_misses_everything(selection: ViewpointSelection) -> bool:
     """Whether no frontier got a viewpoint and some were dropped because no good sample
-    could be joined to the graph."""
+    could be joined to the graph.
+
+    An incremental graph can miss space that pruning cut off or its growth never reached:
+    on the cluttered intel_lab and sri_kwing, 9 of 60 baseline runs stopped so at
+    98.1-99.0%, where a graph grown afresh on the same map reached 5 regions."""
     return not selection.viewpoints and any(
         reason is DropReason.NOT_CONNECTED for reason in selection.dropped.values()
     )
