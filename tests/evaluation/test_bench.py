@@ -259,11 +259,13 @@ def test_ctrl_c_stops_the_runs_in_progress_and_writes_the_report(tmp_path: Path)
     while time.monotonic() < deadline and not (jsonl.exists() and jsonl.read_text()):
         time.sleep(0.2)
     assert jsonl.read_text(), "the first run (the room) finished"
-    time.sleep(1.0)  # campus runs now: about 10 s more
+    time.sleep(1.0)  # campus runs now (rgx, 1 robot: 65-105 s in a sweep of two at a time)
     sent = time.monotonic()
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=30)
-    assert time.monotonic() - sent < 8.0, "the run in progress was stopped, not awaited"
+    _, err = proc.communicate(timeout=60)
+    # Stopping takes a few seconds (8 s once under a load of 4 on 2 cores): well apart
+    # from waiting for the campus run, on a quiet machine or a loaded one.
+    assert time.monotonic() - sent < 25.0, "the run in progress was stopped, not awaited"
     assert proc.returncode == 130, err[-2000:]
     assert len(read_runs(out)) == 1 and (out / "summary.md").is_file()
 
