@@ -173,7 +173,7 @@ def center_cmd(
     from pydantic import ValidationError
 
     from rgx.center import CenterCore, CenterSettings, run_center
-    from rgx.node.planjob import make_executor
+    from rgx.node.planjob import plan_worker
     from rgx.node.process import run_node, setup_logging
 
     setup_logging("center", log_level)
@@ -194,11 +194,8 @@ def center_cmd(
     cfg = zenoh_config(connect, listen, config_file)
 
     async def body(bus: Bus, stop: asyncio.Event) -> None:
-        executor = make_executor()
-        try:
+        with plan_worker() as executor:
             await run_center(bus, CenterCore(settings, names), stop=stop, executor=executor)
-        finally:
-            executor.shutdown(wait=False, cancel_futures=True)
 
     raise typer.Exit(run_node(cfg, body, name="center", parent_pid=exit_with_parent))
 
@@ -220,7 +217,7 @@ def client_cmd(
     from pydantic import ValidationError
 
     from rgx.client import ClientCore, ClientSettings, run_client
-    from rgx.node.planjob import make_executor
+    from rgx.node.planjob import plan_worker
     from rgx.node.process import run_node, setup_logging
 
     setup_logging(f"client-{robot}", log_level)
@@ -239,11 +236,8 @@ def client_cmd(
     cfg = zenoh_config(connect, listen, config_file)
 
     async def body(bus: Bus, stop: asyncio.Event) -> None:
-        executor = make_executor()
-        try:
+        with plan_worker() as executor:
             await run_client(bus, ClientCore(settings), stop=stop, executor=executor)
-        finally:
-            executor.shutdown(wait=False, cancel_futures=True)
 
     raise typer.Exit(run_node(cfg, body, name=f"client-{robot}", parent_pid=exit_with_parent))
 

@@ -11,7 +11,9 @@ from __future__ import annotations
 import multiprocessing
 import time
 from collections import Counter
+from collections.abc import Iterator
 from concurrent.futures import Executor, ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -127,3 +129,14 @@ def make_executor() -> Executor:
     ctx = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_warm_up)
     return pool
+
+
+@contextmanager
+def plan_worker() -> Iterator[Executor]:
+    """A node's plan worker (:func:`make_executor`), shut down at the end of the block
+    without waiting for a plan in progress."""
+    executor = make_executor()
+    try:
+        yield executor
+    finally:
+        executor.shutdown(wait=False, cancel_futures=True)
