@@ -651,7 +651,7 @@ class DropCounter:
             self.drop(key, f"wrong key: no {expected.TYPE} message comes on {key}")
             return None
         msg = self.parse(key, payload, expected)
-        return msg if msg is not None and self.on_its_key(key, msg) else None
+        return msg if msg is not None and self._names_its_key(key, msg, topic) else None
 
     def any_sample(self, key: str, payload: bytes) -> Message | None:
         """:meth:`sample` for whatever message ``key`` carries (a monitor, a recorder); None,
@@ -660,7 +660,7 @@ class DropCounter:
         if topic is None:
             return None
         msg = self.parse(key, payload, topic.type)
-        return msg if msg is not None and self.on_its_key(key, msg) else None
+        return msg if msg is not None and self._names_its_key(key, msg, topic) else None
 
     def on_its_key(self, key: str, msg: Message) -> bool:
         """Whether ``msg`` may come on ``key`` (its type, and the robot or node it names);
@@ -670,6 +670,10 @@ class DropCounter:
         if topic is None or not isinstance(msg, topic.type):
             self.drop(key, f"wrong key: no {msg.TYPE} message comes on {key}")
             return False
+        return self._names_its_key(key, msg, topic)
+
+    def _names_its_key(self, key: str, msg: Message, topic: Topic) -> bool:
+        """Whether ``msg`` (of ``topic``'s type) names the robot or node of ``key``."""
         if topic.names is not None:
             named = getattr(msg, topic.names)
             if named != key.rsplit("/", 1)[-1]:

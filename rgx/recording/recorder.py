@@ -161,9 +161,9 @@ class Recorder:
             return
         msg = decoded if isinstance(decoded, topic.type) else None
         if msg is None:
-            msg = self.drops.any_sample(s.key, s.payload)
+            msg = self.drops.parse(s.key, s.payload, topic.type)
         if msg is not None:
-            self.feed(s.key, msg)
+            self.feed(s.key, msg)  # held to its key there
 
     def feed(self, key: str, msg: Message) -> None:
         """One message of the team, with the key it came on (a message that may not come on
