@@ -1,9 +1,11 @@
 """The center: merges the robots' maps, plans globally, hands out subtasks.
 
 :class:`CenterCore` holds every decision and no I/O: messages and the simulated time go
-in, messages to publish and plan requests come out. :func:`run_center` is the asyncio
-runner: it reads the bus, feeds the core, runs plans in a worker process (so the loop
-keeps receiving while OR-Tools works) and publishes what the core returns.
+in through :meth:`CenterCore.handle`, messages to publish and plan requests come out; its
+states are the table :data:`TRANSITIONS`. :func:`run_center` is configuration: its
+subscriptions, its liveliness token and log forwarding, served by
+:func:`rgx.node.serving.serve_core` (plans in a worker process, so the loop keeps
+receiving while OR-Tools works).
 
 Replanning triggers: the start command or a ``replan`` command; a robot's current subtask
 reported done or failed; abnormal progress, ``explored + remaining - expected >=
@@ -39,7 +41,7 @@ from collections import Counter
 from collections.abc import Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Final, Literal
 
 import numpy as np
 from pydantic import Field
@@ -51,7 +53,18 @@ from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.algo.settings import PlannerSettings
 from rgx.node.planjob import PlanOutcome, PlanRequest, RobotPart, run_plan
-from rgx.node.serving import NodePlanning, PlanFn, SimClock, logs_on_bus, publish_all, serve_core
+from rgx.node.serving import (
+    EARLY_S,
+    Inbound,
+    Input,
+    Liveliness,
+    NodePlanning,
+    PlanFn,
+    SimClock,
+    logs_on_bus,
+    serve_core,
+)
+from rgx.node.states import from_any, next_state
 from rgx.protocol import (
     GLOBAL,
     CenterState,
@@ -90,6 +103,15 @@ replan command, a failed plan retried, the periodic replan, or a plan made stale
 work done since it (``replan_work_share``)."""
 
 log = logging.getLogger("rgx.center")
+
+CENTER_STATES: Final[tuple[CenterState, ...]] = ("waiting", "exploring", "complete", "stopped")
+TRANSITIONS: Final[dict[tuple[CenterState, str], CenterState]] = {
+    ("waiting", "start"): "exploring",  # the start command
+    ("waiting", "takeover"): "exploring",  # clients already at work: a restarted center
+    ("exploring", "complete"): "complete",  # a plan found no reachable frontier left
+    **from_any(CENTER_STATES, "stop", "stopped"),  # a stop command, in any state
+}
+"""The center's states: every change of :attr:`CenterCore.state` goes through this table."""
 
 Out = tuple[str, Message]
 
@@ -264,9 +286,59 @@ class CenterCore:
     membership_changes: list[tuple[float, str, bool]] = field(default_factory=list)
     """(simulated s, robot, alive) for every liveliness change seen."""
     reason: str = ""
+    drops: DropCounter = field(default_factory=lambda: DropCounter(log))
+    """Inputs refused by :meth:`handle` (not a team robot's, a pose off the map)."""
+    _merges: int = 0
+    """Maps merged so far (the stale trigger's input changes with each)."""
+    _stale_checked: tuple[int, float] | None = None
+    """(merges, planned known area) when the stale trigger was last judged."""
 
     def __post_init__(self) -> None:
         self.views = {r: RobotView() for r in self.robots}
+
+    def _event(self, event: str) -> None:
+        self.state = next_state(TRANSITIONS, self.state, event)
+
+    @property
+    def finished(self) -> bool:
+        return self.state == "stopped"
+
+    # -- the one way in -------------------------------------------------------------------
+    def handle(self, key: str, msg: Inbound, now: float) -> list[Out]:
+        """One input, off ``key``: a robot's map, pose or progress, a command, or a client's
+        liveliness change. What is not a team robot's, or is a pose off the map, is
+        dropped (counted in ``drops``)."""
+        if isinstance(msg, Liveliness):
+            robot = robot_of(key)
+            if robot is None or robot not in self.views:
+                self.drops.drop(key, "liveliness token of a robot not in the team")
+                return []
+            self.on_robot_alive(robot, msg.alive, now)
+            return [self.status_message(now)]  # who takes part, at once
+        if isinstance(msg, Command):
+            self.on_command(msg, now)
+            return [self.status_message(now)] if self.state == "stopped" else []
+        if isinstance(msg, MapUpdate) and msg.source == GLOBAL:
+            return []  # our own merged map, back from the bus
+        if isinstance(msg, MapUpdate) and self._member(key, msg.source):
+            self.on_map(msg, now)
+        elif isinstance(msg, Pose) and self._member(key, msg.robot):
+            if self.merged is not None and not on_map(self.merged, msg.x, msg.y):
+                self.drops.drop(key, f"pose outside the map: ({msg.x:.1f}, {msg.y:.1f})")
+            else:
+                self.on_pose(msg, now)
+        elif isinstance(msg, Progress) and self._member(key, msg.robot):
+            self.on_progress(msg, now)
+        elif not isinstance(msg, MapUpdate | Pose | Progress):
+            self.drops.drop(key, f"not an input of the center: {msg.TYPE}")
+        return []
+
+    def _member(self, key: str, robot: str) -> bool:
+        """A message about a robot (on its own key) counts only for a robot of the team."""
+        if robot in self.views:
+            return True
+        self.drops.drop(key, f"not a team robot's key: message for {robot}")
+        return False
 
     # -- inputs ---------------------------------------------------------------------------
     def track_liveliness(self) -> None:
@@ -315,6 +387,7 @@ class CenterCore:
         self.local_maps[msg.source] = grid
         self.merged = grid if self.merged is None else self.merged.merged_with(grid)
         self._map_dirty = True
+        self._merges += 1
 
     def on_pose(self, msg: Pose, now: float) -> None:
         view = self.views.get(msg.robot)
@@ -341,7 +414,7 @@ class CenterCore:
             # exploration has started and the center is gone): a restarted center. Without
             # the second case, a center restarted after every client had finished its last
             # subtask would wait for a start command that never comes again.
-            self.state = "exploring"
+            self._event("takeover")
             self.taking_over = True
             log.warning(
                 "%s reports %s: taking over a running exploration",
@@ -373,7 +446,7 @@ class CenterCore:
 
     def on_command(self, msg: Command, now: float) -> None:
         if msg.kind == "stop":
-            self.state = "stopped"
+            self._event("stop")
             self.reason = f"stopped by {msg.issued_by}"
             self.pending.clear()
             return
@@ -381,7 +454,7 @@ class CenterCore:
             return
         if msg.kind == "start":
             if self.state == "waiting":
-                self.state = "exploring"
+                self._event("start")
                 self._trigger(now, "start", "start")
         elif self.state == "exploring":
             self._trigger(now, f"replan requested by {msg.issued_by}", "command")
@@ -484,7 +557,7 @@ class CenterCore:
         if self.state != "exploring":
             return []
         if outcome.complete:
-            self.state = "complete"
+            self._event("complete")
             self.reason = (
                 "no reachable frontier left"
                 if outcome.unassigned == 0
@@ -584,19 +657,42 @@ class CenterCore:
         self.trigger_counts["retry"] += 1
 
     # -- periodic output ------------------------------------------------------------------
-    def tick(self, now: float) -> list[Out]:
-        out: list[Out] = self._resend(now)
-        period, share = self.settings.periodic_replan_s, self.settings.replan_work_share
-        # rgx's own triggers, while no plan is asked for or running:
-        quiet = (
+    @property
+    def _quiet(self) -> bool:
+        """No plan asked for or running: rgx's own triggers may fire."""
+        return (
             not self.settings.centralized
             and self.state == "exploring"
             and not self.pending
             and self.in_flight is None
         )
+
+    def next_deadline(self) -> float | None:
+        """When :meth:`tick` may next have work (see :class:`rgx.node.serving.NodeCore`):
+        the status, the merged map once it changed, a subtask's resend, rgx's periodic
+        replan; at once when the stale trigger has a new map to judge."""
+        s = self.settings
+        times = [self._next_status_t]
+        if self.merged is not None and self._map_dirty:
+            times.append(self._next_map_t)
+        times += [view.sent_t + s.subtask_resend_s for view in self._unacknowledged()]
+        if self._quiet and s.periodic_replan_s is not None:
+            times.append(self.last_plan_t + s.periodic_replan_s)
+        stale_open = s.replan_work_share is not None and self.merged is not None
+        judged = self._stale_checked == (self._merges, self._planned_known_m2)
+        if self._quiet and stale_open and not judged:
+            return -math.inf
+        return min(times) - EARLY_S
+
+    def tick(self, now: float) -> list[Out]:
+        out: list[Out] = self._resend(now)
+        period, share = self.settings.periodic_replan_s, self.settings.replan_work_share
+        # rgx's own triggers, while no plan is asked for or running:
+        quiet = self._quiet
         if quiet and period is not None and now - self.last_plan_t >= period:
             self._trigger(now, f"no plan for {period:g} s", "periodic")
         elif quiet and share is not None and self.merged is not None:
+            self._stale_checked = (self._merges, self._planned_known_m2)
             done = self.merged.known_area_m2() - self._planned_known_m2
             if done >= share * self._planned_work_m2:
                 self._trigger(now, f"{done:.0f} m2 known since the last plan", "stale")
@@ -616,20 +712,28 @@ class CenterCore:
             out.append(self.status_message(now))
         return out
 
+    def _unacknowledged(self) -> list[RobotView]:
+        """The views of robots up whose current subtask no report has acknowledged yet."""
+        if self.state != "exploring":
+            return []
+        return [
+            view
+            for view in self.views.values()
+            if view.subtask is not None
+            and view.alive
+            and (view.progress is None or view.progress.subtask_id < view.subtask.subtask_id)
+        ]
+
     def _resend(self, now: float) -> list[Out]:
         """Subtasks the robots have not acknowledged in time, sent again (same id)."""
         out: list[Out] = []
-        if self.state != "exploring":
-            return out
-        for robot, view in self.views.items():
+        for view in self._unacknowledged():
             sub = view.subtask
-            if sub is None or not view.alive or now - view.sent_t < self.settings.subtask_resend_s:
-                continue
-            if view.progress is not None and view.progress.subtask_id >= sub.subtask_id:
+            if sub is None or now - view.sent_t < self.settings.subtask_resend_s:
                 continue
             view.sent_t = now
-            log.info("subtask %d to %s not acknowledged; sent again", sub.subtask_id, robot)
-            out.append((Keys.subtask(robot), sub))
+            log.info("subtask %d to %s not acknowledged; sent again", sub.subtask_id, sub.robot)
+            out.append((Keys.subtask(sub.robot), sub))
         return out
 
     def status_message(self, now: float) -> Out:
@@ -666,97 +770,26 @@ async def run_center(
     stop: asyncio.Event,
     executor: Executor | None = None,
     plan_fn: PlanFn = run_plan,
-    tick_s: float = 0.05,
-    drops: DropCounter | None = None,
 ) -> None:
     """Serve the center until ``stop`` is set (or a stop command arrives).
 
     Plans run through ``executor`` (a worker process in production; None runs them in a
     thread, for tests with a fake planner).
     """
-    drops = drops or DropCounter(log)
     bus.declare_liveliness(Keys.alive("center"))
-    clock = SimClock()
-    maps = bus.subscribe(Keys.MAPS_ALL, policy="latest", depth=32)
-    poses = bus.subscribe(Keys.POSE_ALL, policy="latest", depth=64)
-    progress = bus.subscribe(Keys.PROGRESS_ALL, policy="fifo", depth=256)
-    commands = bus.subscribe(Keys.CMD, policy="fifo", depth=64)
-    clocks = bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
+    inputs = (
+        Input(Keys.MAPS_ALL, "latest", 32, skip=(Keys.MAPS_GLOBAL,)),
+        Input(Keys.POSE_ALL, "latest", 64),
+        Input(Keys.PROGRESS_ALL, "fifo", 256),
+        Input(Keys.CMD, "fifo", 64),
+        Input(Keys.alive("client", "*"), liveliness=True),
+    )
     core.track_liveliness()
-    clients = bus.watch_liveliness(Keys.alive("client", "*"))
-
-    def send(out: list[Out]) -> None:
-        publish_all(bus, out)
-
-    async def read_liveliness() -> None:
-        async for s in clients:
-            robot = robot_of(s.key)
-            if robot is None or robot not in core.views:
-                drops.drop(s.key, "liveliness token of a robot not in the team")
-                continue
-            core.on_robot_alive(robot, s.payload == b"1", clock.t)
-            send([core.status_message(clock.t)])  # who takes part, at once
-
-    async def read_maps() -> None:
-        async for s in maps:
-            if s.key == Keys.MAPS_GLOBAL:
-                continue
-            msg = drops.sample(s.key, s.payload, MapUpdate)
-            if msg is not None and member(s.key, msg.source):
-                core.on_map(msg, clock.t)
-
-    def member(key: str, robot: str) -> bool:
-        """A message about a robot (on its own key: :meth:`DropCounter.sample`) counts
-        only for a robot of the team."""
-        if robot in core.views:
-            return True
-        drops.drop(key, f"not a team robot's key: message for {robot}")
-        return False
-
-    async def read_poses() -> None:
-        async for s in poses:
-            msg = drops.sample(s.key, s.payload, Pose)
-            if msg is None or not member(s.key, msg.robot):
-                continue
-            if core.merged is not None and not on_map(core.merged, msg.x, msg.y):
-                drops.drop(s.key, f"pose outside the map: ({msg.x:.1f}, {msg.y:.1f})")
-                continue
-            core.on_pose(msg, clock.t)
-
-    async def read_progress() -> None:
-        async for s in progress:
-            msg = drops.sample(s.key, s.payload, Progress)
-            if msg is not None and member(s.key, msg.robot):
-                core.on_progress(msg, clock.t)
-
-    async def read_commands() -> None:
-        async for s in commands:
-            msg = drops.sample(s.key, s.payload, Command)
-            if msg is not None:
-                core.on_command(msg, clock.t)
-                if core.state == "stopped":
-                    send([core.status_message(clock.t)])
-                    stop.set()
-
     # The center's decisions (plans, triggers, failures) go on log/center for recordings.
+    clock = SimClock()
     with logs_on_bus(bus, "center", lambda: clock.t, ("rgx.center", "rgx.node")):
         await serve_core(
-            core,
-            bus,
-            readers=(
-                read_maps,
-                read_poses,
-                read_progress,
-                read_commands,
-                read_liveliness,
-                lambda: clock.follow(clocks, drops),
-            ),
-            subscriptions=(maps, poses, progress, commands, clocks, clients),
-            now=lambda: clock.t,
-            stop=stop,
-            executor=executor,
-            plan_fn=plan_fn,
-            tick_s=tick_s,
+            core, bus, inputs=inputs, stop=stop, executor=executor, plan_fn=plan_fn, clock=clock
         )
 
 

@@ -1,7 +1,10 @@
 """A client: one per robot. Follows its subtask's guide path, then explores its ROI.
 
-:class:`ClientCore` makes the decisions (no I/O); :func:`run_client` is the asyncio
-runner. Inside the ROI the client plans with the same RegionGraph planner and one robot
+:class:`ClientCore` makes the decisions (no I/O; inputs through :meth:`ClientCore.handle`,
+states in the table :data:`TRANSITIONS`); :func:`run_client` is its subscriptions, served
+by :func:`rgx.node.serving.serve_core`.
+
+Inside the ROI the client plans with the same RegionGraph planner and one robot
 (an open TSP over its regions), sends the first region's viewpoint (with the RRG path to
 it) as the navigation goal, and plans again when the goal is reached or fails, or early
 when the region it is heading for is already mostly known (rolling horizon). It keeps
@@ -31,6 +34,7 @@ import logging
 import math
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
+from typing import Final
 
 import numpy as np
 from pydantic import Field
@@ -43,7 +47,8 @@ from rgx.algo.rrg import RRG
 from rgx.algo.viewpoints import view_gain_m2
 from rgx.center import on_map
 from rgx.node.planjob import PlanOutcome, PlanRequest, run_plan
-from rgx.node.serving import NodePlanning, PlanFn, SimClock, publish_all, serve_core
+from rgx.node.serving import EARLY_S, Inbound, Input, Liveliness, NodePlanning, PlanFn, serve_core
+from rgx.node.states import from_any, next_state
 from rgx.protocol import (
     GLOBAL,
     MAX_PATH_POINTS,
@@ -60,11 +65,35 @@ from rgx.protocol import (
     Subtask,
     path_from_wire,
     path_to_wire,
-    robot_of,
 )
-from rgx.transport.bus import Bus, Subscription
+from rgx.transport.bus import Bus
 
 log = logging.getLogger("rgx.client")
+
+CLIENT_STATES: Final[tuple[ClientState, ...]] = ("idle", "guiding", "exploring", "done", "failed")
+_FINISHED: Final[tuple[ClientState, ...]] = ("idle", "done", "failed")
+TRANSITIONS: Final[dict[tuple[ClientState, str], ClientState]] = {
+    # A subtask, in any state: nothing to do, already at its goal, a guide path to drive,
+    # or a region to explore at once.
+    **from_any(CLIENT_STATES, "subtask empty", "idle"),
+    **from_any(CLIENT_STATES, "subtask at goal", "done"),
+    **from_any(CLIENT_STATES, "subtask guide", "guiding"),
+    **from_any(CLIENT_STATES, "subtask explore", "exploring"),
+    # Driving the guide path: its end's surroundings became known, or the goal ended.
+    ("guiding", "target known"): "exploring",
+    ("guiding", "goal over"): "exploring",
+    ("exploring", "goal over"): "exploring",
+    # A "goal" subtask's goal reached or failed; too many failed goals (any state: a
+    # result names only its goal).
+    **from_any(CLIENT_STATES, "goal reached", "done"),
+    **from_any(CLIENT_STATES, "goal failed", "failed"),
+    **from_any(CLIENT_STATES, "gave up", "failed"),
+    # A local plan found nothing left in the ROI.
+    ("exploring", "nothing left"): "done",
+    # No center: a finished robot explores on its own.
+    **from_any(_FINISHED, "autonomous", "exploring"),
+}
+"""The client's states: every change of :attr:`ClientCore.state` goes through this table."""
 
 Out = tuple[str, Message]
 
@@ -194,6 +223,46 @@ class ClientCore:
     """A goal just reached, whose yield the next map tells."""
     _periodic: bool = False
     """The plan in flight was asked for by the periodic local replan."""
+    stopped: bool = False
+    """A stop command came: the node ends."""
+    drops: DropCounter = field(default_factory=lambda: DropCounter(log))
+    """Inputs refused by :meth:`handle` (another robot's, a pose off the map)."""
+
+    def _event(self, event: str) -> None:
+        self.state = next_state(TRANSITIONS, self.state, event)
+
+    @property
+    def finished(self) -> bool:
+        return self.stopped
+
+    # -- the one way in -------------------------------------------------------------------
+    def handle(self, key: str, msg: Inbound, now: float) -> list[Out]:
+        """One input, off ``key``: a subtask, a map (the merged one, its own, or another
+        robot's), its pose, a navigation result, another robot's goal, a command, or the
+        center's liveliness change."""
+        me = self.robot
+        if isinstance(msg, Liveliness):
+            self.on_center_alive(msg.alive, now)
+        elif isinstance(msg, Command):
+            self.stopped = self.stopped or msg.kind == "stop"
+            if msg.kind == "start":
+                self.on_start(now)
+        elif isinstance(msg, Subtask):
+            return self.on_subtask(msg, now)
+        elif isinstance(msg, MapUpdate):
+            self.on_map(msg, now)
+        elif isinstance(msg, NavResult):
+            return self.on_nav_result(msg, now)
+        elif isinstance(msg, NavGoal) and msg.robot != me:
+            self.on_other_goal(msg, now)
+        elif isinstance(msg, Pose) and msg.robot == me:
+            if self.view is not None and not on_map(self.view, msg.x, msg.y):
+                self.drops.drop(key, f"pose outside the map: ({msg.x:.1f}, {msg.y:.1f})")
+            else:
+                self.on_pose(msg, now)
+        else:
+            self.drops.drop(key, f"not an input of client {me}: {msg.TYPE}")
+        return []
 
     @property
     def robot(self) -> str:
@@ -235,7 +304,7 @@ class ClientCore:
         self.autonomous = True
         self._avoiding = True
         self.failures = 0
-        self.state = "exploring"
+        self._event("autonomous")
         self.need_plan = True
         self.view = self._merge()
         return [self._progress(now)]
@@ -278,28 +347,28 @@ class ClientCore:
             # Already heading for work the new ROI keeps: drive on rather than re-route
             # along the new guide path (every center plan re-issues every subtask).
             self.goal = previous
-            self.state = "exploring"
+            self._event("subtask explore")
             self.need_plan = False
             return [self._progress(now)]
         if msg.regions == 0:
-            self.state = "idle"
+            self._event("subtask empty")
             self.need_plan = False
             return [self._progress(now)]
         path = path_from_wire(msg.guide_path)
         if msg.mode == "goal":
             self.need_plan = False
             if path.shape[0] < 2:  # already there
-                self.state = "done"
+                self._event("subtask at goal")
                 return [self._progress(now)]
-            self.state = "guiding"
+            self._event("subtask guide")
             # The region is the goal's only (for the yield of the goal, see _judge_yield).
             return [self._send_goal(path, self.roi, now), self._progress(now)]
         if path.shape[0] >= 2 and self.settings.follow_guide_path:
-            self.state = "guiding"
+            self._event("subtask guide")
             self.need_plan = False
             target = self._guide_target(path[-1]) if self.settings.end_guide_when_known else None
             return [self._send_goal(path, None, now, target), self._progress(now)]
-        self.state = "exploring"
+        self._event("subtask explore")
         self.need_plan = True
         return [self._progress(now)]
 
@@ -347,7 +416,7 @@ class ClientCore:
             return
         if target.max() < self.view.data.size and self._known(target):
             log.debug("%s: guide path target known; planning locally", self.robot)
-            self.state = "exploring"
+            self._event("target known")
             self.need_plan = True
 
     def _unseeable(self, g: Goal) -> bool:
@@ -387,7 +456,7 @@ class ClientCore:
         if self.goal_mode:
             if msg.status == "cancelled":
                 return []  # pre-empted: a newer subtask is on its way or here
-            self.state = "done" if msg.status == "reached" else "failed"
+            self._event("goal reached" if msg.status == "reached" else "goal failed")
             if msg.status == "reached" and self.settings.skip_barren_goals:
                 self._judge = g  # a goal's region is its subtask's ROI
             return [self._progress(now)]
@@ -404,12 +473,12 @@ class ClientCore:
                     g.region if self.failed_cells is None else self.failed_cells | g.region
                 )
             if self.failures >= self.settings.max_goal_failures:
-                self.state = "failed"
+                self._event("gave up")
                 self._idle_since = now
                 self.need_plan = False
                 return [self._progress(now)]
         if self.state in ("guiding", "exploring"):
-            self.state = "exploring"
+            self._event("goal over")
             self.need_plan = True
         return []
 
@@ -484,7 +553,7 @@ class ClientCore:
                 self._avoiding = False  # nothing away from the others: try everywhere
                 self.need_plan = True
                 return []
-            self.state = "done"
+            self._event("nothing left")
             self._idle_since = now
             return [self._progress(now)]
         path = part.guide_path_xy
@@ -533,8 +602,36 @@ class ClientCore:
         return [(Keys.nav_goal(self.robot), g.msg)]
 
     # -- reports --------------------------------------------------------------------------
+    def next_deadline(self) -> float | None:
+        """When :meth:`tick` may next have work (see :class:`rgx.node.serving.NodeCore`):
+        going (or looking again) on its own without a center, a goal's resend, the
+        periodic local replan, the next progress report."""
+        s = self.settings
+        if self.state in _FINISHED and not self.center_alive and self.started:
+            if not self.autonomous:
+                return -math.inf
+            return self._idle_since + s.autonomous_retry_s - EARLY_S
+        times = [self._next_progress_t]
+        g, p = self.goal, self.pose
+        if g is not None and g.msg is not None and p is not None and p.goal_id != g.goal_id:
+            times.append(g.sent_t + s.goal_resend_s)
+        if self._replans_periodically(g) and g is not None:
+            times.append(g.checked_t + (s.local_replan_s or 0.0))
+        return min(times) - EARLY_S
+
+    def _replans_periodically(self, g: Goal | None) -> bool:
+        """Whether the periodic local replan watches goal ``g`` now."""
+        return (
+            self.settings.local_replan_s is not None
+            and self.state == "exploring"
+            and g is not None
+            and g.region is not None
+            and not self.need_plan
+            and self.in_flight is None
+        )
+
     def tick(self, now: float) -> list[Out]:
-        finished = self.state in ("idle", "done", "failed")
+        finished = self.state in _FINISHED
         if finished and not self.center_alive and self.started:
             if not self.autonomous:
                 return self._go_autonomous(now)
@@ -544,15 +641,7 @@ class ClientCore:
         out = self._resend_goal(now)
         period = self.settings.local_replan_s
         g = self.goal
-        if (
-            period is not None
-            and self.state == "exploring"
-            and g is not None
-            and g.region is not None
-            and not self.need_plan
-            and self.in_flight is None
-            and now - g.checked_t >= period
-        ):
+        if self._replans_periodically(g) and g is not None and now - g.checked_t >= (period or 0.0):
             self.need_plan = True
             self._periodic = True
         if now >= self._next_progress_t:
@@ -609,120 +698,22 @@ async def run_client(
     stop: asyncio.Event,
     executor: Executor | None = None,
     plan_fn: PlanFn = run_plan,
-    tick_s: float = 0.05,
-    drops: DropCounter | None = None,
 ) -> None:
     """Serve one robot until ``stop`` is set or a stop command arrives."""
-    drops = drops or DropCounter(log)
     me = core.robot
     bus.declare_liveliness(Keys.alive("client", me))
-    clock = SimClock()
-    subtasks = bus.subscribe(Keys.subtask(me), policy="fifo", depth=16)
-    global_maps = bus.subscribe(Keys.MAPS_GLOBAL, policy="latest", depth=1)
-    own_maps = bus.subscribe(Keys.maps(me), policy="latest", depth=1)
-    poses = bus.subscribe(Keys.pose(me), policy="latest", depth=1)
-    results = bus.subscribe(Keys.nav_result(me), policy="fifo", depth=64)
-    commands = bus.subscribe(Keys.CMD, policy="fifo", depth=16)
-    clocks = bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
-    # For exploring without a center: the others' maps and goals.
-    all_maps = bus.subscribe(Keys.MAPS_ALL, policy="latest", depth=64)
-    goals = bus.subscribe(Keys.NAV_GOAL_ALL, policy="latest", depth=64)
-    core.track_center()
-    center = bus.watch_liveliness(Keys.alive("center"))
-
-    def send(out: list[Out]) -> None:
-        publish_all(bus, out)
-
-    async def read_center() -> None:
-        async for s in center:
-            core.on_center_alive(s.payload == b"1", clock.t)
-
-    async def read_others() -> None:
-        async for s in all_maps:
-            source = robot_of(s.key)
-            if source is None or source == me:
-                continue  # the merged map and our own come on their own subscriptions
-            msg = drops.sample(s.key, s.payload, MapUpdate)
-            if msg is not None:
-                core.on_map(msg, clock.t)
-
-    async def read_goals() -> None:
-        async for s in goals:
-            robot = robot_of(s.key)
-            if robot is None or robot == me:
-                continue
-            msg = drops.sample(s.key, s.payload, NavGoal)
-            if msg is not None:
-                core.on_other_goal(msg, clock.t)
-
-    async def read_subtasks() -> None:
-        async for s in subtasks:
-            msg = drops.sample(s.key, s.payload, Subtask)
-            if msg is not None:
-                send(core.on_subtask(msg, clock.t))
-
-    async def read_maps(sub_: Subscription) -> None:
-        async for s in sub_:
-            msg = drops.sample(s.key, s.payload, MapUpdate)
-            if msg is not None:
-                core.on_map(msg, clock.t)
-
-    async def read_poses() -> None:
-        async for s in poses:
-            msg = drops.sample(s.key, s.payload, Pose)
-            if msg is None:
-                continue
-            if core.view is not None and not on_map(core.view, msg.x, msg.y):
-                drops.drop(s.key, f"pose outside the map: ({msg.x:.1f}, {msg.y:.1f})")
-                continue
-            core.on_pose(msg, clock.t)
-
-    async def read_results() -> None:
-        async for s in results:
-            msg = drops.sample(s.key, s.payload, NavResult)
-            if msg is not None:
-                send(core.on_nav_result(msg, clock.t))
-
-    async def read_commands() -> None:
-        async for s in commands:
-            msg = drops.sample(s.key, s.payload, Command)
-            if msg is None:
-                continue
-            if msg.kind == "stop":
-                stop.set()
-            elif msg.kind == "start":
-                core.on_start(clock.t)
-
-    await serve_core(
-        core,
-        bus,
-        readers=(
-            read_subtasks,
-            lambda: read_maps(global_maps),
-            lambda: read_maps(own_maps),
-            read_poses,
-            read_results,
-            read_commands,
-            read_center,
-            read_others,
-            read_goals,
-            lambda: clock.follow(clocks, drops),
-        ),
-        subscriptions=(
-            subtasks,
-            global_maps,
-            own_maps,
-            poses,
-            results,
-            commands,
-            clocks,
-            all_maps,
-            goals,
-            center,
-        ),
-        now=lambda: clock.t,
-        stop=stop,
-        executor=executor,
-        plan_fn=plan_fn,
-        tick_s=tick_s,
+    inputs = (
+        Input(Keys.subtask(me), "fifo", 16),
+        Input(Keys.MAPS_GLOBAL, "latest", 1),
+        Input(Keys.maps(me), "latest", 1),
+        Input(Keys.pose(me), "latest", 1),
+        Input(Keys.nav_result(me), "fifo", 64),
+        Input(Keys.CMD, "fifo", 16),
+        # For exploring without a center: the others' maps and goals (the merged map and
+        # our own come on their own inputs, each with its latest only).
+        Input(Keys.MAPS_ALL, "latest", 64, skip=(Keys.MAPS_GLOBAL, Keys.maps(me))),
+        Input(Keys.NAV_GOAL_ALL, "latest", 64, skip=(Keys.nav_goal(me),)),
+        Input(Keys.alive("center"), liveliness=True),
     )
+    core.track_center()
+    await serve_core(core, bus, inputs=inputs, stop=stop, executor=executor, plan_fn=plan_fn)

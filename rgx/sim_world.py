@@ -14,9 +14,12 @@ Robots are points: they never enter a cell that is occupied in the ground truth 
 cell a move crosses is checked), and they do **not** collide with each other; two robots
 may share a cell. The radius only shapes the paths that navigation plans.
 
+What the world publishes, and when, is the core's too (:class:`Schedule`,
+:meth:`WorldSim.due`: one rate limiter, the sequence numbers, the maps' encoding cache),
+so that the live simulator and the benchmark publish by the same rules.
 :func:`run_sim` is the asynchronous runner: it advances simulated time at ``time_scale``
 simulated seconds per real second, receives goals and commands from the bus, and
-publishes the clock, the poses, the robots' maps and navigation results.
+publishes what the core has due, and navigation results.
 
 May import: rgx.node, rgx.transport, rgx.protocol, rgx.algo.
 """
@@ -105,6 +108,57 @@ class SimSettings(BaseModel):
     nav_timeout_extra_s: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 10.0
 
 
+# -- the publishing schedule ---------------------------------------------------------------
+
+
+class Every:
+    """A rate limiter on a clock: due once per period, without bursts after a stall.
+
+    ``slack``: the share of a period early that still counts (the live simulator's tick
+    jitter; 0 on the benchmark's exact clock). After a stall the next one is due at once,
+    then once per period again.
+    """
+
+    def __init__(self, hz: float, slack: float = 0.0) -> None:
+        self.period = 1.0 / hz
+        self.slack = slack
+        self.next: float | None = None
+
+    def due(self, now: float) -> bool:
+        if self.next is not None and now + 1e-9 < self.next - self.slack * self.period:
+            return False
+        self.next = now + self.period if self.next is None else max(self.next + self.period, now)
+        return True
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """What the world publishes, and how often (hertz of the clock that
+    :meth:`WorldSim.due` is given: real time live, simulated time in the benchmark)."""
+
+    pose_hz: float
+    map_hz: float
+    clock_hz: float | None = None
+    """None: no clock messages (the benchmark's cores are handed the time)."""
+    slack: float = 0.0
+    """See :class:`Every`."""
+    map_compression: int = 1
+    """zlib level of the robots' maps (0 where no byte leaves the process)."""
+    time_scale: float = 1.0
+    """The clock messages' ``speed``."""
+
+    @classmethod
+    def live(cls, settings: SimSettings) -> Schedule:
+        """The live simulator's: its real-time rates, a quarter period of tick jitter."""
+        return cls(
+            settings.pose_hz,
+            settings.map_hz,
+            settings.clock_hz,
+            slack=0.25,
+            time_scale=settings.time_scale,
+        )
+
+
 # -- results of the core ---------------------------------------------------------------------
 
 
@@ -183,6 +237,8 @@ class WorldSim:
         starts: robot id -> start pose (x [m], y [m], yaw [rad]) on a truth-free cell.
         settings: simulator parameters (speed, sensor, radius, navigation timeouts).
         start_time_s: simulated time of the first trajectory samples.
+        schedule: what :meth:`due` publishes and how often (default: the live
+            simulator's, :meth:`Schedule.live`).
 
     Raises:
         ValueError: an invalid robot id, or a start pose outside the map or not on a
@@ -196,11 +252,20 @@ class WorldSim:
         settings: SimSettings,
         *,
         start_time_s: float = 0.0,
+        schedule: Schedule | None = None,
     ) -> None:
         if not starts:
             raise ValueError("the simulator needs at least one robot")
         self.truth = truth
         self.settings = settings
+        self.schedule = schedule or Schedule.live(settings)
+        sch = self.schedule
+        self._clock_rate = Every(sch.clock_hz, sch.slack) if sch.clock_hz is not None else None
+        self._pose_rate = Every(sch.pose_hz, sch.slack)
+        self._map_rate = Every(sch.map_hz, sch.slack)
+        self._pose_seq = 0
+        self._map_seq = 0
+        self._map_cache: dict[str, tuple[int, GridPayload]] = {}
         self._free_truth = np.asarray(~truth.occupied, dtype=bool)
         """Cells a robot may enter: everything that is not occupied in the ground truth."""
         self._shared: CellArray | None = None
@@ -278,10 +343,40 @@ class WorldSim:
         )
 
     def map_message(self, robot: str, seq: int, now: float) -> MapUpdate:
-        """The robot's whole known map (compressed here)."""
-        return MapUpdate(
-            source=robot, seq=seq, t=now, grid=GridPayload.from_grid(self.known(robot))
-        )
+        """The robot's whole known map; compressed again only when it changed (about 1 ms
+        on 500 x 300 cells)."""
+        version = self.map_version(robot)
+        cached = self._map_cache.get(robot)
+        if cached is None or cached[0] != version:
+            cached = (
+                version,
+                GridPayload.from_grid(self.known(robot), self.schedule.map_compression),
+            )
+            self._map_cache[robot] = cached
+        return MapUpdate(source=robot, seq=seq, t=now, grid=cached[1])
+
+    # -- publishing -----------------------------------------------------------------------
+    def due(self, rate_now: float, t: float) -> list[tuple[str, Message]]:
+        """What is due by the schedule at ``rate_now`` (on the schedule's clock), stamped
+        with the simulated time ``t``: the clock, then every robot's pose, then every
+        robot's map."""
+        out: list[tuple[str, Message]] = []
+        if self._clock_rate is not None and self._clock_rate.due(rate_now):
+            out.append((Keys.CLOCK, Clock(t=t, speed=self.schedule.time_scale)))
+        if self._pose_rate.due(rate_now):
+            out += [(Keys.pose(r), self.pose_message(r, self._pose_seq, t)) for r in self.robots]
+            self._pose_seq += 1
+        if self._map_rate.due(rate_now):
+            out += self.all_maps(t)
+        return out
+
+    def all_maps(self, t: float) -> list[tuple[str, Message]]:
+        """Every robot's map now, out of schedule (for a center that just came up)."""
+        out: list[tuple[str, Message]] = [
+            (Keys.maps(r), self.map_message(r, self._map_seq, t)) for r in self.robots
+        ]
+        self._map_seq += 1
+        return out
 
     # -- navigation -----------------------------------------------------------------------
     def handle_goal(self, goal: NavGoal, now: float) -> GoalOutcome:
@@ -494,23 +589,6 @@ class SimStats:
     stopped_by: StopReason
 
 
-class _Every:
-    """A rate limiter on a clock: due once per period, without bursts after a stall."""
-
-    def __init__(self, hz: float) -> None:
-        self.period = 1.0 / hz
-        self.next = -math.inf
-
-    def due(self, now: float) -> bool:
-        """Whether to send at ``now``; a quarter period early counts (tick jitter)."""
-        if now < self.next - 0.25 * self.period:
-            return False
-        self.next += self.period
-        if self.next < now:  # the first call, or far behind after a stall: start afresh
-            self.next = now + self.period
-        return True
-
-
 class _SimRunner:
     def __init__(
         self,
@@ -536,9 +614,6 @@ class _SimRunner:
         self.max_plan_ms = 0.0
         self.max_step_ms = 0.0
         self.stopped_by: StopReason = "event"
-        self.pose_seq = dict.fromkeys(sim.robots, 0)
-        self.map_seq = dict.fromkeys(sim.robots, 0)
-        self.map_cache: dict[str, tuple[int, GridPayload]] = {}
         self.subs: list[Subscription] = []
 
     async def run(self) -> SimStats:
@@ -579,16 +654,17 @@ class _SimRunner:
         self.bus.publish(key, encode(msg))
         self.published[kind] += 1
 
+    def _send_all(self, out: list[tuple[str, Message]]) -> None:
+        for key, msg in out:
+            self._send(key.split("/", 1)[0], key, msg)
+
     # -- tasks ----------------------------------------------------------------------------
     async def _ticks(self) -> None:
         loop = asyncio.get_running_loop()
         period = 1.0 / self.s.tick_hz
-        clock_rate = _Every(self.s.clock_hz)
-        pose_rate = _Every(self.s.pose_hz)
-        map_rate = _Every(self.s.map_hz)
         last = self.clock()
         async with self.core:
-            self._publish(last, clock_rate, pose_rate, map_rate)  # initial clock, poses, maps
+            self._send_all(self.sim.due(last, self.t))  # initial clock, poses, maps
         deadline = loop.time() + period
         while not self.stop.is_set():
             try:
@@ -609,33 +685,9 @@ class _SimRunner:
                 self.ticks += 1
                 for res in results:
                     self._send("nav_result", Keys.nav_result(res.robot), res)
-                self._publish(now, clock_rate, pose_rate, map_rate)
+                self._send_all(self.sim.due(now, self.t))
         self._send("clock", Keys.CLOCK, Clock(t=self.t, speed=self.s.time_scale, running=False))
         self._finish()
-
-    def _publish(self, now: float, clock_rate: _Every, pose_rate: _Every, map_rate: _Every) -> None:
-        if clock_rate.due(now):
-            self._send("clock", Keys.CLOCK, Clock(t=self.t, speed=self.s.time_scale))
-        if pose_rate.due(now):
-            for rid in self.sim.robots:
-                self._send(
-                    "pose", Keys.pose(rid), self.sim.pose_message(rid, self.pose_seq[rid], self.t)
-                )
-                self.pose_seq[rid] += 1
-        if map_rate.due(now):
-            for rid in self.sim.robots:
-                self._send("maps", Keys.maps(rid), self._map_update(rid))
-                self.map_seq[rid] += 1
-
-    def _map_update(self, rid: str) -> MapUpdate:
-        """The robot's map; compressed again only when it changed (about 1 ms on 500 x 300
-        cells, so on the loop)."""
-        version = self.sim.map_version(rid)
-        cached = self.map_cache.get(rid)
-        if cached is None or cached[0] != version:
-            cached = (version, GridPayload.from_grid(self.sim.known(rid)))
-            self.map_cache[rid] = cached
-        return MapUpdate(source=rid, seq=self.map_seq[rid], t=self.t, grid=cached[1])
 
     async def _goals(self, sub: Subscription) -> None:
         async for sample in sub:  # ends when _finish closes it
@@ -674,9 +726,7 @@ class _SimRunner:
             if sample.payload != b"1":
                 continue
             async with self.core:
-                for rid in self.sim.robots:
-                    self._send("maps", Keys.maps(rid), self._map_update(rid))
-                    self.map_seq[rid] += 1
+                self._send_all(self.sim.all_maps(self.t))
             log.info("a center is up: sent every robot's map")
 
     async def _commands(self, sub: Subscription) -> None:

@@ -1,11 +1,13 @@
 """The fast, deterministic benchmark mode: a whole team in one process on a simulated clock.
 
 The same :class:`~rgx.center.CenterCore`, :class:`~rgx.client.ClientCore`, planner
-(:func:`rgx.node.planjob.run_plan`) and :class:`~rgx.sim_world.WorldSim` as the live team; only
-the transport and the clock differ. Messages go from core to core directly and at once
-(the live team's runners only parse them and check their keys), and simulated time
-advances in steps of ``step_s``, or to the moment a plan's result is due, whichever comes
-first.
+(:func:`rgx.node.planjob.run_plan`) and :class:`~rgx.sim_world.WorldSim` as the live team,
+driven the same way: every message goes in through a core's ``handle`` (which makes the
+same checks as live) after the key check a live sample gets, cores are ticked by their
+``next_deadline`` (:func:`rgx.node.serving.tick_if_due`), and the world publishes by its
+own :class:`~rgx.sim_world.Schedule`. Only the transport and the clock differ: messages go
+from core to core directly and at once, and simulated time advances in steps of
+``step_s``, or to the moment a plan's result is due, whichever comes first.
 
 A plan is computed when a core asks for it, on the inputs of that moment. Its result is
 handed back ``compute_s * compute_scale`` simulated seconds later (``compute_time
@@ -51,13 +53,12 @@ from rgx.evaluation.records import (
 from rgx.evaluation.reference import reference_time_s
 from rgx.maps import resolve_map
 from rgx.node.planjob import PlanOutcome, PlanRequest, run_plan
-from rgx.node.serving import PlanningCore, deliver_plan
+from rgx.node.serving import NodeCore, deliver_plan, tick_if_due
 from rgx.protocol import (
     GLOBAL,
     CenterStatus,
     Command,
     DropCounter,
-    GridPayload,
     Keys,
     MapUpdate,
     Message,
@@ -66,7 +67,7 @@ from rgx.protocol import (
     Progress,
     Subtask,
 )
-from rgx.sim_world import SimSettings, WorldSim
+from rgx.sim_world import Schedule, SimSettings, WorldSim
 
 log = logging.getLogger("rgx.bench")
 
@@ -200,20 +201,6 @@ class _Due:
     deliver: Callable[[], list[Out]] = field(compare=False)
 
 
-class _Rate:
-    """Due once per period of simulated time."""
-
-    def __init__(self, hz: float) -> None:
-        self.period = 1.0 / hz
-        self.next = 0.0
-
-    def due(self, now: float) -> bool:
-        if now + 1e-9 < self.next:
-            return False
-        self.next = max(self.next + self.period, now)
-        return True
-
-
 def _cores(
     spec: RunSpec, arena: Arena, observed: bool
 ) -> tuple[WorldSim, CenterCore, dict[str, ClientCore]]:
@@ -228,6 +215,11 @@ def _cores(
             sensor_range_m=spec.sensor_range_m,
             robot_radius_m=spec.robot_radius_m,
         ),
+        # Rates per simulated second, on the exact clock. Without an observer the bytes
+        # never leave this process, and every reader takes the grid the payload keeps:
+        # maps are stored uncompressed (zlib level 0 costs a copy; level 1 was 2.8% of
+        # the profiled time of the 48 built-in runs, about 1% of a run's CPU time).
+        schedule=Schedule(spec.pose_hz, spec.map_hz, map_compression=1 if observed else 0),
     )
     common = {
         "sensor_range_m": spec.sensor_range_m,
@@ -276,11 +268,6 @@ class TeamRun:
         self.t = 0.0
         self._queue: list[_Due] = []
         self._order = itertools.count()
-        self._pose_rate = _Rate(spec.pose_hz)
-        self._map_rate = _Rate(spec.map_hz)
-        self._pose_seq = 0
-        self._map_seq = 0
-        self._map_cache: dict[str, tuple[int, GridPayload]] = {}
         self.status: CenterStatus | None = None
         self.center_ms: list[float] = []
         self.client_ms: list[float] = []
@@ -325,14 +312,18 @@ class TeamRun:
                 continue
             if self.observer is not None:
                 self.observer(key, msg)
-            todo.extend(self._deliver(msg))
+            todo.extend(self._deliver(key, msg))
 
-    def _deliver(self, msg: Message) -> list[Out]:
+    def _deliver(self, key: str, msg: Message) -> list[Out]:
+        """Hand ``msg`` to the cores that subscribe to ``key`` live, through their
+        :meth:`~rgx.node.serving.NodeCore.handle` (a robot's map and pose: see
+        :meth:`_publish_world`; the others' maps and goals, which a client reads only for
+        exploring without a center, are not routed: the center never goes here)."""
         t = self.t
         if isinstance(msg, Subtask):
             client = self.clients[msg.robot]
             before = client.subtask
-            out = client.on_subtask(msg, t)
+            out = client.handle(key, msg, t)
             if client.subtask is not before:  # taken up (not late or repeated)
                 self._track_subtask(msg)
             return out
@@ -351,13 +342,18 @@ class TeamRun:
         if isinstance(msg, Progress):
             if msg.state == "done":
                 self._subtask_done(msg)
-            self.center.on_progress(msg, t)
+            self.center.handle(key, msg, t)
         elif isinstance(msg, MapUpdate) and msg.source == GLOBAL:
             for c in self.clients.values():
-                c.on_map(msg, t)
+                c.handle(key, msg, t)
             self.sim.share_map(msg.grid.to_grid())
         elif isinstance(msg, CenterStatus):
             self.status = msg
+        elif isinstance(msg, Command):
+            out = self.center.handle(key, msg, t)
+            for c in self.clients.values():
+                out += c.handle(key, msg, t)
+            return out
         return []
 
     def _track_subtask(self, msg: Subtask) -> None:
@@ -405,7 +401,7 @@ class TeamRun:
         self.subtask_cost_ratios.append(driven / open_[2])
 
     def _nav_result(self, res: NavResult) -> list[Out]:
-        return self.clients[res.robot].on_nav_result(res, self.t)
+        return self.clients[res.robot].handle(Keys.nav_result(res.robot), res, self.t)
 
     # -- planning -------------------------------------------------------------------------
     def _plans(self) -> None:
@@ -416,7 +412,7 @@ class TeamRun:
         at the same instant, for ever, and the clock would never move.
         """
         planned: set[int] = set()
-        cores: list[tuple[PlanningCore, list[float]]] = [(self.center, self.center_ms)]
+        cores: list[tuple[NodeCore, list[float]]] = [(self.center, self.center_ms)]
         cores += [(c, self.client_ms) for c in self.clients.values()]
         while True:
             started = False
@@ -436,7 +432,7 @@ class TeamRun:
             if not started and not delivered:
                 return
 
-    def _start(self, request: PlanRequest, core: PlanningCore, latencies: list[float]) -> None:
+    def _start(self, request: PlanRequest, core: NodeCore, latencies: list[float]) -> None:
         outcome = self.plan_fn(request)
         if core is self.center:
             self.dropped.update(outcome.dropped)
@@ -449,38 +445,19 @@ class TeamRun:
 
     # -- the world ------------------------------------------------------------------------
     def _publish_world(self) -> None:
+        """The poses and maps the world's schedule has due, each to the center and to its
+        own robot's client (as the live cores subscribe)."""
         t = self.t
-        if self._pose_rate.due(t):
-            for r in self.robots:
-                pose = self.sim.pose_message(r, self._pose_seq, t)
-                if self.observer is not None:
-                    self.observer(Keys.pose(r), pose)
-                self.center.on_pose(pose, t)
-                self.clients[r].on_pose(pose, t)
-            self._pose_seq += 1
-        if self._map_rate.due(t):
-            for r in self.robots:
-                version = self.sim.map_version(r)
-                cached = self._map_cache.get(r)
-                if cached is None or cached[0] != version:
-                    # Without an observer the bytes never leave this process, and every
-                    # reader takes the grid the payload keeps: store them uncompressed
-                    # (zlib level 0 costs a copy; level 1 was 2.8% of the profiled time of
-                    # the 48 built-in runs, about 1% of a run's CPU time measured whole).
-                    level = 1 if self.observer is not None else 0
-                    cached = (version, GridPayload.from_grid(self.sim.known(r), level))
-                    self._map_cache[r] = cached
-                msg = MapUpdate(source=r, seq=self._map_seq, t=t, grid=cached[1])
-                if self.observer is not None:
-                    self.observer(Keys.maps(r), msg)
-                self.center.on_map(msg, t)
-                self.clients[r].on_map(msg, t)
-            self._map_seq += 1
+        for key, msg in self.sim.due(t, t):
+            if self.observer is not None:
+                self.observer(key, msg)
+            self.center.handle(key, msg, t)
+            self.clients[key.rsplit("/", 1)[-1]].handle(key, msg, t)
 
     def _ticks(self) -> None:
-        self._route(self.center.tick(self.t))
+        self._route(tick_if_due(self.center, self.t))
         for c in self.clients.values():
-            self._route(c.tick(self.t))
+            self._route(tick_if_due(c, self.t))
 
     def _account(self, dt: float) -> None:
         """Add ``dt`` of each robot's time to what it is doing over that step."""
@@ -533,7 +510,7 @@ class TeamRun:
         aet: float | None = None
         try:
             self._publish_world()
-            self.center.on_command(Command(kind="start", issued_by="bench"), self.t)
+            self._route([(Keys.CMD, Command(kind="start", issued_by="bench"))])
             next_sample = 0.0
             while True:
                 self._ticks()

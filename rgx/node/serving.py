@@ -1,9 +1,12 @@
-"""The asyncio skeleton shared by the planning nodes (center and clients).
+"""The shape of a planning node (center and clients) and the one runner that serves it.
 
-A node is a pure core plus readers: coroutines that turn bus samples into core calls.
-:func:`serve_core` runs the readers and a ticker in one task group; the ticker asks the
-core for periodic messages and for a plan, runs each plan through the executor (a worker
-process in production, so the loop keeps receiving), and publishes what comes back.
+A node is a pure core (:class:`NodeCore`: ``handle``, ``next_deadline``, ``tick``, plan
+requests and outcomes) plus a list of :class:`Input` subscriptions. :func:`serve_core`
+reads every input, decodes and checks each sample once (:meth:`DropCounter.any_sample`),
+and is the core's only caller: one loop that hands the core one input at a time, ticks it
+when its deadline has come, and runs the plans it asks for through the executor (a worker
+process in production, so the loop keeps receiving). The benchmark drives the same cores
+through the same ``handle`` on a simulated clock.
 """
 
 from __future__ import annotations
@@ -12,10 +15,10 @@ import asyncio
 import contextlib
 import functools
 import logging
-from collections.abc import Callable, Coroutine, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -25,12 +28,14 @@ from rgx.protocol import (
     MAX_LOG_CHARS,
     Clock,
     DropCounter,
+    Keys,
     LogLine,
     Message,
     ProtocolError,
     encode,
+    topic_of,
 )
-from rgx.transport.bus import Bus, Subscription
+from rgx.transport.bus import Bus, QueuePolicy, Subscription
 
 log = logging.getLogger("rgx.node")
 
@@ -49,6 +54,11 @@ class NodePlanning(BaseModel):
     """Stop the routing search after this many solutions (deterministic; the benchmark)."""
     objective: Objective = "makespan"
     seed: int = 0
+
+    def checked(self) -> Self:
+        """This, once the planner's own settings accept it (raises SettingsError)."""
+        self.planner()
+        return self
 
     def planner(self) -> PlannerSettings:
         """The planner's own settings (validated there: raises SettingsError)."""
@@ -195,7 +205,41 @@ def logs_on_bus(
     return forward_logs(lambda line: bus.publish(key, encode(line)), node, now, loggers)
 
 
-class PlanningCore(Protocol):
+@dataclass(frozen=True)
+class Liveliness:
+    """A liveliness token appeared (``alive``) or went: the event a core's
+    :meth:`~NodeCore.handle` gets on the token's key."""
+
+    alive: bool
+
+
+Inbound = Message | Liveliness
+"""What a core handles: a message off its key, or a liveliness change of a token."""
+
+
+class NodeCore(Protocol):
+    """The one shape of a planning node's decisions (the center's, a client's), driven by
+    :func:`serve_core` live and by :class:`~rgx.evaluation.simrun.TeamRun` in the
+    benchmark. No method does I/O; every one takes the simulated time ``now``.
+
+    - :meth:`handle` takes one input with the key it came on and returns what to send
+      at once. The input passed the wire checks (:meth:`DropCounter.sample`); ``handle``
+      does the node's own (a robot of the team, a pose on the map) and counts what
+      fails in ``drops``.
+    - :meth:`next_deadline` is the earliest simulated time at which :meth:`tick` may have
+      something to do; before it, ``tick`` sends nothing and changes nothing (tested).
+      ``-inf`` asks for a tick at once.
+    - :meth:`plan_request` is a plan to start now, if one is due; its outcome comes back
+      through :func:`deliver_plan`, or :meth:`on_plan_failed`.
+    - :attr:`finished`: the node's work is over (a stop command).
+    """
+
+    drops: DropCounter
+
+    def handle(self, key: str, msg: Inbound, now: float) -> list[Out]: ...
+
+    def next_deadline(self) -> float | None: ...
+
     def tick(self, now: float) -> list[Out]: ...
 
     def plan_request(self, now: float) -> PlanRequest | None: ...
@@ -204,8 +248,24 @@ class PlanningCore(Protocol):
 
     def on_plan_failed(self, plan_id: int, error: str, now: float) -> None: ...
 
+    @property
+    def finished(self) -> bool: ...
 
-def deliver_plan(core: PlanningCore, outcome: PlanOutcome, now: float) -> list[Out]:
+
+EARLY_S = 1e-9
+"""Deadlines are given this much early: a tick before its time does nothing, and one
+after it (``t + period`` rounded against ``now - t >= period``) would come late."""
+
+
+def tick_if_due(core: NodeCore, now: float) -> list[Out]:
+    """:meth:`NodeCore.tick` when its deadline has come, else nothing."""
+    deadline = core.next_deadline()
+    if deadline is None or now < deadline:
+        return []
+    return core.tick(now)
+
+
+def deliver_plan(core: NodeCore, outcome: PlanOutcome, now: float) -> list[Out]:
     """Hand ``outcome`` to ``core``; a plan the core cannot turn into messages (a value the
     protocol rejects) counts as a failed plan, so the node plans again rather than dies.
 
@@ -224,48 +284,142 @@ def publish_all(bus: Bus, out: Iterable[Out]) -> None:
         bus.publish(key, encode(msg))
 
 
+@dataclass(frozen=True)
+class Input:
+    """A subscription of a node: samples on ``key_expr`` (or liveliness changes of the
+    tokens it matches) go to its core."""
+
+    key_expr: str
+    policy: QueuePolicy = "fifo"
+    depth: int = 64
+    liveliness: bool = False
+    skip: tuple[str, ...] = ()
+    """Keys this input leaves to another one (a wildcard beside a key of its own)."""
+
+    def open(self, bus: Bus) -> Subscription:
+        if self.liveliness:
+            return bus.watch_liveliness(self.key_expr, depth=self.depth)
+        return bus.subscribe(self.key_expr, policy=self.policy, depth=self.depth)
+
+
 async def serve_core(
-    core: PlanningCore,
+    core: NodeCore,
     bus: Bus,
     *,
-    readers: Sequence[Callable[[], Coroutine[Any, Any, None]]],
-    subscriptions: Sequence[Subscription],
-    now: Callable[[], float],
+    inputs: Sequence[Input],
     stop: asyncio.Event,
     executor: Executor | None,
     plan_fn: PlanFn,
-    tick_s: float,
+    clock: SimClock | None = None,
 ) -> None:
-    """Run ``readers`` and the ticker until ``stop`` is set; close every subscription."""
-    loop = asyncio.get_running_loop()
+    """Serve ``core`` on ``bus`` until ``stop`` is set or the core has finished.
 
-    async def plan_once(request: PlanRequest) -> None:
+    One reader per input hands samples, decoded and held to their keys, to a single
+    loop; plans run through ``executor`` (a worker process in production, so the loop
+    keeps receiving; None: a thread) and their outcomes come back through the same loop.
+    The loop is the only caller of the core. After every input it sends what the core
+    returns, ticks the core once its :meth:`~NodeCore.next_deadline` has come, and starts
+    the plan the core asks for. Nothing polls: the node's time is the simulated clock,
+    which moves only when a ``clock`` sample arrives, so every deadline falls due on an
+    input. ``clock`` (one is made if not given) is the node's time, for its log lines.
+    """
+    await _Server(core, bus, executor, plan_fn, clock or SimClock()).serve(inputs, stop)
+
+
+@dataclass(frozen=True)
+class _Planned:
+    request: PlanRequest
+    outcome: PlanOutcome | None
+    error: str = ""
+
+
+_Item = tuple[str, Inbound] | _Planned | None
+"""An input with its key, a plan's end, or None: the clock moved."""
+
+
+class _Server:
+    """:func:`serve_core`'s readers, plan tasks and the one loop that calls the core."""
+
+    def __init__(
+        self,
+        core: NodeCore,
+        bus: Bus,
+        executor: Executor | None,
+        plan_fn: PlanFn,
+        clock: SimClock,
+    ) -> None:
+        self.core, self.bus, self.executor, self.plan_fn = core, bus, executor, plan_fn
+        self.clock = clock
+        # One slot: a reader holds at most one sample, the rest wait in its
+        # subscription's queue under its policy (a "latest" queue drops the oldest).
+        self.inbox: asyncio.Queue[_Item] = asyncio.Queue(maxsize=1)
+        self.planning: set[asyncio.Task[None]] = set()
+
+    async def serve(self, inputs: Sequence[Input], stop: asyncio.Event) -> None:
+        subs = [(i, i.open(self.bus)) for i in inputs]
+        clocks = self.bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
         try:
-            outcome = await loop.run_in_executor(executor, plan_fn, request)
-        except Exception as exc:  # a failed plan must never take the node down
-            core.on_plan_failed(request.plan_id, f"{type(exc).__name__}: {exc}", now())
-            return
-        publish_all(bus, deliver_plan(core, outcome, now()))
-
-    async def ticker(tg: asyncio.TaskGroup) -> None:
-        while not stop.is_set():
-            publish_all(bus, core.tick(now()))
-            request = core.plan_request(now())
-            if request is not None:
-                tg.create_task(plan_once(request))
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(tick_s):
-                    await stop.wait()
-
-    try:
-        async with asyncio.TaskGroup() as tg:
-            tasks = [tg.create_task(r()) for r in readers]
-            tg.create_task(ticker(tg))
-            await stop.wait()
-            for sub in subscriptions:
+            async with asyncio.TaskGroup() as tg:
+                tasks = [tg.create_task(self._read(sub, i)) for i, sub in subs]
+                tasks.append(tg.create_task(self._read_clock(clocks)))
+                tasks.append(tg.create_task(self._decide(tg, stop)))
+                await stop.wait()
+                for t in [*tasks, *self.planning]:  # a plan still running is not waited for
+                    t.cancel()
+        finally:
+            for sub in [*(sub for _, sub in subs), clocks]:
                 sub.close()
-            for t in tasks:
-                t.cancel()
-    finally:
-        for sub in subscriptions:
-            sub.close()
+
+    async def _read(self, sub: Subscription, spec: Input) -> None:
+        drops = self.core.drops
+        async for s in sub:
+            if s.key in spec.skip:
+                continue
+            if spec.liveliness:
+                await self.inbox.put((s.key, Liveliness(s.payload == b"1")))
+                continue
+            msg = drops.any_sample(s.key, s.payload)
+            if msg is not None:
+                await self.inbox.put((s.key, msg))
+            elif topic_of(s.key) is None:
+                drops.drop(s.key, "wrong key: no message comes on this key")
+
+    async def _read_clock(self, clocks: Subscription) -> None:
+        async for s in clocks:
+            msg = self.core.drops.sample(s.key, s.payload, Clock)
+            if msg is not None and msg.t > self.clock.t:
+                self.clock.t = msg.t
+                await self.inbox.put(None)  # time moved: a deadline may have come
+
+    async def _plan(self, request: PlanRequest) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            outcome = await loop.run_in_executor(self.executor, self.plan_fn, request)
+        except Exception as exc:  # a failed plan must never take the node down
+            await self.inbox.put(_Planned(request, None, f"{type(exc).__name__}: {exc}"))
+            return
+        await self.inbox.put(_Planned(request, outcome))
+
+    async def _decide(self, tg: asyncio.TaskGroup, stop: asyncio.Event) -> None:
+        core = self.core
+        while True:
+            publish_all(self.bus, tick_if_due(core, self.clock.t))
+            request = core.plan_request(self.clock.t)
+            if request is not None:
+                task = tg.create_task(self._plan(request))
+                self.planning.add(task)
+                task.add_done_callback(self.planning.discard)
+            if core.finished:
+                stop.set()
+                return
+            publish_all(self.bus, self._take(await self.inbox.get()))
+
+    def _take(self, item: _Item) -> list[Out]:
+        now = self.clock.t
+        if isinstance(item, _Planned):
+            if item.outcome is not None:
+                return deliver_plan(self.core, item.outcome, now)
+            self.core.on_plan_failed(item.request.plan_id, item.error, now)
+        elif item is not None:
+            return self.core.handle(item[0], item[1], now)
+        return []

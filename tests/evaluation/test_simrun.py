@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import replace
 from pathlib import Path
 
@@ -9,10 +10,14 @@ import numpy as np
 import pytest
 
 from rgx.algo.grid import OccupancyGrid
+from rgx.center import CenterCore
+from rgx.client import ClientCore
 from rgx.evaluation.simrun import RunSpec, TeamRun, make_arena, run_once
 from rgx.maps import save_map
 from rgx.maps.mapserver import start_pose_comment
 from rgx.node.planjob import PlanOutcome, PlanRequest, run_plan
+from rgx.node.serving import NodeCore
+from rgx.protocol import Message
 
 
 @pytest.fixture(scope="module")
@@ -193,7 +198,7 @@ def test_region_subtasks_are_counted_finished_or_cut(rooms: str, method: str) ->
 
 
 def test_an_assignment_spans_its_re_issues_and_ends_done_or_cut(rooms: str) -> None:
-    from rgx.protocol import MaskPayload, Progress, Subtask
+    from rgx.protocol import Keys, MaskPayload, Progress, Subtask
 
     spec = RunSpec(map_name=rooms, robots=2, compute_time="ignored")
     run = TeamRun(spec, make_arena(spec))
@@ -212,23 +217,23 @@ def test_an_assignment_spans_its_re_issues_and_ends_done_or_cut(rooms: str) -> N
 
     odometry = {robot: 0.0}
     run.sim.odometry = odometry.__getitem__  # type: ignore[method-assign]
-    run._deliver(subtask(1, assignment=1))
-    run._deliver(subtask(2, assignment=1, expected=4.0))  # the same work again
+    run._deliver(Keys.subtask(robot), subtask(1, assignment=1))
+    run._deliver(Keys.subtask(robot), subtask(2, assignment=1, expected=4.0))  # the same work again
     assert run.assignments_cut == 0 and run.subtasks_cut == 1
-    run._deliver(done(1, 1))  # a report on the replaced subtask: nothing
+    run._deliver(Keys.progress(robot), done(1, 1))  # a report on the replaced subtask: nothing
     assert run.assignment_cost_ratios == []
-    run._deliver(subtask(3, assignment=2))  # other work: assignment 1 was cut
+    run._deliver(Keys.subtask(robot), subtask(3, assignment=2))  # other work: assignment 1 was cut
     assert run.assignments_cut == 1
     odometry[robot] = 3.0
-    run._deliver(subtask(4, assignment=2, expected=2.0))
+    run._deliver(Keys.subtask(robot), subtask(4, assignment=2, expected=2.0))
     odometry[robot] = 8.0
-    run._deliver(done(4, 2))
+    run._deliver(Keys.progress(robot), done(4, 2))
     assert run.assignment_cost_ratios == [0.8], "8 m driven since its first subtask, of 10 m"
     assert run.subtask_cost_ratios == [2.5], "and 5 m of its last subtask's 2 m"
 
 
 def test_a_subtask_replaced_before_it_is_done_counts_as_cut(rooms: str) -> None:
-    from rgx.protocol import MaskPayload, Progress, Subtask
+    from rgx.protocol import Keys, MaskPayload, Progress, Subtask
 
     spec = RunSpec(map_name=rooms, robots=2, compute_time="ignored")
     run = TeamRun(spec, make_arena(spec))
@@ -244,11 +249,80 @@ def test_a_subtask_replaced_before_it_is_done_counts_as_cut(rooms: str) -> None:
                         explored_workload_m=0.0, remaining_workload_m=0.0,
                         expected_workload_m=10.0)  # fmt: skip
 
-    run._deliver(subtask(1))
-    run._deliver(subtask(2))  # replaces 1 before it was done
-    run._deliver(subtask(2))  # a repeat changes nothing
-    run._deliver(done(1, 1))  # a report on the old one: nothing
+    run._deliver(Keys.subtask(robot), subtask(1))
+    run._deliver(Keys.subtask(robot), subtask(2))  # replaces 1 before it was done
+    run._deliver(Keys.subtask(robot), subtask(2))  # a repeat changes nothing
+    run._deliver(Keys.progress(robot), done(1, 1))  # a report on the old one: nothing
     assert run.subtasks_cut == 1 and run.subtask_cost_ratios == []
-    run._deliver(done(2, 2))
-    run._deliver(done(2, 3))  # done reports repeat: counted once
+    run._deliver(Keys.progress(robot), done(2, 2))
+    run._deliver(Keys.progress(robot), done(2, 3))  # done reports repeat: counted once
     assert run.subtask_cost_ratios == [0.0], "it drove nothing of its predicted 10 m"
+
+
+def _center_state(core: CenterCore) -> tuple[object, ...]:
+    return (
+        list(core.pending),
+        dict(core.trigger_counts),
+        core._next_status_t,
+        core._next_map_t,
+        core._map_dirty,
+        core._stale_checked,
+        tuple(v.sent_t for v in core.views.values()),
+    )
+
+
+def _client_state(core: ClientCore) -> tuple[object, ...]:
+    g = core.goal
+    return (
+        core.state,
+        core.need_plan,
+        core._periodic,
+        core.autonomous,
+        core._idle_since,
+        core._next_progress_t,
+        core.progress_seq,
+        None if g is None else (g.goal_id, g.sent_t, g.checked_t),
+    )
+
+
+@pytest.mark.parametrize("method", ["rgx", "ctr"])
+def test_a_tick_before_the_cores_deadline_does_nothing(
+    rooms: str, method: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The live runner ticks a core only once its ``next_deadline`` has come, and the
+    benchmark the same way: here every core is ticked at every step instead, and each
+    tick before the deadline must send nothing and change nothing. The run must then
+    give the same record as one ticked by deadline. rgx runs with its periodic and stale
+    replans on, so that their deadlines are tested too."""
+    import rgx.evaluation.simrun as simrun
+
+    def settings(run: TeamRun) -> TeamRun:
+        run.center.settings = run.center.settings.model_copy(
+            update={"periodic_replan_s": 4.0, "replan_work_share": 0.25}
+        )
+        return run
+
+    spec = RunSpec(method=method, map_name=rooms, robots=2, compute_time="ignored")
+    arena = make_arena(spec)
+    gated = settings(TeamRun(spec, arena)).run().record
+    early = Counter[str]()
+
+    def every_step(core: NodeCore, now: float) -> list[tuple[str, Message]]:
+        deadline = core.next_deadline()
+        state = _center_state if isinstance(core, CenterCore) else _client_state
+        before = state(core)  # type: ignore[arg-type]
+        out = core.tick(now)
+        if deadline is not None and now < deadline:
+            early[type(core).__name__] += 1
+            assert out == [], f"{type(core).__name__} sent {out} at {now} before {deadline}"
+            assert state(core) == before, f"{type(core).__name__} changed at {now}"  # type: ignore[arg-type]
+        return out
+
+    monkeypatch.setattr(simrun, "tick_if_due", every_step)
+    ticked = settings(TeamRun(spec, arena)).run().record
+    assert early["CenterCore"] >= 5 and early["ClientCore"] >= 5, early  # the check ran
+    assert ticked.outcome == gated.outcome == "complete"
+    assert (ticked.aet_s, ticked.adt_m, ticked.curve) == (gated.aet_s, gated.adt_m, gated.curve)
+    assert ticked.plans_by_trigger == gated.plans_by_trigger
+    if method == "rgx":
+        assert {"periodic", "stale"} & set(gated.plans_by_trigger)

@@ -9,7 +9,7 @@ import pytest
 
 from rgx.center import CenterCore, CenterSettings, run_center
 from rgx.node.planjob import PlanOutcome, PlanRequest
-from rgx.protocol import Command, DropCounter, Keys, Subtask, decode, encode
+from rgx.protocol import Command, Keys, Subtask, decode, encode
 from rgx.transport.bus import InMemoryHub, Subscription
 
 from .helpers import fake_outcome, map_msg, open_room, pose, progress
@@ -38,12 +38,12 @@ async def test_center_runner_replans_on_each_trigger_only():
         plans.append(req.plan_id)
         return fake_outcome(req, [1, 1])
 
-    drops = DropCounter()
+    drops = core.drops
     stop = asyncio.Event()
     subtasks = test_bus.subscribe(Keys.SUBTASK_ALL, policy="fifo", depth=64)
     live = test_bus.watch_liveliness(Keys.alive("center"))
     async with asyncio.TaskGroup() as tg:
-        tg.create_task(run_center(center_bus, core, stop=stop, plan_fn=plan_fn, drops=drops))
+        tg.create_task(run_center(center_bus, core, stop=stop, plan_fn=plan_fn))
         async with asyncio.timeout(5):
             assert (await live.get()) is not None  # the center's token: its subscriptions exist
         for robot in ("r1", "r2"):  # the clients are up: both robots take part
@@ -87,11 +87,11 @@ async def test_poses_off_the_map_are_dropped():
     hub = InMemoryHub()
     center_bus, test_bus = hub.bus(), hub.bus()
     core = CenterCore(CenterSettings(), ["r1"])
-    drops = DropCounter()
+    drops = core.drops
     stop = asyncio.Event()
     live = test_bus.watch_liveliness(Keys.alive("center"))
     async with asyncio.TaskGroup() as tg:
-        tg.create_task(run_center(center_bus, core, stop=stop, drops=drops))
+        tg.create_task(run_center(center_bus, core, stop=stop))
         async with asyncio.timeout(5):
             assert (await live.get()) is not None
         test_bus.publish(Keys.maps("r1"), encode(map_msg("r1", open_room())))

@@ -19,7 +19,7 @@ from rgx.algo.bounds import observable_mask
 from rgx.center import CenterCore, CenterSettings, run_center
 from rgx.client import ClientCore, ClientSettings, run_client
 from rgx.maps import builtin_map
-from rgx.protocol import CenterStatus, DropCounter, Keys, decode
+from rgx.protocol import CenterStatus, Keys, decode
 from rgx.sim_world import SimSettings, WorldSim, run_sim
 from rgx.transport.bus import InMemoryBus, InMemoryHub, QueuePolicy, Subscription
 
@@ -86,7 +86,6 @@ async def test_a_team_on_a_lossy_reordering_bus_completes_the_map(caplog):
     center = CenterCore(CenterSettings(solver_time_limit_ms=50), robots)
     clients = [ClientCore(ClientSettings(robot=r, solver_time_limit_ms=20)) for r in robots]
     buses = [LossyBus(hub.bus(), rng) for _ in range(2 + len(robots))]
-    drops = DropCounter()
     stop = asyncio.Event()
     control = hub.bus()
     status = control.subscribe(Keys.STATUS, policy="latest", depth=1)
@@ -94,7 +93,7 @@ async def test_a_team_on_a_lossy_reordering_bus_completes_the_map(caplog):
     async with asyncio.timeout(150):
         async with asyncio.TaskGroup() as tg:
             tg.create_task(run_sim(buses[0], sim, sim_settings, stop=stop))
-            tg.create_task(run_center(buses[1], center, stop=stop, drops=drops))
+            tg.create_task(run_center(buses[1], center, stop=stop))
             for bus, client in zip(buses[2:], clients, strict=True):
                 tg.create_task(run_client(bus, client, stop=stop))
             await start_when_up(control, robots)

@@ -60,6 +60,9 @@ async def test_the_team_completes_its_exploration_under_a_garbage_flood(
         name: DropCounter(logging.getLogger(f"test.rogue.{name}"), log_every_s=LOG_EVERY_S)
         for name in ["center", *ROBOTS]
     }
+    center.drops = drops["center"]
+    for r, core in clients.items():
+        core.drops = drops[r]
     stop, rogue_stop = asyncio.Event(), asyncio.Event()
     buses = [hub.bus() for _ in range(4 + len(ROBOTS))]  # sim, center, clients, control, rogue
     final: CenterStatus | None = None
@@ -67,9 +70,9 @@ async def test_the_team_completes_its_exploration_under_a_garbage_flood(
         async with asyncio.timeout(90):
             async with asyncio.TaskGroup() as tg:
                 sim_task = tg.create_task(run_sim(buses[0], sim, sim_settings, stop=stop))
-                tg.create_task(run_center(buses[1], center, stop=stop, drops=drops["center"]))
-                for bus, (r, core) in zip(buses[2:], clients.items(), strict=False):
-                    tg.create_task(run_client(bus, core, stop=stop, drops=drops[r]))
+                tg.create_task(run_center(buses[1], center, stop=stop))
+                for bus, core in zip(buses[2:], clients.values(), strict=False):
+                    tg.create_task(run_client(bus, core, stop=stop))
                 # The rogue starts first: the team must come up under the flood, too.
                 rogue_task = tg.create_task(
                     run_rogue(
