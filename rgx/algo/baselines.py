@@ -31,13 +31,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Literal
+from typing import Literal, Unpack
 
 import numpy as np
 import numpy.typing as npt
 
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
-from rgx.algo.planner import Plan, PlanBasis, assemble_plan, plan, plan_basis
+from rgx.algo.planner import Inputs, Plan, PlanBasis, assemble_plan, plan, plan_basis
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.routing import (
     Routes,
@@ -87,11 +87,7 @@ def plan_mtsp(
     robots_xy: npt.ArrayLike,
     *,
     rng: np.random.Generator,
-    settings: PlannerSettings | None = None,
-    roi: BoolArray | None = None,
-    rrg: RRG | None = None,
-    stats: ExplorationStats | None = None,
-    avoid_xy: npt.ArrayLike | None = None,
+    **inputs: Unpack[Inputs],
 ) -> Plan:
     """MTSP baseline: geodesic Voronoi cells by robot, then one open TSP per robot.
 
@@ -99,10 +95,8 @@ def plan_mtsp(
     ``settings.solver_time_limit_s`` (the budget is per plan) and the whole
     ``solver_solution_limit``. Empty cells: see the module docstring.
     """
-    s = settings or PlannerSettings()
-    basis = plan_basis(
-        grid, robots_xy, rng=rng, settings=s, roi=roi, rrg=rrg, stats=stats, avoid_xy=avoid_xy
-    )
+    s = inputs.get("settings") or PlannerSettings()
+    basis = plan_basis(grid, robots_xy, rng=rng, **(inputs | {"settings": s}))
     timings = dict(basis.timings_s)
     t = time.perf_counter()
     problem = travel_problem(basis)
@@ -189,11 +183,7 @@ def plan_greedy(
     robots_xy: npt.ArrayLike,
     *,
     rng: np.random.Generator,
-    settings: PlannerSettings | None = None,
-    roi: BoolArray | None = None,
-    rrg: RRG | None = None,
-    stats: ExplorationStats | None = None,
-    avoid_xy: npt.ArrayLike | None = None,
+    **inputs: Unpack[Inputs],
 ) -> Plan:
     """GRE baseline: one goal region per robot by coordinated greedy utility.
 
@@ -203,10 +193,8 @@ def plan_greedy(
     ``settings.greedy_distance_weight_m2_per_m`` and ``settings.greedy_spread_radius_m``.
     Robots left over (more robots than reachable regions) get no region.
     """
-    s = settings or PlannerSettings()
-    basis = plan_basis(
-        grid, robots_xy, rng=rng, settings=s, roi=roi, rrg=rrg, stats=stats, avoid_xy=avoid_xy
-    )
+    s = inputs.get("settings") or PlannerSettings()
+    basis = plan_basis(grid, robots_xy, rng=rng, **(inputs | {"settings": s}))
     timings = dict(basis.timings_s)
     t = time.perf_counter()
     problem = travel_problem(basis)

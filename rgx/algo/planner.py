@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import TypedDict, Unpack
 
 import numpy as np
 import numpy.typing as npt
@@ -162,20 +163,28 @@ class PlanBasis:
         return _along_free_cells(self.grid, path)
 
 
+class Inputs(TypedDict, total=False):
+    """The planner seam's optional inputs, shared by :func:`plan`, :func:`plan_basis` and
+    the baselines (:mod:`rgx.algo.baselines`); see :func:`plan` for each."""
+
+    settings: PlannerSettings | None
+    roi: BoolArray | None
+    rrg: RRG | None
+    stats: ExplorationStats | None
+    avoid_xy: npt.ArrayLike | None
+
+
 def plan_basis(
     grid: OccupancyGrid,
     robots_xy: npt.ArrayLike,
     *,
     rng: np.random.Generator,
-    settings: PlannerSettings | None = None,
-    roi: BoolArray | None = None,
-    rrg: RRG | None = None,
-    stats: ExplorationStats | None = None,
-    avoid_xy: npt.ArrayLike | None = None,
+    **inputs: Unpack[Inputs],
 ) -> PlanBasis:
     """The front half of :func:`plan` (same arguments): stages 'rrg' to 'graph'."""
-    s = settings or PlannerSettings()
-    stats = stats or ExplorationStats()
+    s = inputs.get("settings") or PlannerSettings()
+    stats = inputs.get("stats") or ExplorationStats()
+    roi, rrg, avoid_xy = inputs.get("roi"), inputs.get("rrg"), inputs.get("avoid_xy")
     robots = np.asarray(robots_xy, dtype=np.float64).reshape(-1, 2)
     if robots.shape[0] == 0:
         raise ValueError("plan() needs at least one robot")
@@ -446,13 +455,9 @@ def plan(
     robots_xy: npt.ArrayLike,
     *,
     rng: np.random.Generator,
-    settings: PlannerSettings | None = None,
-    roi: BoolArray | None = None,
-    rrg: RRG | None = None,
-    stats: ExplorationStats | None = None,
     solver: RoutingSolver | None = None,
-    avoid_xy: npt.ArrayLike | None = None,
     owner: IntArray | None = None,
+    **inputs: Unpack[Inputs],
 ) -> Plan:
     """Plan the exploration of the unknown cells of ``grid`` inside ``roi``.
 
@@ -473,10 +478,8 @@ def plan(
             a first region that is not mostly its own (see
             :func:`rgx.algo.routing.switch_penalty`).
     """
-    s = settings or PlannerSettings()
-    basis = plan_basis(
-        grid, robots_xy, rng=rng, settings=s, roi=roi, rrg=rrg, stats=stats, avoid_xy=avoid_xy
-    )
+    s = inputs.get("settings") or PlannerSettings()
+    basis = plan_basis(grid, robots_xy, rng=rng, **(inputs | {"settings": s}))
     timings = dict(basis.timings_s)
 
     t = time.perf_counter()
