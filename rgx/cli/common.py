@@ -1,13 +1,16 @@
 """What every command shares: the typer app and ``main``, one-line errors, option
-types, map loading and the Zenoh configuration from the command line.
+types, map loading, the Zenoh configuration from the command line, and
+:class:`NodeOptions`, what every node command does with its bus options.
 """
 
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
+from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, NoReturn
+from typing import TYPE_CHECKING, Annotated, NoReturn, TypeVar
 
 import numpy as np
 import typer
@@ -16,6 +19,9 @@ from rgx.algo.grid import OccupancyGrid
 from rgx.algo.settings import PlannerSettings, SettingsError
 from rgx.maps import BUILTIN_MAPS, MapFormatError, UnknownMapError, resolve_map
 from rgx.transport.bus import ZenohConfig
+
+if TYPE_CHECKING:
+    from rgx.node.process import NodeBody
 
 app = typer.Typer(
     name="rgx",
@@ -268,3 +274,44 @@ def first_error(exc: Exception) -> str:
         where = ".".join(str(p) for p in e.get("loc", ()))
         return f"{where}: {e.get('msg', 'invalid')}"
     return str(exc)
+
+
+T = TypeVar("T")
+
+
+def checked(build: Callable[[], T]) -> T:
+    """``build()``, or a one-line error for settings it refuses (pydantic's or the
+    planner's :class:`SettingsError`)."""
+    from pydantic import ValidationError
+
+    try:
+        return build()
+    except (ValidationError, SettingsError) as exc:
+        fail(first_error(exc))
+
+
+@dataclass(frozen=True)
+class NodeOptions:
+    """The options every bus node takes (``--connect``, ``--listen``, ``--zenoh-config``,
+    ``--exit-with-parent``, ``--log-level``; typer declares them in each command's
+    signature, with the shared types above) and what a node command does with them."""
+
+    connect: list[str] | None
+    listen: list[str] | None
+    config_file: Path | None
+    exit_with_parent: int | None
+    log_level: str
+
+    def setup(self, name: str) -> None:
+        """Log as ``name`` at the chosen level."""
+        from rgx.node.process import setup_logging
+
+        setup_logging(name, self.log_level)
+
+    def run(self, name: str, body: NodeBody) -> int:
+        """Run ``body`` as the node ``name`` on the configured bus (a bad endpoint or file
+        is a one-line error); the process's exit status."""
+        from rgx.node.process import run_node
+
+        cfg = zenoh_config(self.connect, self.listen, self.config_file)
+        return run_node(cfg, body, name=name, parent_pid=self.exit_with_parent)

@@ -12,7 +12,6 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from rgx.algo.settings import SettingsError
 from rgx.cli.common import (
     ConnectOpt,
     LimitOpt,
@@ -21,6 +20,7 @@ from rgx.cli.common import (
     MapOpt,
     MethodArg,
     MethodOpt,
+    NodeOptions,
     ObjectiveOpt,
     ObjOpt,
     ParentOpt,
@@ -28,8 +28,8 @@ from rgx.cli.common import (
     SensorOpt,
     ZenohFileOpt,
     app,
+    checked,
     fail,
-    first_error,
     load_truth,
     parse_pose,
     parse_robots,
@@ -116,21 +116,18 @@ def sim_cmd(
     log_level: LogOpt = "INFO",
 ) -> None:
     """Run the world simulator: ground truth, robots, range sensors and navigation."""
-    from pydantic import ValidationError
-
-    from rgx.node.process import run_node, setup_logging
     from rgx.sim_world import SimSettings, WorldSim, run_sim
 
-    setup_logging("sim", log_level)
-    try:
-        settings = SimSettings(
+    node = NodeOptions(connect, listen, config_file, exit_with_parent, log_level)
+    node.setup("sim")
+    settings = checked(
+        lambda: SimSettings(
             speed_mps=speed_mps,
             sensor_range_m=sensor_range_m,
             robot_radius_m=robot_radius_m,
             time_scale=speed,
         )
-    except ValidationError as exc:
-        fail(first_error(exc))
+    )
     truth, starts = load_truth(map_name, seed=seed)
     if start:
         starts = np.array([parse_pose(v) for v in start])
@@ -141,12 +138,11 @@ def sim_cmd(
         sim = WorldSim(truth, {f"r{i + 1}": tuple(starts[i]) for i in range(robots)}, settings)
     except ValueError as exc:
         fail(str(exc))
-    cfg = zenoh_config(connect, listen, config_file)
 
     async def body(bus: Bus, stop: asyncio.Event) -> None:
         await run_sim(bus, sim, settings, stop=stop)
 
-    raise typer.Exit(run_node(cfg, body, name="sim", parent_pid=exit_with_parent))
+    raise typer.Exit(node.run("sim", body))
 
 
 @app.command("center")
@@ -170,16 +166,14 @@ def center_cmd(
     log_level: LogOpt = "INFO",
 ) -> None:
     """Run the center: merge maps, plan over the whole map, send subtasks."""
-    from pydantic import ValidationError
-
     from rgx.center import CenterCore, CenterSettings, run_center
     from rgx.node.planjob import plan_worker
-    from rgx.node.process import run_node, setup_logging
 
-    setup_logging("center", log_level)
+    node = NodeOptions(connect, listen, config_file, exit_with_parent, log_level)
+    node.setup("center")
     names = parse_robots(robots)
-    try:
-        settings = CenterSettings(
+    settings = checked(
+        lambda: CenterSettings(
             sensor_range_m=sensor_range_m,
             robot_radius_m=robot_radius_m,
             solver_time_limit_ms=time_limit_ms,
@@ -187,17 +181,14 @@ def center_cmd(
             abnormal_threshold_m=abnormal_threshold_m,
             seed=seed,
             method=method.value,
-        )
-        settings.planner()
-    except (ValidationError, SettingsError) as exc:
-        fail(first_error(exc))
-    cfg = zenoh_config(connect, listen, config_file)
+        ).checked()
+    )
 
     async def body(bus: Bus, stop: asyncio.Event) -> None:
         with plan_worker() as executor:
             await run_center(bus, CenterCore(settings, names), stop=stop, executor=executor)
 
-    raise typer.Exit(run_node(cfg, body, name="center", parent_pid=exit_with_parent))
+    raise typer.Exit(node.run("center", body))
 
 
 @app.command("client")
@@ -214,32 +205,27 @@ def client_cmd(
     log_level: LogOpt = "INFO",
 ) -> None:
     """Run the client of one robot: follow subtasks, plan locally, drive the robot."""
-    from pydantic import ValidationError
-
     from rgx.client import ClientCore, ClientSettings, run_client
     from rgx.node.planjob import plan_worker
-    from rgx.node.process import run_node, setup_logging
 
-    setup_logging(f"client-{robot}", log_level)
+    node = NodeOptions(connect, listen, config_file, exit_with_parent, log_level)
+    node.setup(f"client-{robot}")
     parse_robots(robot)
-    try:
-        settings = ClientSettings(
+    settings = checked(
+        lambda: ClientSettings(
             robot=robot,
             sensor_range_m=sensor_range_m,
             robot_radius_m=robot_radius_m,
             solver_time_limit_ms=time_limit_ms,
             seed=seed,
-        )
-        settings.planner()
-    except (ValidationError, SettingsError) as exc:
-        fail(first_error(exc))
-    cfg = zenoh_config(connect, listen, config_file)
+        ).checked()
+    )
 
     async def body(bus: Bus, stop: asyncio.Event) -> None:
         with plan_worker() as executor:
             await run_client(bus, ClientCore(settings), stop=stop, executor=executor)
 
-    raise typer.Exit(run_node(cfg, body, name=f"client-{robot}", parent_pid=exit_with_parent))
+    raise typer.Exit(node.run(f"client-{robot}", body))
 
 
 @app.command("replan")

@@ -12,12 +12,12 @@ from rgx.cli.common import (
     ConnectOpt,
     ListenOpt,
     LogOpt,
+    NodeOptions,
     ParentOpt,
     ZenohFileOpt,
     app,
     fail,
     parse_robots,
-    zenoh_config,
 )
 from rgx.transport.bus import Bus
 
@@ -48,10 +48,10 @@ def rogue_cmd(
     message, never a command); print what was sent as one JSON line."""
     import math
 
-    from rgx.node.process import run_node, setup_logging
     from rgx.tools.rogue import RogueStats, rogue_keys, run_rogue
 
-    setup_logging("rogue", log_level)
+    node = NodeOptions(connect, listen, config_file, exit_with_parent, log_level)
+    node.setup("rogue")
     names = parse_robots(robots)
     keys = rogue_keys(names)
     for option, rate in (("--hz", hz), ("--flood-hz", flood_hz)):
@@ -65,7 +65,6 @@ def rogue_cmd(
         fail("--flood-hz needs --flood-key")
     if hz == 0 and flood_hz == 0:
         fail("nothing to send: --hz and --flood-hz are both 0")
-    cfg = zenoh_config(connect, listen, config_file)
     sent: list[RogueStats] = []
 
     async def body(bus: Bus, stop: asyncio.Event) -> None:
@@ -81,7 +80,7 @@ def rogue_cmd(
         )
         sent.append(stats)
 
-    status = run_node(cfg, body, name="rogue", parent_pid=exit_with_parent)
+    status = node.run("rogue", body)
     if sent:
         typer.echo(json.dumps(sent[0].summary()))
     raise typer.Exit(status)
