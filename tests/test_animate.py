@@ -170,7 +170,7 @@ def test_a_failing_ffmpeg_leaves_no_video(recording, tmp_path, monkeypatch):
     false = shutil.which("false")
     if false is None:
         pytest.skip("no 'false' program")
-    monkeypatch.setattr(animate, "_ffmpeg_exe", lambda: false)
+    monkeypatch.setattr(animate, "ffmpeg_exe", lambda: false)
     with pytest.raises(RuntimeError, match="ffmpeg failed"):
         render_recording(recording, tmp_path / "run.mp4", max_frames=3)
     assert not list(tmp_path.iterdir())

@@ -35,7 +35,8 @@ channel                schema                 what
 
 The modules: ``channels`` (topics, colours, grid and outline messages), ``recorder``,
 ``live`` (MCAP files, the live view), ``reader``, ``render`` (plan, map and overlap
-pictures), ``video`` (GIF and MP4) and ``rosbag`` (rosbag2 export).
+pictures), ``video`` (a recording drawn as frames), ``encode`` (frames as GIF or MP4
+files) and ``rosbag`` (rosbag2 export).
 
 May import: rgx.recording, rgx.transport, rgx.protocol, rgx.algo, rgx.fileio.
 """

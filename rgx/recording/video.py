@@ -16,18 +16,14 @@ The picture has the geometry of the first ``/map`` (north up, ``scale`` pixels p
 a later map or regions grid of another size or origin is placed by its origin. A recording
 cut short (no summary: its writer was killed) is rendered up to the cut.
 
-GIFs get a fixed palette holding the exact colours of the map, robots and tints, and are
-written one frame at a time (only the changed box of each), so memory does not grow with
-the number of frames; MP4s are H.264 from the ffmpeg binary of ``imageio-ffmpeg``.
+GIFs get a fixed palette holding the exact colours of the map, robots and tints
+(:func:`_gif_palette`); writing the files is :mod:`rgx.recording.encode`'s.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
-import subprocess
-import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -47,6 +43,7 @@ from rgx.recording.channels import (
     pose_topic,
     robot_colour,
 )
+from rgx.recording.encode import ffmpeg_exe, write_gif, write_mp4
 from rgx.recording.reader import RecordedMessage, RecordingError, RecordingReader, topic_robot
 from rgx.recording.reader import find_recording as find_recording
 from rgx.recording.render import FREE_RGB, OCCUPIED_RGB, ROBOT_RGB, UNKNOWN_RGB, _font
@@ -122,7 +119,7 @@ def render_recording(
         raise ValueError(f"scale must be at least 1 pixel per cell, not {scale}")
     if max_frames < 1:
         raise ValueError(f"max_frames must be at least 1, not {max_frames}")
-    ffmpeg = _ffmpeg_exe() if suffix == ".mp4" else None
+    ffmpeg = ffmpeg_exe() if suffix == ".mp4" else None
     reader = RecordingReader(find_recording(Path(recording)))
     if TOPIC_MAP not in reader.topics:
         have = ", ".join(sorted(set(reader.topics))) or "none"
@@ -131,10 +128,7 @@ def render_recording(
         )
     frames = _Frames(reader, fps=fps, speedup=speedup, scale=scale, max_frames=max_frames)
     with atomic_file(out, suffix=".partial") as tmp:
-        if ffmpeg is None:
-            _write_gif(frames, tmp, fps)
-        else:
-            _write_mp4(frames, tmp, fps, ffmpeg)
+        _write(frames, tmp, fps, ffmpeg)
     return RenderStats(
         frames=frames.count,
         width=frames.out_size[0],
@@ -663,151 +657,9 @@ def _gif_palette() -> U8:
     return out
 
 
-class _Quantizer:
-    """RGB pictures to palette indices through a table of all 2**24 colours: a palette
-    colour maps to itself, any other to the palette colour nearest to the centre of its
-    16 x 16 x 16 box. (Pillow's own mapping is approximate: it turns exact map colours into
-    neighbouring palette entries.)"""
-
-    def __init__(self, palette: U8) -> None:
-        self.palette = palette
-        n, step = 16, 16  # boxes per channel, box size
-        centres = np.arange(n, dtype=np.float32) * step + step / 2
-        box = np.stack(np.meshgrid(centres, centres, centres, indexing="ij"), -1).reshape(-1, 3)
-        pal = palette.astype(np.float32)
-        d = np.zeros((len(box), len(pal)), np.float32)
-        for k in range(3):
-            d += (box[:, k, None] - pal[None, :, k]) ** 2
-        coarse = d.argmin(axis=1).astype(np.uint8).reshape(n, n, n)
-        table = np.broadcast_to(
-            coarse[:, None, :, None, :, None], (n, step, n, step, n, step)
-        ).reshape(-1)
-        keys = self._keys(palette[None, :, :])[0]
-        # Entries that repeat a colour (the zero padding) must not shadow the first one.
-        table[keys[::-1]] = np.arange(len(keys), dtype=np.uint8)[::-1]
-        self.table = table
-        self.flat_palette = palette.reshape(-1).tolist()
-
-    @staticmethod
-    def _keys(rgb: U8) -> npt.NDArray[np.uint32]:
-        c = rgb.astype(np.uint32)
-        keys = (c[..., 0] << 16) | (c[..., 1] << 8) | c[..., 2]
-        return keys.astype(np.uint32, copy=False)
-
-    def __call__(self, img: Image.Image) -> tuple[Image.Image, U8]:
-        """The picture in the palette, and its indices (rows, columns)."""
-        idx = self.table[self._keys(np.asarray(img.convert("RGB")))]
-        out = Image.fromarray(idx, mode="P")
-        out.putpalette(self.flat_palette)
-        return out, idx
-
-
-def _write_gif(frames: _Frames, path: Path, fps: float) -> None:
-    """An animated GIF, one frame at a time (memory does not grow with the frames): the
-    fixed palette as the global colour table, and per frame only the box that changed
-    (disposal 1 keeps the rest of the previous frame)."""
-    from PIL import GifImagePlugin
-
-    quantize = _Quantizer(_gif_palette())
-    params = {"duration": max(10, round(1000.0 / fps)), "disposal": 1}
-    prev: U8 | None = None
-    with path.open("wb") as fp:
-        for img in frames:
-            pic, idx = quantize(img)
-            box = (0, 0, pic.width, pic.height)
-            if prev is None:
-                header, _ = GifImagePlugin.getheader(pic, info={"loop": 0})
-                fp.write(b"".join(header))
-            else:
-                changed = idx != prev
-                rows = np.flatnonzero(changed.any(axis=1))
-                cols = np.flatnonzero(changed.any(axis=0))
-                if rows.size:
-                    box = (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
-                else:
-                    box = (0, 0, 1, 1)  # unchanged: a one-pixel frame keeps the timing
-            part = pic if box == (0, 0, pic.width, pic.height) else pic.crop(box)
-            for chunk in GifImagePlugin.getdata(part, offset=box[:2], **params):
-                fp.write(chunk)
-            prev = idx
-        if prev is None:  # pragma: no cover - a schedule always has a frame
-            raise ValueError(f"recording {frames.reader.path} gave no frame")
-        fp.write(b";")  # trailer
-
-
-def _ffmpeg_exe() -> str:
-    try:
-        import imageio_ffmpeg
-    except ImportError:
-        raise RuntimeError(
-            "writing .mp4 needs imageio-ffmpeg: pip install 'rgx[video]' (or render a .gif)"
-        ) from None
-    try:
-        return str(imageio_ffmpeg.get_ffmpeg_exe())
-    except Exception as exc:
-        raise RuntimeError(f"no ffmpeg binary for .mp4 ({exc}); render a .gif instead") from None
-
-
-def _write_mp4(frames: _Frames, path: Path, fps: float, ffmpeg: str) -> None:
-    it = iter(frames)
-    first = next(it, None)
-    if first is None:  # pragma: no cover - a schedule always has a frame
-        raise ValueError(f"recording {frames.reader.path} gave no frame")
-    w, h = first.size
-    pw, ph = w + w % 2, h + h % 2
-    cmd = [
-        ffmpeg,
-        "-hide_banner",
-        "-loglevel",
-        "error",
-        "-y",
-        "-f",
-        "rawvideo",
-        "-pix_fmt",
-        "rgb24",
-        "-s",
-        f"{pw}x{ph}",
-        "-framerate",
-        f"{fps:g}",
-        "-i",
-        "-",
-        "-c:v",
-        "libx264",
-        "-preset",
-        "veryfast",
-        "-crf",
-        "20",
-        "-pix_fmt",
-        "yuv420p",
-        "-movflags",
-        "+faststart",
-        "-f",
-        "mp4",
-        str(path),
-    ]
-    with tempfile.TemporaryFile() as err:
-        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=err)
-        assert proc.stdin is not None
-        try:
-            img: Image.Image | None = first
-            while img is not None:
-                arr = np.asarray(img)
-                if (pw, ph) != (w, h):
-                    arr = np.pad(arr, ((0, ph - h), (0, pw - w), (0, 0)), mode="edge")
-                try:
-                    proc.stdin.write(arr.tobytes())
-                except BrokenPipeError:
-                    break
-                img = next(it, None)
-            with contextlib.suppress(BrokenPipeError):  # ffmpeg gone: its status says why
-                proc.stdin.close()
-            rc = proc.wait()
-        except BaseException:
-            proc.kill()
-            proc.wait()
-            raise
-        if rc != 0:
-            err.seek(0)
-            lines = err.read().decode(errors="replace").strip().splitlines()
-            raise RuntimeError(f"ffmpeg failed (exit {rc}): {lines[-1] if lines else '?'}")
-    frames.out_size = (pw, ph)
+def _write(frames: _Frames, path: Path, fps: float, ffmpeg: str | None) -> None:
+    """The frames as a GIF (``ffmpeg`` None) or an MP4 at ``path``."""
+    if ffmpeg is None:
+        write_gif(frames, path, fps, _gif_palette())
+    else:
+        frames.out_size = write_mp4(frames, path, fps, ffmpeg)
