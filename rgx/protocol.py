@@ -7,7 +7,8 @@ not validate; :class:`DropCounter` turns those into a count and one log line per
 
 Key expressions (relative to the team's Zenoh namespace); :data:`TOPICS` is the same table
 as data, and :meth:`DropCounter.sample` the one way in that holds a sample to it (the type
-for its key, and the robot the key names):
+for its key, and the robot the key names). A real robot's body, standing in for the
+simulator, publishes its own ``pose``, ``maps`` and ``nav/result`` keys:
 
 =====================  ==========================  ==========================
 key                    message                     published by
@@ -553,14 +554,21 @@ def robot_of(key: str) -> str | None:
     return last if valid_robot_id(last) else None
 
 
+Publisher = Literal["sim", "center", "robot", "team"]
+
+
 @dataclass(frozen=True)
 class Topic:
-    """What one kind of key carries: its message type, and the field that must name the
-    same robot (or node) as the key's last chunk."""
+    """What one kind of key carries: its message type, who publishes it, and the field
+    that must name the same robot (or node) as the key's last chunk."""
 
     key: str
     """An exact key, or a prefix and ``*`` for one chunk (``pose/*``)."""
     type: type[Message]
+    publishers: tuple[Publisher, ...]
+    """The roles that publish on it ("robot": a robot's client, or a real robot's body
+    about itself). A sample does not say who sent it; in a secure team the router holds
+    every identity to these (:mod:`rgx.transport.secure`, checked against this table)."""
     names: str | None = None
 
     def matches(self, key: str) -> bool:
@@ -572,16 +580,17 @@ class Topic:
 
 
 TOPICS: Final[tuple[Topic, ...]] = (
-    Topic(Keys.CLOCK, Clock),
-    Topic(Keys.CMD, Command),
-    Topic(Keys.STATUS, CenterStatus),
-    Topic(Keys.MAPS_ALL, MapUpdate, "source"),  # maps/global carries source "global"
-    Topic(Keys.POSE_ALL, Pose, "robot"),
-    Topic(Keys.PROGRESS_ALL, Progress, "robot"),
-    Topic(Keys.SUBTASK_ALL, Subtask, "robot"),
-    Topic(Keys.NAV_GOAL_ALL, NavGoal, "robot"),
-    Topic(Keys.NAV_RESULT_ALL, NavResult, "robot"),
-    Topic(Keys.LOG_ALL, LogLine, "node"),
+    Topic(Keys.CLOCK, Clock, ("sim",)),
+    Topic(Keys.CMD, Command, ("team",)),
+    Topic(Keys.STATUS, CenterStatus, ("center",)),
+    # maps/global (the center's merged map) carries source "global".
+    Topic(Keys.MAPS_ALL, MapUpdate, ("sim", "robot", "center"), "source"),
+    Topic(Keys.POSE_ALL, Pose, ("sim", "robot"), "robot"),
+    Topic(Keys.PROGRESS_ALL, Progress, ("robot",), "robot"),
+    Topic(Keys.SUBTASK_ALL, Subtask, ("center",), "robot"),
+    Topic(Keys.NAV_GOAL_ALL, NavGoal, ("robot",), "robot"),
+    Topic(Keys.NAV_RESULT_ALL, NavResult, ("sim", "robot"), "robot"),
+    Topic(Keys.LOG_ALL, LogLine, ("center",), "node"),
 )
 
 

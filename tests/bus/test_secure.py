@@ -246,6 +246,29 @@ def test_the_rule_table_becomes_the_routers_access_rules() -> None:
     assert {s["id"] for s in acl["subjects"]} == {"sim", "center", "team", "r7"}
 
 
+def test_the_grants_let_exactly_the_topic_tables_publishers_publish() -> None:
+    """The router's grants and the wire's topic table (rgx.protocol.TOPICS) say the same
+    of who publishes what: every key a grant lets an identity publish on is a topic that
+    lists the identity's role, and every role a topic lists may publish on it."""
+    from rgx.protocol import TOPICS, topic_of
+
+    table = permissions(["r7"])
+    role = {name: ("robot" if name == "r7" else name) for name in table}
+    granted: set[tuple[str, str]] = set()
+    for name, grant in table.items():
+        for key in grant.put:
+            concrete = key.replace("*", "r7")
+            topic = topic_of(concrete)
+            assert topic is not None, f"{name} may publish on {key}, which carries nothing"
+            assert role[name] in topic.publishers, f"{name} may publish on {key}"
+            granted.add((topic.key, role[name]))
+    for topic in TOPICS:
+        for publisher in topic.publishers:
+            assert (topic.key, publisher) in granted, f"{publisher} cannot publish {topic.key}"
+    center_only = set(ROLE_GRANTS["sim"].deny_put)
+    assert center_only == {"maps/global"}  # the one key of maps/* that the sim may not put
+
+
 def test_deploy_secure_examples_load_and_match_the_rule_table() -> None:
     import zenoh
 
