@@ -356,6 +356,11 @@ class WorldSim:
         return MapUpdate(source=robot, seq=seq, t=now, grid=cached[1])
 
     # -- publishing -----------------------------------------------------------------------
+    @property
+    def pose_rounds(self) -> int:
+        """How many times :meth:`due` has published every robot's pose."""
+        return self._pose_seq
+
     def due(self, rate_now: float, t: float) -> list[tuple[str, Message]]:
         """What is due by the schedule at ``rate_now`` (on the schedule's clock), stamped
         with the simulated time ``t``: the clock, then every robot's pose, then every

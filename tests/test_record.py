@@ -144,7 +144,7 @@ def test_message_counts_match_what_the_run_sent(recorded: dict[str, Any]) -> Non
     assert counts == recorded["stats"].messages | {TOPIC_STATS: counts[TOPIC_STATS]}
     # Every pose the simulator published (10 Hz simulated: none is throttled away).
     for r in ("r1", "r2"):
-        assert counts[pose_topic(r)] == len(tap.poses[r]) == run._pose_seq
+        assert counts[pose_topic(r)] == len(tap.poses[r]) == run.sim.pose_rounds
     # One scene update per new subtask and per navigation goal.
     assert counts[TOPIC_SUBTASKS] == len({(m.robot, m.subtask_id) for m in tap.all_subtasks})
     assert counts[TOPIC_GOALS] == tap.goals > 0
