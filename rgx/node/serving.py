@@ -314,10 +314,13 @@ async def serve_core(
 ) -> None:
     """Serve ``core`` on ``bus`` until ``stop`` is set or the core has finished.
 
-    One reader per input hands samples, decoded and held to their keys, to a single
-    loop; plans run through ``executor`` (a worker process in production, so the loop
-    keeps receiving; None: a thread) and their outcomes come back through the same loop.
-    The loop is the only caller of the core. After every input it sends what the core
+    One reader per input hands each sample, decoded and held to its key, to the core as
+    it arrives (in arrival order: a handoff queue between readers and one loop made
+    every input wait for a round of the others, and live, the robots' poses and goals
+    came seconds of simulated time late); plans run through ``executor`` (a worker
+    process in production, so the loop keeps receiving; None: a thread) and their
+    outcomes go to the core as they come. Only tasks of this event loop call the core,
+    one call at a time. After every input, and every plan's end, it sends what the core
     returns, ticks the core once its :meth:`~NodeCore.next_deadline` has come, and starts
     the plan the core asks for. Nothing polls: the node's time is the simulated clock,
     which moves only when a ``clock`` sample arrives, so every deadline falls due on an
@@ -326,19 +329,8 @@ async def serve_core(
     await _Server(core, bus, executor, plan_fn, clock or SimClock()).serve(inputs, stop)
 
 
-@dataclass(frozen=True)
-class _Planned:
-    request: PlanRequest
-    outcome: PlanOutcome | None
-    error: str = ""
-
-
-_Item = tuple[str, Inbound] | _Planned | None
-"""An input with its key, a plan's end, or None: the clock moved."""
-
-
 class _Server:
-    """:func:`serve_core`'s readers, plan tasks and the one loop that calls the core."""
+    """:func:`serve_core`'s readers and plan tasks, and what follows each input."""
 
     def __init__(
         self,
@@ -350,19 +342,20 @@ class _Server:
     ) -> None:
         self.core, self.bus, self.executor, self.plan_fn = core, bus, executor, plan_fn
         self.clock = clock
-        # One slot: a reader holds at most one sample, the rest wait in its
-        # subscription's queue under its policy (a "latest" queue drops the oldest).
-        self.inbox: asyncio.Queue[_Item] = asyncio.Queue(maxsize=1)
         self.planning: set[asyncio.Task[None]] = set()
+        self.stop = asyncio.Event()
+        self.tg: asyncio.TaskGroup | None = None
 
     async def serve(self, inputs: Sequence[Input], stop: asyncio.Event) -> None:
+        self.stop = stop
         subs = [(i, i.open(self.bus)) for i in inputs]
         clocks = self.bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
         try:
             async with asyncio.TaskGroup() as tg:
+                self.tg = tg
                 tasks = [tg.create_task(self._read(sub, i)) for i, sub in subs]
                 tasks.append(tg.create_task(self._read_clock(clocks)))
-                tasks.append(tg.create_task(self._decide(tg, stop)))
+                self._after()
                 await stop.wait()
                 for t in [*tasks, *self.planning]:  # a plan still running is not waited for
                     t.cancel()
@@ -371,55 +364,54 @@ class _Server:
                 sub.close()
 
     async def _read(self, sub: Subscription, spec: Input) -> None:
-        drops = self.core.drops
+        """Hand every sample to the core; what follows (:meth:`_after`) once the samples
+        that came together are all handled: the simulator sends every robot's map at
+        once, and the center's merged map should go out with all of them merged, not
+        once with the first (that doubled the team's map traffic, and its CPU)."""
         async for s in sub:
-            if s.key in spec.skip:
-                continue
-            if spec.liveliness:
-                await self.inbox.put((s.key, Liveliness(s.payload == b"1")))
-                continue
-            msg = drops.any_sample(s.key, s.payload)
-            if msg is not None:
-                await self.inbox.put((s.key, msg))
-            elif topic_of(s.key) is None:
-                drops.drop(s.key, "wrong key: no message comes on this key")
+            if s.key not in spec.skip and not self.stop.is_set():
+                publish_all(self.bus, self._handle(s.key, s.payload, spec.liveliness))
+            if sub.pending == 0:
+                self._after()
+
+    def _handle(self, key: str, payload: bytes, liveliness: bool) -> list[Out]:
+        now, drops = self.clock.t, self.core.drops
+        if liveliness:
+            return self.core.handle(key, Liveliness(payload == b"1"), now)
+        msg = drops.any_sample(key, payload)
+        if msg is not None:
+            return self.core.handle(key, msg, now)
+        if topic_of(key) is None:
+            drops.drop(key, "wrong key: no message comes on this key")
+        return []
 
     async def _read_clock(self, clocks: Subscription) -> None:
         async for s in clocks:
             msg = self.core.drops.sample(s.key, s.payload, Clock)
             if msg is not None and msg.t > self.clock.t:
                 self.clock.t = msg.t
-                await self.inbox.put(None)  # time moved: a deadline may have come
+                self._after()  # time moved: a deadline may have come
 
     async def _plan(self, request: PlanRequest) -> None:
         loop = asyncio.get_running_loop()
         try:
             outcome = await loop.run_in_executor(self.executor, self.plan_fn, request)
         except Exception as exc:  # a failed plan must never take the node down
-            await self.inbox.put(_Planned(request, None, f"{type(exc).__name__}: {exc}"))
+            self.core.on_plan_failed(request.plan_id, f"{type(exc).__name__}: {exc}", self.clock.t)
+        else:
+            publish_all(self.bus, deliver_plan(self.core, outcome, self.clock.t))
+        self._after()
+
+    def _after(self) -> None:
+        """Tick the core if due, start the plan it asks for, end when it has finished."""
+        core, now = self.core, self.clock.t
+        if self.stop.is_set():
             return
-        await self.inbox.put(_Planned(request, outcome))
-
-    async def _decide(self, tg: asyncio.TaskGroup, stop: asyncio.Event) -> None:
-        core = self.core
-        while True:
-            publish_all(self.bus, tick_if_due(core, self.clock.t))
-            request = core.plan_request(self.clock.t)
-            if request is not None:
-                task = tg.create_task(self._plan(request))
-                self.planning.add(task)
-                task.add_done_callback(self.planning.discard)
-            if core.finished:
-                stop.set()
-                return
-            publish_all(self.bus, self._take(await self.inbox.get()))
-
-    def _take(self, item: _Item) -> list[Out]:
-        now = self.clock.t
-        if isinstance(item, _Planned):
-            if item.outcome is not None:
-                return deliver_plan(self.core, item.outcome, now)
-            self.core.on_plan_failed(item.request.plan_id, item.error, now)
-        elif item is not None:
-            return self.core.handle(item[0], item[1], now)
-        return []
+        publish_all(self.bus, tick_if_due(core, now))
+        request = core.plan_request(now)
+        if request is not None and self.tg is not None:
+            task = self.tg.create_task(self._plan(request))
+            self.planning.add(task)
+            task.add_done_callback(self.planning.discard)
+        if core.finished:
+            self.stop.set()

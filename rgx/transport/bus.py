@@ -85,6 +85,11 @@ class Subscription:
         with contextlib.suppress(RuntimeError):  # the loop is closed: the process is ending
             self._loop.call_soon_threadsafe(self._deliver, sample)
 
+    @property
+    def pending(self) -> int:
+        """Samples received and not yet taken."""
+        return len(self._items)
+
     def get_nowait(self) -> Sample | None:
         if not self._items:
             self._ready.clear()
