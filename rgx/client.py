@@ -176,6 +176,16 @@ class Goal:
     target_cells: IntArray | None = None
     """A guide path's target (flat indices of unknown cells): once it is known, the guide
     path ends (see ``ClientSettings.end_guide_when_known``); None: driven to its end."""
+    shown_t: float = -math.inf
+    """The stamp of the latest pose that showed this goal being driven."""
+
+    @property
+    def resend_from(self) -> float:
+        """Since when the goal counts as not taken up: its sending, or the last pose that
+        showed it. A goal just reached has a pose without it a moment before its result
+        comes (another key, so either may come first); counted from its sending, a goal
+        driven for longer than ``goal_resend_s`` was sent again at once."""
+        return max(self.sent_t, self.shown_t)
 
     def __post_init__(self) -> None:
         self.checked_t = self.sent_t
@@ -447,6 +457,8 @@ class ClientCore:
     def on_pose(self, msg: Pose, now: float) -> None:
         if msg.robot == self.robot and (self.pose is None or msg.seq > self.pose.seq):
             self.pose = msg
+            if self.goal is not None and msg.goal_id == self.goal.goal_id:
+                self.goal.shown_t = max(self.goal.shown_t, msg.t)
 
     def on_nav_result(self, msg: NavResult, now: float) -> list[Out]:
         g = self.goal
@@ -595,7 +607,7 @@ class ClientCore:
         g, p = self.goal, self.pose
         if g is None or g.msg is None or p is None or p.goal_id == g.goal_id:
             return []
-        if now - g.sent_t < self.settings.goal_resend_s or p.t < g.sent_t:
+        if now - g.resend_from < self.settings.goal_resend_s or p.t < g.sent_t:
             return []
         g.sent_t = now
         log.info("%s: goal %d not taken up (or its result lost); sent again", self.robot, g.goal_id)
@@ -614,7 +626,7 @@ class ClientCore:
         times = [self._next_progress_t]
         g, p = self.goal, self.pose
         if g is not None and g.msg is not None and p is not None and p.goal_id != g.goal_id:
-            times.append(g.sent_t + s.goal_resend_s)
+            times.append(g.resend_from + s.goal_resend_s)
         if self._replans_periodically(g) and g is not None:
             times.append(g.checked_t + (s.local_replan_s or 0.0))
         return min(times) - EARLY_S

@@ -281,3 +281,29 @@ def test_a_goal_the_robot_does_not_take_up_is_sent_again():
     taken = pose("r1", seq=4, t=7.0).model_copy(update={"goal_id": goal.goal_id})
     core.on_pose(taken, 7.0)
     assert resent(10.0) == []
+
+
+def test_a_goal_just_reached_is_not_sent_again_before_its_result_comes():
+    """The robot's pose and the goal's result come on two keys: a pose without the goal
+    (it was reached) may be handled a moment before the result. A goal driven for longer
+    than goal_resend_s is not sent again for that; one whose result never comes is, once
+    goal_resend_s have passed since the last pose that showed it."""
+    core = ClientCore(ClientSettings(robot="r1", goal_resend_s=3.0))
+    core.on_map(map_msg(GLOBAL, open_room()), 0.0)
+    core.on_pose(pose("r1", seq=1, t=0.0), 0.0)
+    sub = region_subtask(5).model_copy(update={"guide_path": [(1.0, 1.0), (2.0, 1.0)]})
+    (goal,) = [m for _, m in core.on_subtask(sub, 0.0) if isinstance(m, NavGoal)]
+
+    def resent(now: float) -> list[NavGoal]:
+        if now < core.next_deadline():
+            return []  # as the runner ticks: only once the deadline has come
+        return [m for _, m in core.tick(now) if isinstance(m, NavGoal)]
+
+    for seq in range(2, 12):  # driving it for 10 s
+        driving = pose("r1", seq=seq, t=float(seq - 1)).model_copy(update={"goal_id": goal.goal_id})
+        core.on_pose(driving, float(seq - 1))
+        assert resent(float(seq - 1)) == []
+    core.on_pose(pose("r1", seq=12, t=11.0), 11.0)  # reached: no goal in the pose...
+    assert resent(11.0) == []  # ...and its result is on the way
+    assert resent(12.0) == []
+    assert resent(13.5) == [goal], "3 s after the last pose that showed it: result lost"
