@@ -627,20 +627,21 @@ class ClientCore:
         g, p = self.goal, self.pose
         if g is not None and g.msg is not None and p is not None and p.goal_id != g.goal_id:
             times.append(g.resend_from + s.goal_resend_s)
-        if self._replans_periodically(g) and g is not None:
-            times.append(g.checked_t + (s.local_replan_s or 0.0))
+        period = self._replan_period(g)
+        if g is not None and period is not None:
+            times.append(g.checked_t + period)
         return min(times) - EARLY_S
 
-    def _replans_periodically(self, g: Goal | None) -> bool:
-        """Whether the periodic local replan watches goal ``g`` now."""
-        return (
-            self.settings.local_replan_s is not None
-            and self.state == "exploring"
+    def _replan_period(self, g: Goal | None) -> float | None:
+        """The periodic local replan's period while it watches goal ``g``, else None."""
+        watched = (
+            self.state == "exploring"
             and g is not None
             and g.region is not None
             and not self.need_plan
             and self.in_flight is None
         )
+        return self.settings.local_replan_s if watched else None
 
     def tick(self, now: float) -> list[Out]:
         finished = self.state in _FINISHED
@@ -651,9 +652,9 @@ class ClientCore:
                 self._idle_since = now
                 return self._go_autonomous(now)  # the others' maps may have grown
         out = self._resend_goal(now)
-        period = self.settings.local_replan_s
         g = self.goal
-        if self._replans_periodically(g) and g is not None and now - g.checked_t >= (period or 0.0):
+        period = self._replan_period(g)
+        if g is not None and period is not None and now - g.checked_t >= period:
             self.need_plan = True
             self._periodic = True
         if now >= self._next_progress_t:

@@ -77,12 +77,6 @@ class SimClock:
 
     t: float = 0.0
 
-    async def follow(self, sub: Subscription, drops: DropCounter) -> None:
-        async for s in sub:
-            msg = drops.parse(s.key, s.payload, Clock)
-            if msg is not None:
-                self.t = max(self.t, msg.t)
-
 
 class LogForwarder(logging.Handler):
     """Turns a node's log records into :class:`LogLine` messages for ``sink`` (the bus, or
@@ -320,13 +314,14 @@ async def serve_core(
     came seconds of simulated time late); plans run through ``executor`` (a worker
     process in production, so the loop keeps receiving; None: a thread) and their
     outcomes go to the core as they come. Only tasks of this event loop call the core,
-    one call at a time. After every input, and every plan's end, it sends what the core
-    returns, ticks the core once its :meth:`~NodeCore.next_deadline` has come, and starts
-    the plan the core asks for. Nothing polls: the node's time is the simulated clock,
+    one call at a time. It sends what the core returns; after each burst of inputs (the
+    samples of one subscription that came together) and each plan's end, it ticks the
+    core once its :meth:`~NodeCore.next_deadline` has come, and starts the plan the core
+    asks for. Nothing polls: the node's time is the simulated clock,
     which moves only when a ``clock`` sample arrives, so every deadline falls due on an
     input. ``clock`` (one is made if not given) is the node's time, for its log lines.
     """
-    await _Server(core, bus, executor, plan_fn, clock or SimClock()).serve(inputs, stop)
+    await _Server(core, bus, executor, plan_fn, clock or SimClock(), stop).serve(inputs)
 
 
 class _Server:
@@ -339,15 +334,15 @@ class _Server:
         executor: Executor | None,
         plan_fn: PlanFn,
         clock: SimClock,
+        stop: asyncio.Event,
     ) -> None:
         self.core, self.bus, self.executor, self.plan_fn = core, bus, executor, plan_fn
-        self.clock = clock
+        self.clock, self.stop = clock, stop
         self.planning: set[asyncio.Task[None]] = set()
-        self.stop = asyncio.Event()
         self.tg: asyncio.TaskGroup | None = None
 
-    async def serve(self, inputs: Sequence[Input], stop: asyncio.Event) -> None:
-        self.stop = stop
+    async def serve(self, inputs: Sequence[Input]) -> None:
+        stop = self.stop
         subs = [(i, i.open(self.bus)) for i in inputs]
         clocks = self.bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
         try:
