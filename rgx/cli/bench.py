@@ -14,10 +14,14 @@ if TYPE_CHECKING:
     from rgx.evaluation.bench import BenchOptions
 
 from rgx.cli.common import (
+    StartOpt,
+    StartsFileOpt,
     app,
     fail,
+    given_starts,
     load_truth,
 )
+from rgx.maps import MAX_ROBOTS, Pose
 
 
 def _csv(option: str, value: str, allowed: tuple[str, ...] | None = None) -> list[str]:
@@ -57,6 +61,8 @@ def bench_cmd(
     robots: Annotated[str, typer.Option("--robots", "-n", help="Team sizes, comma-separated.")] = (
         "1,2,4"
     ),
+    start: StartOpt = None,
+    starts_file: StartsFileOpt = None,
     trials: Annotated[
         int, typer.Option(min=1, max=1000, help="Seeds per case: first-seed onwards.")
     ] = 5,
@@ -138,6 +144,7 @@ def bench_cmd(
     opts = _bench_options(
         methods, maps, robots, trials, first_seed, compute_time, workers, scheduler, out,
         time_cap_s, coverage, solver_solutions, pictures, reference, resume, record,
+        given_starts(start, starts_file),
     )  # fmt: skip
     folder, total = opts.out, len(opts.specs())
     command = "rgx bench " + shlex.join(sys.argv[2:]) if len(sys.argv) > 1 else "rgx bench"
@@ -169,6 +176,7 @@ def _bench_options(
     methods: str, maps: str, robots: str, trials: int, first_seed: int, compute_time: str,
     workers: int, scheduler: str | None, out: Path | None, time_cap_s: float, coverage: float,
     solver_solutions: int, pictures: bool, reference: bool, resume: bool, record: bool,
+    starts: tuple[Pose, ...] = (),
 ) -> BenchOptions:  # fmt: skip
     """The sweep ``rgx bench``'s options ask for, or a one-line error."""
     import time
@@ -179,7 +187,7 @@ def _bench_options(
 
     chosen = _csv("--methods", methods, METHODS)
     modes = _csv("--compute-time", compute_time.replace("both", "measured,ignored"), COMPUTE_TIMES)
-    sizes = _ints("--robots", robots, 1, 64)
+    sizes = _ints("--robots", robots, 1, MAX_ROBOTS)
     if not 0.0 < coverage <= 1.0:
         fail(f"--coverage must be in (0, 1], got {coverage}")
     if not time_cap_s > 0:
@@ -190,10 +198,10 @@ def _bench_options(
         names = expand_maps(_csv("--maps", maps))
     except BenchError as exc:
         fail(str(exc))
-    for name in names:
-        _, starts = load_truth(name)
-        if max(sizes) > len(starts):
-            fail(f"{name} has start poses for {len(starts)} robots, not {max(sizes)}")
+    if starts and len(names) != 1:
+        fail("--start and --starts place robots on one map: give exactly one with --maps")
+    for name in names:  # a team that does not fit fails here, before any run
+        load_truth(name, robots=max(sizes), given=starts)
     folder = out or Path("results") / time.strftime("bench-%Y%m%d-%H%M%S")
     if resume and out is None:
         fail("--resume needs --out: the folder of the benchmark to continue")
@@ -212,6 +220,7 @@ def _bench_options(
             coverage_goal=coverage,
             solver_solutions=solver_solutions or None,
             reference=reference,
+            starts=starts,
         ),
         pictures=pictures,
         resume=resume,

@@ -6,7 +6,7 @@ types, map loading, the Zenoh configuration from the command line, and
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -17,7 +17,17 @@ import typer
 
 from rgx.algo.grid import OccupancyGrid
 from rgx.algo.settings import PlannerSettings, SettingsError
-from rgx.maps import BUILTIN_MAPS, MapFormatError, UnknownMapError, resolve_map
+from rgx.maps import (
+    BUILTIN_MAPS,
+    MapFormatError,
+    Pose,
+    StartPoseError,
+    UnknownMapError,
+    parse_pose,
+    read_starts,
+    resolve_map,
+    team_start_poses,
+)
 from rgx.transport.bus import ZenohConfig
 
 if TYPE_CHECKING:
@@ -85,13 +95,58 @@ def fail(message: str) -> NoReturn:
     raise typer.Exit(2)
 
 
-def load_truth(map_name: str, seed: int | None = None) -> tuple[OccupancyGrid, np.ndarray]:
-    """Ground truth and start poses (k, 3), or a clean exit on a bad name or file."""
+def load_truth(
+    map_name: str,
+    seed: int | None = None,
+    *,
+    robots: int | None = None,
+    given: Sequence[Pose] = (),
+    robot_radius_m: float = 0.3,
+) -> tuple[OccupancyGrid, np.ndarray]:
+    """Ground truth and start poses (k, 3), or a clean exit on a bad name, file or pose.
+
+    Without ``robots``: the map's start area. With it: the team's poses
+    (:func:`rgx.maps.team_start_poses`, ``given`` first), exactly ``robots`` of them.
+    """
     try:
         grid, poses = resolve_map(map_name, seed=seed)
-    except (UnknownMapError, MapFormatError) as exc:
+        if robots is not None:
+            poses = team_start_poses(
+                grid, poses, robots, given=given, robot_radius_m=robot_radius_m
+            )
+    except (UnknownMapError, MapFormatError, StartPoseError) as exc:
         fail(str(exc))
     return grid, np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+
+
+StartOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--start",
+        help="Start pose 'x,y[,yaw]' (metres, radians) of r1, r2, ... (repeatable); robots "
+        "beyond those given start near the first. Default: the map's start area.",
+    ),
+]
+
+
+StartsFileOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--starts", help="A file of start poses, one 'x,y[,yaw]' per line (r1 first; # comments)."
+    ),
+]
+
+
+def given_starts(start: list[str] | None, starts_file: Path | None) -> tuple[Pose, ...]:
+    """The poses of ``--start`` or ``--starts`` (not both), or a clean exit."""
+    if start and starts_file is not None:
+        fail("give start poses with --start or with --starts, not both")
+    try:
+        if starts_file is not None:
+            return read_starts(starts_file)
+        return tuple(parse_pose(v) for v in start or ())
+    except StartPoseError as exc:
+        fail(str(exc))
 
 
 def build_settings(
@@ -252,18 +307,6 @@ def check_record_path(record: Path | None, out: Path | None = None) -> None:
         fail(f"recording {record} exists; choose another --record")
     if not record.parent.is_dir():
         fail(f"folder {record.parent} of --record does not exist")
-
-
-def parse_pose(text: str) -> tuple[float, float, float]:
-    import math
-
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        fail(f"--start {text!r}: expected 'x,y' or 'x,y,yaw' (numbers)")
-    if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values):
-        fail(f"--start {text!r}: expected 'x,y' or 'x,y,yaw' (finite numbers)")
-    return (values[0], values[1], values[2] if len(values) == 3 else 0.0)
 
 
 def first_error(exc: Exception) -> str:

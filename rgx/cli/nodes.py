@@ -9,7 +9,6 @@ import os
 import signal
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from rgx.cli.common import (
@@ -30,12 +29,13 @@ from rgx.cli.common import (
     app,
     checked,
     fail,
+    given_starts,
     load_truth,
-    parse_pose,
     parse_robots,
     send_command,
     zenoh_config,
 )
+from rgx.maps import MAX_ROBOTS
 from rgx.transport.bus import Bus
 
 
@@ -95,7 +95,7 @@ def router_cmd(
 def sim_cmd(
     map_name: MapOpt = "campus",
     robots: Annotated[
-        int, typer.Option("--robots", "-n", min=1, max=64, help="Team size (r1..rN).")
+        int, typer.Option("--robots", "-n", min=1, max=MAX_ROBOTS, help="Team size (r1..rN).")
     ] = 4,
     speed: Annotated[float, typer.Option(help="Simulated seconds per real second.")] = 1.0,
     speed_mps: Annotated[float, typer.Option(help="Robot speed, m/s.")] = 1.0,
@@ -128,12 +128,15 @@ def sim_cmd(
             time_scale=speed,
         )
     )
-    truth, starts = load_truth(map_name, seed=seed)
-    if start:
-        starts = np.array([parse_pose(v) for v in start])
-        robots = len(start)
-    if robots > starts.shape[0]:
-        fail(f"the map has start poses for {starts.shape[0]} robots, not {robots}")
+    given = given_starts(start, None)
+    truth, starts = load_truth(
+        map_name,
+        seed=seed,
+        robots=len(given) or robots,
+        given=given,
+        robot_radius_m=robot_radius_m,
+    )
+    robots = starts.shape[0]
     try:
         sim = WorldSim(truth, {f"r{i + 1}": tuple(starts[i]) for i in range(robots)}, settings)
     except ValueError as exc:

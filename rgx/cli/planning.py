@@ -24,14 +24,16 @@ from rgx.cli.common import (
     load_truth,
 )
 from rgx.fileio import atomic_write
-from rgx.maps import BUILTIN_MAPS, save_map
+from rgx.maps import BUILTIN_MAPS, MAX_ROBOTS, SMALL_MAPS, save_map
 from rgx.maps.mapserver import start_pose_comment
 
 
 @app.command("plan")
 def plan_cmd(
     map_name: MapOpt = "campus",
-    robots: Annotated[int, typer.Option("--robots", "-n", min=1, max=64, help="Team size.")] = 4,
+    robots: Annotated[
+        int, typer.Option("--robots", "-n", min=1, max=MAX_ROBOTS, help="Team size.")
+    ] = 4,
     explored: Annotated[
         float, typer.Option(min=0.0, max=1.0, help="Share of the free space already explored.")
     ] = 0.5,
@@ -51,10 +53,8 @@ def plan_cmd(
     from rgx.recording.render import render_plan, save_png
 
     settings = build_settings(sensor_range_m, robot_radius_m, time_limit_ms, objective)
-    truth, starts = load_truth(map_name)
-    if robots > starts.shape[0]:
-        fail(f"the map has start poses for {starts.shape[0]} robots, not {robots}")
-    xy = starts[:robots, :2]
+    truth, starts = load_truth(map_name, robots=robots, robot_radius_m=robot_radius_m)
+    xy = starts[:, :2]
     known = partially_explored(
         truth, xy, explored, range_m=settings.sensor_range_m, robot_radius_m=settings.robot_radius_m
     )
@@ -97,7 +97,9 @@ def plan_cmd(
 def bench_plan_cmd(
     maps: Annotated[
         list[str] | None,
-        typer.Option("--map", "-m", help="Maps to time (repeatable); default: the built-in four."),
+        typer.Option(
+            "--map", "-m", help="Maps to time (repeatable); default: the four small built-in ones."
+        ),
     ] = None,
     shared_maps: Annotated[
         Path | None,
@@ -118,9 +120,9 @@ def bench_plan_cmd(
         sizes = tuple(int(v) for v in team_sizes.split(","))
     except ValueError:
         fail(f"--team-sizes must be integers separated by commas, got {team_sizes!r}")
-    if any(s < 1 for s in sizes):
-        fail("--team-sizes must be positive")
-    names = list(maps) if maps else list(BUILTIN_MAPS)
+    if any(not 1 <= s <= MAX_ROBOTS for s in sizes):
+        fail(f"--team-sizes must be in [1, {MAX_ROBOTS}], got {team_sizes!r}")
+    names = list(maps) if maps else list(SMALL_MAPS)
     if shared_maps is not None:
         if not shared_maps.is_dir():
             fail(f"--shared-maps {shared_maps} is not a folder")
@@ -134,7 +136,7 @@ def bench_plan_cmd(
         names.append(max(sized)[1])
     cases = []
     for name in names:
-        grid, starts = load_truth(name)
+        grid, starts = load_truth(name, robots=max(sizes))
         cases.append((Path(name).stem if name.endswith((".yaml", ".yml")) else name, grid, starts))
     quality = [("campus", 4), ("campus", 8)]
     if shared_maps is not None:
@@ -163,7 +165,7 @@ def maps_cmd() -> None:
     for name in BUILTIN_MAPS:
         grid, starts = load_truth(name)
         typer.echo(
-            f"{name:8s} {grid.width_m:.0f} m x {grid.height_m:.0f} m at {grid.resolution} m/cell, "
+            f"{name:10s} {grid.width_m:.0f} m x {grid.height_m:.0f} m at {grid.resolution} m/cell, "
             f"free {grid.free.sum() * grid.cell_area_m2:.0f} m2, {starts.shape[0]} start poses"
         )
 

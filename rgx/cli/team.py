@@ -16,18 +16,26 @@ from rgx.cli.common import (
     MethodArg,
     MethodOpt,
     RecordOpt,
+    StartOpt,
+    StartsFileOpt,
     app,
     check_record_path,
     fail,
+    given_starts,
     load_truth,
     zenoh_config,
 )
+from rgx.maps import MAX_ROBOTS
 
 
 @app.command("team")
 def team_cmd(
     map_name: MapOpt = "campus",
-    robots: Annotated[int, typer.Option("--robots", "-n", min=1, max=8, help="Team size.")] = 4,
+    robots: Annotated[
+        int, typer.Option("--robots", "-n", min=1, max=MAX_ROBOTS, help="Team size.")
+    ] = 4,
+    start: StartOpt = None,
+    starts_file: StartsFileOpt = None,
     speed: Annotated[float, typer.Option(help="Simulated seconds per real second.")] = 10.0,
     seed: Annotated[int, typer.Option(help="Seed of the planners and the 'random' map.")] = 0,
     out: Annotated[
@@ -82,7 +90,9 @@ def team_cmd(
         fail(f"--speed must be in (0, 1000], got {speed}")
     if not timeout_s > 0:
         fail(f"--timeout-s must be positive, got {timeout_s}")
-    load_truth(map_name, seed=seed)  # a bad map fails here, before any process starts
+    given = given_starts(start, starts_file)
+    # A bad map or start pose fails here, before any process starts.
+    load_truth(map_name, seed=seed, robots=robots, given=given)
     if router is not None:
         zenoh_config(None, [router], None, mode="router")  # a bad endpoint fails here too
         if secure and not router.startswith("tls/"):
@@ -91,6 +101,7 @@ def team_cmd(
     opts = TeamOptions(
         map_name=map_name,
         robots=robots,
+        starts=given,
         time_scale=speed,
         seed=seed,
         out=out,

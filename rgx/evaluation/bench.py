@@ -137,10 +137,10 @@ def _map_seed(spec: RunSpec) -> int:
     return spec.seed if spec.map_name == "random" else 0
 
 
-def _arena_key(spec: RunSpec) -> tuple[str, int, int, float, float, float]:
+def _arena_key(spec: RunSpec) -> tuple[object, ...]:
     return (
-        spec.map_name, spec.robots, _map_seed(spec), spec.sensor_range_m, spec.robot_radius_m,
-        spec.speed_mps,
+        spec.map_name, spec.robots, _map_seed(spec), spec.starts, spec.sensor_range_m,
+        spec.robot_radius_m, spec.speed_mps,
     )  # fmt: skip
 
 
@@ -406,7 +406,7 @@ def _submit(
     them loses nothing, the scheduler computes them again."""
     first_seed = opts.seeds[0]
     maps: dict[tuple[str, int], Future[MapData]] = {}
-    arenas: dict[tuple[str, int, int, float, float, float], Future[Arena]] = {}
+    arenas: dict[tuple[object, ...], Future[Arena]] = {}
     for spec in specs:
         mkey = (spec.map_name, _map_seed(spec))
         if mkey not in maps:

@@ -51,7 +51,7 @@ from rgx.evaluation.records import (
     RunRecord,
 )
 from rgx.evaluation.reference import reference_time_s
-from rgx.maps import resolve_map
+from rgx.maps import StartPoseError, resolve_map, team_start_poses
 from rgx.node.planjob import PlanOutcome, PlanRequest, run_plan
 from rgx.node.serving import NodeCore, deliver_plan, tick_if_due
 from rgx.protocol import (
@@ -83,6 +83,9 @@ class RunSpec:
     """A built-in map name or a map_server YAML path."""
     robots: int = 4
     seed: int = 0
+    starts: tuple[tuple[float, float, float], ...] = ()
+    """Given start poses of r1, r2, ... (``--start``); empty: the map's start area. Robots
+    beyond them start near the first (:func:`rgx.maps.team_start_poses`)."""
     compute_time: ComputeTime = "measured"
     compute_scale: float = 1.0
     """Simulated seconds charged per second of measured compute (1: real time)."""
@@ -155,14 +158,13 @@ class Arena:
 
 def make_arena(spec: RunSpec) -> Arena:
     truth, poses = resolve_map(spec.map_name, seed=spec.seed)
-    if spec.robots > len(poses):
-        raise ValueError(
-            f"{spec.map_name} has start poses for {len(poses)} robots, not {spec.robots}"
+    try:
+        team = team_start_poses(
+            truth, poses, spec.robots, given=spec.starts, robot_radius_m=spec.robot_radius_m
         )
-    starts = {
-        f"r{i + 1}": (float(p[0]), float(p[1]), float(p[2]) if len(p) > 2 else 0.0)
-        for i, p in enumerate(poses[: spec.robots])
-    }
+    except StartPoseError as exc:
+        raise StartPoseError(f"{spec.map_name}: {exc}") from None
+    starts = {f"r{i + 1}": p for i, p in enumerate(team)}
     xy = np.array([s[:2] for s in starts.values()])
     obs = observable_mask(truth, xy, spec.sensor_range_m, spec.robot_radius_m)
     bound = exploration_lower_bound(

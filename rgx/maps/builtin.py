@@ -1,6 +1,8 @@
-"""The four simulation environments of the paper, generated in code, and map resolution.
+"""The built-in simulation environments, generated in code, and map resolution.
 
-Every built-in map is 50 m x 30 m at 0.1 m/cell (500 columns x 300 rows), origin (0, 0, 0),
+The four environments of the paper (:data:`SMALL_MAPS`) are below; the two large worlds of
+200 m x 200 m, ``warehouse`` and ``hospital``, are in :mod:`rgx.maps.large`. Every small
+map is 50 m x 30 m at 0.1 m/cell (500 columns x 300 rows), origin (0, 0, 0),
 closed by 0.2 m outer walls, and holds only FREE and OCCUPIED cells (it is ground truth):
 
 ``empty``
@@ -23,13 +25,12 @@ drops any obstacle that would disconnect it) and that every room of ``campus`` c
 reached by a 0.3 m radius robot. For maps loaded from files, :func:`reachable_free` gives
 that region; free cells outside it are not part of the environment.
 
-All maps share the default start area: 8 poses (yaw 0) 1.0 m apart in a 2 x 4 block near the
+All small maps share the default start area: 8 poses (yaw 0) 1.0 m apart in a 2 x 4 block near the
 lower-left corner, x = 1.55..4.55 m, y = 1.55..2.55 m, each at least 0.8 m from any obstacle.
 """
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
@@ -43,6 +44,19 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from rgx.algo.grid import FREE, OCCUPIED, OccupancyGrid
+from rgx.maps.draw import (
+    FOUR,
+    RESOLUTION,
+    WALL,
+    Drawing,
+    cells,
+    centres,
+    check_rooms,
+    clearance_cells,
+    index_range,
+    walls,
+)
+from rgx.maps.large import LARGE_MAPS, LARGE_START_CELLS, large_map
 from rgx.maps.mapserver import MapFormatError, Pose, load_map
 
 __all__ = [
@@ -51,6 +65,7 @@ __all__ = [
     "MAP_COLS",
     "MAP_RESOLUTION",
     "MAP_ROWS",
+    "SMALL_MAPS",
     "BuiltinMap",
     "UnknownMapError",
     "builtin_map",
@@ -61,13 +76,16 @@ __all__ = [
     "resolve_map",
 ]
 
-BUILTIN_MAPS: Final[tuple[str, ...]] = ("empty", "grid", "random", "campus")
-"""Names accepted by :func:`builtin_map`."""
+SMALL_MAPS: Final[tuple[str, ...]] = ("empty", "grid", "random", "campus")
+"""The paper's four 50 m x 30 m environments (the default benchmark maps)."""
+BUILTIN_MAPS: Final[tuple[str, ...]] = (*SMALL_MAPS, *LARGE_MAPS)
+"""Names accepted by :func:`builtin_map`: the small maps and the 200 m x 200 m ones
+(:mod:`rgx.maps.large`)."""
 
 DEFAULT_SEED: Final = 20240611
 """Seed of the ``random`` map when none is given."""
 
-MAP_RESOLUTION: Final = 0.1
+MAP_RESOLUTION: Final = RESOLUTION
 """Cell size of the built-in maps [m]."""
 MAP_COLS: Final = 500
 """Width of the built-in maps [cells] (50 m)."""
@@ -81,10 +99,8 @@ START_CLEARANCE_M: Final = 0.8
 ROBOT_RADIUS_M: Final = 0.3
 """Robot radius [m] the built-in maps are designed for."""
 
-_WALL: Final = 2  # outer and building wall thickness [cells] = 0.2 m
 _START_COLS: Final = (15, 25, 35, 45)  # cell centres x = 1.55 .. 4.55 m
 _START_ROWS: Final = (15, 25)  # cell centres y = 1.55, 2.55 m
-_FOUR: Final = ndimage.generate_binary_structure(2, 1)
 
 _BoolArray = npt.NDArray[np.bool_]
 _FloatArray = npt.NDArray[np.float64]
@@ -116,8 +132,10 @@ class BuiltinMap:
 
     Attributes:
         name: one of :data:`BUILTIN_MAPS`.
-        grid: 500 x 300 cells of 0.1 m, origin (0, 0, 0); only FREE and OCCUPIED.
-        start_poses: 8 poses (x [m], y [m], yaw [rad]) of the default start area.
+        grid: cells of 0.1 m (500 x 300, or 2000 x 2000 for the large maps), origin
+            (0, 0, 0); only FREE and OCCUPIED.
+        start_poses: the start area's poses (x [m], y [m], yaw [rad]): 8 on the small
+            maps, 32 on the large ones.
         seed: the seed the map was generated from (``random`` only, else ``None``).
     """
 
@@ -141,17 +159,19 @@ def builtin_map(name: str, seed: int | None = None) -> BuiltinMap:
         raise UnknownMapError(name)
     used_seed: int | None = None
     if name == "empty":
-        occ = _walls()
+        occ = walls(MAP_ROWS, MAP_COLS)
     elif name == "grid":
         occ = _grid_map()
     elif name == "random":
         used_seed = DEFAULT_SEED if seed is None else int(seed)
         occ = _random_map(used_seed)
-    else:
+    elif name == "campus":
         occ = _campus_map()
+    else:
+        occ = large_map(name)
     data = np.where(occ, OCCUPIED, FREE).astype(np.int8)
     grid = OccupancyGrid(data, MAP_RESOLUTION, (0.0, 0.0, 0.0))
-    starts = _start_cells()
+    starts = list(LARGE_START_CELLS) if name in LARGE_MAPS else _start_cells()
     _check_connected(name, ~occ, starts)
     poses = tuple(_pose(grid, rc) for rc in starts)
     return BuiltinMap(name, grid, poses, used_seed)
@@ -221,7 +241,7 @@ def resolve_map(
         for pose, rc in zip(mf.start_poses, cells, strict=True):
             if rc is None:
                 raise MapFormatError(path, f"start pose {list(pose)} is not on a free cell")
-        labels, _ = ndimage.label(grid.free, structure=_FOUR)
+        labels, _ = ndimage.label(grid.free, structure=FOUR)
         if len({int(labels[rc]) for rc in cells if rc is not None}) != 1:
             raise MapFormatError(path, "start poses lie in different connected free regions")
     poses = default_start_poses(grid, START_POSE_COUNT, given=mf.start_poses)
@@ -246,7 +266,7 @@ def reachable_free(grid: OccupancyGrid, start_poses: Iterable[Sequence[float]]) 
         ValueError: a pose lies outside the grid or on a cell that is not free.
     """
     free = grid.free
-    labels, _ = ndimage.label(free, structure=_FOUR)
+    labels, _ = ndimage.label(free, structure=FOUR)
     keep: set[int] = set()
     for pose in start_poses:
         rc = _pose_cell(grid, pose)
@@ -288,7 +308,7 @@ def default_start_poses(
     if not free.any():
         raise ValueError("the grid has no free cell for a start pose")
     clear = clearance_m(grid)
-    labels, _ = ndimage.label(free, structure=_FOUR)
+    labels, _ = ndimage.label(free, structure=FOUR)
     poses: list[Pose] = [(float(p[0]), float(p[1]), float(p[2])) for p in given]
     if poses:
         first = _pose_cell(grid, poses[0])
@@ -306,7 +326,7 @@ def default_start_poses(
 
     cand = (labels == labels[first]) & (clear >= min_clearance_m)
     if cand[first]:
-        sub, _ = ndimage.label(cand, structure=_FOUR)
+        sub, _ = ndimage.label(cand, structure=FOUR)
         cand = sub == sub[first]
     rc = np.argwhere(cand)
     d2 = (rc[:, 0] - first[0]) ** 2 + (rc[:, 1] - first[1]) ** 2
@@ -346,47 +366,29 @@ def _start_cells() -> list[tuple[int, int]]:
 
 
 def _check_connected(name: str, free: _BoolArray, starts: list[tuple[int, int]]) -> None:
-    labels, count = ndimage.label(free, structure=_FOUR)
+    labels, count = ndimage.label(free, structure=FOUR)
     if count != 1 or any(labels[rc] != 1 for rc in starts):
         raise RuntimeError(f"built-in map {name!r}: free space is not one connected region")
-    clear = _clearance_cells(free) * MAP_RESOLUTION
+    clear = clearance_cells(free) * MAP_RESOLUTION
     if any(clear[rc] < START_CLEARANCE_M for rc in starts):
         raise RuntimeError(f"built-in map {name!r}: a start pose is too close to an obstacle")
-
-
-def _clearance_cells(free: _BoolArray) -> _FloatArray:
-    padded = np.pad(free, 1, constant_values=False)
-    return np.asarray(ndimage.distance_transform_edt(padded)[1:-1, 1:-1], dtype=np.float64)
-
-
-def _cells(metres: float) -> int:
-    return round(metres / MAP_RESOLUTION)
-
-
-def _walls() -> _BoolArray:
-    occ = np.zeros((MAP_ROWS, MAP_COLS), dtype=np.bool_)
-    occ[:_WALL, :] = True
-    occ[-_WALL:, :] = True
-    occ[:, :_WALL] = True
-    occ[:, -_WALL:] = True
-    return occ
 
 
 # -- grid --------------------------------------------------------------------------------
 
 
 def _grid_map() -> _BoolArray:
-    occ = _walls()
-    block_w, block_h = _cells(4.0), _cells(3.0)
+    occ = walls(MAP_ROWS, MAP_COLS)
+    block_w, block_h = cells(4.0), cells(3.0)
     nx, ny = 6, 4
-    inner_w = MAP_COLS - 2 * _WALL
-    inner_h = MAP_ROWS - 2 * _WALL
+    inner_w = MAP_COLS - 2 * WALL
+    inner_h = MAP_ROWS - 2 * WALL
     gap_x = (inner_w - nx * block_w) / (nx + 1)  # 36.6 cells = 3.66 m
     gap_y = (inner_h - ny * block_h) / (ny + 1)  # 35.2 cells = 3.52 m
     for i in range(nx):
-        c0 = _WALL + round(gap_x * (i + 1) + block_w * i)
+        c0 = WALL + round(gap_x * (i + 1) + block_w * i)
         for j in range(ny):
-            r0 = _WALL + round(gap_y * (j + 1) + block_h * j)
+            r0 = WALL + round(gap_y * (j + 1) + block_h * j)
             occ[r0 : r0 + block_h, c0 : c0 + block_w] = True
     return occ
 
@@ -396,10 +398,10 @@ def _grid_map() -> _BoolArray:
 
 def _random_map(seed: int) -> _BoolArray:
     rng = np.random.default_rng(seed)
-    occ = _walls()
+    occ = walls(MAP_ROWS, MAP_COLS)
     gap = 1.2  # minimum distance [m] between obstacle cell centres
-    xs = _centres(MAP_COLS)
-    ys = _centres(MAP_ROWS)
+    xs = centres(MAP_COLS)
+    ys = centres(MAP_ROWS)
     # start area plus 1 m margin: obstacles keep `gap` away from it as from any obstacle
     keep_clear = np.zeros_like(occ)
     keep_clear[: _START_ROWS[-1] + 11, : _START_COLS[-1] + 11] = True
@@ -419,8 +421,8 @@ def _random_map(seed: int) -> _BoolArray:
             hw = hh = rng.uniform(0.3, 1.8)
             is_disc = True
         reach = max(hw, hh) + gap
-        c0, c1 = _index_range(cx - reach, cx + reach, MAP_COLS)
-        r0, r1 = _index_range(cy - reach, cy + reach, MAP_ROWS)
+        c0, c1 = index_range(cx - reach, cx + reach, MAP_COLS)
+        r0, r1 = index_range(cy - reach, cy + reach, MAP_ROWS)
         if c0 >= c1 or r0 >= r1:
             continue
         dx = xs[c0:c1][None, :] - cx
@@ -432,21 +434,12 @@ def _random_map(seed: int) -> _BoolArray:
         if not body.any() or (occ[window] | keep_clear[window])[zone].any():
             continue
         occ[window] |= body
-        _, count = ndimage.label(~occ, structure=_FOUR)
+        _, count = ndimage.label(~occ, structure=FOUR)
         if count != 1:  # cannot happen with the gap rule; kept as the guarantee
             occ[window] &= ~body
             continue
         placed += 1
     return occ
-
-
-def _centres(n: int) -> _FloatArray:
-    """Cell-centre coordinates [m] along one axis of a built-in map."""
-    return (np.arange(n, dtype=np.float64) + 0.5) * MAP_RESOLUTION
-
-
-def _index_range(lo: float, hi: float, n: int) -> tuple[int, int]:
-    return max(0, math.floor(lo / MAP_RESOLUTION)), min(n, math.ceil(hi / MAP_RESOLUTION) + 1)
 
 
 def _rect_distance(dx: _FloatArray, dy: _FloatArray, hw: float, hh: float) -> _FloatArray:
@@ -463,89 +456,8 @@ def _disc_distance(dx: _FloatArray, dy: _FloatArray, r: float) -> _FloatArray:
 # -- campus ------------------------------------------------------------------------------
 
 
-class _Campus:
-    """Drawing helpers in metres on a 0.1 m grid; rectangles are [x0, x1) x [y0, y1).
-
-    Walls are drawn at once; openings (doors) are collected and cut by :meth:`finish`, so a
-    wall drawn later never closes an earlier door.
-    """
-
-    def __init__(self) -> None:
-        self.occ = _walls()
-        self.openings: list[tuple[float, float, float, float]] = []
-        self.rooms: list[tuple[float, float]] = []  # room centres [m], for the check
-
-    def fill(self, x0: float, y0: float, x1: float, y1: float) -> None:
-        self.occ[_cells(y0) : _cells(y1), _cells(x0) : _cells(x1)] = True
-
-    def opening(self, x0: float, y0: float, x1: float, y1: float) -> None:
-        self.openings.append((x0, y0, x1, y1))
-
-    def box(self, x0: float, y0: float, x1: float, y1: float, t: float = 0.2) -> None:
-        """Walls of thickness ``t`` [m] just inside the rectangle."""
-        self.fill(x0, y0, x1, y0 + t)
-        self.fill(x0, y1 - t, x1, y1)
-        self.fill(x0, y0, x0 + t, y1)
-        self.fill(x1 - t, y0, x1, y1)
-
-    def door(self, side: str, room: tuple[float, float, float, float], w: float = 1.2) -> None:
-        """A ``w`` [m] gap in the middle of the ``side`` wall (N, S, E, W) of ``room``."""
-        x0, y0, x1, y1 = room
-        t = 0.2
-        mx, my = (x0 + x1) / 2, (y0 + y1) / 2
-        if side == "S":
-            self.opening(mx - w / 2, y0, mx + w / 2, y0 + t)
-        elif side == "N":
-            self.opening(mx - w / 2, y1 - t, mx + w / 2, y1)
-        elif side == "W":
-            self.opening(x0, my - w / 2, x0 + t, my + w / 2)
-        else:
-            self.opening(x1 - t, my - w / 2, x1, my + w / 2)
-
-    def room_row(
-        self,
-        box: tuple[float, float, float, float],
-        n: int,
-        along: str,
-        doors: str,
-        *,
-        no_door: tuple[int, ...] = (),
-    ) -> list[tuple[float, float, float, float]]:
-        """``n`` equal rooms side by side ``along`` x or y in ``box``, each with a 1.2 m door
-        in its ``doors`` wall (except the rooms listed in ``no_door``)."""
-        x0, y0, x1, y1 = box
-        self.box(x0, y0, x1, y1)
-        rooms = []
-        for i in range(n):
-            if along == "x":
-                a, b = x0 + (x1 - x0) * i / n, x0 + (x1 - x0) * (i + 1) / n
-                room = (a, y0, b, y1)
-                if i > 0:
-                    self.fill(a - 0.1, y0, a + 0.1, y1)
-            else:
-                a, b = y0 + (y1 - y0) * i / n, y0 + (y1 - y0) * (i + 1) / n
-                room = (x0, a, x1, b)
-                if i > 0:
-                    self.fill(x0, a - 0.1, x1, a + 0.1)
-            rooms.append(room)
-            if i not in no_door:
-                self.door(doors, room)
-            self.rooms.append(((room[0] + room[2]) / 2, (room[1] + room[3]) / 2))
-        return rooms
-
-    def disc(self, cx: float, cy: float, r: float) -> None:
-        xs = _centres(MAP_COLS)
-        ys = _centres(MAP_ROWS)
-        self.occ |= (xs[None, :] - cx) ** 2 + (ys[:, None] - cy) ** 2 <= r * r
-
-    def finish(self) -> _BoolArray:
-        for x0, y0, x1, y1 in self.openings:
-            self.occ[_cells(y0) : _cells(y1), _cells(x0) : _cells(x1)] = False
-        return self.occ
-
-
 def _campus_map() -> _BoolArray:
-    c = _Campus()
+    c = Drawing(MAP_ROWS, MAP_COLS)
 
     # A: teaching block, rooms either side of an east-west corridor (y 5.4 .. 7.4 m)
     c.room_row((9.0, 1.5, 31.0, 5.4), 5, "x", "N")
@@ -597,17 +509,5 @@ def _campus_map() -> _BoolArray:
         c.disc(x, 14.0, 0.4)
 
     occ = c.finish()
-    _check_rooms(occ, c.rooms)
+    check_rooms("campus", occ, c.rooms, (_START_ROWS[0], _START_COLS[0]), ROBOT_RADIUS_M)
     return occ
-
-
-def _check_rooms(occ: _BoolArray, rooms: list[tuple[float, float]]) -> None:
-    """Every room centre is reachable from the start area by a robot of ROBOT_RADIUS_M."""
-    free = ~occ
-    cspace = _clearance_cells(free) * MAP_RESOLUTION >= ROBOT_RADIUS_M + 0.05
-    labels, _ = ndimage.label(cspace, structure=_FOUR)
-    start = labels[_START_ROWS[0], _START_COLS[0]]
-    for x, y in rooms:
-        rc = (int(y / MAP_RESOLUTION), int(x / MAP_RESOLUTION))
-        if start == 0 or labels[rc] != start:
-            raise RuntimeError(f"campus: the room at ({x:.1f}, {y:.1f}) m is not reachable")

@@ -64,6 +64,9 @@ class TeamOptions:
 
     map_name: str = "campus"
     robots: int = 4
+    starts: tuple[tuple[float, float, float], ...] = ()
+    """Given start poses of r1, r2, ...; empty: the map's start area (robots beyond the
+    given ones start near the first, see :func:`rgx.maps.team_start_poses`)."""
     time_scale: float = 10.0
     """Simulated seconds per real second."""
     seed: int = 0

@@ -23,7 +23,7 @@ import numpy as np
 
 from rgx.algo.bounds import observable_mask
 from rgx.algo.grid import OccupancyGrid
-from rgx.maps import resolve_map
+from rgx.maps import resolve_map, team_start_poses
 from rgx.transport.bus import Sample, Subscription, ZenohBus, ZenohConfig
 
 if TYPE_CHECKING:
@@ -74,13 +74,14 @@ class TeamReport:
 async def run_team(opts: TeamOptions) -> TeamReport:
     """Run the team to completion (or abandonment) and write the results folder."""
     truth, poses = resolve_map(opts.map_name, seed=opts.seed)
-    if opts.robots > len(poses):
-        raise ValueError(f"the map has start poses for {len(poses)} robots, not {opts.robots}")
+    poses = team_start_poses(
+        truth, poses, opts.robots, given=opts.starts, robot_radius_m=opts.robot_radius_m
+    )
     robots = [f"r{i + 1}" for i in range(opts.robots)]
     for fault in opts.faults:
         if fault.target != "center" and fault.target.removeprefix("client-") not in robots:
             raise ValueError(f"fault {fault}: no such process in a team of {robots}")
-    starts = np.asarray(poses, dtype=np.float64)[: opts.robots]
+    starts = np.asarray(poses, dtype=np.float64)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     final = opts.out or Path("results") / f"{Path(opts.map_name).stem}-{opts.robots}r-{stamp}"
     if final.exists():
@@ -115,7 +116,7 @@ async def run_team(opts: TeamOptions) -> TeamReport:
             raise
         if session.live is not None:
             print(session.live.banner(), file=sys.stderr, flush=True)
-    team = _Team(opts, robots, logs, monitor, work, truth, started, session)
+    team = _Team(opts, robots, starts, logs, monitor, work, truth, started, session)
     outcome = "failed to start"
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -151,6 +152,7 @@ class _Team:
         self,
         opts: TeamOptions,
         robots: list[str],
+        starts: np.ndarray,
         logs: Path,
         monitor: Monitor,
         work: Path,
@@ -162,6 +164,8 @@ class _Team:
         self.recorder = session.recorder if session is not None else None
         self._cpu0 = _cpu_times()
         self.robots = robots
+        self.starts = starts
+        """(robots, 3) start poses, r1 first: the simulator is given them one by one."""
         self.logs = logs
         self.monitor = monitor
         self.work = work
@@ -203,8 +207,9 @@ class _Team:
             "--connect", self.endpoint,
             "--log-level", opts.log_level,
         ]  # fmt: skip
+        poses = ["--start=" + ",".join(repr(float(v)) for v in p) for p in self.starts]
         launch = [
-            ("sim", ["sim", "--map", opts.map_name, "--robots", str(opts.robots),
+            ("sim", ["sim", "--map", opts.map_name, *poses,
                      "--speed", str(opts.time_scale), "--speed-mps", str(opts.speed_mps)]),
             ("center", ["center", "--robots", ",".join(self.robots), "--method", opts.method]),
             *((f"client-{r}", ["client", "--robot", r]) for r in self.robots),

@@ -23,6 +23,36 @@ def test_plan_writes_a_picture_and_a_summary(tmp_path):
     assert out.stat().st_size > 1000
 
 
+def test_a_team_larger_than_the_start_area_starts_beside_it(tmp_path):
+    r = runner.invoke(
+        app,
+        ["plan", "--map", "campus", "--robots", "16", "-o", str(tmp_path / "p.png"), "--json"],
+    )
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["robots"] == 16
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["team", "--start", "1.55,1.55", "--starts", "s.txt"], "not both"),
+        (["team", "--starts", "missing.txt"], "cannot read"),
+        (["team", "--start", "0.05,0.05"], "not on a free cell"),
+        (["team", "--start", "1.55,1.55", "--start", "1.75,1.55", "-n", "2"], "overlap"),
+        (["team", "--start", "x,1"], "expected 'x,y' or 'x,y,yaw'"),
+        (["bench", "--maps", "campus,grid", "--start", "1.55,1.55"], "exactly one"),
+        (["bench", "--maps", "campus", "--start", "60,1.55"], "outside the map"),
+        (["bench", "--maps", "campus", "-n", "33"], "[1, 32]"),
+    ],
+)
+def test_bad_start_poses_fail_before_anything_runs(tmp_path, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    r = runner.invoke(app, args)
+    assert r.exit_code == 2, r.output
+    assert message in r.stderr and "Traceback" not in r.output
+    assert not (tmp_path / "results").exists()
+
+
 def test_bad_inputs_exit_2_with_one_clear_line(tmp_path):
     r = runner.invoke(app, ["plan", "--map", "atlantis"])
     assert r.exit_code == 2
@@ -34,8 +64,8 @@ def test_bad_inputs_exit_2_with_one_clear_line(tmp_path):
     assert "broken.yaml" in r.stderr
     r = runner.invoke(app, ["plan", "--map", "empty", "--sensor-range-m", "-1"])
     assert r.exit_code == 2 and "sensor_range_m" in r.stderr
-    r = runner.invoke(app, ["plan", "--map", "empty", "--robots", "9"])
-    assert r.exit_code == 2 and "start poses for 8 robots" in r.stderr
+    r = runner.invoke(app, ["plan", "--map", "empty", "--robots", "33"])
+    assert r.exit_code == 2 and "--robots" in r.stderr
     blocker = tmp_path / "file"
     blocker.write_text("")
     r = runner.invoke(app, ["plan", "--map", "empty", "-o", str(blocker / "x.png")])
@@ -62,7 +92,10 @@ def test_maps_lists_the_builtin_maps():
         "grid",
         "random",
         "campus",
+        "warehouse",
+        "hospital",
     ]
+    assert "200 m x 200 m" in r.stdout and "32 start poses" in r.stdout
 
 
 def test_bench_plan_runs_a_tiny_case(tmp_path):

@@ -86,7 +86,7 @@ def test_cli_rejects_bad_options_before_running(tmp_path: Path) -> None:
         (["--maps", "atlantis"], "unknown map"),
         (["--compute-time", "sometimes"], "unknown sometimes"),
         (["--coverage", "1.5"], "--coverage"),
-        (["--robots", "9"], "start poses for 8 robots"),
+        (["--robots", "33"], "[1, 32]"),
     ]
     for args, message in cases:
         res = runner.invoke(app, ["bench", *args, "--out", str(tmp_path / "x")])

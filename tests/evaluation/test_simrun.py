@@ -136,8 +136,10 @@ def test_spec_validation(rooms: str) -> None:
         RunSpec(robots=0)
     with pytest.raises(ValueError, match="coverage_goal"):
         RunSpec(coverage_goal=1.5)
-    with pytest.raises(ValueError, match="start poses"):
-        make_arena(RunSpec(map_name=rooms, robots=9))
+    with pytest.raises(ValueError, match="1 to 32 robots"):
+        make_arena(RunSpec(map_name=rooms, robots=33))
+    with pytest.raises(ValueError, match="not on a free cell"):
+        make_arena(RunSpec(map_name=rooms, robots=2, starts=((6.05, 0.5, 0.0),)))
     assert Path(rooms).exists()
 
 
@@ -326,3 +328,10 @@ def test_a_tick_before_the_cores_deadline_does_nothing(
     assert ticked.plans_by_trigger == gated.plans_by_trigger
     if method == "rgx":
         assert {"periodic", "stale"} & set(gated.plans_by_trigger)
+
+
+def test_given_start_poses_place_the_team(rooms: str) -> None:
+    arena = make_arena(RunSpec(map_name=rooms, robots=3, starts=((8.0, 2.5, 1.0),)))
+    assert list(arena.starts) == ["r1", "r2", "r3"]
+    assert arena.starts["r1"] == (8.0, 2.5, 1.0)
+    assert all(x > 6.2 for x, _, _ in arena.starts.values())  # beside r1, in its room

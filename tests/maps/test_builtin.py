@@ -12,6 +12,7 @@ from rgx.algo.grid import FREE, OCCUPIED, grid_from_strings
 from rgx.maps import (
     BUILTIN_MAPS,
     DEFAULT_SEED,
+    SMALL_MAPS,
     BuiltinMap,
     MapFormatError,
     UnknownMapError,
@@ -37,8 +38,12 @@ def cells(bm: BuiltinMap) -> list[tuple[int, int]]:
     return [tuple(bm.grid.world_to_cell(p[:2]).tolist()) for p in bm.start_poses]
 
 
+LARGE = ("warehouse", "hospital")
+
+
 def test_names() -> None:
-    assert BUILTIN_MAPS == ("empty", "grid", "random", "campus")
+    assert SMALL_MAPS == ("empty", "grid", "random", "campus")
+    assert (*SMALL_MAPS, *LARGE) == BUILTIN_MAPS
 
 
 @pytest.mark.parametrize("name", BUILTIN_MAPS)
@@ -46,10 +51,11 @@ def test_geometry_and_cell_states(maps: dict[str, BuiltinMap], name: str) -> Non
     bm = maps[name]
     assert bm.name == name
     grid = bm.grid
-    assert grid.shape == (300, 500)
+    size_m = (200.0, 200.0) if name in LARGE else (50.0, 30.0)
+    assert grid.shape == (round(size_m[1] * 10), round(size_m[0] * 10))
     assert grid.resolution == 0.1
     assert grid.origin == (0.0, 0.0, 0.0)
-    assert (grid.width_m, grid.height_m) == pytest.approx((50.0, 30.0))
+    assert (grid.width_m, grid.height_m) == pytest.approx(size_m)
     assert set(np.unique(grid.data).tolist()) == {int(FREE), int(OCCUPIED)}
     # 0.2 m outer walls
     occ = grid.occupied
@@ -59,12 +65,14 @@ def test_geometry_and_cell_states(maps: dict[str, BuiltinMap], name: str) -> Non
 @pytest.mark.parametrize("name", BUILTIN_MAPS)
 def test_start_area(maps: dict[str, BuiltinMap], name: str) -> None:
     bm = maps[name]
-    assert len(bm.start_poses) == 8
+    cols, rows = (8, 4) if name in LARGE else (4, 2)
+    assert len(bm.start_poses) == cols * rows
     xy = np.array([p[:2] for p in bm.start_poses])
     assert all(p[2] == 0.0 for p in bm.start_poses)
-    # a compact 2 x 4 block with 1 m spacing near the lower-left corner
-    assert sorted(set(np.round(xy[:, 0], 6))) == pytest.approx([1.55, 2.55, 3.55, 4.55])
-    assert sorted(set(np.round(xy[:, 1], 6))) == pytest.approx([1.55, 2.55])
+    # a compact block with 1 m spacing near the lower-left corner, row by row
+    assert sorted(set(np.round(xy[:, 0], 6))) == pytest.approx([1.55 + i for i in range(cols)])
+    assert sorted(set(np.round(xy[:, 1], 6))) == pytest.approx([1.55 + i for i in range(rows)])
+    np.testing.assert_allclose(xy[:4], [(1.55 + i, 1.55) for i in range(4)])
     clear = clearance_m(bm.grid)
     for rc in cells(bm):
         assert bm.grid.free[rc]
