@@ -24,6 +24,9 @@ def main() -> int:
     ap.add_argument("--robots", default="1,2,4")
     ap.add_argument("--speed", type=float, default=10.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--timeout-s", type=float, default=900.0, help="real seconds before a run is cut short"
+    )
     ap.add_argument("--out", type=Path, required=True, help="folder for the runs (must not exist)")
     args = ap.parse_args()
     if args.out.exists():
@@ -49,6 +52,8 @@ def main() -> int:
                 "--out",
                 str(folder),
                 "--no-progress",
+                "--timeout-s",
+                str(args.timeout_s),
             ]
             print("$", " ".join(cmd[1:]), file=sys.stderr, flush=True)
             subprocess.run(cmd, check=False)
@@ -83,6 +88,25 @@ def table(rows: list[tuple[str, int, dict]], speed: float) -> str:
             if aet is not None and aor is not None
             else f"| {name} | {k} | {m['outcome']} | "
             f"{100 * m['explored_share_of_observable']:.1f} | - | - | - | - | - | - | - |"
+        )
+    out += [
+        "",
+        "Bus bytes per robot per simulated second (every message the team's monitor "
+        "receives; maps: the robots' maps and the merged map):",
+        "",
+        "| map | robots | simulated s | all B/robot/s | maps B/robot/s | maps/global B/robot/s |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, k, m in rows:
+        sim_s = m.get("sim_time_s") or 0.0
+        per = max(1e-9, sim_s * k)
+        msgs = m["messages"]
+        total = sum(st["bytes"] for st in msgs.values())
+        maps_b = msgs.get("maps", {}).get("bytes", 0)
+        glob_b = msgs.get("maps/global", {}).get("bytes", 0)
+        out.append(
+            f"| {name} | {k} | {sim_s:.0f} | {total / per:.0f} | {maps_b / per:.0f} | "
+            f"{glob_b / per:.0f} |"
         )
     # Message rates and sizes, from the last run with the largest team.
     top = max(r[1] for r in rows)

@@ -128,11 +128,6 @@ class CenterSettings(NodePlanning):
     for rgx; 0 for the centralized baselines, which replan at every goal reached."""
     map_publish_hz: float = Field(1.0, gt=0)
     """Merged map rate, per simulated second."""
-    map_compression: int = Field(1, ge=0, le=9)
-    """zlib level of the merged map's payload: 1 (fast, and the map's long runs of one
-    value compress well) on a bus; the benchmark passes 0 when no byte leaves its process
-    (every reader takes the grid the payload keeps). Never 0 on a bus: an uncompressed
-    map of more than 16 Mi cells is over the payload limit and receivers drop it."""
     status_hz: float = Field(1.0, gt=0)
     idle_replan_s: float = Field(10.0, gt=0)
     """A robot left without a region asks for a new plan this often (simulated s)."""
@@ -704,7 +699,7 @@ class CenterCore:
                 source=GLOBAL,
                 seq=self._map_seq,
                 t=now,
-                grid=GridPayload.from_grid(self.merged, self.settings.map_compression),
+                grid=GridPayload.wrap(self.merged),  # the wire sends its changed tiles
             )
             out.append((Keys.MAPS_GLOBAL, grid_msg))
         if now >= self._next_status_t:
@@ -778,7 +773,8 @@ async def run_center(
     """
     bus.declare_liveliness(Keys.alive("center"))
     inputs = (
-        Input(Keys.MAPS_ALL, "latest", 32, skip=(Keys.MAPS_GLOBAL,)),
+        # Maps come as tiles: every message counts (a lost one costs a snapshot query).
+        Input(Keys.MAPS_ALL, "fifo", 512, skip=(Keys.MAPS_GLOBAL,)),
         Input(Keys.POSE_ALL, "latest", 64),
         Input(Keys.PROGRESS_ALL, "fifo", 256),
         Input(Keys.CMD, "fifo", 64),

@@ -717,14 +717,15 @@ async def run_client(
     bus.declare_liveliness(Keys.alive("client", me))
     inputs = (
         Input(Keys.subtask(me), "fifo", 16),
-        Input(Keys.MAPS_GLOBAL, "latest", 1),
-        Input(Keys.maps(me), "latest", 1),
+        # Maps come as tiles: every message counts (a lost one costs a snapshot query).
+        Input(Keys.MAPS_GLOBAL, "fifo", 64),
+        Input(Keys.maps(me), "fifo", 64),
         Input(Keys.pose(me), "latest", 1),
         Input(Keys.nav_result(me), "fifo", 64),
         Input(Keys.CMD, "fifo", 16),
         # For exploring without a center: the others' maps and goals (the merged map and
-        # our own come on their own inputs, each with its latest only).
-        Input(Keys.MAPS_ALL, "latest", 64, skip=(Keys.MAPS_GLOBAL, Keys.maps(me))),
+        # our own come on their own inputs).
+        Input(Keys.MAPS_ALL, "fifo", 512, skip=(Keys.MAPS_GLOBAL, Keys.maps(me))),
         Input(Keys.NAV_GOAL_ALL, "latest", 64, skip=(Keys.nav_goal(me),)),
         Input(Keys.alive("center"), liveliness=True),
     )

@@ -8,14 +8,17 @@ not validate; :class:`DropCounter` turns those into a count and one log line per
 Key expressions (relative to the team's Zenoh namespace); :data:`TOPICS` is the same table
 as data, and :meth:`DropCounter.sample` the one way in that holds a sample to it (the type
 for its key, and the robot the key names). A real robot's body, standing in for the
-simulator, publishes its own ``pose``, ``maps`` and ``nav/result`` keys:
+simulator, publishes its own ``pose``, ``maps`` and ``nav/result`` keys. A map travels as
+the tiles that changed (:class:`MapTiles`); a query on its key gets the whole map from its
+sender, and the receivers rebuild the :class:`MapUpdate` their cores take
+(:mod:`rgx.transport.tiles`):
 
 =====================  ==========================  ==========================
 key                    message                     published by
 =====================  ==========================  ==========================
 ``clock``              :class:`Clock`              simulator
-``maps/<robot>``       :class:`MapUpdate`          simulator (robot's local map)
-``maps/global``        :class:`MapUpdate`          center (merged map)
+``maps/<robot>``       :class:`MapTiles`           simulator (robot's local map)
+``maps/global``        :class:`MapTiles`           center (merged map)
 ``pose/<robot>``       :class:`Pose`               simulator
 ``nav/goal/<robot>``   :class:`NavGoal`            client
 ``nav/result/<robot>`` :class:`NavResult`          simulator
@@ -38,7 +41,7 @@ import time
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Annotated, Any, ClassVar, Final, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Final, Literal, TypeAlias, TypeVar
 
 import msgpack
 import numpy as np
@@ -160,6 +163,18 @@ class GridPayload(BaseModel):
         }
         return cls.model_validate(fields, context={_SOURCE_GRID: grid})
 
+    @classmethod
+    def wrap(cls, grid: OccupancyGrid) -> GridPayload:
+        """A payload that holds ``grid`` for a core in this process, without compressing
+        it: its ``data`` is empty, so it is not for the wire (maps travel as
+        :class:`MapTiles`; a receiver would drop it)."""
+        rows, cols = grid.shape
+        fields = {
+            "rows": rows, "cols": cols, "resolution": grid.resolution, "origin": grid.origin,
+            "data": b"",
+        }  # fmt: skip
+        return cls.model_validate(fields, context={_SOURCE_GRID: grid})
+
     def to_grid(self) -> OccupancyGrid:
         """The grid (decoded and checked when the payload was validated, or the one it was
         made from)."""
@@ -250,6 +265,129 @@ class MapUpdate(Message):
     seq: int = Field(ge=0)
     t: NonNegative
     grid: GridPayload
+
+
+MAP_TILE_CELLS: Final = 64
+"""Side of a map tile [cells] (6.4 m at 0.1 m/cell): small enough that a robot's view
+(a 6 m sensor) touches a handful of tiles, large enough that the index costs little."""
+_U32: Final = np.dtype("<u4")
+
+
+def tile_grid_shape(rows: int, cols: int, tile: int) -> tuple[int, int]:
+    """(tile rows, tile columns) covering a ``rows`` x ``cols`` grid (edge tiles smaller)."""
+    return -(-rows // tile), -(-cols // tile)
+
+
+def tile_window(index: int, rows: int, cols: int, tile: int) -> tuple[slice, slice]:
+    """The cells of tile ``index`` (row-major over the tile grid)."""
+    _, tc = tile_grid_shape(rows, cols, tile)
+    r, c = divmod(index, tc)
+    return slice(r * tile, min(rows, (r + 1) * tile)), slice(c * tile, min(cols, (c + 1) * tile))
+
+
+class MapTiles(Message):
+    """The tiles of a map that changed (``maps/<robot>``, ``maps/global``), or all of them.
+
+    The wire form of a map: what travels is the tiles whose cells changed since the
+    sender's previous message (``seq`` one higher), each with its version (the ``seq`` of
+    the message that last changed it). ``full``: a snapshot, every tile that ever changed
+    (the answer to a query on the same key). Tiles not listed are as the receiver has
+    them; a receiver that missed a ``seq`` asks for a snapshot, and applies a tile only if
+    its version is newer than the one it holds, so updates may come in any order.
+    ``epoch`` tells a sender's streams apart (a restarted sender starts a new one).
+
+    ``indices`` and ``versions`` are little-endian uint32 arrays (indices increasing,
+    versions >= 1); ``data`` is one zlib stream of the listed tiles' int8 cells, tile by
+    tile, each row-major (edge tiles are smaller).
+    """
+
+    TYPE: ClassVar[str] = "map_tiles"
+    source: str = Field(pattern=r"^[a-z][a-z0-9_]{0,31}$")
+    """Robot id, or 'global' for the center's merged map."""
+    epoch: int = Field(ge=0, lt=2**63)
+    seq: int = Field(ge=0, lt=2**32)
+    t: NonNegative
+    full: bool = False
+    rows: int = Field(ge=1)
+    cols: int = Field(ge=1)
+    resolution: Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+    origin: tuple[Finite, Finite, Finite]
+    tile: int = Field(default=MAP_TILE_CELLS, ge=8, le=1024)
+    indices: bytes = b""
+    versions: bytes = b""
+    data: bytes = b""
+
+    _tiles: list[tuple[int, int, np.ndarray]] | None = PrivateAttr(default=None)
+
+    @model_validator(mode="after")
+    def _decode(self) -> MapTiles:
+        if self._tiles is not None:
+            return self
+        if self.rows * self.cols > MAX_GRID_CELLS:
+            raise ValueError(f"grid of {self.rows} x {self.cols} cells is too large")
+        if len(self.indices) % 4 or len(self.indices) != len(self.versions):
+            raise ValueError("indices and versions must be uint32 arrays of one length")
+        idx = np.frombuffer(self.indices, dtype=_U32).astype(np.int64)
+        ver = np.frombuffer(self.versions, dtype=_U32).astype(np.int64)
+        tr, tc = tile_grid_shape(self.rows, self.cols, self.tile)
+        if idx.size and (idx[0] < 0 or idx[-1] >= tr * tc or np.any(np.diff(idx) <= 0)):
+            raise ValueError("tile indices must increase and lie on the tile grid")
+        if np.any(ver < 1) or np.any(ver > self.seq):
+            raise ValueError("tile versions must be in [1, seq]")
+        windows = [tile_window(int(i), self.rows, self.cols, self.tile) for i in idx]
+        sizes = [(w[0].stop - w[0].start) * (w[1].stop - w[1].start) for w in windows]
+        if not idx.size:
+            if self.data:
+                raise ValueError("tile data without tiles")
+            self._tiles = []
+            return self
+        raw = np.frombuffer(_inflate(self.data, sum(sizes), "tile"), dtype=np.int8)
+        if not np.isin(raw, (-1, 0, 100)).all():
+            raise ValueError("tile cells must be -1 (unknown), 0 (free) or 100 (occupied)")
+        tiles, at = [], 0
+        for i, v, w, n in zip(idx.tolist(), ver.tolist(), windows, sizes, strict=True):
+            shape = (w[0].stop - w[0].start, w[1].stop - w[1].start)
+            tiles.append((i, v, raw[at : at + n].reshape(shape)))
+            at += n
+        self._tiles = tiles
+        return self
+
+    @classmethod
+    def of(
+        cls,
+        grid: OccupancyGrid,
+        tiles: Sequence[int],
+        versions: Sequence[int],
+        *,
+        source: str,
+        epoch: int,
+        seq: int,
+        t: float,
+        full: bool = False,
+        tile: int = MAP_TILE_CELLS,
+        level: int = 1,
+    ) -> MapTiles:
+        """The message carrying ``tiles`` (increasing indices) of ``grid``."""
+        rows, cols = grid.shape
+        parts = [grid.data[tile_window(i, rows, cols, tile)] for i in tiles]
+        raw = b"".join(np.ascontiguousarray(p).tobytes() for p in parts)
+        return cls(
+            source=source, epoch=epoch, seq=seq, t=t, full=full, rows=rows, cols=cols,
+            resolution=grid.resolution, origin=grid.origin, tile=tile,
+            indices=np.asarray(tiles, dtype=_U32).tobytes(),
+            versions=np.asarray(versions, dtype=_U32).tobytes(),
+            data=zlib.compress(raw, level) if tiles else b"",
+        )  # fmt: skip
+
+    @property
+    def geometry(self) -> tuple[int, int, float, tuple[float, float, float], int]:
+        """(rows, cols, resolution, origin, tile): what must match to combine tiles."""
+        return (self.rows, self.cols, self.resolution, self.origin, self.tile)
+
+    def tiles(self) -> list[tuple[int, int, np.ndarray]]:
+        """(index, version, cells) of every tile carried (decoded when validated)."""
+        assert self._tiles is not None
+        return self._tiles
 
 
 class Pose(Message):
@@ -403,6 +541,7 @@ MESSAGE_TYPES: Final[dict[str, type[Message]]] = {
     for cls in (
         Clock,
         MapUpdate,
+        MapTiles,
         Pose,
         NavGoal,
         NavResult,
@@ -557,6 +696,9 @@ def robot_of(key: str) -> str | None:
 Publisher = Literal["sim", "center", "robot", "team"]
 
 
+MessageClass: TypeAlias = "type[Message]"
+
+
 @dataclass(frozen=True)
 class Topic:
     """What one kind of key carries: its message type, who publishes it, and the field
@@ -570,6 +712,14 @@ class Topic:
     about itself). A sample does not say who sent it; in a secure team the router holds
     every identity to these (:mod:`rgx.transport.secure`, checked against this table)."""
     names: str | None = None
+    core_type: MessageClass | None = None
+    """What a core gets from this key, if not ``type``: the whole map that a map's tiles
+    rebuild (:mod:`rgx.transport.tiles`); the benchmark routes that type directly."""
+
+    @property
+    def accepts(self) -> tuple[MessageClass, ...]:
+        """The message types that may come on this key in a process."""
+        return (self.type,) if self.core_type is None else (self.type, self.core_type)
 
     def matches(self, key: str) -> bool:
         if not self.key.endswith("*"):
@@ -584,7 +734,7 @@ TOPICS: Final[tuple[Topic, ...]] = (
     Topic(Keys.CMD, Command, ("team",)),
     Topic(Keys.STATUS, CenterStatus, ("center",)),
     # maps/global (the center's merged map) carries source "global".
-    Topic(Keys.MAPS_ALL, MapUpdate, ("sim", "robot", "center"), "source"),
+    Topic(Keys.MAPS_ALL, MapTiles, ("sim", "robot", "center"), "source", MapUpdate),
     Topic(Keys.POSE_ALL, Pose, ("sim", "robot"), "robot"),
     Topic(Keys.PROGRESS_ALL, Progress, ("robot",), "robot"),
     Topic(Keys.SUBTASK_ALL, Subtask, ("center",), "robot"),
@@ -676,7 +826,7 @@ class DropCounter:
         a message that may not is counted. The check of :meth:`sample` for a message that
         was never bytes (the benchmark routes objects)."""
         topic = topic_of(key)
-        if topic is None or not isinstance(msg, topic.type):
+        if topic is None or not isinstance(msg, topic.accepts):
             self.drop(key, f"wrong key: no {msg.TYPE} message comes on {key}")
             return False
         return self._names_its_key(key, msg, topic)

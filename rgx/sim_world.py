@@ -57,6 +57,7 @@ from rgx.protocol import (
     DropCounter,
     GridPayload,
     Keys,
+    MapTiles,
     MapUpdate,
     Message,
     NavGoal,
@@ -67,6 +68,7 @@ from rgx.protocol import (
     valid_robot_id,
 )
 from rgx.transport.bus import Bus, Subscription
+from rgx.transport.maplink import MapLink
 
 log = logging.getLogger("rgx.sim_world")
 
@@ -142,8 +144,6 @@ class Schedule:
     """None: no clock messages (the benchmark's cores are handed the time)."""
     slack: float = 0.0
     """See :class:`Every`."""
-    map_compression: int = 1
-    """zlib level of the robots' maps (0 where no byte leaves the process)."""
     time_scale: float = 1.0
     """The clock messages' ``speed``."""
 
@@ -343,15 +343,12 @@ class WorldSim:
         )
 
     def map_message(self, robot: str, seq: int, now: float) -> MapUpdate:
-        """The robot's whole known map; compressed again only when it changed (about 1 ms
-        on 500 x 300 cells)."""
+        """The robot's whole known map (the same payload while it has not changed; the
+        wire sends only the tiles that changed, :mod:`rgx.transport.tiles`)."""
         version = self.map_version(robot)
         cached = self._map_cache.get(robot)
         if cached is None or cached[0] != version:
-            cached = (
-                version,
-                GridPayload.from_grid(self.known(robot), self.schedule.map_compression),
-            )
+            cached = (version, GridPayload.wrap(self.known(robot)))
             self._map_cache[robot] = cached
         return MapUpdate(source=robot, seq=seq, t=now, grid=cached[1])
 
@@ -620,13 +617,15 @@ class _SimRunner:
         self.max_step_ms = 0.0
         self.stopped_by: StopReason = "event"
         self.subs: list[Subscription] = []
+        self.maps = MapLink(bus, self.drops, self._share)
+        """Maps as tiles: the robots' maps out (with a queryable for the whole map, which a
+        restarted center asks for), the team's map in."""
 
     async def run(self) -> SimStats:
         goals = self.bus.subscribe(Keys.NAV_GOAL_ALL, policy="fifo", depth=256)
         commands = self.bus.subscribe(Keys.CMD, policy="fifo", depth=64)
-        shared = self.bus.subscribe(Keys.MAPS_GLOBAL, policy="latest", depth=1)
-        centers = self.bus.watch_liveliness(Keys.alive("center"))
-        self.subs = [goals, commands, shared, centers]
+        shared = self.bus.subscribe(Keys.MAPS_GLOBAL, policy="fifo", depth=64)
+        self.subs = [goals, commands, shared]
         # Declared once the subscriptions exist: "alive" means goals will be received.
         self.bus.declare_liveliness(Keys.alive("sim"))
         try:
@@ -635,9 +634,9 @@ class _SimRunner:
                 tg.create_task(self._goals(goals), name="sim-goals")
                 tg.create_task(self._commands(commands), name="sim-commands")
                 tg.create_task(self._shared_maps(shared), name="sim-shared-maps")
-                tg.create_task(self._new_centers(centers), name="sim-new-centers")
         finally:
             self._finish()
+            await self.maps.aclose()
         return SimStats(
             ticks=self.ticks,
             sim_time_s=self.t,
@@ -656,7 +655,7 @@ class _SimRunner:
             sub.close()
 
     def _send(self, kind: str, key: str, msg: Message) -> None:
-        self.bus.publish(key, encode(msg))
+        self.bus.publish(key, encode(self.maps.outgoing(msg)))
         self.published[kind] += 1
 
     def _send_all(self, out: list[tuple[str, Message]]) -> None:
@@ -713,26 +712,22 @@ class _SimRunner:
             log.debug("goal %s/%d: %s", goal.robot, goal.goal_id, outcome.decision)
 
     async def _shared_maps(self, sub: Subscription) -> None:
+        """The team's merged map, rebuilt from its tiles (a snapshot when one was missed);
+        the latest of each burst is shared with the robots."""
+        latest: MapUpdate | None = None
         async for sample in sub:  # ends when _finish closes it
             if self.done.is_set():
                 break
-            msg = self.drops.sample(sample.key, sample.payload, MapUpdate)
-            if msg is None:
-                continue
-            if msg.source != GLOBAL or not self.sim.share_map(msg.grid.to_grid()):
-                self.drops.drop(sample.key, "not the team map of this world")
+            msg = self.drops.sample(sample.key, sample.payload, MapTiles)
+            if msg is not None:
+                latest = self.maps.receive(sample.key, msg) or latest
+            if latest is not None and sub.pending == 0:
+                self._share(sample.key, latest)
+                latest = None
 
-    async def _new_centers(self, sub: Subscription) -> None:
-        """A center appeared (a restarted one): every robot's whole map at once, so it
-        has the full picture without waiting for the next map period."""
-        async for sample in sub:  # ends when _finish closes it
-            if self.done.is_set():
-                break
-            if sample.payload != b"1":
-                continue
-            async with self.core:
-                self._send_all(self.sim.all_maps(self.t))
-            log.info("a center is up: sent every robot's map")
+    def _share(self, key: str, msg: MapUpdate) -> None:
+        if msg.source != GLOBAL or not self.sim.share_map(msg.grid.to_grid()):
+            self.drops.drop(key, "not the team map of this world")
 
     async def _commands(self, sub: Subscription) -> None:
         async for sample in sub:  # ends when _finish closes it

@@ -27,6 +27,7 @@ from rgx.protocol import (
     DropCounter,
     GridPayload,
     LogLine,
+    MapTiles,
     MapUpdate,
     MaskPayload,
     Message,
@@ -57,6 +58,7 @@ MASK = np.array(
 EXAMPLES: dict[type[Message], Message] = {
     Clock: Clock(t=12.5, speed=2.0, running=False),
     MapUpdate: MapUpdate(source="global", seq=3, t=1.0, grid=GridPayload.from_grid(SMALL_GRID)),
+    MapTiles: MapTiles.of(SMALL_GRID, [0], [2], source="r1", epoch=5, seq=3, t=1.0, tile=8),
     Pose: Pose(robot="r1", seq=7, t=2.5, x=1.25, y=-3.5, yaw=math.pi, odometry_m=10.0, goal_id=4),
     NavGoal: NavGoal(robot="r2", goal_id=1, t=0.5, path=[(0.0, 0.0), (1.5, 2.25)]),
     NavResult: NavResult(robot="r2", goal_id=1, t=9.0, status="blocked", detail="door shut"),
@@ -429,7 +431,7 @@ def test_drop_counter_logs_again_after_its_window(caplog: pytest.LogCaptureFixtu
 
 KEY_OF: dict[type[Message], str] = {
     Clock: "clock",
-    MapUpdate: "maps/global",
+    MapTiles: "maps/r1",
     Pose: "pose/r1",
     NavGoal: "nav/goal/r2",
     NavResult: "nav/result/r2",
@@ -442,10 +444,14 @@ KEY_OF: dict[type[Message], str] = {
 
 
 def test_every_message_type_has_its_key_in_the_topic_table():
-    assert {t.type for t in TOPICS} == set(MESSAGE_TYPES.values()) == set(KEY_OF)
+    assert {t.type for t in TOPICS} == set(KEY_OF)
+    cores = {t.core_type for t in TOPICS if t.core_type is not None}
+    assert cores == {MapUpdate}  # a whole map: rebuilt from tiles, never on the wire
+    assert {t.type for t in TOPICS} | cores == set(MESSAGE_TYPES.values())
     for cls, key in KEY_OF.items():
         topic = topic_of(key)
         assert topic is not None and topic.type is cls, key
+    assert DropCounter().on_its_key("maps/global", EXAMPLES[MapUpdate])
     for key in ("alive/client/r1", "pose", "pose/r1/x", "nav/r1", "maps/", "clocks", ""):
         assert topic_of(key) is None, key
 
@@ -472,11 +478,12 @@ def test_a_message_about_another_robot_than_its_key_is_dropped_and_counted():
     assert not drops.on_its_key("pose/r2", pose)
     subtask = EXAMPLES[Subtask]  # robot robot_7: a robot's subtask on another's key
     assert drops.sample("subtask/r1", encode(subtask), Subtask) is None
-    merged = EXAMPLES[MapUpdate]  # source global: not a robot's own map
-    assert drops.sample("maps/r1", encode(merged), MapUpdate) is None
-    own = MapUpdate(source="r1", seq=0, t=0.0, grid=GridPayload.from_grid(SMALL_GRID))
-    assert drops.sample("maps/global", encode(own), MapUpdate) is None
-    got = drops.sample("maps/r1", encode(own), MapUpdate)
+    tiles = {"source": "global", "epoch": 1, "seq": 1, "t": 0.0, "tile": 8}
+    merged = MapTiles.of(SMALL_GRID, [0], [1], **tiles)  # not a robot's own map
+    assert drops.sample("maps/r1", encode(merged), MapTiles) is None
+    own = MapTiles.of(SMALL_GRID, [0], [1], **(tiles | {"source": "r1"}))
+    assert drops.sample("maps/global", encode(own), MapTiles) is None
+    got = drops.sample("maps/r1", encode(own), MapTiles)
     assert got is not None and encode(got) == encode(own)
     assert drops.total == 6
     assert set(drops.counts) == {f"{k}: key mismatch" for k in ("pose", "subtask", "maps")}

@@ -34,6 +34,7 @@ from rgx.protocol import (
     DropCounter,
     GridPayload,
     LogLine,
+    MapTiles,
     MapUpdate,
     MaskPayload,
     Message,
@@ -65,6 +66,7 @@ _MASK = np.array([[True, False, True, True, False], [False, False, True, False, 
 EXAMPLES: dict[type[Message], Message] = {
     Clock: Clock(t=3.5, speed=10.0),
     MapUpdate: MapUpdate(source="r1", seq=2, t=1.5, grid=GridPayload.from_grid(_GRID)),
+    MapTiles: MapTiles.of(_GRID, [0], [2], source="r1", epoch=9, seq=2, t=1.5, tile=8),
     Pose: Pose(robot="r2", seq=9, t=4.0, x=-1.5, y=2.0, yaw=0.5, odometry_m=3.0, goal_id=2),
     NavGoal: NavGoal(robot="r1", goal_id=3, t=2.0, path=[(0.0, 0.0), (1.0, 0.5), (2.0, 2.0)]),
     NavResult: NavResult(robot="r1", goal_id=3, t=8.0, status="reached"),
@@ -440,14 +442,14 @@ def _refused(payload: bytes, kind: type[Message]) -> Callable[[], None]:
 @pytest.mark.parametrize(
     ("rows", "cols"), [(10**9, 1), (1, 10**9), (31_623, 31_623), (2**64 - 1, 2**64 - 1)]
 )
-@pytest.mark.parametrize("kind", [MapUpdate, Subtask], ids=lambda t: t.TYPE)
+@pytest.mark.parametrize("kind", [MapUpdate, MapTiles, Subtask], ids=lambda t: t.TYPE)
 def test_huge_declared_grids_are_refused_without_allocating_them(
     kind: type[Message], rows: int, cols: int
 ) -> None:
     assert rows * cols > MAX_GRID_CELLS
     body = body_of(EXAMPLES[kind])
-    field = "grid" if kind is MapUpdate else "roi"
-    body[field].update(rows=rows, cols=cols, data=zlib.compress(bytes(1000), 9))
+    fields = {MapUpdate: body.get("grid"), MapTiles: body, Subtask: body.get("roi")}[kind]
+    fields.update(rows=rows, cols=cols, data=zlib.compress(bytes(1000), 9))
     _bounded(_refused(pack(body), kind), max_mb=5)
 
 

@@ -244,13 +244,14 @@ def test_garbage_on_the_bus_is_dropped_and_counted(tmp_path: Path) -> None:
     with open_recording(tmp_path / "g.mcap", context):
         rec = Recorder(context)
         rec.feed_sample(Sample("pose/r1", b"\x00garbage"))
-        rec.feed_sample(Sample("maps/r1", encode(Pose(robot="r1", seq=0, t=0, x=0, y=0, yaw=0,
-                                                      odometry_m=0))))  # fmt: skip
+        rec.feed_sample(Sample("subtask/r1", encode(Pose(robot="r1", seq=0, t=0, x=0, y=0,
+                                                         yaw=0, odometry_m=0))))  # fmt: skip
         rec.feed_sample(Sample("pose/r2", encode(Pose(robot="r1", seq=0, t=0, x=0, y=0, yaw=0,
                                                       odometry_m=0))))  # fmt: skip
         rec.feed_sample(Sample("nav/result/r1", b"ignored: not recorded"))
         rec.finish()
-    # bad bytes, a pose on a map key, and r1's pose on r2's key: each dropped and counted
+    # bad bytes, a pose on a subtask key, and r1's pose on r2's key: each dropped and counted
+    # (maps come whole through feed(): their tiles are rebuilt by the caller's MapLink)
     assert rec.drops.total == 3
     assert rec.stats.messages == {}
 

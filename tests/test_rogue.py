@@ -43,7 +43,10 @@ WHY: dict[str, str] = {
     "bad_values": r"^\w+(\.\w+)*: (?!Extra inputs|Field required)",
     "truncated": r"^not msgpack",
     "oversized": r"^payload of \d+ bytes exceeds",
-    "bad_grid": r"^(grid|roi)(\.\w+)?: |^type tag 'map' is not",
+    "bad_grid": (
+        r"^roi(\.\w+)?: |^message: Value error, (grid of|tile data)"
+        r"|^type tag 'map_tiles' is not"
+    ),
     "unknown_robot": r"^(robot|source): ",
 }
 """Why each kind must be refused (the start of its ProtocolError problem)."""

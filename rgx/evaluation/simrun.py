@@ -203,11 +203,8 @@ class _Due:
     deliver: Callable[[], list[Out]] = field(compare=False)
 
 
-def _cores(
-    spec: RunSpec, arena: Arena, observed: bool
-) -> tuple[WorldSim, CenterCore, dict[str, ClientCore]]:
-    """The world, the center and the clients of a run, set up as the live team's are;
-    ``observed``: an observer sees the messages (so the merged map is compressed)."""
+def _cores(spec: RunSpec, arena: Arena) -> tuple[WorldSim, CenterCore, dict[str, ClientCore]]:
+    """The world, the center and the clients of a run, set up as the live team's are."""
     robots = list(arena.starts)
     sim = WorldSim(
         arena.truth,
@@ -217,11 +214,9 @@ def _cores(
             sensor_range_m=spec.sensor_range_m,
             robot_radius_m=spec.robot_radius_m,
         ),
-        # Rates per simulated second, on the exact clock. Without an observer the bytes
-        # never leave this process, and every reader takes the grid the payload keeps:
-        # maps are stored uncompressed (zlib level 0 costs a copy; level 1 was 2.8% of
-        # the profiled time of the 48 built-in runs, about 1% of a run's CPU time).
-        schedule=Schedule(spec.pose_hz, spec.map_hz, map_compression=1 if observed else 0),
+        # Rates per simulated second, on the exact clock. No byte leaves this process:
+        # every reader takes the grid a map's payload holds (nothing is compressed).
+        schedule=Schedule(spec.pose_hz, spec.map_hz),
     )
     common = {
         "sensor_range_m": spec.sensor_range_m,
@@ -234,8 +229,6 @@ def _cores(
         CenterSettings(
             method=spec.method,
             solver_time_limit_ms=center_ms,
-            # Without an observer the merged map's bytes never leave this process.
-            map_compression=1 if observed else 0,
             **common,
         ),
         robots,
@@ -266,7 +259,7 @@ class TeamRun:
         self.plan_fn = plan_fn
         robots = list(arena.starts)
         self.robots = robots
-        self.sim, self.center, self.clients = _cores(spec, arena, observer is not None)
+        self.sim, self.center, self.clients = _cores(spec, arena)
         self.t = 0.0
         self._queue: list[_Due] = []
         self._order = itertools.count()

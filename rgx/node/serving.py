@@ -30,12 +30,15 @@ from rgx.protocol import (
     DropCounter,
     Keys,
     LogLine,
+    MapTiles,
+    MapUpdate,
     Message,
     ProtocolError,
     encode,
     topic_of,
 )
 from rgx.transport.bus import Bus, QueuePolicy, Subscription
+from rgx.transport.maplink import MapLink
 
 log = logging.getLogger("rgx.node")
 
@@ -273,9 +276,10 @@ def deliver_plan(core: NodeCore, outcome: PlanOutcome, now: float) -> list[Out]:
         return []
 
 
-def publish_all(bus: Bus, out: Iterable[Out]) -> None:
+def publish_all(bus: Bus, out: Iterable[Out], maps: MapLink | None = None) -> None:
+    """Publish every (key, message); with ``maps``, a map goes out as its tiles."""
     for key, msg in out:
-        bus.publish(key, encode(msg))
+        bus.publish(key, encode(maps.outgoing(msg) if maps is not None else msg))
 
 
 @dataclass(frozen=True)
@@ -340,6 +344,13 @@ class _Server:
         self.clock, self.stop = clock, stop
         self.planning: set[asyncio.Task[None]] = set()
         self.tg: asyncio.TaskGroup | None = None
+        self.maps = MapLink(bus, core.drops, self._snapshot)
+        self._maps_due: dict[str, MapUpdate] = {}
+        """Maps completed by the samples of the current burst: the core gets the latest
+        of each once the burst is handled (one merge per burst, as before tiles)."""
+
+    def _publish(self, out: Iterable[Out]) -> None:
+        publish_all(self.bus, out, self.maps)
 
     async def serve(self, inputs: Sequence[Input]) -> None:
         stop = self.stop
@@ -357,6 +368,7 @@ class _Server:
         finally:
             for sub in [*(sub for _, sub in subs), clocks]:
                 sub.close()
+            await self.maps.aclose()
 
     async def _read(self, sub: Subscription, spec: Input) -> None:
         """Hand every sample to the core; what follows (:meth:`_after`) once the samples
@@ -365,8 +377,11 @@ class _Server:
         once with the first (that doubled the team's map traffic, and its CPU)."""
         async for s in sub:
             if s.key not in spec.skip and not self.stop.is_set():
-                publish_all(self.bus, self._handle(s.key, s.payload, spec.liveliness))
+                self._publish(self._handle(s.key, s.payload, spec.liveliness))
             if sub.pending == 0:
+                due, self._maps_due = self._maps_due, {}
+                for key, update in due.items():
+                    self._publish(self.core.handle(key, update, self.clock.t))
                 self._after()
 
     def _handle(self, key: str, payload: bytes, liveliness: bool) -> list[Out]:
@@ -374,11 +389,22 @@ class _Server:
         if liveliness:
             return self.core.handle(key, Liveliness(payload == b"1"), now)
         msg = drops.any_sample(key, payload)
+        if isinstance(msg, MapTiles):
+            update = self.maps.receive(key, msg)
+            if update is not None:
+                self._maps_due[key] = update
+            return []
         if msg is not None:
             return self.core.handle(key, msg, now)
         if topic_of(key) is None:
             drops.drop(key, "wrong key: no message comes on this key")
         return []
+
+    def _snapshot(self, key: str, update: MapUpdate) -> None:
+        """A map completed by the snapshot its receiver asked for."""
+        if not self.stop.is_set():
+            self._publish(self.core.handle(key, update, self.clock.t))
+            self._after()
 
     async def _read_clock(self, clocks: Subscription) -> None:
         async for s in clocks:
@@ -394,7 +420,7 @@ class _Server:
         except Exception as exc:  # a failed plan must never take the node down
             self.core.on_plan_failed(request.plan_id, f"{type(exc).__name__}: {exc}", self.clock.t)
         else:
-            publish_all(self.bus, deliver_plan(self.core, outcome, self.clock.t))
+            self._publish(deliver_plan(self.core, outcome, self.clock.t))
         self._after()
 
     def _after(self) -> None:
@@ -402,7 +428,7 @@ class _Server:
         core, now = self.core, self.clock.t
         if self.stop.is_set():
             return
-        publish_all(self.bus, tick_if_due(core, now))
+        self._publish(tick_if_due(core, now))
         request = core.plan_request(now)
         if request is not None and self.tg is not None:
             task = self.tg.create_task(self._plan(request))

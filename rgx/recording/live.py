@@ -20,6 +20,7 @@ from foxglove.websocket import ServerListener, WebSocketServer
 from rgx.algo.grid import BoolArray
 from rgx.protocol import (
     Keys,
+    MapTiles,
 )
 from rgx.recording.channels import (
     METADATA_NAME,
@@ -28,6 +29,7 @@ from rgx.recording.recorder import (
     Recorder,
 )
 from rgx.transport.bus import Bus
+from rgx.transport.maplink import MapLink
 
 log = logging.getLogger("rgx.record")
 
@@ -169,11 +171,23 @@ async def run_view(bus: Bus, recorder: Recorder, stop: asyncio.Event) -> None:
     """Feed ``recorder`` with everything on ``bus`` until ``stop`` is set (``rgx view``)."""
     everything = bus.subscribe("**", policy="fifo", depth=1 << 14)
     live = bus.watch_liveliness(Keys.ALIVE_ALL)
+    # Maps come as tiles; one that joined late is completed by a snapshot query.
+    maps = MapLink(bus, recorder.drops, recorder.feed)
     try:
         while not stop.is_set():
             s = await everything.get(wait_s=0.1)
             while s is not None:
-                recorder.feed_sample(s)
+                tiles = (
+                    recorder.drops.sample(s.key, s.payload, MapTiles)
+                    if s.key.startswith("maps/")
+                    else None
+                )
+                if tiles is not None:
+                    update = maps.receive(s.key, tiles)
+                    if update is not None:
+                        recorder.feed(s.key, update)
+                else:
+                    recorder.feed_sample(s)
                 s = everything.get_nowait()
             while (ev := live.get_nowait()) is not None:
                 recorder.event(recorder.t, f"{ev.key} {'up' if ev.payload == b'1' else 'gone'}")
@@ -181,3 +195,4 @@ async def run_view(bus: Bus, recorder: Recorder, stop: asyncio.Event) -> None:
     finally:
         everything.close()
         live.close()
+        await maps.aclose()

@@ -155,7 +155,9 @@ class Recorder:
 
     # -- input ----------------------------------------------------------------------------
     def feed_sample(self, s: Sample, decoded: Message | None = None) -> None:
-        """A sample off the bus; ``decoded``: its message if the caller decoded it already."""
+        """A sample off the bus; ``decoded``: its message if the caller decoded it already.
+        Map tiles are not taken here: a map comes whole through :meth:`feed`, once the
+        caller's :class:`~rgx.transport.maplink.MapLink` has rebuilt it."""
         topic = topic_of(s.key)
         if topic is None or topic.type not in _RECORDED:
             return

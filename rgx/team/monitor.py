@@ -96,8 +96,6 @@ class Monitor:
             self._pose(msg)
         elif isinstance(msg, Progress):
             self._progress(msg)
-        elif isinstance(msg, MapUpdate):
-            self._map(msg)
         return msg
 
     def _status(self, msg: CenterStatus | None) -> None:
@@ -138,9 +136,9 @@ class Monitor:
             tr.plans = msg.plans
             tr.plan_ms.append(msg.last_plan_ms)
 
-    def _map(self, msg: MapUpdate | None) -> None:
-        if msg is None:
-            return
+    def take_map(self, msg: MapUpdate) -> None:
+        """A whole map, rebuilt from the tiles that :meth:`feed` decoded (by the caller's
+        :class:`~rgx.transport.maplink.MapLink`)."""
         grid = msg.grid.to_grid()
         if not grid.same_geometry(self.truth):
             return
@@ -241,6 +239,7 @@ class Monitor:
                 for t, a, s in self.explored
             ],
             "messages": {k: asdict(v) for k, v in sorted(self.keys.items())},
+            "sim_time_s": self.sim_t,
             "dropped_messages": dict(self.drops.counts),
             "faults": list(self.events),
         }

@@ -25,6 +25,7 @@ from rgx.algo.bounds import observable_mask
 from rgx.algo.grid import OccupancyGrid
 from rgx.maps import resolve_map, team_start_poses
 from rgx.transport.bus import Sample, Subscription, ZenohBus, ZenohConfig
+from rgx.transport.maplink import MapLink
 
 if TYPE_CHECKING:
     from rgx.recording.live import RecordSession
@@ -32,6 +33,8 @@ if TYPE_CHECKING:
 from rgx.protocol import (
     Command,
     Keys,
+    MapTiles,
+    MapUpdate,
     encode,
 )
 from rgx.team.display import (
@@ -178,6 +181,8 @@ class _Team:
         """Processes killed on purpose (faults), kept for their exit codes."""
         self.interrupted = asyncio.Event()
         self.bus: ZenohBus | None = None
+        self.maps: MapLink | None = None
+        """The maps' tiles, rebuilt for the monitor and the recorder."""
         self.alive: set[str] = set()
         self.pending = sorted(opts.faults, key=lambda f: f.at_s)
         self.timers: list[tuple[float, str, str]] = []
@@ -233,6 +238,7 @@ class _Team:
         self.bus = await ZenohBus.open(
             ZenohConfig(mode="client", connect=(self.endpoint,), config_file=team_config)
         )
+        self.maps = MapLink(self.bus, self.monitor.drops, self._take_map)
         live = self.bus.watch_liveliness(Keys.ALIVE_ALL)
         everything = self.bus.subscribe("**", policy="fifo", depth=1 << 14)
         for name, args in self._node_args():
@@ -333,12 +339,17 @@ class _Team:
     async def _pump(self, everything: Subscription, display: Display) -> None:
         """Every sample into the monitor and the recorder; after each batch, the display,
         the faults due on simulated time, and whether the team is done."""
-        monitor = self.monitor
+        monitor, maps = self.monitor, self.maps
+        assert maps is not None  # made with the bus, before the pump starts
         async for first in everything:
             s: Sample | None = first
             while s is not None:
                 msg = monitor.feed(s)
-                if self.recorder is not None:
+                if isinstance(msg, MapTiles):
+                    update = maps.receive(s.key, msg)
+                    if update is not None:
+                        self._take_map(s.key, update)
+                elif self.recorder is not None:
                     self.recorder.feed_sample(s, msg)
                 if s.key == Keys.STATUS:
                     self._status_seen()
@@ -358,6 +369,12 @@ class _Team:
                 self._end("complete")
             elif started and monitor.elapsed > self.opts.max_sim_s:
                 self._end("simulated time limit")
+
+    def _take_map(self, key: str, update: MapUpdate) -> None:
+        """A whole map (rebuilt from its tiles) for the monitor and the recorder."""
+        self.monitor.take_map(update)
+        if self.recorder is not None:
+            self.recorder.feed(key, update)
 
     # -- faults ---------------------------------------------------------------------------
     def _child(self, name: str) -> Child | None:
@@ -466,6 +483,8 @@ class _Team:
             if c.proc.returncode is None:
                 self._signal(c, signal.SIGCONT)  # a stopped process cannot stop itself
         await stop_children([c for c in self.children if c.name != "router"])
+        if self.maps is not None:
+            await self.maps.aclose()
         if self.bus is not None:
             await self.bus.aclose()
         await stop_children([c for c in self.children if c.name == "router"], grace_s=0.0)

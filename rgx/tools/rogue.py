@@ -19,7 +19,7 @@ Kinds (see :data:`KINDS`):
 ``bad_values``     the key's message with NaN, infinity or an out-of-range value in a field
 ``truncated``      the key's message cut short
 ``oversized``      about 17 MB (over :data:`~rgx.protocol.MAX_PAYLOAD_BYTES`); rare
-``bad_grid``       a map (or a subtask's mask) whose rows and cols do not match its data
+``bad_grid``       a map's tiles (or a subtask's mask) whose rows and cols do not match the data
 ``unknown_robot``  the key's message naming a robot id no robot can have (``R1``, ``global``)
 =================  ===========================================================================
 
@@ -50,9 +50,8 @@ from rgx.protocol import (
     CenterStatus,
     Clock,
     Command,
-    GridPayload,
     LogLine,
-    MapUpdate,
+    MapTiles,
     MaskPayload,
     Message,
     NavGoal,
@@ -109,7 +108,7 @@ _TYPE_OF_KEY: Final[dict[str, type[Message]]] = {
     "cmd": Command,
     "status": CenterStatus,
     "log": LogLine,
-    "maps": MapUpdate,
+    "maps": MapTiles,
     "pose": Pose,
     "nav/goal": NavGoal,
     "nav/result": NavResult,
@@ -169,8 +168,14 @@ def sample_message(rng: random.Random, kind: type[Message], robot: str = "r1") -
     seq = rng.randint(0, 10_000)
     if kind is Clock:
         return Clock(t=t, speed=rng.choice((1.0, 10.0, 50.0)), running=rng.random() < 0.9)
-    if kind is MapUpdate:
-        return MapUpdate(source=robot, seq=seq, t=t, grid=GridPayload.from_grid(_grid(rng)))
+    if kind is MapTiles:
+        grid = _grid(rng)
+        tiles = [0] if rng.random() < 0.8 else []  # the grids are smaller than a tile
+        seq = max(1, seq)
+        return MapTiles.of(
+            grid, tiles, [rng.randint(1, seq)] * len(tiles), source=robot,
+            epoch=rng.randrange(2**62), seq=seq, t=t, full=rng.random() < 0.2,
+        )  # fmt: skip
     if robot == GLOBAL:
         robot = "r1"
     if kind is Pose:
@@ -353,15 +358,17 @@ def _oversized(rng: random.Random, kind: type[Message], robot: str, team: Sequen
 
 
 def _bad_grid(rng: random.Random, kind: type[Message], robot: str, team: Sequence[str]) -> bytes:
-    """A map (a subtask with a mask, on a subtask key) whose shape does not match its data."""
+    """A map's tiles (a subtask's mask, on a subtask key) whose shape does not match
+    their data."""
     if kind is Subtask:
         body = _body(sample_message(rng, Subtask, robot))
         payload = body["roi"]
         n = payload["rows"] * payload["cols"]
         raw_bytes = (n + 7) // 8
     else:
-        body = _body(sample_message(rng, MapUpdate, robot))
-        payload = body["grid"]
+        while not (body := _body(sample_message(rng, MapTiles, robot)))["indices"]:
+            pass  # a message with a tile, whose data to spoil
+        payload = body  # a map's tiles are fields of the message itself
         n = payload["rows"] * payload["cols"]
         raw_bytes = n
     how = rng.randrange(4)

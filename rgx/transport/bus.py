@@ -149,8 +149,20 @@ class Bus(Protocol):
         """Liveliness changes matching ``key_expr``: samples whose payload is b"1" (alive)
         or b"0" (gone); tokens alive at the time of the call are reported first."""
 
+    def declare_queryable(self, key_expr: str, answer: Answer) -> None:
+        """Answer queries on keys matching ``key_expr`` until the bus closes: ``answer(key)``
+        runs on the event loop and gives the reply's payload, or None for no reply."""
+
+    async def query(self, key: str, *, timeout_s: float = 2.0) -> list[Sample]:
+        """The replies of every queryable matching ``key`` (none if there is none),
+        within ``timeout_s``."""
+
     async def aclose(self) -> None:
         """Undeclare everything and close the session."""
+
+
+Answer = Callable[[str], bytes | None]
+"""A queryable's answer to a query on a key: the reply's payload, or None for none."""
 
 
 def key_matches(key_expr: str, key: str) -> bool:
@@ -184,6 +196,7 @@ class InMemoryBus:
     _subs: list[tuple[str, Subscription]] = field(default_factory=list)
     _live_subs: list[tuple[str, Subscription]] = field(default_factory=list)
     _tokens: list[str] = field(default_factory=list)
+    _queryables: list[tuple[str, Answer]] = field(default_factory=list)
     closed: bool = False
 
     def __post_init__(self) -> None:
@@ -210,6 +223,27 @@ class InMemoryBus:
         entry.append((key_expr, sub))
         self._subs.append(entry[0])
         return sub
+
+    def declare_queryable(self, key_expr: str, answer: Answer) -> None:
+        if not self.closed:
+            self._queryables.append((key_expr, answer))
+
+    async def query(self, key: str, *, timeout_s: float = 2.0) -> list[Sample]:
+        if self.closed:
+            return []
+        await asyncio.sleep(0)  # a reply comes later, as over a network
+        out = []
+        for bus in list(self.hub.buses):
+            for expr, answer in list(bus._queryables):
+                if key_matches(expr, key) or key_matches(key, expr):
+                    try:
+                        payload = answer(key)
+                    except Exception:  # as a Zenoh queryable that fails: no reply
+                        log.exception("queryable %s failed", expr)
+                        continue
+                    if payload is not None:
+                        out.append(Sample(key, bytes(payload)))
+        return out
 
     def declare_liveliness(self, key: str) -> None:
         if self.closed:  # a token must not outlive its bus
@@ -247,6 +281,7 @@ class InMemoryBus:
         self.closed = True
         for _, sub in list(self._subs) + list(self._live_subs):
             sub.close()
+        self._queryables.clear()
         tokens, self._tokens = self._tokens, []
         for token in tokens:
             self.hub.liveliness(token, alive=False)
@@ -417,6 +452,7 @@ class ZenohBus:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subs: dict[Subscription, Any] = {}
         self._tokens: list[zenoh.LivelinessToken] = []
+        self._queryables: list[zenoh.Queryable[Any]] = []
         self._closed = False
         self._close_done = asyncio.Event()
 
@@ -511,6 +547,57 @@ class ZenohBus:
         except zenoh.ZError as exc:
             raise ValueError(f"cannot declare a liveliness token on {key!r}: {exc}") from None
 
+    def declare_queryable(self, key_expr: str, answer: Answer) -> None:
+        if self._closed:
+            return
+        import zenoh
+
+        loop = self._loop
+
+        def reply(query: zenoh.Query) -> None:  # on the loop
+            try:
+                key = str(query.key_expr)
+                payload = answer(key)
+                if payload is not None:
+                    query.reply(key, payload)
+            except Exception:  # a bad answer must not stop the node
+                log.exception("queryable %s failed", key_expr)
+            finally:
+                with contextlib.suppress(Exception):
+                    query.drop()  # type: ignore[no-untyped-call]  # final: the querier stops waiting
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                loop.call_soon_threadsafe(reply, query)
+            except RuntimeError:  # the loop is closed
+                with contextlib.suppress(Exception):
+                    query.drop()  # type: ignore[no-untyped-call]
+
+        try:
+            self._queryables.append(self._session.declare_queryable(key_expr, on_query))
+        except zenoh.ZError as exc:
+            raise ValueError(f"cannot declare a queryable on {key_expr!r}: {exc}") from None
+
+    async def query(self, key: str, *, timeout_s: float = 2.0) -> list[Sample]:
+        if self._closed:
+            return []
+        import zenoh
+
+        session = self._session
+
+        def ask() -> list[Sample]:
+            out = []
+            try:
+                for reply in session.get(key, timeout=timeout_s):
+                    ok = reply.ok
+                    if ok is not None:
+                        out.append(Sample(str(ok.key_expr), bytes(ok.payload)))
+            except zenoh.ZError as exc:  # closing, or a bad key
+                log.debug("query on %s failed: %s", key, exc)
+            return out
+
+        return await asyncio.to_thread(ask)
+
     def watch_liveliness(self, key_expr: str, *, depth: int = 256) -> Subscription:
         import zenoh
 
@@ -569,8 +656,9 @@ class ZenohBus:
             self._subs.clear()
             for sub in subs:
                 sub.close()  # its handle is no longer registered: nothing undeclared here
-            handles += self._tokens + list(self._publishers.values())
+            handles += self._tokens + self._queryables + list(self._publishers.values())
             self._tokens.clear()
+            self._queryables.clear()
             self._publishers.clear()
             session = self._session
 

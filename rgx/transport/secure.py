@@ -65,20 +65,27 @@ class Grant:
     ``put``: keys it may publish on; ``subscribe``: key expressions it may subscribe to (a
     subscription is accepted only if its key expression is *included* in one of these, so a
     grant of ``maps/*`` accepts ``maps/r1`` and ``maps/*`` but not ``**``); ``tokens``:
-    liveliness tokens it may hold; ``deny_put``: keys it may never publish on, even where
-    ``put`` would allow them. In :data:`ROBOT_GRANT`, ``{robot}`` stands for the robot id.
+    liveliness tokens it may hold; ``deny_put``: keys it may never publish on (nor answer
+    queries on), even where ``put`` or ``serve`` would allow them; ``serve``: keys whose
+    queries it may answer (a map's sender answers with the whole map); ``ask``: keys it
+    may query. In :data:`ROBOT_GRANT`, ``{robot}`` stands for the robot id.
     """
 
     put: tuple[str, ...] = ()
     subscribe: tuple[str, ...] = ()
     tokens: tuple[str, ...] = ()
     deny_put: tuple[str, ...] = ()
+    serve: tuple[str, ...] = ()
+    ask: tuple[str, ...] = ()
 
     def for_robot(self, robot: str) -> Grant:
         def fill(keys: tuple[str, ...]) -> tuple[str, ...]:
             return tuple(k.format(robot=robot) for k in keys)
 
-        return Grant(fill(self.put), fill(self.subscribe), fill(self.tokens), fill(self.deny_put))
+        return Grant(
+            fill(self.put), fill(self.subscribe), fill(self.tokens), fill(self.deny_put),
+            fill(self.serve), fill(self.ask),
+        )  # fmt: skip
 
 
 ROBOT_GRANT: Final = Grant(
@@ -100,6 +107,8 @@ ROBOT_GRANT: Final = Grant(
         "clock",
     ),
     tokens=("alive/client/{robot}",),
+    serve=("maps/{robot}",),  # a real robot's body sends its own map
+    ask=("maps/*",),
 )
 """The grant of each robot's client (identity = the robot id, e.g. ``r1``)."""
 
@@ -111,13 +120,17 @@ ROLE_GRANTS: Final[Mapping[str, Grant]] = MappingProxyType(
             deny_put=("maps/global",),  # only the center publishes the merged map
             subscribe=("nav/goal/*", "cmd", "maps/global"),
             tokens=("alive/sim",),
+            serve=("maps/*",),
+            ask=("maps/global",),
         ),
         "center": Grant(
             put=("subtask/*", "maps/global", "status/center", "log/center"),
             subscribe=("maps/*", "pose/*", "progress/*", "cmd", "clock"),
             tokens=("alive/center",),
+            serve=("maps/global",),
+            ask=("maps/*",),
         ),
-        "team": Grant(put=("cmd",), subscribe=("**",), tokens=("alive/team",)),
+        "team": Grant(put=("cmd",), subscribe=("**",), tokens=("alive/team",), ask=("maps/*",)),
     }
 )
 """The grants of the identities that are not robots."""
@@ -136,6 +149,9 @@ _ALL_MESSAGES: Final = (
     "declare_liveliness_subscriber",
     "liveliness_query",
 )
+
+
+_SERVE: Final = ("declare_queryable", "reply")
 
 
 def permissions(robots: Sequence[str]) -> dict[str, Grant]:
@@ -174,6 +190,9 @@ def access_control(table: Mapping[str, Grant]) -> dict[str, Any]:
                 f"{who}: subscribe", "allow", "ingress", ("declare_subscriber",), grant.subscribe
             ),
             _rule(f"{who}: token", "allow", "ingress", ("liveliness_token",), grant.tokens),
+            _rule(f"{who}: serve", "allow", "ingress", _SERVE, grant.serve),
+            _rule(f"{who}: deny serve", "deny", "ingress", _SERVE, grant.deny_put),
+            _rule(f"{who}: ask", "allow", "ingress", ("query",), grant.ask),
         ]
         mine = [r for r in mine if r["key_exprs"]]  # Zenoh refuses a rule without keys
         rules += mine

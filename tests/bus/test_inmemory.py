@@ -188,3 +188,15 @@ async def test_a_closed_bus_is_inert() -> None:
         assert await drain(changes) == []
         assert bus.watch_liveliness("alive/**").closed
         await watcher.aclose()
+
+
+@pytest.mark.asyncio
+async def test_queries_reach_the_queryables_of_every_bus_on_the_hub() -> None:
+    hub = InMemoryHub()
+    a, b = hub.bus(), hub.bus()
+    a.declare_queryable("maps/*", lambda key: key.encode() if key != "maps/r9" else None)
+    assert [(s.key, s.payload) for s in await b.query("maps/r1")] == [("maps/r1", b"maps/r1")]
+    assert await b.query("maps/r9") == []
+    assert await b.query("pose/r1") == []
+    await a.aclose()
+    assert await b.query("maps/r1") == []

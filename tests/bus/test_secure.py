@@ -267,6 +267,10 @@ def test_the_grants_let_exactly_the_topic_tables_publishers_publish() -> None:
             assert (topic.key, publisher) in granted, f"{publisher} cannot publish {topic.key}"
     center_only = set(ROLE_GRANTS["sim"].deny_put)
     assert center_only == {"maps/global"}  # the one key of maps/* that the sim may not put
+    # Who answers for a map (its whole picture) is who sends it: the same table.
+    for name, grant in table.items():
+        assert set(grant.serve) <= {k for k in grant.put if k.startswith("maps/")}, name
+        assert set(grant.ask) <= set(grant.subscribe) | {"maps/*"}, name
 
 
 def test_deploy_secure_examples_load_and_match_the_rule_table() -> None:
@@ -363,6 +367,35 @@ async def test_only_the_center_publishes_the_global_map(team: dict[str, ZenohBus
         seen += await record_until_control(sim, "maps/r1", [everything], everything)
         assert [s.key for s in seen if s.payload == FORGED] == []
         assert any(s.key == "maps/r1" and s.payload == CONTROL for s in seen)  # sim: maps/*
+
+
+@pytest.mark.asyncio
+async def test_only_a_maps_sender_answers_for_it(team: dict[str, ZenohBus]) -> None:
+    """The queryables that answer with a whole map: the sim for the robots' maps, the
+    center for the merged map; a robot for its own map only, and nobody else."""
+    sim, center, r1, monitor = team["sim"], team["center"], team["r1"], team["team"]
+    async with asyncio.timeout(TEST_S):
+        sim.declare_queryable("maps/r2", lambda key: b"sim " + key.encode())
+        center.declare_queryable("maps/global", lambda key: b"center " + key.encode())
+        for key in ("maps/r2", "maps/global"):  # forged answers: all refused at the router
+            r1.declare_queryable(key, lambda key: FORGED)
+        sim.declare_queryable("maps/global", lambda key: FORGED)
+        r1.declare_queryable("maps/r1", lambda key: b"r1 " + key.encode())
+
+        async def answers(asker: ZenohBus, key: str, want: int) -> list[bytes]:
+            got: list[bytes] = []
+            for _ in range(100):  # a new queryable takes a moment to be known
+                got = [s.payload for s in await asker.query(key, timeout_s=1.0)]
+                if len(got) >= want:
+                    break
+                await asyncio.sleep(0.02)
+            return got
+
+        assert await answers(center, "maps/r2", 1) == [b"sim maps/r2"]
+        assert await answers(sim, "maps/global", 1) == [b"center maps/global"]
+        assert await answers(monitor, "maps/r1", 1) == [b"r1 maps/r1"]
+        assert FORGED not in await answers(r1, "maps/global", 2)
+        assert FORGED not in await answers(monitor, "maps/r2", 2)
 
 
 @pytest.mark.asyncio

@@ -538,3 +538,98 @@ async def test_a_node_process_reports_how_its_body_ended(net: Net) -> None:
         assert await serve(net.client(), waits, name="orphan", parent_pid=os.getpid()) == 0
         ok = await serve(net.client(), lambda bus, stop: asyncio.sleep(0), name="ok")
         assert ok == 0
+
+
+async def replies_until(bus: ZenohBus, key: str, want: int, tries: int = 100) -> list[Sample]:
+    """Query ``key`` until ``want`` replies come (a new queryable takes a moment to be
+    known at the router). Bounded: returns the last answer after ``tries``."""
+    replies: list[Sample] = []
+    for _ in range(tries):
+        replies = await bus.query(key, timeout_s=1.0)
+        if len(replies) >= want:
+            return replies
+        await asyncio.sleep(0.02)
+    return replies
+
+
+@pytest.mark.asyncio
+async def test_a_queryable_answers_on_the_loop_and_none_means_no_reply(net: Net) -> None:
+    async with asyncio.timeout(TEST_S):
+        loop = asyncio.get_running_loop()
+        asked: list[str] = []
+
+        def answer(key: str) -> bytes | None:
+            assert asyncio.get_running_loop() is loop  # the node's state is safe to read
+            asked.append(key)
+            return None if key.endswith("/r9") else f"map of {key}".encode()
+
+        net.a.declare_queryable("maps/*", answer)
+        replies = await replies_until(net.b, "maps/r1", 1)
+        assert [(s.key, s.payload) for s in replies] == [("maps/r1", b"map of maps/r1")]
+        assert await net.b.query("maps/r9", timeout_s=1.0) == []  # asked, no reply
+        assert "maps/r9" in asked
+        assert await net.b.query("nothing/here", timeout_s=1.0) == []  # no queryable at all
+        await timed_close(net.a)
+        assert await net.b.query("maps/r1", timeout_s=1.0) == []
+
+
+@pytest.mark.asyncio
+async def test_a_late_receiver_asks_for_the_whole_map_and_a_lost_update_is_repaired(
+    net: Net,
+) -> None:
+    """Maps as tiles over real Zenoh: a receiver that comes after the first updates asks
+    the sender's queryable for the whole map; an update lost on the way (never published
+    here) is noticed by its seq and repaired the same way."""
+    import numpy as np
+
+    from rgx.algo.grid import FREE, UNKNOWN, OccupancyGrid
+    from rgx.protocol import DropCounter, GridPayload, MapTiles, MapUpdate, decode, encode
+    from rgx.transport.maplink import MapLink
+
+    def seen(upto: int) -> OccupancyGrid:
+        cells = np.full((300, 500), UNKNOWN, dtype=np.int8)
+        cells[:, : 40 * upto] = FREE
+        return OccupancyGrid(cells, 0.1)
+
+    sender = MapLink(net.a, DropCounter(), lambda key, m: None)
+    delivered: list[MapUpdate] = []
+    arrived = asyncio.Event()
+
+    def deliver(key: str, m: MapUpdate) -> None:
+        delivered.append(m)
+        arrived.set()
+
+    receiver = MapLink(net.b, DropCounter(), deliver)
+
+    def send(i: int, *, publish: bool = True) -> None:
+        update = MapUpdate(source="r1", seq=i, t=float(i), grid=GridPayload.wrap(seen(i)))
+        payload = encode(sender.outgoing(update))
+        if publish:
+            net.a.publish("maps/r1", payload)
+
+    async def next_tiles(sub: Subscription) -> Sample:
+        while (s := await sub.get()) is not None and s.payload == PROBE:
+            pass
+        assert s is not None
+        return s
+
+    async with asyncio.timeout(TEST_S):
+        for i in range(1, 4):  # before the receiver listens
+            send(i)
+        sub = net.b.subscribe("maps/r1")
+        await until_connected(net.a, [sub], "maps/r1")
+        send(4)
+        s = await next_tiles(sub)
+        assert receiver.receive(s.key, decode(s.payload, MapTiles)) is None  # came late
+        await arrived.wait()
+        arrived.clear()
+        np.testing.assert_array_equal(delivered[-1].grid.to_grid().data, seen(4).data)
+        send(5, publish=False)  # lost
+        send(6)
+        s = await next_tiles(sub)
+        assert receiver.receive(s.key, decode(s.payload, MapTiles)) is None  # a gap
+        await arrived.wait()  # asked again a second after the first question
+        np.testing.assert_array_equal(delivered[-1].grid.to_grid().data, seen(6).data)
+        assert receiver.snapshots_asked == 2 and sender.snapshots_served == 2
+    await receiver.aclose()
+    await sender.aclose()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -15,8 +16,8 @@ from rgx.maps import (
     builtin_map,
     clearance_m,
     parse_pose,
-    read_starts,
     reachable_free,
+    read_starts,
     resolve_map,
     team_start_poses,
 )
@@ -68,7 +69,7 @@ def test_a_cramped_start_area_packs_robots_at_their_size() -> None:
     poses = team_start_poses(grid, [(0.55, 0.55, 0.0)], 6)
     assert len(poses) == 6
     _check_team(grid, poses)
-    assert min(math.dist(a[:2], b[:2]) for a, b in zip(poses, poses[1:])) < 1.0
+    assert min(math.dist(a[:2], b[:2]) for a, b in itertools.pairwise(poses)) < 1.0
 
 
 def test_no_room_is_a_clear_error() -> None:

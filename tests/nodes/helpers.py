@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 
 import numpy as np
@@ -10,9 +11,11 @@ from rgx.algo.grid import OccupancyGrid
 from rgx.algo.rrg import RRG, RRGParams
 from rgx.node.planjob import PlanOutcome, PlanRequest, RobotPart
 from rgx.protocol import (
+    MAP_TILE_CELLS,
     Command,
     GridPayload,
     Keys,
+    MapTiles,
     MapUpdate,
     MaskPayload,
     Pose,
@@ -31,7 +34,21 @@ def open_room(rows: int = 40, cols: int = 60) -> OccupancyGrid:
 
 
 def map_msg(source: str, grid: OccupancyGrid, seq: int = 1, t: float = 0.0) -> MapUpdate:
+    """A whole map, as a core takes it."""
     return MapUpdate(source=source, seq=seq, t=t, grid=GridPayload.from_grid(grid))
+
+
+_EPOCHS = itertools.count(1)
+
+
+def map_tiles(source: str, grid: OccupancyGrid, t: float = 0.0) -> MapTiles:
+    """A whole map as it travels on a bus: the snapshot of a new stream, complete on its
+    own (every call starts a new stream, so each one replaces the map held)."""
+    rows, cols = grid.shape
+    n = (-(-rows // MAP_TILE_CELLS)) * (-(-cols // MAP_TILE_CELLS))
+    return MapTiles.of(
+        grid, list(range(n)), [1] * n, source=source, epoch=next(_EPOCHS), seq=1, t=t, full=True
+    )
 
 
 def pose(

@@ -12,7 +12,7 @@ from rgx.node.planjob import PlanOutcome, PlanRequest
 from rgx.protocol import Command, Keys, Subtask, decode, encode
 from rgx.transport.bus import InMemoryHub, Subscription
 
-from .helpers import fake_outcome, map_msg, open_room, pose, progress
+from .helpers import fake_outcome, map_tiles, open_room, pose, progress
 
 
 async def next_subtasks(sub: Subscription, n: int) -> list[Subtask]:
@@ -49,7 +49,7 @@ async def test_center_runner_replans_on_each_trigger_only():
         for robot in ("r1", "r2"):  # the clients are up: both robots take part
             test_bus.declare_liveliness(Keys.alive("client", robot))
         pub = test_bus.publish
-        pub(Keys.maps("r1"), encode(map_msg("r1", open_room())))
+        pub(Keys.maps("r1"), encode(map_tiles("r1", open_room())))
         pub(Keys.pose("r1"), encode(pose("r1", 1.0, 1.0)))
         pub(Keys.pose("r2"), encode(pose("r2", 2.0, 1.0)))
         pub(Keys.CMD, encode(Command(kind="start", issued_by="test")))
@@ -94,7 +94,7 @@ async def test_poses_off_the_map_are_dropped():
         tg.create_task(run_center(center_bus, core, stop=stop))
         async with asyncio.timeout(5):
             assert (await live.get()) is not None
-        test_bus.publish(Keys.maps("r1"), encode(map_msg("r1", open_room())))
+        test_bus.publish(Keys.maps("r1"), encode(map_tiles("r1", open_room())))
         await until(lambda: core.merged is not None)
         for x in (1e300, -0.5, 6.0):  # the room is 6 m x 4 m from the origin
             test_bus.publish(Keys.pose("r1"), encode(pose("r1", x, 1.0)))

@@ -21,7 +21,7 @@ from rgx.client import ClientCore, ClientSettings, run_client
 from rgx.maps import builtin_map
 from rgx.protocol import CenterStatus, Keys, decode
 from rgx.sim_world import SimSettings, WorldSim, run_sim
-from rgx.transport.bus import InMemoryBus, InMemoryHub, QueuePolicy, Subscription
+from rgx.transport.bus import Answer, InMemoryBus, InMemoryHub, QueuePolicy, Sample, Subscription
 
 from .helpers import start_when_up
 
@@ -65,6 +65,15 @@ class LossyBus:
 
     def declare_liveliness(self, key: str) -> None:
         self.inner.declare_liveliness(key)
+
+    def declare_queryable(self, key_expr: str, answer: Answer) -> None:
+        self.inner.declare_queryable(key_expr, answer)
+
+    async def query(self, key: str, *, timeout_s: float = 2.0) -> list[Sample]:
+        if self.rng.random() < self.loss:  # the question or its answer is lost
+            self.counts["lost"] += 1
+            return []
+        return await self.inner.query(key, timeout_s=timeout_s)
 
     def watch_liveliness(self, key_expr: str, *, depth: int = 256) -> Subscription:
         return self.inner.watch_liveliness(key_expr, depth=depth)

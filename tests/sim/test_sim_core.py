@@ -12,7 +12,7 @@ from pydantic import ValidationError
 from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid, grid_from_strings
 from rgx.algo.navigation import NoPathError, crossed_cells, plan_path, segment_clear
 from rgx.maps import resolve_map
-from rgx.protocol import GridPayload, NavGoal, NavResult, NavStatus
+from rgx.protocol import NavGoal, NavResult, NavStatus
 from rgx.sim_world import SimSettings, WorldSim
 
 STATUSES = set(typing.get_args(NavStatus))
@@ -320,7 +320,8 @@ def test_messages_describe_the_robot_and_its_map():
     m = sim.map_message("r1", 0, 1.5)
     assert m.source == "r1"
     assert np.array_equal(m.grid.to_grid().data, sim.known("r1").data)
-    assert GridPayload.from_grid(sim.known("r1")).data == m.grid.data
+    assert m.grid.data == b"", "held in process: the wire sends tiles"
+    assert sim.map_message("r1", 1, 2.0).grid is m.grid, "unchanged: the same payload"
 
 
 # -- geometry and planning -----------------------------------------------------------------

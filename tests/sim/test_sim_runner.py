@@ -6,13 +6,14 @@ from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from typing import TypeVar
 
+import numpy as np
 import pytest
 
 from rgx.algo.grid import grid_from_strings
 from rgx.protocol import (
     Clock,
     Command,
-    MapUpdate,
+    MapTiles,
     Message,
     NavGoal,
     NavResult,
@@ -23,6 +24,7 @@ from rgx.protocol import (
 from rgx.protocol import Keys as K
 from rgx.sim_world import SimSettings, SimStats, WorldSim, run_sim
 from rgx.transport.bus import InMemoryBus, InMemoryHub, Subscription
+from rgx.transport.tiles import TileReceiver
 
 M = TypeVar("M", bound=Message)
 
@@ -129,10 +131,13 @@ async def test_publishes_clock_poses_and_maps_from_the_start():
         assert set(poses) == {K.pose("r1"), K.pose("r2")}
         r1 = poses[K.pose("r1")]
         assert (r1.robot, r1.x, r1.y, r1.seq, r1.goal_id) == ("r1", 0.6, 0.6, 0, -1)
-        maps = dict([await next_message(subs["maps"], MapUpdate) for _ in range(2)])
+        maps = dict([await next_message(subs["maps"], MapTiles) for _ in range(2)])
         m1 = maps[K.maps("r1")]
-        assert m1.source == "r1" and m1.seq == 0
-        grid = m1.grid.to_grid()
+        assert m1.source == "r1" and m1.seq == 1 and not m1.full  # a stream's first tiles
+        receiver = TileReceiver()
+        receiver.apply(m1)
+        grid = receiver.grid()
+        assert receiver.complete and grid is not None
         assert grid.shape == (9, 20) and grid.free.sum() > 100, "the first scan is in it"
         # Time goes on: a later clock is ahead of the first.
         later = clock
@@ -268,9 +273,10 @@ async def test_publishing_rates_follow_the_injected_clock():
 
 
 @pytest.mark.asyncio
-async def test_a_new_center_gets_every_robots_map_at_once():
-    """A (restarted) center's token appears: the robots' maps go out without waiting for
-    the map period (here 0.01 Hz, i.e. never within the test)."""
+async def test_a_late_node_gets_every_robots_whole_map_by_asking():
+    """Nothing is sent again for a node that comes late (a restarted center): it asks the
+    simulator's queryable for each map and gets every tile held (the map period here is
+    0.01 Hz, i.e. no update within the test)."""
     subs: dict[str, Subscription] = {}
 
     def subscribe(bus: InMemoryBus) -> None:
@@ -278,10 +284,17 @@ async def test_a_new_center_gets_every_robots_map_at_once():
 
     rare = FAST.model_copy(update={"map_hz": 0.01})
     async with running_sim(subscribe, settings=rare) as sim:
-        first = {(await next_message(subs["maps"], MapUpdate))[0] for _ in range(2)}
-        assert first == {K.maps("r1"), K.maps("r2")}, "the initial maps"
-        assert await subs["maps"].get(wait_s=0.3) is None, "then none for a while"
+        first = dict([await next_message(subs["maps"], MapTiles) for _ in range(2)])
+        assert set(first) == {K.maps("r1"), K.maps("r2")}, "the initial maps"
         sim.bus.declare_liveliness(K.alive("center"))
-        again = dict([await next_message(subs["maps"], MapUpdate) for _ in range(2)])
-        assert set(again) == {K.maps("r1"), K.maps("r2")}
-        assert all(m.seq == 1 for m in again.values())
+        assert await subs["maps"].get(wait_s=0.3) is None, "nothing is sent again"
+        for robot in ("r1", "r2"):
+            (reply,) = await sim.bus.query(K.maps(robot))
+            snap = decode(reply.payload, MapTiles)
+            assert snap.full and snap.source == robot and snap.seq == 1
+            late, direct = TileReceiver(), TileReceiver()
+            late.apply(snap)
+            direct.apply(first[K.maps(robot)])
+            assert late.complete
+            np.testing.assert_array_equal(late.grid().data, direct.grid().data)
+        assert await sim.bus.query(K.maps("r9")) == []

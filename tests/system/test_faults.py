@@ -77,6 +77,8 @@ def test_a_restarted_center_takes_over_and_the_exploration_completes(tmp_path):
     m = faulty_team(out, "restart:center@25+10")
     restarted = log(out, "center.1")
     assert "taking over a running exploration" in restarted
+    for robot in ("r1", "r2", "r3"):  # nothing was sent again: it asked for each map
+        assert f"map {robot}: the whole map from its sender" in restarted, robot
     plans = re.findall(r"plan \d+: (\d+) regions", restarted)
     assert plans, "the new center plans"
     assert re.search(r"exploration complete at t=", restarted)
