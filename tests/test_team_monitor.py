@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rgx.algo.grid import FREE, OccupancyGrid
-from rgx.protocol import CenterStatus, Clock, Keys, encode
+from rgx.algo.grid import FREE, UNKNOWN, OccupancyGrid
+from rgx.protocol import CenterStatus, Clock, GridPayload, Keys, MapUpdate, encode
 from rgx.team.display import Display
 from rgx.team.monitor import Monitor
 from rgx.transport.bus import Sample
@@ -44,3 +44,29 @@ def test_elapsed_counts_from_a_later_start_and_is_zero_before_it():
     m.feed(_status(3.0))
     m.feed(_clock(10.0))
     assert m.elapsed == 7.0
+
+
+def test_the_explored_curve_counts_cells_known_in_any_map_once_per_batch():
+    m = _monitor()
+    m.robots.append("r2")
+    m.tracks["r2"] = type(m.tracks["r1"])()
+
+    def known(rows: slice, t: float, source: str) -> MapUpdate:
+        cells = np.full((4, 4), UNKNOWN, dtype=np.int8)
+        cells[rows] = FREE
+        grid = OccupancyGrid(cells, 0.5)
+        return MapUpdate(source=source, seq=1, t=t, grid=GridPayload.wrap(grid))
+
+    m.note_explored()
+    assert m.explored == []  # no map yet
+    m.take_map(known(slice(0, 1), 1.0, "r1"))
+    m.take_map(known(slice(1, 2), 2.0, "r2"))
+    assert m.explored == []  # counted once per batch
+    m.note_explored()
+    assert m.explored == [(2.0, 8 * 0.25, 0.5)]  # two rows of four, 0.25 m2 a cell
+    m.take_map(known(slice(0, 3), 3.0, "global"))
+    m.take_map(known(slice(0, 1), 3.5, "r1"))  # r1's own map, no new cell
+    m.note_explored()
+    assert m.explored[-1] == (3.5, 12 * 0.25, 0.75)
+    m.note_explored()  # nothing new: the curve stays
+    assert len(m.explored) == 2

@@ -80,6 +80,10 @@ class Monitor:
     def __post_init__(self) -> None:
         self.tracks = {r: RobotTrack() for r in self.robots}
         self.observable_cells = int(self.observable.sum())
+        self._known: dict[str, np.ndarray] = {}
+        """The known cells of each map taken (the merged map and the robots' own)."""
+        self._maps_t: float | None = None
+        """The latest time of the maps taken since :meth:`note_explored` (None: none)."""
 
     def feed(self, s: Sample) -> Message | None:
         """Take in one sample; the message it decoded to, if it decoded one."""
@@ -148,16 +152,29 @@ class Monitor:
             self.tracks[msg.source].local_map = grid
         else:
             return
-        # What the team knows: the merged map and every robot's own (there may be no center).
+        self._known[msg.source] = np.asarray(~grid.unknown)
+        self._maps_t = max(self._maps_t, msg.t) if self._maps_t is not None else msg.t
+
+    def note_explored(self) -> None:
+        """Add the explored share of the maps taken since the last call to the curve (once
+        per batch of samples: with a large team on a large map, merging every map after
+        each one would take longer than the maps take to come)."""
+        if self._maps_t is None:
+            return
+        t, self._maps_t = self._maps_t, None
         known = self.team_known()
         cells = int(np.count_nonzero(known & self.observable))
         share = cells / max(1, self.observable_cells)
         if not self.explored or share > self.explored[-1][2]:
-            self.explored.append((msg.t, cells * grid.cell_area_m2, share))
+            self.explored.append((t, cells * self.truth.cell_area_m2, share))
 
     def team_known(self) -> np.ndarray:
-        """Cells known in the merged map or in any robot's own map."""
-        return np.asarray(~self.team_map().unknown)
+        """Cells known in the merged map or in any robot's own map (there may be no
+        center)."""
+        masks = list(self._known.values())
+        if not masks:
+            return np.zeros(self.truth.shape, dtype=np.bool_)
+        return np.logical_or.reduce(masks) if len(masks) > 1 else masks[0].copy()
 
     def team_map(self) -> OccupancyGrid:
         """The merged map, with every robot's own map merged in (cells known anywhere)."""

@@ -17,7 +17,7 @@ import time
 from collections.abc import Coroutine
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 
@@ -57,6 +57,9 @@ from rgx.team.results import (
 )
 
 log = logging.getLogger("rgx.team")
+
+PUMP_BATCH: Final = 256
+"""Samples the supervisor takes in before it lets its other tasks run."""
 
 
 def _cpu_times() -> tuple[float, float]:
@@ -343,6 +346,7 @@ class _Team:
         assert maps is not None  # made with the bus, before the pump starts
         async for first in everything:
             s: Sample | None = first
+            taken = 0
             while s is not None:
                 msg = monitor.feed(s)
                 if isinstance(msg, MapTiles):
@@ -353,7 +357,11 @@ class _Team:
                     self.recorder.feed_sample(s, msg)
                 if s.key == Keys.STATUS:
                     self._status_seen()
-                s = everything.get_nowait()
+                taken += 1
+                # A large team's samples can come as fast as they are taken: let the other
+                # tasks (the time limit, Ctrl-C, faults) run between batches.
+                s = everything.get_nowait() if taken % PUMP_BATCH else None
+            monitor.note_explored()
             if self.recorder is not None:
                 self.recorder.advance(monitor.sim_t)
             display.update()
@@ -369,6 +377,8 @@ class _Team:
                 self._end("complete")
             elif started and monitor.elapsed > self.opts.max_sim_s:
                 self._end("simulated time limit")
+            if taken >= PUMP_BATCH:
+                await asyncio.sleep(0)  # taking a sample that is queued already never waits
 
     def _take_map(self, key: str, update: MapUpdate) -> None:
         """A whole map (rebuilt from its tiles) for the monitor and the recorder."""
