@@ -257,7 +257,9 @@ class Clock(Message):
 
 
 class MapUpdate(Message):
-    """A robot's local map (``maps/<robot>``) or the merged map (``maps/global``)."""
+    """A robot's local map (``maps/<robot>``) or the merged map (``maps/global``), whole:
+    what the cores take and give. On a bus it travels as :class:`MapTiles`; the
+    benchmark hands it from core to core."""
 
     TYPE: ClassVar[str] = "map"
     source: str = Field(pattern=r"^[a-z][a-z0-9_]{0,31}$")

@@ -9,13 +9,13 @@ import signal
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from rgx.cli.common import (
     ConnectOpt,
     LiveHostOpt,
     LivePortOpt,
+    LogOpt,
     RecordOpt,
     ZenohFileOpt,
     app,
@@ -24,6 +24,7 @@ from rgx.cli.common import (
     load_truth,
     zenoh_config,
 )
+from rgx.maps import MAX_ROBOTS
 
 
 @app.command("view")
@@ -42,11 +43,15 @@ def view_cmd(
         ),
     ] = None,
     robots: Annotated[
-        int, typer.Option("--robots", "-n", min=1, max=64, help="Team size, with --map.")
+        int, typer.Option("--robots", "-n", min=1, max=MAX_ROBOTS, help="Team size, with --map.")
     ] = 4,
     sensor_range_m: Annotated[float, typer.Option(help="Sensor range, with --map.")] = 6.0,
+    log_level: LogOpt = "INFO",
 ) -> None:
     """Watch a running team in Foxglove: serve its channels over WebSocket (and record)."""
+    from rgx.node.process import setup_logging
+
+    setup_logging("view", log_level)
 
     from rgx.recording.live import RecordSession, run_view
     from rgx.transport.bus import ZenohBus, ZenohOpenError
@@ -58,8 +63,8 @@ def view_cmd(
     if map_name is not None:
         from rgx.algo.bounds import observable_mask
 
-        truth, starts = load_truth(map_name)
-        observable = observable_mask(truth, np.asarray(starts)[:robots, :2], sensor_range_m, 0.3)
+        truth, starts = load_truth(map_name, robots=robots)
+        observable = observable_mask(truth, starts[:, :2], sensor_range_m, 0.3)
 
     async def main() -> dict[str, object]:
         bus = await ZenohBus.open(cfg)

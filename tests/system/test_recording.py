@@ -33,9 +33,21 @@ def _wait_for_port(port: int, timeout_s: float = 30.0) -> None:
     pytest.fail(f"nothing listens on port {port}")
 
 
+def _wait_for_a_plan(folder: Path, timeout_s: float = 60.0) -> None:
+    """Until the team's center has made its first plan (its log in the partial results)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for log in folder.glob("run.partial-*/logs/center.log"):
+            if "plan 1:" in log.read_text(errors="replace"):
+                return
+        time.sleep(0.2)
+    pytest.fail("the center made no plan")
+
+
 def test_a_live_team_records_itself_and_rgx_view_records_it_too(tmp_path: Path) -> None:
     """One team, two recorders: the team's own (``--record`` inside its results folder,
-    with a live view) and ``rgx view``, which joins the team's router over Zenoh."""
+    with a live view) and ``rgx view``, which joins the team's router over Zenoh once the
+    team is exploring."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     out = tmp_path / "run"
@@ -50,6 +62,7 @@ def test_a_live_team_records_itself_and_rgx_view_records_it_too(tmp_path: Path) 
     viewed = tmp_path / "view.mcap"
     try:
         _wait_for_port(port)
+        _wait_for_a_plan(tmp_path)  # rgx view comes late: the maps are under way
         view = subprocess.Popen(
             [sys.executable, "-m", "rgx", "view", "--connect", endpoint, "--port", "0",
              "--record", str(viewed), "--map", "empty", "--robots", "2"],
@@ -99,8 +112,11 @@ def test_a_live_team_records_itself_and_rgx_view_records_it_too(tmp_path: Path) 
     assert r.returncode == 0, r.stderr
     assert "frames" in r.stdout and (tmp_path / "run.gif").stat().st_size > 10_000
 
-    # rgx view's recording, made from outside the team.
+    # rgx view's recording, made from outside the team, which it joined late: nothing was
+    # sent again for it, it asked each map's sender for the whole map.
     assert "Foxglove WebSocket, ws://127.0.0.1:" in view_err
+    for source in ("r1", "r2", "global"):
+        assert f"map {source}: the whole map from its sender" in view_err, source
     assert f"in {viewed}" in view_out
     seen = [(x.topic, x.log_time_ns, x.message) for x in read_recording(viewed)]
     topics = {t for t, _, _ in seen}
