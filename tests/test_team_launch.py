@@ -1,0 +1,49 @@
+"""What the team supervisor hands each node: the simulator gets every robot's start pose."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from rgx.cli import app
+from rgx.maps import parse_pose, resolve_map, team_start_poses
+from rgx.team.monitor import Monitor
+from rgx.team.options import TeamOptions
+from rgx.team.supervisor import _Team
+
+
+def _team(opts: TeamOptions, tmp_path: Path) -> _Team:
+    truth, poses = resolve_map(opts.map_name)
+    team = team_start_poses(truth, poses, opts.robots, given=opts.starts)
+    starts = np.asarray(team, dtype=np.float64)
+    robots = [f"r{i + 1}" for i in range(opts.robots)]
+    monitor = Monitor(robots, np.ones(truth.shape, bool), truth, 0.0)
+    return _Team(opts, robots, starts, tmp_path, monitor, tmp_path, truth, 0.0)
+
+
+@pytest.mark.parametrize("given", [(), ((20.0, 13.0, 1.5), (21.0, 13.0, 0.0))])
+def test_the_simulator_is_given_every_robots_start_pose_in_order(tmp_path, given) -> None:
+    async def args() -> dict[str, list[str]]:  # the supervisor lives on an event loop
+        opts = TeamOptions(map_name="campus", robots=12, starts=given)
+        return dict(_team(opts, tmp_path)._node_args())
+
+    launched = asyncio.run(args())
+    sim = launched["sim"]
+    poses = [parse_pose(a.removeprefix("--start=")) for a in sim if a.startswith("--start=")]
+    truth, map_poses = resolve_map("campus")
+    assert poses == list(team_start_poses(truth, map_poses, 12, given=given))
+    assert "--robots" not in sim  # the poses say how many
+    assert sorted(k for k in launched if k.startswith("client-")) == sorted(
+        f"client-r{i}" for i in range(1, 13)
+    )
+
+
+def test_rgx_sim_takes_the_given_poses_and_refuses_bad_ones(tmp_path) -> None:
+    r = CliRunner().invoke(app, ["sim", "--map", "campus", "--start=0.05,0.05"])
+    assert r.exit_code == 2 and "not on a free cell" in r.stderr
+    r = CliRunner().invoke(app, ["sim", "--map", "campus", "--start=1.55,1.55", "--start=1.6,1.55"])
+    assert r.exit_code == 2 and "overlap" in r.stderr
