@@ -11,6 +11,9 @@ end with each time budget:
 
 - ``ortools``: rgx's own :class:`~rgx.algo.routing.OrToolsSolver` (parallel cheapest
   insertion, guided local search, the makespan as a span cost), stopped by the budget;
+- ``ortools-stop`` (with ``--stop-rate``): the same, stopped once it stops improving
+  (OR-Tools' improvement limit: ``improvement_rate_coefficient`` over
+  ``improvement_rate_solutions_distance`` solutions), with the budget as a cap;
 - ``lkh``: LKH-3 through elkai, as a min-max multiple travelling salesman problem: one
   depot, whose arcs lead only to the robots' start nodes (one per salesman), routes that
   end back at the depot for free (open routes), ``MTSP_OBJECTIVE = MINMAX``, stopped by
@@ -111,6 +114,29 @@ def solve_lkh(problem: RoutingProblem, limit_s: float) -> tuple[list[list[int]],
     return [routes.get(v, []) for v in range(k)], took
 
 
+def solve_until_flat(
+    problem: RoutingProblem, limit_s: float, coefficient: float, solutions: int
+) -> list[list[int]]:
+    """rgx's OR-Tools model, stopped by OR-Tools' improvement limit (or ``limit_s``)."""
+    from rgx.algo import routing
+
+    base = routing.search_parameters
+
+    def parameters(time_limit_s: float, solution_limit: int | None) -> object:
+        params = base(time_limit_s, solution_limit)
+        params.improvement_limit_parameters.improvement_rate_coefficient = coefficient
+        params.improvement_limit_parameters.improvement_rate_solutions_distance = solutions
+        return params
+
+    routing.search_parameters = parameters  # this script's process only
+    try:
+        return OrToolsSolver().solve(
+            problem, objective="makespan", time_limit_s=limit_s, solution_limit=None
+        )
+    finally:
+        routing.search_parameters = base
+
+
 def evaluate(problem: RoutingProblem, seqs: list[list[int]]) -> tuple[float, float]:
     covered = sorted(j for s in seqs for j in s)
     if covered != list(range(problem.n_regions)):
@@ -149,6 +175,11 @@ def main() -> int:
     ap.add_argument("--explored", default="0.3,0.5,0.7")
     ap.add_argument("--budgets-ms", default="10,25,50,100,250,1000")
     ap.add_argument("--out", type=Path, default=None, help="write the rows as JSON here")
+    ap.add_argument(
+        "--stop-rate",
+        default=None,
+        help="COEF,SOLUTIONS: also run OR-Tools stopped by its improvement limit",
+    )
     args = ap.parse_args()
     budgets = [float(v) for v in args.budgets_ms.split(",")]
     cases = problems(
@@ -166,6 +197,13 @@ def main() -> int:
             took = time.perf_counter() - t0
             rows.append({**case, "solver": "ortools", "budget_ms": ms, "ms": 1000 * took,
                          "result": evaluate(problem, seqs)})  # fmt: skip
+            if args.stop_rate:
+                coef, dist = args.stop_rate.split(",")
+                t0 = time.perf_counter()
+                seqs = solve_until_flat(problem, ms / 1000, float(coef), int(dist))
+                took = time.perf_counter() - t0
+                rows.append({**case, "solver": "ortools-stop", "budget_ms": ms,
+                             "ms": 1000 * took, "result": evaluate(problem, seqs)})  # fmt: skip
             seqs, took = solve_lkh(problem, ms / 1000)
             rows.append({**case, "solver": "lkh", "budget_ms": ms, "ms": 1000 * took,
                          "result": evaluate(problem, seqs)})  # fmt: skip
