@@ -372,30 +372,34 @@ async def test_only_the_center_publishes_the_global_map(team: dict[str, ZenohBus
 @pytest.mark.asyncio
 async def test_only_a_maps_sender_answers_for_it(team: dict[str, ZenohBus]) -> None:
     """The queryables that answer with a whole map: the sim for the robots' maps, the
-    center for the merged map; a robot for its own map only, and nobody else."""
+    center for the merged map; a robot for its own map only, and nobody else. The askers
+    hold no queryable of their own (a session's query reaches its own queryables without
+    the router)."""
     sim, center, r1, monitor = team["sim"], team["center"], team["r1"], team["team"]
+
+    async def answers(asker: ZenohBus, key: str, want: int) -> list[bytes]:
+        got: list[bytes] = []
+        for _ in range(100):  # a new queryable takes a moment to be known
+            got = [s.payload for s in await asker.query(key, timeout_s=1.0)]
+            if len(got) >= want:
+                break
+            await asyncio.sleep(0.02)
+        return got
+
     async with asyncio.timeout(TEST_S):
-        sim.declare_queryable("maps/r2", lambda key: b"sim " + key.encode())
-        center.declare_queryable("maps/global", lambda key: b"center " + key.encode())
-        for key in ("maps/r2", "maps/global"):  # forged answers: all refused at the router
+        for key in ("maps/r3", "maps/global"):  # forged answers: refused at the router
             r1.declare_queryable(key, lambda key: FORGED)
         sim.declare_queryable("maps/global", lambda key: FORGED)
+        sim.declare_queryable("maps/r2", lambda key: b"sim " + key.encode())  # the control
+        assert await answers(monitor, "maps/r2", 1) == [b"sim maps/r2"]
+        # The forged queryables were declared before the control, on the same links.
+        assert await monitor.query("maps/r3", timeout_s=1.0) == []
+        assert await monitor.query("maps/global", timeout_s=1.0) == []
+        center.declare_queryable("maps/global", lambda key: b"center " + key.encode())
         r1.declare_queryable("maps/r1", lambda key: b"r1 " + key.encode())
-
-        async def answers(asker: ZenohBus, key: str, want: int) -> list[bytes]:
-            got: list[bytes] = []
-            for _ in range(100):  # a new queryable takes a moment to be known
-                got = [s.payload for s in await asker.query(key, timeout_s=1.0)]
-                if len(got) >= want:
-                    break
-                await asyncio.sleep(0.02)
-            return got
-
+        assert await answers(monitor, "maps/global", 1) == [b"center maps/global"]
+        assert await answers(center, "maps/r1", 1) == [b"r1 maps/r1"]
         assert await answers(center, "maps/r2", 1) == [b"sim maps/r2"]
-        assert await answers(sim, "maps/global", 1) == [b"center maps/global"]
-        assert await answers(monitor, "maps/r1", 1) == [b"r1 maps/r1"]
-        assert FORGED not in await answers(r1, "maps/global", 2)
-        assert FORGED not in await answers(monitor, "maps/r2", 2)
 
 
 @pytest.mark.asyncio
