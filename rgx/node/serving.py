@@ -276,12 +276,6 @@ def deliver_plan(core: NodeCore, outcome: PlanOutcome, now: float) -> list[Out]:
         return []
 
 
-def publish_all(bus: Bus, out: Iterable[Out], maps: MapLink | None = None) -> None:
-    """Publish every (key, message); with ``maps``, a map goes out as its tiles."""
-    for key, msg in out:
-        bus.publish(key, encode(maps.outgoing(msg) if maps is not None else msg))
-
-
 @dataclass(frozen=True)
 class Input:
     """A subscription of a node: samples on ``key_expr`` (or liveliness changes of the
@@ -350,7 +344,9 @@ class _Server:
         of each once the burst is handled (one merge per burst, as before tiles)."""
 
     def _publish(self, out: Iterable[Out]) -> None:
-        publish_all(self.bus, out, self.maps)
+        """Send what the core returned; a map goes out as its tiles."""
+        for key, msg in out:
+            self.bus.publish(key, encode(self.maps.outgoing(msg)))
 
     async def serve(self, inputs: Sequence[Input]) -> None:
         stop = self.stop

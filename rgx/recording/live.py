@@ -21,6 +21,7 @@ from rgx.algo.grid import BoolArray
 from rgx.protocol import (
     Keys,
     MapTiles,
+    topic_of,
 )
 from rgx.recording.channels import (
     METADATA_NAME,
@@ -177,11 +178,9 @@ async def run_view(bus: Bus, recorder: Recorder, stop: asyncio.Event) -> None:
         while not stop.is_set():
             s = await everything.get(wait_s=0.1)
             while s is not None:
-                tiles = (
-                    recorder.drops.sample(s.key, s.payload, MapTiles)
-                    if s.key.startswith("maps/")
-                    else None
-                )
+                topic = topic_of(s.key)
+                is_map = topic is not None and topic.type is MapTiles
+                tiles = recorder.drops.sample(s.key, s.payload, MapTiles) if is_map else None
                 if tiles is not None:
                     update = maps.receive(s.key, tiles)
                     if update is not None:

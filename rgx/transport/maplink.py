@@ -74,9 +74,7 @@ class MapLink:
         return out
 
     def _answer(self, key: str) -> bytes | None:
-        source = key.rsplit("/", 1)[-1]
-        sender = self.wire.senders.get(source)
-        snap = sender.snapshot(sender.t) if sender is not None else None
+        snap = self.wire.snapshot(key.rsplit("/", 1)[-1])
         if snap is None:
             return None
         self.snapshots_served += 1

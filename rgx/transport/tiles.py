@@ -102,10 +102,12 @@ class TileSender:
             epoch=self.epoch, seq=self.seq, t=t, tile=self.tile, level=level,
         )  # fmt: skip
 
-    def snapshot(self, t: float, *, level: int = 1) -> MapTiles | None:
-        """Every tile that ever changed, with its version (None before the first update)."""
+    def snapshot(self, t: float | None = None, *, level: int = 1) -> MapTiles | None:
+        """Every tile that ever changed, with its version, stamped ``t`` (default: the
+        latest map's time); None before the first update."""
         if self._grid is None:
             return None
+        t = self.t if t is None else t
         held = np.flatnonzero(self._versions)
         return MapTiles.of(
             self._grid, held.tolist(), self._versions[held].tolist(), source=self.source,
@@ -218,7 +220,7 @@ class MapWire:
             sender = self.senders[msg.source] = TileSender(msg.source)
         return sender.update(msg.grid.to_grid(), msg.t, level=self.level)
 
-    def snapshot(self, source: str, t: float) -> MapTiles | None:
+    def snapshot(self, source: str, t: float | None = None) -> MapTiles | None:
         sender = self.senders.get(source)
         return sender.snapshot(t, level=self.level) if sender is not None else None
 

@@ -22,6 +22,7 @@ from rgx.protocol import (
     Progress,
     Subtask,
     encode,
+    tile_grid_shape,
 )
 from rgx.transport.bus import Bus
 
@@ -44,8 +45,8 @@ _EPOCHS = itertools.count(1)
 def map_tiles(source: str, grid: OccupancyGrid, t: float = 0.0) -> MapTiles:
     """A whole map as it travels on a bus: the snapshot of a new stream, complete on its
     own (every call starts a new stream, so each one replaces the map held)."""
-    rows, cols = grid.shape
-    n = (-(-rows // MAP_TILE_CELLS)) * (-(-cols // MAP_TILE_CELLS))
+    tr, tc = tile_grid_shape(*grid.shape, MAP_TILE_CELLS)
+    n = tr * tc
     return MapTiles.of(
         grid, list(range(n)), [1] * n, source=source, epoch=next(_EPOCHS), seq=1, t=t, full=True
     )
