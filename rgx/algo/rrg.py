@@ -35,6 +35,90 @@ from rgx.algo.kernels import (
 _STEER_TRIES = 4
 """Nearest nodes tried, in order, when steering towards a random target."""
 
+_RECENT_SHARE = 8
+"""The tree over the recent nodes is merged into the main tree once it holds more than
+1/_RECENT_SHARE of the main tree's nodes (and more than :data:`_RECENT_MIN`)."""
+_RECENT_MIN = 512
+
+
+class NodeIndex:
+    """Nearest-node queries over a growing set of points, answered as by one k-d tree.
+
+    A growth round adds a few dozen nodes to thousands. Rebuilding one k-d tree over all
+    of them every round made the tree most of a large map's plan (0.5 s of 1.3 s for
+    19,000 nodes over 230 rounds). Here the older nodes sit in a main tree, rebuilt
+    rarely, and the nodes added since in a small tree, rebuilt when they change; queries
+    ask both and merge. The answers are those of a single tree over all the points (ties
+    in distance, which random points do not make, aside).
+    """
+
+    def __init__(self, points: FloatArray) -> None:
+        self._points = points
+        self._main = cKDTree(points)
+        self._main_size = int(points.shape[0])
+        self._recent: cKDTree | None = None
+
+    @property
+    def size(self) -> int:
+        return int(self._points.shape[0])
+
+    def extend(self, points: FloatArray, *, merge: bool = False) -> None:
+        """Index ``points``, whose first :attr:`size` rows are the points indexed so far;
+        with ``merge``, in one tree."""
+        self._points = points
+        extra = self.size - self._main_size
+        if extra > (0 if merge else max(_RECENT_MIN, self._main_size // _RECENT_SHARE)):
+            self._main = cKDTree(points)
+            self._main_size = self.size
+            self._recent = None
+        elif extra > 0:
+            self._recent = cKDTree(points[self._main_size :])
+
+    def query(
+        self, points: FloatArray, k: int = 1, distance_upper_bound: float = np.inf
+    ) -> tuple[FloatArray, IntArray]:
+        """(m, k) distances and indices of the ``k`` nearest points, nearest first;
+        missing neighbours (fewer points, or beyond the bound) get inf and :attr:`size`."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        parts = [(np.full((pts.shape[0], 0), np.inf), np.zeros((pts.shape[0], 0), np.intp))]
+        for tree, offset in self._trees():
+            kk = min(k, tree.n)
+            d, i = tree.query(pts, k=kk, distance_upper_bound=distance_upper_bound)
+            parts.append((d.reshape(pts.shape[0], kk), i.reshape(pts.shape[0], kk) + offset))
+        dist = np.concatenate([d for d, _ in parts], axis=1)
+        idx = np.concatenate([i for _, i in parts], axis=1)
+        if len(parts) > 2:
+            order = np.argsort(dist, axis=1, kind="stable")[:, :k]
+            dist = np.take_along_axis(dist, order, axis=1)
+            idx = np.take_along_axis(idx, order, axis=1)
+        if dist.shape[1] < k:
+            pad = k - dist.shape[1]
+            dist = np.pad(dist, ((0, 0), (0, pad)), constant_values=np.inf)
+            idx = np.pad(idx, ((0, 0), (0, pad)))
+        idx[~np.isfinite(dist)] = self.size
+        return dist, idx
+
+    def pairs_within(self, points: FloatArray, radius: float) -> tuple[IntArray, IntArray]:
+        """Every (point, indexed point) pair at most ``radius`` apart, as the row in
+        ``points`` and the index, ordered by row and then index."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        rows, found = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)]
+        if pts.shape[0]:
+            query = cKDTree(pts)
+            for tree, offset in self._trees():
+                pairs = query.sparse_distance_matrix(tree, radius, output_type="ndarray")
+                rows.append(pairs["i"].astype(np.intp))
+                found.append(pairs["j"].astype(np.intp) + offset)
+        row, idx = np.concatenate(rows), np.concatenate(found)
+        order = np.lexsort((idx, row))
+        return row[order], idx[order]
+
+    def _trees(self) -> list[tuple[cKDTree, int]]:
+        trees = [(self._main, 0)] if self._main_size else []
+        if self._recent is not None:
+            trees.append((self._recent, self._main_size))
+        return trees
+
 
 def traversable_mask(grid: OccupancyGrid, robot_radius_m: float) -> BoolArray:
     """Free cells whose centre is farther than ``robot_radius_m`` from every occupied cell."""
@@ -95,15 +179,17 @@ class RRG:
     bridge_lengths: FloatArray = field(default_factory=lambda: np.zeros(0))
     traversable: BoolArray | None = None
     _grid: OccupancyGrid | None = None
-    _tree: cKDTree | None = field(default=None, repr=False)
-    _tree_size: int = field(default=-1, repr=False)
+    _index: NodeIndex | None = field(default=None, repr=False)
 
-    def tree(self) -> cKDTree:
-        """A k-d tree of the nodes, rebuilt only when the nodes changed."""
-        if self._tree is None or self._tree_size != self.n_nodes:
-            self._tree = cKDTree(self.nodes)
-            self._tree_size = self.n_nodes
-        return self._tree
+    def tree(self, *, merged: bool = False) -> NodeIndex:
+        """The nearest-node index of the nodes, brought up to date when nodes were added;
+        ``merged``: in one k-d tree (the queries after growth: one tree over a set of
+        points always breaks ties in distance the same way)."""
+        if self._index is None:
+            self._index = NodeIndex(self.nodes)
+        elif self._index.size != self.n_nodes or merged:
+            self._index.extend(self.nodes, merge=merged)
+        return self._index
 
     @property
     def n_nodes(self) -> int:
@@ -125,7 +211,7 @@ class RRG:
         ):
             # A different geometry invalidates every cell lookup: start again.
             self.nodes = np.zeros((0, 2))
-            self._tree = None
+            self._index = None
             self.edges = np.zeros((0, 2), dtype=np.intp)
             self.lengths = np.zeros(0)
             self.traversable = None
@@ -213,7 +299,7 @@ class RRG:
         n_pruned = int((~keep).sum())
         e_pruned = int((~ok).sum())
         self.nodes = self.nodes[keep]
-        self._tree = None
+        self._index = None
         self.edges = e[ok]
         self.lengths = self.lengths[ok]
         return n_pruned, e_pruned
@@ -252,12 +338,9 @@ class RRG:
         first = self.n_nodes
         self.nodes = np.concatenate([self.nodes, new])
         idx = np.arange(first, self.n_nodes)
-        tree = self.tree()
-        neigh = tree.query_ball_point(new, self.params.connect_radius_m)
-        counts = np.fromiter((len(n) for n in neigh), dtype=np.intp, count=len(neigh))
-        if counts.sum():
-            j = np.concatenate([np.asarray(n, dtype=np.intp) for n in neigh])
-            i = np.repeat(idx, counts)
+        row, j = self.tree().pairs_within(new, self.params.connect_radius_m)
+        if row.size:
+            i = idx[row]
             keep = j < i  # each pair once; old nodes all have smaller indices
             e = np.stack([j[keep], i[keep]], axis=1)
             ok = segments_free(grid, trav, self.nodes[e[:, 0]], self.nodes[e[:, 1]])
@@ -290,12 +373,12 @@ class RRG:
         off_r, off_c = np.mgrid[-r_cells : r_cells + 1, -r_cells : r_cells + 1]
         in_disc = off_r**2 + off_c**2 <= r_cells * r_cells
         disk_r, disk_c = off_r[in_disc][None, :], off_c[in_disc][None, :]
+        pool = _CellPool(candidates)
         for rounds in range(1, p.max_rounds + 1):  # noqa: B007
-            flat = np.flatnonzero(candidates)
-            if flat.size == 0:
+            if pool.size == 0:
                 break
-            # Draw with replacement (a choice without replacement permutes all of flat).
-            pick = np.unique(flat[rng.integers(0, flat.size, size=p.batch)])
+            # Draw with replacement (a choice without replacement permutes all of them).
+            pick = np.unique(pool.nth(rng.integers(0, pool.size, size=p.batch)))
             cells = np.stack(np.unravel_index(pick, grid.shape), axis=1)
             targets = grid.cell_to_world(cells) + rng.uniform(-0.5, 0.5, (pick.size, 2)) * res
             tree = self.tree()
@@ -313,14 +396,14 @@ class RRG:
             ok = grid.in_bounds(new_rc)
             ok[ok] = trav[new_rc[ok, 0], new_rc[ok, 1]]
             d_new, _ = tree.query(flat_new)
-            ok &= d_new >= p.min_spacing_m
+            ok &= d_new[:, 0] >= p.min_spacing_m
             ok[ok] = segments_free(grid, trav, near.reshape(-1, 2)[ok], flat_new[ok])
             ok = ok.reshape(pick.size, kk)
             first = ok.argmax(axis=1)
             any_ok = ok.any(axis=1)
             # A target next to its nearest node that no near node can reach is dead space.
             blocked = ~any_ok & (dist[:, 0] <= p.step_m)
-            candidates.flat[pick[blocked]] = False
+            pool.discard(pick[blocked])
             new = new[np.arange(pick.size), first][any_ok]
             keep = _thin(new, p.min_spacing_m)
             chosen = new[keep]
@@ -336,7 +419,7 @@ class RRG:
             rr = centre[:, 0:1] + disk_r
             cc = centre[:, 1:2] + disk_c
             inside = (rr >= 0) & (rr < grid.shape[0]) & (cc >= 0) & (cc < grid.shape[1])
-            candidates[rr[inside], cc[inside]] = False
+            pool.discard(rr[inside] * grid.shape[1] + cc[inside])
         return added, rounds
 
     # -- queries ----------------------------------------------------------------------
@@ -353,7 +436,7 @@ class RRG:
         if self.n_nodes == 0 or pts.shape[0] == 0:
             return [(np.zeros(0, dtype=np.intp), np.zeros(0)) for _ in range(pts.shape[0])]
         radius = self.params.connect_radius_m if radius_m is None else radius_m
-        tree = self.tree()
+        tree = self.tree(merged=True)
         kk = min(k, self.n_nodes)
         dist, idx = tree.query(pts, k=kk, distance_upper_bound=radius)
         dist = dist.reshape(pts.shape[0], kk)
@@ -437,6 +520,46 @@ class RRG:
         v = np.maximum(np.concatenate(val), 1e-6)
         m = sparse.coo_matrix((v, (np.concatenate(src), np.concatenate(dst))), shape=(n, n))
         return m.tocsr()
+
+
+class _CellPool:
+    """The True cells of a mask, drawn by rank (the i-th in row-major order) as
+    ``np.flatnonzero(mask)[i]``, and removed, at a cost that does not grow with the map.
+
+    Growth draws a batch of cells per round from the cells not yet covered, and a large
+    map has millions of them: listing them anew every round cost more than the round.
+    A count per row finds a rank's row, and only that row is listed.
+    """
+
+    def __init__(self, mask: BoolArray) -> None:
+        self._mask = mask
+        self._row_count = np.count_nonzero(mask, axis=1).astype(np.int64)
+        self.size = int(self._row_count.sum())
+
+    def nth(self, ranks: IntArray) -> IntArray:
+        """Flat indices of the cells of the given ranks (each < :attr:`size`)."""
+        ranks = np.asarray(ranks, dtype=np.int64)
+        cum = np.cumsum(self._row_count)
+        rows = np.searchsorted(cum, ranks, side="right")
+        within = ranks - (cum[rows] - self._row_count[rows])
+        distinct, which = np.unique(rows, return_inverse=True)
+        # Per draw, the first column of its row where the running count passes its rank.
+        running = np.cumsum(self._mask[distinct], axis=1, dtype=np.int32)[which]
+        col = np.argmax(running > within[:, None], axis=1)
+        out: IntArray = (rows * self._mask.shape[1] + col).astype(np.intp)
+        return out
+
+    def discard(self, flat: IntArray) -> None:
+        """Remove the cells of the flat indices ``flat`` (present or not, repeated or not)."""
+        flat = np.asarray(flat, dtype=np.intp)
+        present = flat[self._mask.flat[flat]]
+        if present.size == 0:
+            return
+        present = np.unique(present)
+        self._mask.flat[present] = False
+        lost = np.bincount(present // self._mask.shape[1], minlength=self._mask.shape[0])
+        self._row_count -= lost
+        self.size -= int(present.size)
 
 
 def _thin(points: FloatArray, spacing: float) -> BoolArray:

@@ -170,3 +170,56 @@ def test_a_robot_no_segment_joins_is_joined_along_free_cells():
     straight = np.linalg.norm(rrg.nodes[nodes] - robot, axis=1)
     assert (lengths >= straight - 1e-9).all()
     assert (np.diff(lengths) >= 0).all(), "nearest first"
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    batches=st.lists(st.integers(1, 700), min_size=1, max_size=6),
+    k=st.integers(1, 6),
+)
+def test_the_node_index_answers_as_one_tree_over_every_node(seed, batches, k):
+    from scipy.spatial import cKDTree
+
+    from rgx.algo.rrg import NodeIndex
+
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(0, 30, (batches[0], 2))
+    index = NodeIndex(points)
+    for n in batches[1:]:
+        points = np.concatenate([points, rng.uniform(0, 30, (n, 2))])
+        index.extend(points)
+    assert index.size == points.shape[0]
+    probe = rng.uniform(-2, 32, (50, 2))
+    one = cKDTree(points)
+    for bound in (np.inf, 2.0):
+        want_d, want_i = one.query(probe, k=k, distance_upper_bound=bound)
+        got_d, got_i = index.query(probe, k=k, distance_upper_bound=bound)
+        assert np.array_equal(got_d, np.reshape(want_d, (50, k)))
+        assert np.array_equal(got_i, np.reshape(want_i, (50, k)))
+    rows, idx = index.pairs_within(probe, 3.0)
+    want = [sorted(found) for found in one.query_ball_point(probe, 3.0)]
+    got = [idx[rows == r].tolist() for r in range(50)]
+    assert got == want
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), density=st.floats(0.0, 1.0))
+def test_the_cell_pool_draws_by_rank_and_forgets_removed_cells(seed, density):
+    from rgx.algo.rrg import _CellPool
+
+    rng = np.random.default_rng(seed)
+    mask = rng.random((23, 31)) < density
+    reference = mask.copy()
+    pool = _CellPool(mask)
+    for _ in range(5):
+        flat = np.flatnonzero(reference)
+        assert pool.size == flat.size
+        if flat.size == 0:
+            break
+        ranks = rng.integers(0, flat.size, size=20)
+        assert np.array_equal(pool.nth(ranks), flat[ranks])
+        gone = rng.integers(0, mask.size, size=40)  # repeats, and cells already gone
+        pool.discard(gone)
+        reference.flat[gone] = False
+    assert np.array_equal(mask, reference)
