@@ -44,12 +44,18 @@ class Frontier:
 def detect_frontier_cells(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray:
     """Mask of free cells that have an unknown 4-neighbour inside ``roi`` (None: everywhere)."""
     unknown = grid.unknown if roi is None else grid.unknown & roi
+    return frontier_mask(grid.free, unknown)
+
+
+def frontier_mask(free: BoolArray, unknown: BoolArray) -> BoolArray:
+    """Mask of ``free`` cells with an ``unknown`` 4-neighbour (the two masks of a grid,
+    or of the same window of one)."""
     near = np.zeros_like(unknown)
     near[1:, :] |= unknown[:-1, :]
     near[:-1, :] |= unknown[1:, :]
     near[:, 1:] |= unknown[:, :-1]
     near[:, :-1] |= unknown[:, 1:]
-    return grid.free & near
+    return np.asarray(free & near, dtype=bool)
 
 
 def _diameter(points: FloatArray) -> float:

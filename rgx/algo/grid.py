@@ -99,7 +99,23 @@ class OccupancyGrid:
         if not self.same_geometry(other):
             raise GridError("cannot merge grids of different shape, resolution or origin")
         # That rule is the larger state of the two, as UNKNOWN < FREE < OCCUPIED: one pass.
-        return self.with_data(np.maximum(self.data, other.data))
+        return self._derived(np.maximum(self.data, other.data))
+
+    def _derived(self, data: CellArray) -> OccupancyGrid:
+        """:meth:`with_data` for cells made from this grid's and other valid grids' cells
+        by an operation that keeps every cell a valid state (the maximum of two): the
+        check of every cell is skipped. On a 4 M-cell map it was a sixth of a 16-robot
+        benchmark run."""
+        out = object.__new__(OccupancyGrid)
+        for name, value in (
+            ("data", data),
+            ("resolution", self.resolution),
+            ("origin", self.origin),
+            ("_cos", self._cos),
+            ("_sin", self._sin),
+        ):
+            object.__setattr__(out, name, value)
+        return out
 
     # -- geometry ---------------------------------------------------------------------
     @property

@@ -434,9 +434,15 @@ def boxes_touch(a_rc: FloatArray, b_rc: FloatArray, mask: BoolArray) -> BoolArra
     out = np.zeros(a.shape[0], dtype=bool)
     if a.shape[0] == 0 or not mask.any():
         return out
-    table = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1), dtype=np.int32)
-    table[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0, dtype=np.int32), axis=1)
-    _boxes_touch(a, b, table, out)
+    # The summed-area table covers only the mask's bounding box (a newly blocked patch
+    # of a large map, not the map): boxes are shifted into it, and clipped to it.
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    table = np.zeros((r1 - r0 + 1, c1 - c0 + 1), dtype=np.int32)
+    table[1:, 1:] = np.cumsum(np.cumsum(mask[r0:r1, c0:c1], axis=0, dtype=np.int32), axis=1)
+    shift = np.array([r0, c0], dtype=np.float64)
+    _boxes_touch(a - shift, b - shift, table, out)
     return out
 
 

@@ -9,8 +9,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy import ndimage
 
-from rgx.algo.frontiers import Frontier, detect_frontier_cells
-from rgx.algo.grid import BoolArray, FloatArray, OccupancyGrid
+from rgx.algo.frontiers import Frontier, frontier_mask
+from rgx.algo.grid import FREE, UNKNOWN, BoolArray, FloatArray, OccupancyGrid
 from rgx.algo.kernels import near_mask, open_unknown_cells
 
 NO_REGION = -1
@@ -33,8 +33,50 @@ def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray
     Unknown pockets sealed by obstacles (the inside of a wall or a block, a closed room)
     are nobody's work and belong to no region.
     """
-    out = open_unknown_cells(grid.unknown, grid.free)
-    return out if roi is None else np.asarray(out & roi, dtype=bool)
+    if roi is None:
+        return open_unknown_cells(grid.unknown, grid.free)
+    unknown = grid.unknown
+    box = _bounding_box(unknown & roi)
+    if box is None:
+        return np.zeros(grid.shape, dtype=bool)
+    # A client's ROI is a small part of a large map: decide in a window around it, and
+    # fall back to the whole map only where the window cannot tell. In the window, a
+    # component with an unknown cell beside a free cell is open (it is part of an open
+    # component of the map); one without is closed unless it reaches the window's edge
+    # inside the map, beyond which it may go on to free space.
+    window = _window(grid.shape, box, 1)
+    unknown_w = unknown[window]
+    open_w = open_unknown_cells(unknown_w, grid.free[window])
+    if _touches_inner_edge(unknown_w & ~open_w, window, grid.shape):
+        return np.asarray(open_unknown_cells(unknown, grid.free) & roi, dtype=bool)
+    out = np.zeros(grid.shape, dtype=bool)
+    out[window] = open_w & roi[window]
+    return out
+
+
+def _window(
+    shape: tuple[int, int], box: tuple[int, int, int, int], pad: int
+) -> tuple[slice, slice]:
+    """The cells of ``box`` (see :func:`_bounding_box`) and ``pad`` more on each side."""
+    r0, r1, c0, c1 = box
+    return (
+        slice(max(0, r0 - pad), min(shape[0], r1 + pad)),
+        slice(max(0, c0 - pad), min(shape[1], c1 + pad)),
+    )
+
+
+def _touches_inner_edge(
+    mask: BoolArray, window: tuple[slice, slice], shape: tuple[int, int]
+) -> bool:
+    """Whether a ``mask`` cell (window coordinates) lies on an edge of ``window`` that is
+    not an edge of the map."""
+    rows, cols = window
+    return bool(
+        (rows.start > 0 and mask[0, :].any())
+        or (rows.stop < shape[0] and mask[-1, :].any())
+        or (cols.start > 0 and mask[:, 0].any())
+        or (cols.stop < shape[1] and mask[:, -1].any())
+    )
 
 
 def observable_unknown(grid: OccupancyGrid, roi: BoolArray | None, range_m: float) -> BoolArray:
@@ -49,14 +91,16 @@ def observable_unknown(grid: OccupancyGrid, roi: BoolArray | None, range_m: floa
     # Only frontier cells within range of a target cell matter, and they lie in the
     # target's bounding box grown by the range: the distances are taken in that window
     # (the same cells, the same answer; a small ROI costs a small window).
-    r0, r1, c0, c1 = box
-    pad = math.ceil(range_m / grid.resolution) + 2
-    n_rows, n_cols = grid.shape
-    window = (
-        slice(max(0, r0 - pad), min(n_rows, r1 + pad)),
-        slice(max(0, c0 - pad), min(n_cols, c1 + pad)),
+    window = _window(grid.shape, box, math.ceil(range_m / grid.resolution) + 2)
+    # The frontier cells of the window, from the window and a cell more on each side.
+    rows, cols = window
+    outer = _window(grid.shape, (rows.start, rows.stop, cols.start, cols.stop), 1)
+    cells = grid.data[outer]
+    inner = (
+        slice(rows.start - outer[0].start, rows.stop - outer[0].start),
+        slice(cols.start - outer[1].start, cols.stop - outer[1].start),
     )
-    frontier = detect_frontier_cells(grid)[window]
+    frontier = frontier_mask(cells == FREE, cells == UNKNOWN)[inner]
     out = np.zeros_like(target)
     out[window] = target[window] & near_mask(frontier, range_m, grid.resolution)
     return out

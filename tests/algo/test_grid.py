@@ -72,3 +72,16 @@ def test_merging_grids_keeps_what_any_knows_and_occupied_wins():
     assert merge_grids([None, None]) is None
     with pytest.raises(GridError, match="different"):
         a.merged_with(other)
+
+
+def test_a_merged_grid_is_a_whole_grid_like_any_other():
+    rng = np.random.default_rng(3)
+    states = np.array([0, 100, -1], dtype=np.int8)
+    a = OccupancyGrid(rng.choice(states, (30, 40)), 0.1, (1.0, -2.0, 0.3))
+    b = a.with_data(rng.choice(states, (30, 40)))
+    merged = a.merged_with(b)
+    want = a.with_data(np.maximum(a.data, b.data))
+    assert np.array_equal(merged.data, want.data)
+    assert (merged.resolution, merged.origin) == (want.resolution, want.origin)
+    assert np.array_equal(merged.cell_to_world([[3, 4]]), want.cell_to_world([[3, 4]]))
+    assert np.array_equal(merged.world_to_cell([[2.0, -1.0]]), want.world_to_cell([[2.0, -1.0]]))

@@ -138,6 +138,29 @@ def test_a_segment_whose_box_misses_the_mask_has_no_sample_on_it() -> None:
     assert touch.any() and not touch.all()
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_boxes_touch_is_the_box_count_whatever_part_of_the_map_the_mask_holds(seed) -> None:
+    """The summed-area table covers only the mask's bounding box: boxes beyond it, or
+    beyond the map, count as the whole map's table would count them."""
+    rng = np.random.default_rng(seed)
+    rows, cols = 70, 90
+    mask = np.zeros((rows, cols), dtype=bool)
+    r0, c0 = rng.integers(0, rows - 10), rng.integers(0, cols - 10)
+    patch = mask[r0 : r0 + rng.integers(1, 10), c0 : c0 + rng.integers(1, 10)]
+    patch[...] = rng.random(patch.shape) < 0.3
+    a = rng.uniform(-5.0, 95.0, (3000, 2))
+    b = a + rng.normal(0.0, 4.0, (3000, 2))
+    got = boxes_touch(a, b, mask)
+    want = np.zeros(a.shape[0], dtype=bool)
+    for i in range(a.shape[0]):
+        lo = np.floor(np.minimum(a[i], b[i])).astype(int) - 1
+        hi = np.floor(np.maximum(a[i], b[i])).astype(int) + 2
+        lo, hi = np.clip(lo, 0, (rows, cols)), np.clip(hi, 0, (rows, cols))
+        want[i] = bool(mask[lo[0] : hi[0], lo[1] : hi[1]].any())
+    assert np.array_equal(got, want)
+    assert got.any() or not mask.any()
+
+
 def test_open_unknown_cells_matches_labelling() -> None:
     rng = np.random.default_rng(9)
     for _ in range(20):

@@ -162,3 +162,47 @@ def test_the_partition_in_the_frontiers_box_is_the_whole_maps_partition(seed, wi
     assert (labels == ref_labels).all()
     inside = labels >= 0
     assert (depth[inside] == ref_depth[inside]).all()
+
+
+@settings(max_examples=120, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    unknown_share=st.floats(0.05, 0.95),
+    roi_kind=st.sampled_from(["box", "cells", "edge", "all"]),
+)
+def test_an_roi_decides_in_its_window_as_the_whole_map_would(seed, unknown_share, roi_kind):
+    """open_unknown and observable_unknown with an ROI look at a window around it; the
+    answer is the whole map's, also when components leave the window or the map."""
+    from scipy import ndimage
+
+    from rgx.algo.kernels import near_mask, open_unknown_cells
+    from rgx.algo.partition import observable_unknown, open_unknown
+
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(8, 60)), int(rng.integers(8, 60)))
+    # Blobs of unknown and walls, so that components are large and cross any window.
+    unknown = ndimage.uniform_filter(rng.random(shape), 5) < np.quantile(
+        ndimage.uniform_filter(rng.random(shape), 5), unknown_share
+    )
+    data = np.where(unknown, -1, 0).astype(np.int8)
+    data[rng.random(shape) < 0.15] = 100
+    data[:, int(rng.integers(0, shape[1]))] = 100  # a wall that may seal a side
+    grid = OccupancyGrid(data, 0.1)
+    roi = np.zeros(shape, dtype=bool)
+    if roi_kind == "box":
+        r0, c0 = rng.integers(0, shape[0]), rng.integers(0, shape[1])
+        roi[r0 : r0 + rng.integers(1, 15), c0 : c0 + rng.integers(1, 15)] = True
+    elif roi_kind == "cells":
+        roi = rng.random(shape) < 0.05
+    elif roi_kind == "edge":
+        roi[:, :3] = True
+    else:
+        roi[:] = True
+    whole = open_unknown_cells(grid.unknown, grid.free)
+    assert np.array_equal(open_unknown(grid, roi), whole & roi)
+    frontier = detect_frontier_cells(grid)
+    for range_m in (0.3, 1.0):
+        want = whole & roi & near_mask(frontier, range_m, grid.resolution)
+        assert np.array_equal(observable_unknown(grid, roi, range_m), want)
+        want_all = whole & near_mask(frontier, range_m, grid.resolution)
+        assert np.array_equal(observable_unknown(grid, None, range_m), want_all)
