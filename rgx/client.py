@@ -574,7 +574,7 @@ class ClientCore:
         # keep a robot on a goal whose frontier is long cleared.
         region = part.first_region
         if self.view is not None and region.shape == self.view.shape:
-            region = region & observable_unknown(self.view, None, self.settings.sensor_range_m)
+            region = observable_unknown(self.view, region, self.settings.sensor_range_m)
         g = self.goal
         if periodic and g is not None and g.region is not None and mostly_within(region, g.region):
             g.checked_t = now  # a periodic replan that confirms the goal: drive on

@@ -45,12 +45,16 @@ def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray
     # component of the map); one without is closed unless it reaches the window's edge
     # inside the map, beyond which it may go on to free space.
     window = _window(grid.shape, box, 1)
-    unknown_w = unknown[window]
+    unknown_w, roi_w = unknown[window], roi[window]
     open_w = open_unknown_cells(unknown_w, grid.free[window])
-    if _touches_inner_edge(unknown_w & ~open_w, window, grid.shape):
-        return np.asarray(open_unknown_cells(unknown, grid.free) & roi, dtype=bool)
+    doubtful = unknown_w & ~open_w
+    if doubtful[roi_w].any():
+        labels, _ = ndimage.label(doubtful)  # 4-connected, as open_unknown_cells
+        asked = np.unique(labels[doubtful & roi_w])
+        if np.isin(asked, _inner_edge_values(labels, window, grid.shape)).any():
+            return np.asarray(open_unknown_cells(unknown, grid.free) & roi, dtype=bool)
     out = np.zeros(grid.shape, dtype=bool)
-    out[window] = open_w & roi[window]
+    out[window] = open_w & roi_w
     return out
 
 
@@ -65,18 +69,23 @@ def _window(
     )
 
 
-def _touches_inner_edge(
-    mask: BoolArray, window: tuple[slice, slice], shape: tuple[int, int]
-) -> bool:
-    """Whether a ``mask`` cell (window coordinates) lies on an edge of ``window`` that is
-    not an edge of the map."""
+def _inner_edge_values(
+    values: npt.NDArray[np.int32], window: tuple[slice, slice], shape: tuple[int, int]
+) -> npt.NDArray[np.int32]:
+    """The ``values`` (window coordinates) on the edges of ``window`` that are not edges of
+    the map."""
     rows, cols = window
-    return bool(
-        (rows.start > 0 and mask[0, :].any())
-        or (rows.stop < shape[0] and mask[-1, :].any())
-        or (cols.start > 0 and mask[:, 0].any())
-        or (cols.stop < shape[1] and mask[:, -1].any())
-    )
+    edges = [np.zeros(0, dtype=values.dtype)]
+    if rows.start > 0:
+        edges.append(values[0, :])
+    if rows.stop < shape[0]:
+        edges.append(values[-1, :])
+    if cols.start > 0:
+        edges.append(values[:, 0])
+    if cols.stop < shape[1]:
+        edges.append(values[:, -1])
+    found = np.unique(np.concatenate(edges))
+    return found[found > 0]
 
 
 def observable_unknown(grid: OccupancyGrid, roi: BoolArray | None, range_m: float) -> BoolArray:
