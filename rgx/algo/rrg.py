@@ -37,8 +37,10 @@ _STEER_TRIES = 4
 
 _RECENT_SHARE = 8
 """The tree over the recent nodes is merged into the main tree once it holds more than
-1/_RECENT_SHARE of the main tree's nodes (and more than :data:`_RECENT_MIN`)."""
-_RECENT_MIN = 512
+1/_RECENT_SHARE of the main tree's nodes."""
+_ONE_TREE_NODES = 4096
+"""Up to this many nodes one tree is rebuilt each time (well under a millisecond): two
+trees pay only on large maps."""
 
 
 class NodeIndex:
@@ -67,7 +69,9 @@ class NodeIndex:
         with ``merge``, in one tree."""
         self._points = points
         extra = self.size - self._main_size
-        if extra > (0 if merge else max(_RECENT_MIN, self._main_size // _RECENT_SHARE)):
+        if extra > 0 and (
+            merge or self.size <= _ONE_TREE_NODES or extra > self._main_size // _RECENT_SHARE
+        ):
             self._main = cKDTree(points)
             self._main_size = self.size
             self._recent = None
