@@ -425,6 +425,16 @@ def _boxes_touch(
         out[i] = table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0] > 0
 
 
+def bounding_box(mask: BoolArray) -> tuple[int, int, int, int] | None:
+    """``(r0, r1, c0, c1)``: rows ``r0..r1 - 1`` and columns ``c0..c1 - 1`` hold every cell
+    of ``mask``; None for an empty mask."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
 def boxes_touch(a_rc: FloatArray, b_rc: FloatArray, mask: BoolArray) -> BoolArray:
     """For segments ``a[i] -> b[i]`` (continuous cell coordinates), whether a ``mask``
     cell lies in the segment's bounding box of cells, widened by one cell: a segment
@@ -436,9 +446,9 @@ def boxes_touch(a_rc: FloatArray, b_rc: FloatArray, mask: BoolArray) -> BoolArra
         return out
     # The summed-area table covers only the mask's bounding box (a newly blocked patch
     # of a large map, not the map): boxes are shifted into it, and clipped to it.
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
-    r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    box = bounding_box(mask)
+    assert box is not None  # the mask has a cell
+    r0, r1, c0, c1 = box
     table = np.zeros((r1 - r0 + 1, c1 - c0 + 1), dtype=np.int32)
     table[1:, 1:] = np.cumsum(np.cumsum(mask[r0:r1, c0:c1], axis=0, dtype=np.int32), axis=1)
     shift = np.array([r0, c0], dtype=np.float64)

@@ -11,19 +11,9 @@ from scipy import ndimage
 
 from rgx.algo.frontiers import Frontier, frontier_mask
 from rgx.algo.grid import FREE, UNKNOWN, BoolArray, FloatArray, OccupancyGrid
-from rgx.algo.kernels import near_mask, open_unknown_cells
+from rgx.algo.kernels import bounding_box, near_mask, open_unknown_cells
 
 NO_REGION = -1
-
-
-def _bounding_box(mask: BoolArray) -> tuple[int, int, int, int] | None:
-    """``(r0, r1, c0, c1)``: rows ``r0..r1 - 1`` and columns ``c0..c1 - 1`` hold every cell
-    of ``mask``; None for an empty mask."""
-    rows = np.flatnonzero(mask.any(axis=1))
-    if rows.size == 0:
-        return None
-    cols = np.flatnonzero(mask.any(axis=0))
-    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
 def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray:
@@ -36,7 +26,7 @@ def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray
     if roi is None:
         return open_unknown_cells(grid.unknown, grid.free)
     unknown = grid.unknown
-    box = _bounding_box(unknown & roi)
+    box = bounding_box(unknown & roi)
     if box is None:
         return np.zeros(grid.shape, dtype=bool)
     # A client's ROI is a small part of a large map: decide in a window around it, and
@@ -61,7 +51,8 @@ def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray
 def _window(
     shape: tuple[int, int], box: tuple[int, int, int, int], pad: int
 ) -> tuple[slice, slice]:
-    """The cells of ``box`` (see :func:`_bounding_box`) and ``pad`` more on each side."""
+    """The cells of ``box`` (see :func:`rgx.algo.kernels.bounding_box`) and ``pad`` more
+    on each side."""
     r0, r1, c0, c1 = box
     return (
         slice(max(0, r0 - pad), min(shape[0], r1 + pad)),
@@ -94,20 +85,19 @@ def observable_unknown(grid: OccupancyGrid, roi: BoolArray | None, range_m: floa
     uncover now, which is what a region's workload counts (see
     :mod:`rgx.algo.region_graph`)."""
     target = open_unknown(grid, roi)
-    box = _bounding_box(target)
+    box = bounding_box(target)
     if box is None:
         return target
     # Only frontier cells within range of a target cell matter, and they lie in the
     # target's bounding box grown by the range: the distances are taken in that window
     # (the same cells, the same answer; a small ROI costs a small window).
-    window = _window(grid.shape, box, math.ceil(range_m / grid.resolution) + 2)
+    pad = math.ceil(range_m / grid.resolution) + 2
+    window = _window(grid.shape, box, pad)
     # The frontier cells of the window, from the window and a cell more on each side.
-    rows, cols = window
-    outer = _window(grid.shape, (rows.start, rows.stop, cols.start, cols.stop), 1)
+    outer = _window(grid.shape, box, pad + 1)
     cells = grid.data[outer]
-    inner = (
-        slice(rows.start - outer[0].start, rows.stop - outer[0].start),
-        slice(cols.start - outer[1].start, cols.stop - outer[1].start),
+    inner = tuple(
+        slice(w.start - o.start, w.stop - o.start) for w, o in zip(window, outer, strict=True)
     )
     frontier = frontier_mask(cells == FREE, cells == UNKNOWN)[inner]
     out = np.zeros_like(target)
@@ -148,7 +138,7 @@ def partition_with_depth(
     target = open_unknown(grid, roi)
     r0, r1 = int(cells[:, 0].min()), int(cells[:, 0].max()) + 1
     c0, c1 = int(cells[:, 1].min()), int(cells[:, 1].max()) + 1
-    box = _bounding_box(target)
+    box = bounding_box(target)
     if box is not None:
         r0, r1 = min(r0, box[0]), max(r1, box[1])
         c0, c1 = min(c0, box[2]), max(c1, box[3])

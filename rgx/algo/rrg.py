@@ -84,21 +84,19 @@ class NodeIndex:
         """(m, k) distances and indices of the ``k`` nearest points, nearest first;
         missing neighbours (fewer points, or beyond the bound) get inf and :attr:`size`."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        parts = [(np.full((pts.shape[0], 0), np.inf), np.zeros((pts.shape[0], 0), np.intp))]
+        m = pts.shape[0]
+        # k from each tree (inf where it has fewer), the nearest k of both: nearest first.
+        dist, idx = np.full((m, 0), np.inf), np.zeros((m, 0), dtype=np.intp)
         for tree, offset in self._trees():
-            kk = min(k, tree.n)
-            d, i = tree.query(pts, k=kk, distance_upper_bound=distance_upper_bound)
-            parts.append((d.reshape(pts.shape[0], kk), i.reshape(pts.shape[0], kk) + offset))
-        dist = np.concatenate([d for d, _ in parts], axis=1)
-        idx = np.concatenate([i for _, i in parts], axis=1)
-        if len(parts) > 2:
+            d, i = tree.query(pts, k=k, distance_upper_bound=distance_upper_bound)
+            dist = np.concatenate([dist, np.reshape(d, (m, k))], axis=1)
+            idx = np.concatenate([idx, np.reshape(i, (m, k)) + offset], axis=1)
+        if dist.shape[1] > k:
             order = np.argsort(dist, axis=1, kind="stable")[:, :k]
             dist = np.take_along_axis(dist, order, axis=1)
             idx = np.take_along_axis(idx, order, axis=1)
-        if dist.shape[1] < k:
-            pad = k - dist.shape[1]
-            dist = np.pad(dist, ((0, 0), (0, pad)), constant_values=np.inf)
-            idx = np.pad(idx, ((0, 0), (0, pad)))
+        elif dist.shape[1] < k:  # no point indexed
+            dist, idx = np.full((m, k), np.inf), np.zeros((m, k), dtype=np.intp)
         idx[~np.isfinite(dist)] = self.size
         return dist, idx
 
@@ -185,7 +183,7 @@ class RRG:
     _grid: OccupancyGrid | None = None
     _index: NodeIndex | None = field(default=None, repr=False)
 
-    def tree(self, *, merged: bool = False) -> NodeIndex:
+    def index(self, *, merged: bool = False) -> NodeIndex:
         """The nearest-node index of the nodes, brought up to date when nodes were added;
         ``merged``: in one k-d tree (the queries after growth: one tree over a set of
         points always breaks ties in distance the same way)."""
@@ -342,7 +340,7 @@ class RRG:
         first = self.n_nodes
         self.nodes = np.concatenate([self.nodes, new])
         idx = np.arange(first, self.n_nodes)
-        row, j = self.tree().pairs_within(new, self.params.connect_radius_m)
+        row, j = self.index().pairs_within(new, self.params.connect_radius_m)
         if row.size:
             i = idx[row]
             keep = j < i  # each pair once; old nodes all have smaller indices
@@ -385,7 +383,7 @@ class RRG:
             pick = np.unique(pool.nth(rng.integers(0, pool.size, size=p.batch)))
             cells = np.stack(np.unravel_index(pick, grid.shape), axis=1)
             targets = grid.cell_to_world(cells) + rng.uniform(-0.5, 0.5, (pick.size, 2)) * res
-            tree = self.tree()
+            tree = self.index()
             # Steer from the nearest of a few nodes that has a free segment (a plain RRT
             # steers from the nearest only, which stalls at narrow doors).
             kk = min(_STEER_TRIES, self.n_nodes)
@@ -440,7 +438,7 @@ class RRG:
         if self.n_nodes == 0 or pts.shape[0] == 0:
             return [(np.zeros(0, dtype=np.intp), np.zeros(0)) for _ in range(pts.shape[0])]
         radius = self.params.connect_radius_m if radius_m is None else radius_m
-        tree = self.tree(merged=True)
+        tree = self.index(merged=True)
         kk = min(k, self.n_nodes)
         dist, idx = tree.query(pts, k=kk, distance_upper_bound=radius)
         dist = dist.reshape(pts.shape[0], kk)
