@@ -10,8 +10,6 @@ from pathlib import Path
 
 import pytest
 
-from rgx.evaluation.simrun import RunSpec, TeamRun, live_like, make_arena
-
 pytestmark = [pytest.mark.slow, pytest.mark.processes]
 
 
@@ -69,14 +67,9 @@ def test_a_two_robot_team_explores_the_empty_map(tmp_path):
     for name in ("map.yaml", "map.pgm", "final.png", "trajectories.json", "logs/center.log"):
         assert (out / name).is_file(), name
     assert no_rgx_processes_left(str(out))
-
-    # The benchmark mode, under the live team's conditions, takes about as long: the same
-    # cores and planner; they differ in message latency and the live team's map lag.
-    live = m["time_to_coverage_s"]["0.99"]
-    spec = live_like(RunSpec(map_name="empty", robots=2, seed=0), 25.0)
-    bench = TeamRun(spec, make_arena(spec)).run().record
-    assert live is not None and bench.aet_s is not None
-    assert 0.6 < live / bench.aet_s < 1.6, (live, bench.aet_s)
+    # How closely the live AET follows the benchmark mode's is a measurement, not a test:
+    # it moves with the machine's load (plan time is wall time in a live team). It lives
+    # in bench/agreement.py.
 
 
 def test_a_live_team_runs_a_centralized_baseline(tmp_path):
