@@ -16,15 +16,21 @@ from PIL import Image
 
 from rgx.algo.grid import FREE, UNKNOWN, OccupancyGrid
 from rgx.evaluation.simrun import RunSpec, run_once
+from rgx.protocol import GridPayload, MapUpdate, MaskPayload, Subtask
 from rgx.recording import video as animate
 from rgx.recording.channels import (
     TOPIC_MAP,
+    TOPIC_MAP_TILES,
+    TOPIC_REGION_TILES,
+    TOPIC_REGIONS,
     TOPIC_STATS,
     map_grid_message,
     pose_topic,
     robot_colour,
 )
+from rgx.recording.live import open_recording
 from rgx.recording.reader import RecordingError
+from rgx.recording.recorder import Recorder
 from rgx.recording.render import FREE_RGB, UNKNOWN_RGB
 from rgx.recording.video import RenderStats, find_recording, render_recording
 
@@ -324,3 +330,52 @@ def test_grid_pose_places_maps_and_robots(tmp_path, yaw):
     assert tuple(pixel(15.5, 10.5)) == FREE_RGB
     assert tuple(pixel(8.5, 10.5)) == UNKNOWN_RGB
     assert tuple(pixel(45.5, 30.5)) == UNKNOWN_RGB
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.5])
+def test_between_keyframes_the_frames_show_the_map_and_regions_from_tiles(tmp_path, yaw):
+    """The whole map comes only now and then (keyframes); the frames between them draw
+    the tiles that changed."""
+    res, rows, cols = 0.25, 70, 90
+    blank = OccupancyGrid(np.full((rows, cols), UNKNOWN, np.int8), res, (-5.0, 3.0, yaw))
+    data = blank.data.copy()
+    data[30:40, 58:70] = FREE  # across the first two columns of tiles
+    seen = blank.with_data(data)
+    roi = np.zeros((rows, cols), bool)
+    roi[5:25, 40:60] = True
+    path = tmp_path / "tiles.mcap"
+    ctx = foxglove.Context()
+    with open_recording(path, ctx):
+        rec = Recorder(ctx, robots=["r1"], keyframe_bytes_per_s=1.0)  # no keyframe between
+        maps = [(0.0, blank), (5.0, seen)]
+        for seq, (t, grid) in enumerate(maps):
+            payload = GridPayload.from_grid(grid)
+            rec.feed("maps/r1", MapUpdate(source="r1", seq=seq, t=t, grid=payload))
+            rec.advance(t)
+        subtask = Subtask(
+            robot="r1", subtask_id=1, plan_id=1, t=5.0, roi=MaskPayload.from_mask(roi),
+            guide_path=[], expected_workload_m=1.0, regions=1,
+        )  # fmt: skip
+        rec.feed("subtask/r1", subtask)
+        rec.event(10.0, "end")
+        rec.advance(10.0)
+        counts = dict(rec.stats.messages)
+        rec.finish()
+    assert counts[TOPIC_MAP] == 1 and counts[TOPIC_MAP_TILES] == 2, counts
+    assert counts[TOPIC_REGIONS] == 1 and counts[TOPIC_REGION_TILES] == 1, counts
+    st = render_recording(path, tmp_path / "v.gif", scale=1, fps=10.0, speedup=20.0)
+    assert st.frames == 6  # t = 0, 2, ..., 10: the last keyframe comes only at 10
+    frames = frames_of(st.path)
+    before, between = frames[1], frames[4]  # t = 2 and t = 8
+
+    def cell(frame, row, col):
+        return tuple(frame[rows - 1 - row, col])
+
+    for col in (60, 66):  # one cell in each tile
+        assert cell(before, 35, col) == UNKNOWN_RGB
+        assert cell(between, 35, col) == FREE_RGB
+    assert cell(between, 35, 80) == UNKNOWN_RGB
+    assert cell(before, 15, 50) == UNKNOWN_RGB and cell(between, 15, 50) != UNKNOWN_RGB
+    # The frame between keyframes shows what the final keyframe shows (below the caption).
+    middle = (slice(28, rows), slice(0, cols))
+    np.testing.assert_array_equal(between[middle], frames[-1][middle])

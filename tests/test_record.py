@@ -14,6 +14,8 @@ from typing import Any
 import foxglove
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from rgx.algo.grid import OccupancyGrid
@@ -31,17 +33,27 @@ from rgx.protocol import (
     encode,
 )
 from rgx.recording.channels import (
+    MAP_COLOURS,
+    MAP_TILE_PREFIX,
     METADATA_NAME,
+    REGION_TILE_PREFIX,
     TOPIC_GOALS,
     TOPIC_LOG,
     TOPIC_MAP,
+    TOPIC_MAP_TILES,
+    TOPIC_REGION_TILES,
     TOPIC_REGIONS,
     TOPIC_STATS,
     TOPIC_SUBTASKS,
+    cell_states,
+    changed_tiles,
     outline_segments,
     path_topic,
     pose_topic,
+    rectangles,
     robot_colour,
+    tile_entities,
+    tile_from_entity,
 )
 from rgx.recording.live import RecordSession, open_recording
 from rgx.recording.reader import RecordingError, RecordingReader, read_recording, recording_counts
@@ -121,6 +133,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         "counts": counts,
         "messages": messages,
         "arena": arena,
+        "recorder": recorder,
     }
 
 
@@ -128,6 +141,8 @@ def test_the_recording_has_every_channel_with_its_schema(recorded: dict[str, Any
     assert schema_names(recorded["path"]) == {
         TOPIC_MAP: "foxglove.Grid",
         TOPIC_REGIONS: "foxglove.Grid",
+        TOPIC_MAP_TILES: "foxglove.SceneUpdate",
+        TOPIC_REGION_TILES: "foxglove.SceneUpdate",
         TOPIC_SUBTASKS: "foxglove.SceneUpdate",
         TOPIC_GOALS: "foxglove.SceneUpdate",
         TOPIC_LOG: "foxglove.Log",
@@ -148,9 +163,15 @@ def test_message_counts_match_what_the_run_sent(recorded: dict[str, Any]) -> Non
     # One scene update per new subtask and per navigation goal.
     assert counts[TOPIC_SUBTASKS] == len({(m.robot, m.subtask_id) for m in tap.all_subtasks})
     assert counts[TOPIC_GOALS] == tap.goals > 0
-    # The map at most once per simulated second, and at least once per 2 s of the run.
-    assert run.t / 2 <= counts[TOPIC_MAP] <= run.t + 2
-    assert counts[TOPIC_STATS] == counts[TOPIC_MAP]
+    # The map's state at most once per simulated second, and at least once per 2 s of the
+    # run; its tiles only when some changed; the whole map only as keyframes: the first,
+    # the last, and as many in between as the byte budget allows.
+    assert run.t / 2 <= counts[TOPIC_STATS] <= run.t + 2
+    assert 1 <= counts[TOPIC_MAP_TILES] <= counts[TOPIC_STATS]
+    cells = recorded["arena"].truth.data.size
+    period = cells * 5 / recorded["recorder"].keyframe_bytes_per_s
+    assert 2 <= counts[TOPIC_MAP] <= 2 + run.t / period
+    assert 1 <= counts[TOPIC_REGIONS] <= 2 + run.t / period
 
 
 def test_time_stamps_are_simulated_time(recorded: dict[str, Any]) -> None:
@@ -207,6 +228,118 @@ def test_regions_show_each_robots_last_roi_in_its_colour(recorded: dict[str, Any
     np.testing.assert_array_equal(cells[..., 3] > 0, roi1 | roi2)
     r, g, b = cells[roi2][0, :3]
     assert (r, g, b) == robot_colour("r2")
+
+
+def rebuild(
+    messages: list[tuple[str, int, Any]], topic: str, prefix: str, like: OccupancyGrid
+) -> np.ndarray:
+    """The values that the tiles on ``topic`` draw, applied in order (what a viewer that
+    watched from the start shows); -1 where no tile came."""
+    out = np.full(like.shape, -1, dtype=np.int16)
+    for t, _, update in messages:
+        if t != topic:
+            continue
+        if any(int(d.type) == 1 for d in update.deletions):
+            out[:] = -1
+        for entity in update.entities:
+            if not entity.id.startswith(prefix):
+                continue
+            tile = tile_from_entity(entity, like.resolution)
+            assert tile is not None, entity.id
+            tile.paste(out, tile.first_cell(like.origin, like.resolution), fill=0)
+    return out
+
+
+def test_the_tiles_draw_the_same_map_and_regions_as_the_whole_grids(
+    recorded: dict[str, Any],
+) -> None:
+    messages, truth = recorded["messages"], recorded["arena"].truth
+    grid = [m for t, _, m in messages if t == TOPIC_MAP][-1]
+    rows, cols = truth.shape
+    occupancy = np.frombuffer(grid.data, np.uint8).reshape(rows, cols, 5)[..., 4].view(np.int8)
+    states = np.select([occupancy == 0, occupancy == 100], [1, 2], 0)
+    drawn = rebuild(messages, TOPIC_MAP_TILES, MAP_TILE_PREFIX, truth)
+    np.testing.assert_array_equal(np.where(drawn < 0, 0, drawn), states)
+    assert (drawn == 1).sum() > 1000, "the run saw free space"
+    regions = [m for t, _, m in messages if t == TOPIC_REGIONS][-1]
+    labels = np.frombuffer(regions.data, np.uint8).reshape(rows, cols, 5)[..., 4]
+    drawn = rebuild(messages, TOPIC_REGION_TILES, REGION_TILE_PREFIX, truth)
+    np.testing.assert_array_equal(np.where(drawn < 0, 0, drawn), labels)
+
+
+def test_tile_bytes_follow_what_changed_not_the_map(recorded: dict[str, Any]) -> None:
+    sizes = Counter[str]()
+    for m in read_recording(recorded["path"], [TOPIC_MAP, TOPIC_MAP_TILES]):
+        sizes[m.topic] += len(m.data)
+    counts = recorded["counts"]
+    # Each tile update is much smaller than a whole map, and all of them together cost
+    # less than one whole map per keyframe.
+    per_update = sizes[TOPIC_MAP_TILES] / counts[TOPIC_MAP_TILES]
+    per_map = sizes[TOPIC_MAP] / counts[TOPIC_MAP]
+    assert per_update < per_map / 20, (per_update, per_map)
+
+
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(0, 149),
+            st.integers(0, 139),
+            st.integers(1, 80),
+            st.integers(1, 80),
+            st.sampled_from([-1, 0, 100]),
+        ),
+        min_size=1,
+        max_size=8,
+    ),
+    st.floats(-3.0, 3.0),
+)
+@settings(max_examples=40, deadline=None)
+def test_tiles_round_trip_any_sequence_of_changes(
+    boxes: list[tuple[int, int, int, int, int]], yaw: float
+) -> None:
+    """Tiles sent as a map changes, decoded and pasted in order, give the map, whatever
+    the changes and the map's rotation."""
+    grid = OccupancyGrid(np.full((150, 140), -1, np.int8), 0.1, (3.0, -2.0, yaw))
+    shown = np.zeros(grid.shape, np.int16)  # a viewer's scene: unknown until a tile comes
+    old = None
+    for r, c, h, w, v in boxes:
+        data = grid.data.copy()
+        data[r : r + h, c : c + w] = v
+        grid = grid.with_data(data)
+        values = cell_states(grid)
+        tiles = changed_tiles(values, old)
+        for entity in tile_entities(values, grid, tiles, MAP_COLOURS, MAP_TILE_PREFIX, 1.0):
+            decoded = tile_from_entity(decode_entity(entity), grid.resolution)
+            assert decoded is not None
+            decoded.paste(shown, decoded.first_cell(grid.origin, grid.resolution))
+        np.testing.assert_array_equal(shown, values)
+        old = values
+
+
+def decode_entity(entity: Any) -> Any:
+    """A SceneEntity as a reader sees it: encoded in a SceneUpdate, decoded by mcap's
+    protobuf decoder."""
+    from foxglove.messages import SceneUpdate
+    from mcap.records import Schema
+    from mcap_protobuf.decoder import DecoderFactory
+
+    schema = SceneUpdate.get_schema()
+    decode = DecoderFactory().decoder_for(
+        "protobuf", Schema(id=1, name=schema.name, encoding=schema.encoding, data=schema.data)
+    )
+    assert decode is not None
+    return decode(SceneUpdate(entities=[entity]).encode()).entities[0]
+
+
+def test_a_tile_says_which_cells_its_rectangles_cover() -> None:
+    block = np.array([[0, 0, 1], [0, 0, 1], [2, 1, 1]], np.uint8)
+    rects = rectangles(block)
+    assert sorted(rects[0]) == [(0, 0, 2, 2)]
+    assert sorted(rects[2]) == [(2, 0, 3, 1)]
+    cover = np.zeros((3, 3), int)
+    for r0, c0, r1, c1 in rects[1]:
+        cover[r0:r1, c0:c1] += 1
+    np.testing.assert_array_equal(cover, block == 1)  # each cell exactly once
 
 
 def test_the_log_carries_the_centers_decisions(recorded: dict[str, Any]) -> None:
@@ -272,8 +405,9 @@ def test_a_recording_is_never_left_half_written(tmp_path: Path) -> None:
         failing_team()
     # Closed properly on the way out: a complete file with its summary, and no partial.
     counts, messages = read_all(path)
-    assert counts == {TOPIC_MAP: 1, TOPIC_STATS: 1}
-    assert [t for t, _, _ in messages] == [TOPIC_MAP, TOPIC_STATS]  # pending at the failure
+    assert counts == {TOPIC_MAP: 1, TOPIC_MAP_TILES: 1, TOPIC_STATS: 1}
+    # pending at the failure
+    assert [t for t, _, _ in messages] == [TOPIC_MAP_TILES, TOPIC_MAP, TOPIC_STATS]
     assert [p.name for p in tmp_path.iterdir()] == ["x.mcap"]
     with pytest.raises(FileExistsError, match="exists"):
         RecordSession(record=path)
@@ -329,9 +463,11 @@ class _Frames:
 def _ws_send_text(sock: socket.socket, text: str) -> None:
     payload = text.encode()
     mask = os.urandom(4)
-    assert len(payload) < 126
+    assert len(payload) < 1 << 16
     masked = bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
-    sock.sendall(bytes([0x81, 0x80 | len(payload)]) + mask + masked)
+    n = len(payload)
+    size = bytes([0x80 | n]) if n < 126 else bytes([0x80 | 126]) + n.to_bytes(2, "big")
+    sock.sendall(bytes([0x81]) + size + mask + masked)
 
 
 def test_the_live_view_serves_the_channels_over_foxglove_websocket() -> None:
@@ -343,13 +479,16 @@ def test_the_live_view_serves_the_channels_over_foxglove_websocket() -> None:
         op, info = frames.next()
         assert op == 1 and json.loads(info)["op"] == "serverInfo"
         channels: dict[str, int] = {}
-        while TOPIC_MAP not in channels:
+        while TOPIC_MAP_TILES not in channels:
             op, payload = frames.next()
             msg = json.loads(payload)
             if msg["op"] == "advertise":
                 channels |= {c["topic"]: c["id"] for c in msg["channels"]}
         assert pose_topic("r1") in channels and TOPIC_LOG in channels
-        sub = {"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels[TOPIC_MAP]}]}
+        # The whole grids stay in recordings: a viewer has the tiles.
+        assert TOPIC_MAP not in channels and TOPIC_REGIONS not in channels
+        tiles = channels[TOPIC_MAP_TILES]
+        sub = {"op": "subscribe", "subscriptions": [{"id": 7, "channelId": tiles}]}
         _ws_send_text(sock, json.dumps(sub))
         grid = OccupancyGrid(np.zeros((3, 4), np.int8), 1.0)
         update = MapUpdate(source="r1", seq=0, t=5.0, grid=GridPayload.from_grid(grid))
@@ -396,12 +535,12 @@ def test_a_viewer_that_joins_late_gets_the_current_subtasks_and_map_at_once() ->
         sock, rest = _ws_connect(session.live.port)
         frames = _Frames(sock, rest)
         channels: dict[str, int] = {}
-        while not {TOPIC_MAP, TOPIC_SUBTASKS, TOPIC_REGIONS} <= set(channels):
+        wanted = {1: TOPIC_SUBTASKS, 4: TOPIC_MAP_TILES, 5: TOPIC_REGION_TILES}
+        while not set(wanted.values()) <= set(channels):
             op, payload = frames.next()
             msg = json.loads(payload)
             if msg["op"] == "advertise":
                 channels |= {c["topic"]: c["id"] for c in msg["channels"]}
-        wanted = {1: TOPIC_SUBTASKS, 2: TOPIC_MAP, 3: TOPIC_REGIONS}
         subs = [{"id": i, "channelId": channels[t]} for i, t in wanted.items()]
         _ws_send_text(sock, json.dumps({"op": "subscribe", "subscriptions": subs}))
         got: set[int] = set()
@@ -518,3 +657,28 @@ def test_a_long_trajectory_costs_bytes_in_proportion_to_its_length(tmp_path: Pat
     per_second = 1 / rec.path_s_per_pose
     assert logged <= 1.5 * per_second * hour, logged
     assert rec.stats.messages[path_topic("r1")] >= 50  # still a fresh path every minute or so
+
+
+def test_every_tile_is_sent_again_within_the_refresh_period(tmp_path: Path) -> None:
+    """A live viewer that lost a tile update (the server drops the oldest messages of a
+    client that cannot keep up) has the whole map again within ``tile_refresh_s``, at a
+    cost of about one resend per tile and period."""
+    path = tmp_path / "refresh.mcap"
+    grid = OccupancyGrid(np.zeros((200, 200), np.int8), 0.1)  # all free: 16 tiles
+    context = foxglove.Context()
+    with open_recording(path, context):
+        rec = Recorder(context, robots=["r1"], tile_refresh_s=30.0)
+        for i in range(61):  # the same map every simulated second: no tile changes
+            payload = GridPayload.from_grid(grid)
+            rec.feed("maps/r1", MapUpdate(source="r1", seq=i, t=float(i), grid=payload))
+        rec.finish()
+    sent: dict[str, list[float]] = defaultdict(list)
+    for m in read_recording(path, [TOPIC_MAP_TILES]):
+        for entity in m.message.entities:
+            sent[entity.id].append(m.log_time_ns / 1e9)
+    tiles = [k for k in sent if k.startswith(MAP_TILE_PREFIX)]
+    assert len(tiles) == 16
+    for k in [*tiles, "map-base"]:
+        times = [0.0, *sent[k], 60.0]
+        assert max(b - a for a, b in zip(times, times[1:])) <= 30.0 + 1.0, (k, sent[k])
+        assert len(sent[k]) <= 1 + 2 * 2 + 1, (k, sent[k])  # first, ~2 per period, rounding

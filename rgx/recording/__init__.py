@@ -7,6 +7,10 @@ go to every sink of the recorder's :class:`foxglove.Context`: an MCAP file
 (:func:`~rgx.recording.live.start_live_view`), or both at once. The live team, ``rgx view``
 and the benchmark feed the same recorder, so a recording looks the same whichever made it.
 
+The map's bytes grow with what changed, not with the map: a 200 x 200 m map at 0.1 m is
+20 MB as one grid, and about 1 kB per changed tile. In Foxglove's 3D panel, show
+``/map/tiles`` and ``/regions/tiles`` (and hide the keyframes) for the live picture.
+
 Every channel is in the frame ``map``; message timestamps and MCAP log times are the
 simulated time (seconds since the simulator started, as nanoseconds).
 
@@ -17,13 +21,20 @@ opened, then its messages, decoded when asked for; also one cut short by a kille
 =====================  =====================  ==============================================
 channel                schema                 what
 =====================  =====================  ==============================================
-``/map``               foxglove.Grid          the team's map: the merged map with every
-                                              robot's own map added; fields ``red``,
-                                              ``green``, ``blue``, ``alpha`` (its colours)
-                                              and ``occupancy`` (int8: -1, 0, 100)
-``/regions``           foxglove.Grid          each robot's current ROI (the regions it was
-                                              given) in the robot's colour; ``robot``
-                                              field: the robot's index + 1, 0 for none
+``/map/tiles``         foxglove.SceneUpdate   the team's map (the merged map with every
+                                              robot's own map added) as the 64 x 64-cell
+                                              tiles that changed, one entity per tile
+                                              (``map-tile-<row>-<col>``: a triangle list
+                                              per cell state), over ``map-base``
+``/regions/tiles``     foxglove.SceneUpdate   each robot's current ROI in the robot's
+                                              colour, as the tiles that changed
+``/map``               foxglove.Grid          keyframes of the whole map (the first, one
+                                              when a viewer subscribes, the last, and a
+                                              few between): fields ``red``, ``green``,
+                                              ``blue``, ``alpha`` (its colours) and
+                                              ``occupancy`` (int8: -1, 0, 100)
+``/regions``           foxglove.Grid          keyframes of the regions; ``robot`` field:
+                                              the robot's index + 1, 0 for none
 ``/subtasks``          foxglove.SceneUpdate   per robot: ROI outline and guide path
 ``/goals``             foxglove.SceneUpdate   per robot: navigation path and goal
 ``/robots/<r>/pose``   foxglove.PoseInFrame   the robot's pose

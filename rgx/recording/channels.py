@@ -9,20 +9,23 @@ import math
 import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
 from foxglove.messages import (
     Color,
     Grid,
+    KeyValuePair,
     LogLevel,
     PackedElementField,
     PackedElementFieldNumericType,
     Point3,
     Pose,
     Quaternion,
+    SceneEntity,
     Timestamp,
+    TriangleListPrimitive,
     Vector2,
     Vector3,
 )
@@ -43,7 +46,21 @@ FRAME: Final = "map"
 TOPIC_MAP: Final = "/map"
 
 
+TOPIC_MAP_TILES: Final = "/map/tiles"
+
+
 TOPIC_REGIONS: Final = "/regions"
+
+
+TOPIC_REGION_TILES: Final = "/regions/tiles"
+
+
+TILE_CELLS: Final = 64
+
+
+"""The side of a tile, in cells: 6.4 m at 0.1 m. Small enough that a robot's sensor
+changes a few tiles a second, large enough that a tile's rectangles and its own header
+stay a few kilobytes."""
 
 
 TOPIC_SUBTASKS: Final = "/subtasks"
@@ -245,3 +262,233 @@ class _RobotView:
     roi: BoolArray | None = None
     subtask: Subtask | None = None
     state: str = "-"
+
+
+# -- tiles ------------------------------------------------------------------------------------
+#
+# The map and the regions also travel as tiles: a scene entity per TILE_CELLS x TILE_CELLS
+# tile, id "<prefix><row>-<col>", drawn as rectangles of cells of the same value (one
+# triangle list per value), and sent only when the tile changed. Bytes then grow with what
+# changed, not with the map. An entity replaces the last one of its id, so the scene keeps
+# the whole picture; a viewer that joins late gets every tile once.
+
+MAP_TILE_PREFIX: Final = "map-tile-"
+
+
+REGION_TILE_PREFIX: Final = "region-tile-"
+
+
+MAP_BASE_ID: Final = "map-base"
+
+
+TILE_Z: Final = {MAP_TILE_PREFIX: 0.01, REGION_TILE_PREFIX: 0.02}
+
+
+"""Height of each kind of tile: the map's tiles over its keyframe grid (at 0), the regions
+over the map; the base (unknown everywhere) under them all."""
+
+
+def cell_states(grid: OccupancyGrid) -> npt.NDArray[np.uint8]:
+    """Each cell's state as a value for :func:`tile_entities`: 0 unknown, 1 free, 2
+    occupied (the rows of the map's colour table)."""
+    state = np.zeros(grid.shape, dtype=np.uint8)
+    state[grid.data == 0] = 1
+    state[grid.data == 100] = 2
+    return state
+
+
+MAP_COLOURS: Final = {
+    0: (*UNKNOWN_RGB, 1.0),
+    1: (*FREE_RGB, 1.0),
+    2: (*OCCUPIED_RGB, 1.0),
+}
+
+
+"""A map tile's colour per cell state (every state is drawn)."""
+
+
+def region_values(
+    shape: tuple[int, int], rois: dict[str, BoolArray], order: Sequence[str]
+) -> npt.NDArray[np.uint8]:
+    """Each cell's robot, as its index in ``order`` + 1 (0 for none), the later robot's
+    where ROIs overlap, like :func:`regions_grid_message`."""
+    values = np.zeros(shape, dtype=np.uint8)
+    for robot, mask in rois.items():
+        if mask.shape == shape:
+            values[mask] = min(list(order).index(robot) + 1 if robot in order else 255, 255)
+    return values
+
+
+def region_colours(order: Sequence[str]) -> dict[int, tuple[int, int, int, float]]:
+    """A region tile's colour per value: the robot's, half transparent (0 is not drawn)."""
+    return {i + 1: (*robot_colour(r, order), 110 / 255) for i, r in enumerate(order)}
+
+
+def changed_tiles(
+    new: npt.NDArray[np.uint8], old: npt.NDArray[np.uint8] | None, cells: int = TILE_CELLS
+) -> list[tuple[int, int]]:
+    """(row, column) of every tile where ``new`` differs from ``old`` (None: from all
+    zeros, the unknown map or no regions)."""
+    diff = new != 0 if old is None or old.shape != new.shape else new != old
+    rows, cols = diff.shape
+    pr, pc = -rows % cells, -cols % cells
+    padded = np.pad(diff, ((0, pr), (0, pc)))
+    blocks = padded.reshape(padded.shape[0] // cells, cells, padded.shape[1] // cells, cells)
+    return [(int(i), int(j)) for i, j in zip(*np.nonzero(blocks.any(axis=(1, 3))), strict=True)]
+
+
+def rectangles(block: npt.NDArray[np.uint8]) -> dict[int, list[tuple[int, int, int, int]]]:
+    """The cells of ``block`` as rectangles (row0, col0, row1, col1), ends excluded, per
+    value: runs along each row, a run continued by the same run on the next row."""
+    out: dict[int, list[tuple[int, int, int, int]]] = {}
+    open_: dict[tuple[int, int, int], int] = {}  # (col0, col1, value) -> row0
+    rows, cols = block.shape
+    for r in range(rows + 1):
+        runs: set[tuple[int, int, int]] = set()
+        if r < rows:
+            line = block[r]
+            starts = np.flatnonzero(np.diff(line.astype(np.int16), prepend=-1) != 0)
+            ends = np.append(starts[1:], cols)
+            runs = {(int(a), int(b), int(line[a])) for a, b in zip(starts, ends, strict=True)}
+        for key in [k for k in open_ if k not in runs]:
+            c0, c1, v = key
+            out.setdefault(v, []).append((open_.pop(key), c0, r, c1))
+        for key in runs:
+            open_.setdefault(key, r)
+    return out
+
+
+def tile_entities(
+    values: npt.NDArray[np.uint8],
+    grid: OccupancyGrid,
+    tiles: Sequence[tuple[int, int]],
+    colours: dict[int, tuple[int, int, int, float]],
+    prefix: str,
+    t_s: float,
+    cells: int = TILE_CELLS,
+) -> list[SceneEntity]:
+    """One scene entity per tile of ``values`` (rows, cols) on ``grid``: a triangle list
+    per value in ``colours`` (values without a colour are not drawn), posed at the tile's
+    corner, its rectangles in metres from there. The metadata carries the corner, the
+    tile's shape and the value of each triangle list, for readers
+    (:func:`tile_from_entity`)."""
+    res = grid.resolution
+    ox, oy, yaw = grid.origin
+    c, s = math.cos(yaw), math.sin(yaw)
+    z = TILE_Z.get(prefix, 0.0)
+    out = []
+    for ti, tj in tiles:
+        r0, c0 = ti * cells, tj * cells
+        block = values[r0 : r0 + cells, c0 : c0 + cells]
+        lx, ly = c0 * res, r0 * res
+        x, y = ox + c * lx - s * ly, oy + s * lx + c * ly
+        pose = Pose(position=Vector3(x=x, y=y, z=z), orientation=_yaw_quaternion(yaw))
+        triangles = []
+        drawn = []
+        for v, rects in sorted(rectangles(block).items()):
+            if v not in colours:
+                continue
+            box = np.asarray(rects, dtype=np.float64) * res  # y0, x0, y1, x1
+            corners = np.stack(
+                (box[:, [1, 0]], box[:, [3, 0]], box[:, [3, 2]], box[:, [1, 2]]), axis=1
+            ).reshape(-1, 2)
+            base = np.arange(len(rects), dtype=np.int64)[:, None] * 4
+            tri = (base + np.array([0, 1, 2, 0, 2, 3])).reshape(-1)
+            triangles.append(
+                TriangleListPrimitive(
+                    pose=pose,
+                    points=[Point3(x=float(px), y=float(py), z=0.0) for px, py in corners],
+                    color=_colour(colours[v][:3], colours[v][3]),
+                    indices=tri.tolist(),
+                )
+            )
+            drawn.append(str(v))
+        out.append(
+            SceneEntity(
+                timestamp=_stamp(t_s),
+                frame_id=FRAME,
+                id=f"{prefix}{ti}-{tj}",
+                triangles=triangles,
+                metadata=[
+                    KeyValuePair(key="corner", value=f"{x!r},{y!r},{yaw!r}"),
+                    KeyValuePair(key="shape", value=f"{block.shape[0]},{block.shape[1]}"),
+                    KeyValuePair(key="values", value=",".join(drawn)),
+                ],
+            )
+        )
+    return out
+
+
+def map_base_entity(grid: OccupancyGrid, t_s: float) -> SceneEntity:
+    """The whole map as one unknown rectangle under the tiles, for the tiles not yet sent."""
+    rows, cols = grid.shape
+    w, h = cols * grid.resolution, rows * grid.resolution
+    ox, oy, yaw = grid.origin
+    pose = Pose(position=Vector3(x=ox, y=oy, z=-0.01), orientation=_yaw_quaternion(yaw))
+    return SceneEntity(
+        timestamp=_stamp(t_s),
+        frame_id=FRAME,
+        id=MAP_BASE_ID,
+        triangles=[
+            TriangleListPrimitive(
+                pose=pose,
+                points=[Point3(x=x, y=y, z=0.0) for x, y in [(0, 0), (w, 0), (w, h), (0, h)]],
+                color=_colour(UNKNOWN_RGB),
+                indices=[0, 1, 2, 0, 2, 3],
+            )
+        ],
+    )
+
+
+@dataclass(frozen=True)
+class DecodedTile:
+    """A tile entity read back: its corner in the world and its values (rows, cols), -1
+    where no triangle lies (a value that is not drawn)."""
+
+    x: float
+    y: float
+    yaw: float
+    values: npt.NDArray[np.int16]
+
+    def first_cell(self, origin: tuple[float, float, float], resolution: float) -> tuple[int, int]:
+        """(row, column) of the tile's first cell in the grid with ``origin`` and
+        ``resolution`` (the tile's corner, rounded to the nearest cell corner)."""
+        ox, oy, yaw = origin
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dy = self.x - ox, self.y - oy
+        return round((-s * dx + c * dy) / resolution), round((c * dx + s * dy) / resolution)
+
+    def paste(self, into: npt.NDArray[Any], at: tuple[int, int], fill: int = -1) -> None:
+        """Write the tile's values into ``into`` (rows, cols) from cell ``at``, cropped to
+        it; its undrawn cells (-1) take ``fill``."""
+        r0, c0 = at
+        rows, cols = into.shape[:2]
+        h, w = self.values.shape
+        a0, b0 = max(0, r0), max(0, c0)
+        a1, b1 = min(rows, r0 + h), min(cols, c0 + w)
+        if a0 < a1 and b0 < b1:
+            part = self.values[a0 - r0 : a1 - r0, b0 - c0 : b1 - c0]
+            into[a0:a1, b0:b1] = np.where(part < 0, fill, part)
+
+
+def tile_from_entity(entity: SceneEntity, resolution: float) -> DecodedTile | None:
+    """A tile of :func:`tile_entities` back from its entity; None for another entity or
+    one whose metadata does not describe a tile."""
+    meta = {kv.key: kv.value for kv in entity.metadata}
+    try:
+        x, y, yaw = (float(v) for v in meta["corner"].split(","))
+        rows, cols = (int(v) for v in meta["shape"].split(","))
+        values = [int(v) for v in meta["values"].split(",") if v]
+    except (KeyError, ValueError):
+        return None
+    if not (0 < rows <= 4096 and 0 < cols <= 4096) or len(values) != len(entity.triangles):
+        return None
+    out = np.full((rows, cols), -1, dtype=np.int16)
+    for v, prim in zip(values, entity.triangles, strict=True):
+        pts = np.array([(p.x, p.y) for p in prim.points], dtype=np.float64)
+        if len(pts) % 4:
+            return None
+        cell = np.rint(pts.reshape(-1, 4, 2) / resolution).astype(np.int64)
+        for (x0, y0), _, (x1, y1), _ in cell:
+            out[max(0, y0) : max(0, y1), max(0, x0) : max(0, x1)] = v
+    return DecodedTile(x, y, yaw, out)

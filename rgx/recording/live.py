@@ -12,9 +12,10 @@ from collections.abc import Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import foxglove
+from foxglove.mcap import MCAPWriteOptions
 from foxglove.websocket import ServerListener, WebSocketServer
 
 from rgx.algo.grid import BoolArray
@@ -25,6 +26,10 @@ from rgx.protocol import (
 )
 from rgx.recording.channels import (
     METADATA_NAME,
+    TOPIC_MAP,
+    TOPIC_MAP_TILES,
+    TOPIC_REGION_TILES,
+    TOPIC_REGIONS,
 )
 from rgx.recording.recorder import (
     Recorder,
@@ -33,6 +38,17 @@ from rgx.transport.bus import Bus
 from rgx.transport.maplink import MapLink
 
 log = logging.getLogger("rgx.record")
+
+
+CHUNK_BYTES: Final = 256 * 1024
+
+
+"""Uncompressed size of an MCAP chunk. A writer that is killed loses the chunk it has not
+closed; with the map as tiles, a chunk of the SDK's default size (1 MiB) can hold minutes
+of a small team's run, this one some tens of seconds."""
+
+
+_WRITE_OPTIONS: Final = MCAPWriteOptions(chunk_size=CHUNK_BYTES)
 
 
 @contextmanager
@@ -49,12 +65,21 @@ def open_recording(
     if not target.parent.is_dir():
         raise FileNotFoundError(f"folder {target.parent} of the recording does not exist")
     part = target.with_name(f".{target.name}.partial")
-    writer = foxglove.open_mcap(part, allow_overwrite=True, context=context)
+    writer = foxglove.open_mcap(
+        part, allow_overwrite=True, context=context, writer_options=_WRITE_OPTIONS
+    )
     try:
         yield writer
     finally:
         writer.close()
         part.replace(target)
+
+
+KEYFRAME_TOPICS: Final = frozenset({TOPIC_MAP, TOPIC_REGIONS})
+
+
+"""The whole-grid channels, which recordings keep (for seeking and the exporters) and the
+live view leaves out: on a 200 x 200 m map one such grid is 20 MB."""
 
 
 @dataclass
@@ -75,7 +100,8 @@ class LiveView:
     def banner(self) -> str:
         return (
             f"live view: open Foxglove (app.foxglove.dev or the desktop app), "
-            f"'Open connection', Foxglove WebSocket, {self.url}"
+            f"'Open connection', Foxglove WebSocket, {self.url}; in a 3D panel, show "
+            f"{TOPIC_MAP_TILES} and {TOPIC_REGION_TILES}"
         )
 
     def stop(self) -> None:
@@ -99,8 +125,10 @@ def start_live_view(
     recorder: Recorder | None = None,
 ) -> LiveView:
     """Serve ``context``'s channels over the Foxglove WebSocket protocol (port 0: any free
-    port); with ``recorder``, a viewer that subscribes gets the current map, regions,
-    subtasks and goals at once. OSError with the address if it cannot listen."""
+    port), all but the whole-grid keyframes (:data:`KEYFRAME_TOPICS`): a viewer has the
+    tiles, which carry only what changed. With ``recorder``, a viewer that subscribes gets
+    the current map and regions (every tile), subtasks and goals at once. OSError with the
+    address if it cannot listen."""
     try:
         server = foxglove.start_server(
             name="rgx",
@@ -109,6 +137,7 @@ def start_live_view(
             context=context,
             session_id=str(time.time_ns()),
             server_listener=_Rejoin(recorder) if recorder is not None else None,
+            channel_filter=lambda channel: channel.topic not in KEYFRAME_TOPICS,
         )
     except Exception as exc:  # the SDK raises its own error types for bind failures
         raise OSError(f"cannot serve the live view on {host}:{port}: {exc}") from exc

@@ -14,6 +14,7 @@ from typing import Any, Final
 
 import foxglove
 import numpy as np
+import numpy.typing as npt
 from foxglove.channels import (
     GridChannel,
     LogChannel,
@@ -31,6 +32,8 @@ from foxglove.messages import (
     PoseInFrame,
     PosesInFrame,
     SceneEntity,
+    SceneEntityDeletion,
+    SceneEntityDeletionType,
     SceneUpdate,
     SpherePrimitive,
     TextPrimitive,
@@ -55,9 +58,15 @@ from rgx.recording.channels import (
     _LOG_LEVELS,
     _STATS_SCHEMA,
     FRAME,
+    MAP_BASE_ID,
+    MAP_COLOURS,
+    MAP_TILE_PREFIX,
+    REGION_TILE_PREFIX,
     TOPIC_GOALS,
     TOPIC_LOG,
     TOPIC_MAP,
+    TOPIC_MAP_TILES,
+    TOPIC_REGION_TILES,
     TOPIC_REGIONS,
     TOPIC_STATS,
     TOPIC_SUBTASKS,
@@ -66,13 +75,19 @@ from rgx.recording.channels import (
     _RobotView,
     _stamp,
     _yaw_quaternion,
+    cell_states,
+    changed_tiles,
+    map_base_entity,
     map_grid_message,
     ns,
     outline_segments,
     path_topic,
     pose_topic,
+    region_colours,
+    region_values,
     regions_grid_message,
     robot_colour,
+    tile_entities,
 )
 from rgx.transport.bus import Sample
 
@@ -94,10 +109,16 @@ class Recorder:
     Feed it with :meth:`feed` (a decoded message and its key), :meth:`feed_sample` (bytes
     off the bus: invalid ones are counted and dropped) and :meth:`event` (a line for the
     log). The map is logged at most every ``map_period_s`` simulated seconds and poses at
-    most every ``pose_period_s`` per robot. A trajectory (the whole path so far, in one
-    message) is logged every ``path_period_s``, or every ``path_s_per_pose`` per pose in it
-    when that is longer, so that a trajectory costs a constant number of bytes per second
-    of the run, not more and more; :meth:`finish` logs what is still pending.
+    most every ``pose_period_s`` per robot. The map and the regions go out as the tiles
+    that changed (``/map/tiles``, ``/regions/tiles``), so that their bytes grow with what
+    changed, not with the map; the whole grids (``/map``, ``/regions``) go out as
+    keyframes, for seeking and for the exporters: the first, one when a viewer subscribes,
+    the last, and in between no more bytes than ``keyframe_bytes_per_s`` per simulated
+    second (a 50 x 30 m map at 0.1 m every 75 s, a 200 x 200 m one every 2000 s).
+    A trajectory (the whole path so far, in one message) is logged every
+    ``path_period_s``, or every ``path_s_per_pose`` per pose in it when that is longer, so
+    that a trajectory costs a constant number of bytes per second of the
+    run. :meth:`finish` logs what is still pending.
     ``observable`` (cells a robot could see, from :func:`rgx.algo.bounds.observable_mask`)
     makes ``/stats`` carry the explored share.
     """
@@ -113,6 +134,8 @@ class Recorder:
         path_s_per_pose: float = 0.02,
         pose_period_s: float = 0.1,
         path_spacing_m: float = 0.5,
+        keyframe_bytes_per_s: float = 10_000.0,
+        tile_refresh_s: float = 60.0,
     ) -> None:
         self.context = context
         self.order: list[str] = list(robots)
@@ -122,6 +145,10 @@ class Recorder:
         self.path_s_per_pose = path_s_per_pose
         self.pose_period_s = pose_period_s
         self.path_spacing_m = path_spacing_m
+        self.keyframe_bytes_per_s = keyframe_bytes_per_s
+        self.tile_refresh_s = max(tile_refresh_s, 1e-9)
+        self._tiles_t: dict[str, float] = {}
+        """When each tile channel was last logged."""
         self.robots: dict[str, _RobotView] = {}
         self.global_map: OccupancyGrid | None = None
         self.t = 0.0
@@ -130,8 +157,20 @@ class Recorder:
         self._next_map_t = 0.0
         self.drops = DropCounter(log)
         self.stats = RecordingStats()
-        self._scene: dict[str, dict[str, SceneEntity]] = {TOPIC_SUBTASKS: {}, TOPIC_GOALS: {}}
-        """The latest entity of each robot on the scene channels (for viewers joining)."""
+        self._scene: dict[str, dict[str, SceneEntity]] = {
+            TOPIC_SUBTASKS: {},
+            TOPIC_GOALS: {},
+            TOPIC_MAP_TILES: {},
+            TOPIC_REGION_TILES: {},
+        }
+        """The latest entity of each id on the scene channels (for viewers joining): per
+        robot for subtasks and goals, per tile for the tiles."""
+        self._values: dict[str, npt.NDArray[np.uint8] | None] = {
+            TOPIC_MAP_TILES: None,
+            TOPIC_REGION_TILES: None,
+        }
+        """What the tiles sent so far show: cell states, robot per cell."""
+        self._next_keyframe_t = {TOPIC_MAP: -math.inf, TOPIC_REGIONS: -math.inf}
         self._resend: set[str] = set()
         self._resend_lock = threading.Lock()
         self._pose_channels: dict[str, PoseInFrameChannel] = {}
@@ -139,6 +178,8 @@ class Recorder:
         ctx = context
         self._map = GridChannel(TOPIC_MAP, context=ctx)
         self._regions = GridChannel(TOPIC_REGIONS, context=ctx)
+        self._map_tiles = SceneUpdateChannel(TOPIC_MAP_TILES, context=ctx)
+        self._region_tiles = SceneUpdateChannel(TOPIC_REGION_TILES, context=ctx)
         self._subtasks = SceneUpdateChannel(TOPIC_SUBTASKS, context=ctx)
         self._goals = SceneUpdateChannel(TOPIC_GOALS, context=ctx)
         self._log = LogChannel(TOPIC_LOG, context=ctx)
@@ -203,16 +244,23 @@ class Recorder:
     def _resend_due(self) -> None:
         with self._resend_lock:
             topics, self._resend = self._resend, set()
+        channels = {
+            TOPIC_SUBTASKS: self._subtasks,
+            TOPIC_GOALS: self._goals,
+            TOPIC_MAP_TILES: self._map_tiles,
+            TOPIC_REGION_TILES: self._region_tiles,
+        }
         for topic in topics:
             if topic == TOPIC_MAP:
                 self._map_dirty = True
                 self._next_map_t = self.t
+                self._next_keyframe_t[TOPIC_MAP] = -math.inf
             elif topic == TOPIC_REGIONS:
                 self._regions_dirty = any(v.roi is not None for v in self.robots.values())
+                self._next_keyframe_t[TOPIC_REGIONS] = -math.inf
             elif self._scene.get(topic):
-                channel = self._subtasks if topic == TOPIC_SUBTASKS else self._goals
                 update = SceneUpdate(entities=list(self._scene[topic].values()))
-                self._emit(channel, topic, update, self.t)
+                self._emit(channels[topic], topic, update, self.t)
 
     def advance(self, t: float) -> None:
         """Simulated time has reached ``t``: log the map and paths if they are due."""
@@ -226,10 +274,12 @@ class Recorder:
         self._log_paths()
 
     def finish(self) -> RecordingStats:
-        """Log everything still pending (the last map, the whole trajectories)."""
-        if self._map_dirty:
+        """Log everything still pending (the last map, the whole trajectories) and the last
+        keyframes."""
+        self._next_keyframe_t = dict.fromkeys(self._next_keyframe_t, -math.inf)
+        if self._map_dirty or self._values[TOPIC_MAP_TILES] is not None:
             self._log_map()
-        if self._regions_dirty:
+        if self._regions_dirty or self._values[TOPIC_REGION_TILES] is not None:
             self._log_regions()
         self._log_paths(force=True)
         return self.stats
@@ -398,7 +448,9 @@ class Recorder:
         grid = self.team_map()
         if grid is None:
             return
-        self._emit(self._map, TOPIC_MAP, map_grid_message(grid, self.t), self.t)
+        self._log_tiles(TOPIC_MAP_TILES, grid, cell_states(grid))
+        if self._keyframe_due(TOPIC_MAP, grid):
+            self._emit(self._map, TOPIC_MAP, map_grid_message(grid, self.t), self.t)
         known = ~grid.unknown
         share = None
         if self.observable is not None and self.observable.shape == grid.shape:
@@ -419,8 +471,60 @@ class Recorder:
         if grid is None:
             return
         rois = {r: v.roi for r, v in self.robots.items() if v.roi is not None}
-        msg = regions_grid_message(grid, rois, self.order, self.t)
-        self._emit(self._regions, TOPIC_REGIONS, msg, self.t)
+        self._log_tiles(TOPIC_REGION_TILES, grid, region_values(grid.shape, rois, self.order))
+        if self._keyframe_due(TOPIC_REGIONS, grid):
+            msg = regions_grid_message(grid, rois, self.order, self.t)
+            self._emit(self._regions, TOPIC_REGIONS, msg, self.t)
+
+    def _keyframe_due(self, topic: str, grid: OccupancyGrid) -> bool:
+        """Whether the whole grid goes out now; if so, when the next one may."""
+        if self.t < self._next_keyframe_t[topic]:
+            return False
+        whole = grid.data.size * 5  # bytes per cell of the map's and the regions' grids
+        wait = max(self.map_period_s, whole / max(self.keyframe_bytes_per_s, 1e-9))
+        self._next_keyframe_t[topic] = self.t + wait
+        return True
+
+    def _log_tiles(self, topic: str, grid: OccupancyGrid, values: npt.NDArray[np.uint8]) -> None:
+        """Log the tiles of ``values`` that differ from what the tiles sent so far show,
+        and again the tiles sent longest ago, so that each is sent at least once every
+        ``tile_refresh_s``: a viewer that lost an update (the live view drops the oldest
+        messages of a client that cannot keep up) shows the whole map again within that."""
+        old = self._values[topic]
+        kept = self._scene[topic]  # in the order they were last sent
+        deletions = []
+        entities = []
+        if old is None or old.shape != values.shape:
+            if old is not None:  # another geometry: the old tiles go
+                deletions.append(SceneEntityDeletion(type=SceneEntityDeletionType.All))
+                kept.clear()
+            old = None
+            if topic == TOPIC_MAP_TILES:
+                kept[MAP_BASE_ID] = map_base_entity(grid, self.t)
+                entities.append(kept[MAP_BASE_ID])
+        elapsed = self.t - self._tiles_t.get(topic, self.t)
+        self._tiles_t[topic] = self.t
+        due = math.ceil(len(kept) * elapsed / self.tile_refresh_s) if kept else 0
+        for key in list(kept)[:due]:
+            entities.append(kept.pop(key))
+            kept[key] = entities[-1]
+        tiles = changed_tiles(values, old)
+        self._values[topic] = values
+        if topic == TOPIC_MAP_TILES:
+            prefix, colours, channel = MAP_TILE_PREFIX, MAP_COLOURS, self._map_tiles
+        else:
+            prefix, colours = REGION_TILE_PREFIX, region_colours(self.order)
+            channel = self._region_tiles
+        for (ti, tj), entity in zip(
+            tiles, tile_entities(values, grid, tiles, colours, prefix, self.t), strict=True
+        ):
+            key = f"{prefix}{ti}-{tj}"
+            kept.pop(key, None)
+            kept[key] = entity
+            entities.append(entity)
+        if entities or deletions:
+            update = SceneUpdate(deletions=deletions, entities=entities)
+            self._emit(channel, topic, update, self.t)
 
     def _log_paths(self, force: bool = False) -> None:
         for robot, view in self.robots.items():

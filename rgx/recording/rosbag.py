@@ -14,11 +14,13 @@ recording channel         ROS 2 topic                 ROS 2 type
 ``/robots/<r>/path``      ``/<r>/path``               ``nav_msgs/msg/Path``
 ========================  ==========================  ==========================================
 
-The other channels (regions, subtasks, goals, log, stats) have no standard ROS message and
-are left out. Every message keeps the recording's frame (``map``); header stamps are the
-messages' own timestamps and bag times the MCAP log times, both the simulated time (seconds
-since the simulator started), so play the bag with ``ros2 bag play --clock`` and
-``use_sim_time``.
+``/map`` carries the recording's keyframes of the whole map (the first, the last, and a
+few between, see :mod:`rgx.recording`), not its tiles: the last map, which is what Nav2
+tools want, is always there. The other channels (regions, tiles, subtasks, goals, log,
+stats) have no standard ROS message and are left out. Every message keeps the recording's
+frame (``map``); header stamps are the messages' own timestamps and bag times the MCAP
+log times, both the simulated time (seconds since the simulator started), so play the bag
+with ``ros2 bag play --clock`` and ``use_sim_time``.
 
 The bag is a rosbag2 folder (``metadata.yaml`` and one ``.mcap`` file, CDR-serialized,
 its chunks zstd-compressed by MCAP itself) written by the ``rosbags`` package, metadata

@@ -36,12 +36,17 @@ from PIL import Image, ImageDraw
 
 from rgx.fileio import atomic_file
 from rgx.recording.channels import (
+    MAP_TILE_PREFIX,
+    REGION_TILE_PREFIX,
     TOPIC_MAP,
+    TOPIC_MAP_TILES,
+    TOPIC_REGION_TILES,
     TOPIC_REGIONS,
     TOPIC_STATS,
     TOPIC_SUBTASKS,
     pose_topic,
     robot_colour,
+    tile_from_entity,
 )
 from rgx.recording.encode import ffmpeg_exe, write_gif, write_mp4
 from rgx.recording.reader import RecordedMessage, RecordingError, RecordingReader, topic_robot
@@ -249,6 +254,12 @@ def _shade(rgb: Sequence[int], f: float) -> Rgb:
     return (round(rgb[0] * f), round(rgb[1] * f), round(rgb[2] * f))
 
 
+_STATE_RGB: Final = np.array([UNKNOWN_RGB, FREE_RGB, OCCUPIED_RGB], np.uint8)
+
+
+"""A map tile's colour per cell state (:func:`rgx.recording.channels.cell_states`)."""
+
+
 _MAP_LUT: Final = np.zeros((256, 3), np.uint8)
 """Occupancy (int8 read as uint8) to colour, for a map without colour fields."""
 _MAP_LUT[:] = UNKNOWN_RGB
@@ -277,6 +288,8 @@ class _Scene:
         self.robots = {r: _Robot(r, robot_colour(r, reader.robots)) for r in reader.robots}
         self.map_msg: RecordedMessage | None = None
         self.regions_msg: RecordedMessage | None = None
+        self.tiles: dict[str, list[Any]] = {TOPIC_MAP_TILES: [], TOPIC_REGION_TILES: []}
+        """Tile entities since the last picture (the map and regions between keyframes)."""
         self.dirty = False
         self.stats: dict[str, Any] = {}
         self.canvas: _Geometry | None = None
@@ -298,9 +311,17 @@ class _Scene:
         topic = msg.topic
         if topic == TOPIC_MAP:
             self.map_msg = msg
+            self.tiles[TOPIC_MAP_TILES].clear()  # the keyframe holds them
             self.dirty = True
         elif topic == TOPIC_REGIONS:
             self.regions_msg = msg
+            self.tiles[TOPIC_REGION_TILES].clear()
+            self.dirty = True
+        elif topic in self.tiles:
+            update = msg.message
+            if any(int(d.type) == _DELETE_ALL for d in update.deletions):
+                self.tiles[topic].clear()
+            self.tiles[topic].extend(update.entities)
             self.dirty = True
         elif topic == TOPIC_STATS:
             try:
@@ -361,6 +382,7 @@ class _Scene:
             geom, fields = _grid(self.regions_msg, self.reader.path)
             self.regions_msg = None
             self._set_regions(geom, fields)
+        self._paste_tiles()
         if self.map_rgb is None:
             return
         cells = self.map_rgb
@@ -398,6 +420,53 @@ class _Scene:
         self.map_rgb = np.ascontiguousarray(placed[..., :3])
         self.walls = None if occ is None else placed[..., 3].view(np.int8) > 50
 
+    def _paste_tiles(self) -> None:
+        """Draw the tiles that came since the last picture over the map and the regions."""
+        canvas = self.canvas
+        if canvas is None or canvas.res_x != canvas.res_y:
+            return
+        origin = (canvas.x, canvas.y, canvas.yaw)
+        for topic, prefix in (
+            (TOPIC_MAP_TILES, MAP_TILE_PREFIX),
+            (TOPIC_REGION_TILES, REGION_TILE_PREFIX),
+        ):
+            entities, self.tiles[topic] = self.tiles[topic], []
+            if topic == TOPIC_MAP_TILES and self.map_rgb is None:
+                continue
+            values = None
+            for entity in entities:
+                if not str(entity.id).startswith(prefix):
+                    continue
+                tile = tile_from_entity(entity, canvas.res_x)
+                if tile is None or abs(tile.yaw - canvas.yaw) > 1e-6:
+                    self._warn(topic, f"{self.reader.path}: skipped a {topic} tile it cannot place")
+                    continue
+                if values is None:
+                    values = np.full((canvas.rows, canvas.cols), -2, np.int16)
+                tile.paste(values, tile.first_cell(origin, canvas.res_x), fill=0)
+            if values is None:
+                continue
+            if topic == TOPIC_MAP_TILES:
+                assert self.map_rgb is not None
+                new = values >= 0
+                states = np.clip(values, 0, 2)
+                self.map_rgb[new] = _STATE_RGB[states[new]]
+                walls = self.walls if self.walls is not None else np.zeros(values.shape, bool)
+                walls[new] = states[new] == 2
+                self.walls = walls
+            else:
+                regions = self.regions
+                if regions is None:
+                    regions = np.zeros((canvas.rows, canvas.cols, 5), np.uint8)
+                new = values >= 0
+                label = np.clip(values, 0, 255).astype(np.uint8)
+                table = np.zeros((256, 5), np.uint8)
+                for i, robot in enumerate(self.reader.robots):
+                    if i + 1 < 256:
+                        table[i + 1] = (*robot_colour(robot, self.reader.robots), 110, i + 1)
+                regions[new] = table[label[new]]
+                self._set_region_cells(regions)
+
     def _set_regions(self, geom: _Geometry, fields: dict[str, U8]) -> None:
         if self.canvas is None or not all(k in fields for k in ("red", "green", "blue")):
             return
@@ -408,6 +477,10 @@ class _Scene:
         if placed is None:
             self._warn("regions", f"{self.reader.path}: skipped {TOPIC_REGIONS} of another grid")
             return
+        self._set_region_cells(np.array(placed))
+
+    def _set_region_cells(self, placed: U8) -> None:
+        """The regions (rows, cols, 5: red, green, blue, alpha, label) on the canvas."""
         self.regions = placed
         capped = np.minimum(placed[..., 3:4], REGION_ALPHA_MAX).astype(np.uint16)
         self.region_alpha = capped
@@ -606,7 +679,14 @@ class _Frames:
     def __iter__(self) -> Iterator[Image.Image]:
         times: list[int] | None = None
         i = 0
-        shown = [TOPIC_MAP, TOPIC_REGIONS, TOPIC_STATS, TOPIC_SUBTASKS]
+        shown = [
+            TOPIC_MAP,
+            TOPIC_REGIONS,
+            TOPIC_MAP_TILES,
+            TOPIC_REGION_TILES,
+            TOPIC_STATS,
+            TOPIC_SUBTASKS,
+        ]
         for msg in self.reader.messages(shown + [pose_topic(r) for r in self.reader.robots]):
             t = msg.log_time_ns
             if times is not None:
