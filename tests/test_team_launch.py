@@ -47,3 +47,38 @@ def test_rgx_sim_takes_the_given_poses_and_refuses_bad_ones(tmp_path) -> None:
     assert r.exit_code == 2 and "not on a free cell" in r.stderr
     r = CliRunner().invoke(app, ["sim", "--map", "campus", "--start=1.55,1.55", "--start=1.6,1.55"])
     assert r.exit_code == 2 and "overlap" in r.stderr
+
+
+def test_a_process_groups_cpu_counts_what_its_children_spend() -> None:
+    """A node's CPU is its process group's: the node and the worker it starts."""
+    import subprocess
+    import sys
+
+    from rgx.team.launch import process_group_cpu
+
+    worker = "import time\nwhile time.process_time() < 0.4: pass\nprint(flush=True)\ntime.sleep(60)"
+    node = (
+        "import subprocess, sys\n"
+        f"w = subprocess.Popen([sys.executable, '-c', {worker!r}], stdout=subprocess.PIPE)\n"
+        "w.stdout.readline()\n"
+        "print(w.pid, flush=True)\n"
+        "w.wait()\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", node], stdout=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        assert proc.stdout is not None
+        child = int(proc.stdout.readline())
+        seen = process_group_cpu({proc.pid})
+        assert set(seen) == {proc.pid, child}
+        assert all(group == proc.pid for group, _ in seen.values())
+        assert seen[child][1] >= 0.3, seen  # the worker's own CPU, counted with the node
+        assert process_group_cpu({2**22 + 7}) == {}  # no such group
+    finally:
+        import os
+        import signal
+
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        proc.stdout.close()

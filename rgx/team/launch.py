@@ -16,6 +16,35 @@ from pathlib import Path
 log = logging.getLogger("rgx.team")
 
 
+def process_group_cpu(groups: set[int]) -> dict[int, tuple[int, float]]:
+    """(process group, CPU seconds: user + system) of every live process whose group is
+    one of ``groups``, by pid, read from /proc; {} where there is no /proc. A node is
+    started in a session of its own, so its group holds it and what it started (its plan
+    worker)."""
+    ticks = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    out: dict[int, tuple[int, float]] = {}
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return out
+    for entry in entries:
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat", "rb") as f:
+                stat = f.read()
+        except OSError:  # gone meanwhile
+            continue
+        fields = stat[stat.rfind(b")") + 2 :].split()
+        try:
+            group, utime, stime = int(fields[2]), int(fields[11]), int(fields[12])
+        except (IndexError, ValueError):
+            continue
+        if group in groups:
+            out[int(entry)] = (group, (utime + stime) / ticks)
+    return out
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))

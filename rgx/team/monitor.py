@@ -45,6 +45,8 @@ class RobotTrack:
     state_since: float | None = None
     state_time_s: dict[str, float] = field(default_factory=lambda: defaultdict(float))
     """Simulated seconds spent in each client state (from progress reports)."""
+    first_motion_real_s: float | None = None
+    """Real seconds from the team's start until the robot first moved."""
 
 
 @dataclass
@@ -124,8 +126,10 @@ class Monitor:
         ):
             tr.trajectory.append((msg.t, msg.x, msg.y))
         tr.odometry_m = msg.odometry_m
-        if msg.odometry_m > 0 and self.first_motion_real_s is None:
-            self.first_motion_real_s = time.monotonic() - self.started_real
+        if msg.odometry_m > 0 and tr.first_motion_real_s is None:
+            tr.first_motion_real_s = time.monotonic() - self.started_real
+            if self.first_motion_real_s is None:
+                self.first_motion_real_s = tr.first_motion_real_s
 
     def _progress(self, msg: Progress | None) -> None:
         if msg is None or msg.robot not in self.tracks:
@@ -248,6 +252,7 @@ class Monitor:
             "center_plan_ms": _summary(self.center_plan_ms),
             "client_plan_ms": _summary([v for tr in self.tracks.values() for v in tr.plan_ms]),
             "first_motion_after_s": self.first_motion_real_s,
+            "first_motion_by_robot_s": {r: tr.first_motion_real_s for r, tr in self.tracks.items()},
             "time_to_coverage_s": {
                 f"{share:.2f}": self.time_to_share(share) for share in COVERAGE_MARKS
             },

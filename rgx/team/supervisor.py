@@ -43,6 +43,7 @@ from rgx.team.display import (
 from rgx.team.launch import (
     Child,
     free_port,
+    process_group_cpu,
     spawn,
     stop_children,
 )
@@ -182,6 +183,8 @@ class _Team:
         self.args: dict[str, list[str]] = {}
         self.retired: list[Child] = []
         """Processes killed on purpose (faults), kept for their exit codes."""
+        self._node_cpu: dict[tuple[str, int], float] = {}
+        """The latest CPU seconds seen of each (node, process) (see :meth:`_sample_cpu`)."""
         self.interrupted = asyncio.Event()
         self.bus: ZenohBus | None = None
         self.maps: MapLink | None = None
@@ -276,6 +279,7 @@ class _Team:
                 self._task(self._read_liveliness(live, needed), "liveliness")
                 self._task(self._pump(everything, display), "samples")
                 self._task(self._checkpoints(), "checkpoints")
+                self._task(self._sample_cpu(), "cpu")
                 self._task(self._end_after(deadline - time.monotonic()), "limit")
                 self._task(self._end_on_interrupt(), "interrupt")
                 outcome = await self._outcome
@@ -313,6 +317,26 @@ class _Team:
     async def _end_on_interrupt(self) -> None:
         await self.interrupted.wait()
         self._end("interrupted")
+
+    async def _sample_cpu(self, period_s: float = 2.0) -> None:
+        """Each node's CPU time, with whatever it started (its plan worker): its process
+        group's, sampled every ``period_s`` (what a process spent after its last sample
+        is not counted)."""
+        while True:
+            self._note_cpu()
+            await asyncio.sleep(period_s)
+
+    def _note_cpu(self) -> None:
+        nodes = {c.proc.pid: c.name for c in self.children + self.retired}
+        for pid, (group, cpu) in process_group_cpu(set(nodes)).items():
+            self._node_cpu[(nodes[group], pid)] = cpu
+
+    def node_cpu_s(self) -> dict[str, float]:
+        """CPU seconds of each node so far (see :meth:`_sample_cpu`)."""
+        out: dict[str, float] = {}
+        for (name, _), cpu in self._node_cpu.items():
+            out[name] = out.get(name, 0.0) + cpu
+        return {k: round(v, 2) for k, v in sorted(out.items())}
 
     async def _checkpoints(self) -> None:
         while True:
@@ -506,9 +530,12 @@ class _Team:
         metrics = self.monitor.metrics()
         metrics["wall_time_s"] = time.monotonic() - self.started
         now = _cpu_times()
+        if outcome != "running":
+            self._note_cpu()
         metrics["cpu_s"] = {
             "team": round(now[0] - self._cpu0[0], 3),
             "nodes": round(now[1] - self._cpu0[1], 3),
+            "by_node": self.node_cpu_s(),
         }
         metrics.update(
             {

@@ -64,6 +64,12 @@ def test_a_two_robot_team_explores_the_empty_map(tmp_path):
     assert m["exploration_time_s"] < 900
     assert all(code == 0 for code in m["exit_codes"].values()), m["exit_codes"]
     assert set(m["distance_m"]) == {"r1", "r2"} and min(m["distance_m"].values()) > 5
+    # Every robot moved, and each node's CPU (with its plan worker) is reported.
+    assert all(v is not None and v > 0 for v in m["first_motion_by_robot_s"].values())
+    assert set(m["first_motion_by_robot_s"]) == {"r1", "r2"}
+    by_node = m["cpu_s"]["by_node"]
+    assert {"router", "sim", "center", "client-r1", "client-r2"} <= set(by_node), by_node
+    assert all(v > 0 for k, v in by_node.items() if k != "router"), by_node
     for name in ("map.yaml", "map.pgm", "final.png", "trajectories.json", "logs/center.log"):
         assert (out / name).is_file(), name
     assert no_rgx_processes_left(str(out))
