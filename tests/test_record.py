@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import itertools
 import json
 import os
 import socket
@@ -680,5 +681,5 @@ def test_every_tile_is_sent_again_within_the_refresh_period(tmp_path: Path) -> N
     assert len(tiles) == 16
     for k in [*tiles, "map-base"]:
         times = [0.0, *sent[k], 60.0]
-        assert max(b - a for a, b in zip(times, times[1:])) <= 30.0 + 1.0, (k, sent[k])
+        assert max(b - a for a, b in itertools.pairwise(times)) <= 30.0 + 1.0, (k, sent[k])
         assert len(sent[k]) <= 1 + 2 * 2 + 1, (k, sent[k])  # first, ~2 per period, rounding

@@ -155,11 +155,14 @@ def partially_explored(
     order = np.argsort(dist[cand[:, 0], cand[:, 1]], kind="stable")
     points = np.vstack([starts, truth.cell_to_world(cand[order])])
     known = np.full(truth.shape, UNKNOWN, dtype=np.int8)
+    counted = reachable & (truth.data == 0)  # a free reachable cell counts once it is seen
     seen_free = 0
     for xy in points:
         if seen_free >= target:
             break
-        seen = scan(truth, xy, range_m)
-        known[seen] = truth.data[seen]
-        seen_free = int(np.count_nonzero((known == 0) & reachable))
+        window, seen = scan_window(truth, xy, range_m)
+        part = known[window]
+        new = seen & (part == UNKNOWN)
+        part[new] = truth.data[window][new]
+        seen_free += int(np.count_nonzero(new & counted[window]))
     return truth.with_data(known)

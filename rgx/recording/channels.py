@@ -471,9 +471,10 @@ class DecodedTile:
             into[a0:a1, b0:b1] = np.where(part < 0, fill, part)
 
 
-def tile_from_entity(entity: SceneEntity, resolution: float) -> DecodedTile | None:
-    """A tile of :func:`tile_entities` back from its entity; None for another entity or
-    one whose metadata does not describe a tile."""
+def tile_from_entity(entity: Any, resolution: float) -> DecodedTile | None:
+    """A tile of :func:`tile_entities` back from its entity, as a reader decodes it (the
+    protobuf ``foxglove.SceneEntity`` of :class:`~rgx.recording.reader.RecordingReader`);
+    None for another entity or one whose metadata does not describe a tile."""
     meta = {kv.key: kv.value for kv in entity.metadata}
     try:
         x, y, yaw = (float(v) for v in meta["corner"].split(","))

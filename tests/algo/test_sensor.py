@@ -90,3 +90,44 @@ def test_the_beam_walk_sees_what_the_plain_model_sees_wherever_the_sensor_stands
         for _ in range(25):
             xy = [0.3 + rng.uniform(-1, 71) * res, -0.7 + rng.uniform(-1, 51) * res]
             assert (scan(truth, xy, range_m) == _reference_scan(truth, xy, range_m)).all(), xy
+
+
+def _explored_by_whole_map_scans(truth, starts, fraction, range_m=6.0, robot_radius_m=0.3):
+    """partially_explored as first written: every scan a whole-map mask, the count of
+    known free reachable cells taken again over the whole map after each scan."""
+    from rgx.algo.geodesic import geodesic_distance
+    from rgx.algo.grid import UNKNOWN
+    from rgx.algo.navigation import traversable_mask
+
+    starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
+    start_rc = truth.world_to_cell(starts)
+    reachable = np.isfinite(geodesic_distance(truth.free, start_rc))
+    target = fraction * float(reachable.sum())
+    dist = geodesic_distance(traversable_mask(truth, robot_radius_m), start_rc)
+    step = max(1, round(1.0 / truth.resolution))
+    lattice = np.zeros(truth.shape, dtype=bool)
+    lattice[::step, ::step] = True
+    cand = np.argwhere(lattice & np.isfinite(dist))
+    order = np.argsort(dist[cand[:, 0], cand[:, 1]], kind="stable")
+    known = np.full(truth.shape, UNKNOWN, dtype=np.int8)
+    seen_free = 0
+    for xy in np.vstack([starts, truth.cell_to_world(cand[order])]):
+        if seen_free >= target:
+            break
+        seen = scan(truth, xy, range_m)
+        known[seen] = truth.data[seen]
+        seen_free = int(np.count_nonzero((known == 0) & reachable))
+    return known
+
+
+def test_partial_exploration_counts_only_what_each_scan_adds() -> None:
+    """The windowed scans and the running count give the map the whole-map ones gave."""
+    from tests.algo.helpers import rooms
+
+    for seed in range(3):
+        truth = rooms(seed)
+        starts = [[1.5, 1.5], [3.0, 2.0]]
+        for fraction in (0.0, 0.2, 0.5, 1.0):
+            got = partially_explored(truth, starts, fraction)
+            want = _explored_by_whole_map_scans(truth, starts, fraction)
+            np.testing.assert_array_equal(got.data, want)
