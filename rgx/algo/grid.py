@@ -102,10 +102,11 @@ class OccupancyGrid:
         return self._derived(np.maximum(self.data, other.data))
 
     def _derived(self, data: CellArray) -> OccupancyGrid:
-        """:meth:`with_data` for cells made from this grid's and other valid grids' cells
-        by an operation that keeps every cell a valid state (the maximum of two): the
-        check of every cell is skipped. On a 4 M-cell map it was a sixth of a 16-robot
-        benchmark run."""
+        """:meth:`with_data` for cells known to be valid states: made from this grid's
+        and other valid grids' cells by an operation that keeps every cell valid (the
+        maximum of two), or checked already (the tiles of a map message). The check of
+        every cell is skipped: on a 4 M-cell map it was a sixth of a 16-robot benchmark
+        run."""
         out = object.__new__(OccupancyGrid)
         for name, value in (
             ("data", data),

@@ -134,6 +134,8 @@ class TileReceiver:
     """Every ``seq`` below this that was not applied is missing too (a receiver that
     joined late, or lost count)."""
     t: float = 0.0
+    blank: OccupancyGrid | None = None
+    """An all-unknown grid of the stream's geometry (checked once, when it starts)."""
 
     @property
     def complete(self) -> bool:
@@ -180,16 +182,19 @@ class TileReceiver:
         return changed
 
     def grid(self) -> OccupancyGrid | None:
-        """A copy of the map as held (None before the first message)."""
-        if self.cells is None or self.geometry is None:
+        """A copy of the map as held (None before the first message). Its cells are not
+        checked again: every tile's were when its message was decoded
+        (:class:`~rgx.protocol.MapTiles`), and on a 4 M-cell map that check of a whole map
+        per message was most of a client's time in a 16-robot team."""
+        if self.cells is None or self.blank is None:
             return None
-        _, _, resolution, origin, _ = self.geometry
-        return OccupancyGrid(self.cells.copy(), resolution, origin)  # type: ignore[arg-type]
+        return self.blank._derived(self.cells.copy())
 
     def _restart(self, msg: MapTiles) -> None:
         self.epoch = msg.epoch
         self.geometry = msg.geometry
         self.cells = np.full((msg.rows, msg.cols), UNKNOWN, dtype=np.int8)
+        self.blank = OccupancyGrid(self.cells.copy(), msg.resolution, msg.origin)
         tr, tc = tile_grid_shape(msg.rows, msg.cols, msg.tile)
         self.versions = np.zeros(tr * tc, dtype=np.int64)
         self.seen = 0
