@@ -93,7 +93,10 @@ class TileSender:
             before = np.full(grid.shape, UNKNOWN, dtype=np.int8)
         else:
             before = self._grid.data
-        changed = changed_tiles(before, grid.data, self.tile)
+        if before is grid.data:  # the same map again (a sender's cached one): no change
+            changed = np.zeros(0, dtype=np.int64)
+        else:
+            changed = changed_tiles(before, grid.data, self.tile)
         self.seq += 1
         self._versions[changed] = self.seq
         self._grid, self.t = grid, t
@@ -136,6 +139,8 @@ class TileReceiver:
     t: float = 0.0
     blank: OccupancyGrid | None = None
     """An all-unknown grid of the stream's geometry (checked once, when it starts)."""
+    lent: bool = False
+    """Whether a grid handed out shares :attr:`cells` (see :meth:`grid`)."""
 
     @property
     def complete(self) -> bool:
@@ -171,6 +176,9 @@ class TileReceiver:
         tc = tile_grid_shape(rows, cols, msg.tile)[1]
         for index, version, cells in msg.tiles():
             if version > self.versions[index]:
+                if self.lent:  # a grid handed out holds these cells: they become its own
+                    self.cells = self.cells.copy()
+                    self.lent = False
                 r, c = divmod(index, tc)
                 window = self.cells[
                     r * msg.tile : r * msg.tile + cells.shape[0],
@@ -182,18 +190,24 @@ class TileReceiver:
         return changed
 
     def grid(self) -> OccupancyGrid | None:
-        """A copy of the map as held (None before the first message). Its cells are not
+        """The map as held (None before the first message), read-only: the receiver
+        copies its cells before it next changes them (copy on write), so a grid handed out
+        never changes, and a map that did not change costs no copy. Its cells are not
         checked again: every tile's were when its message was decoded
-        (:class:`~rgx.protocol.MapTiles`), and on a 4 M-cell map that check of a whole map
-        per message was most of a client's time in a 16-robot team."""
+        (:class:`~rgx.protocol.MapTiles`). On a 4 M-cell map, that check and a copy per
+        message were most of a client's time in a 16-robot team."""
         if self.cells is None or self.blank is None:
             return None
-        return self.blank._derived(self.cells.copy())
+        view = self.cells.view()
+        view.flags.writeable = False
+        self.lent = True
+        return self.blank._derived(view)
 
     def _restart(self, msg: MapTiles) -> None:
         self.epoch = msg.epoch
         self.geometry = msg.geometry
         self.cells = np.full((msg.rows, msg.cols), UNKNOWN, dtype=np.int8)
+        self.lent = False
         self.blank = OccupancyGrid(self.cells.copy(), msg.resolution, msg.origin)
         tr, tc = tile_grid_shape(msg.rows, msg.cols, msg.tile)
         self.versions = np.zeros(tr * tc, dtype=np.int64)

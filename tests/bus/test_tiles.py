@@ -149,3 +149,23 @@ def test_tile_cells_must_be_occupancy_values() -> None:
     body = good.model_dump() | {"data": zlib.compress(b"\x07" * 64)}
     with pytest.raises(ProtocolError, match="-1"):
         decode(encode(MapTiles.model_construct(**body)), MapTiles)
+
+
+def test_a_map_handed_out_never_changes_and_an_unchanged_map_is_not_copied() -> None:
+    sender, receiver = TileSender("r1"), TileReceiver()
+    grid = OccupancyGrid(np.full((100, 130), UNKNOWN, np.int8), 0.1)
+    data = grid.data.copy()
+    data[:10, :10] = FREE
+    receiver.apply(sender.update(grid.with_data(data.copy()), 1.0))
+    first = receiver.grid()
+    assert first is not None and not first.data.flags.writeable
+    receiver.apply(sender.update(grid.with_data(data.copy()), 2.0))  # nothing changed
+    same = receiver.grid()
+    assert same is not None and np.shares_memory(same.data, first.data), "no copy"
+    data[50:60, 100:120] = OCCUPIED
+    receiver.apply(sender.update(grid.with_data(data.copy()), 3.0))
+    later = receiver.grid()
+    assert later is not None
+    np.testing.assert_array_equal(later.data, data)
+    assert (first.data[50:60, 100:120] == UNKNOWN).all(), "the earlier grid kept its cells"
+    assert not np.shares_memory(later.data, first.data)
