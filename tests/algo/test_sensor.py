@@ -5,6 +5,8 @@ import numpy as np
 from rgx.algo.grid import OccupancyGrid, grid_from_strings
 from rgx.algo.sensor import partially_explored, reveal, scan, scan_window
 
+from .helpers import rooms
+
 
 def test_scan_stops_at_the_first_wall():
     g = grid_from_strings(
@@ -122,8 +124,6 @@ def _explored_by_whole_map_scans(truth, starts, fraction, range_m=6.0, robot_rad
 
 def test_partial_exploration_counts_only_what_each_scan_adds() -> None:
     """The windowed scans and the running count give the map the whole-map ones gave."""
-    from tests.algo.helpers import rooms
-
     for seed in range(3):
         truth = rooms(seed)
         starts = [[1.5, 1.5], [3.0, 2.0]]
