@@ -307,6 +307,11 @@ class ClientCore:
     def on_other_goal(self, msg: NavGoal, now: float) -> None:
         if msg.robot != self.robot and msg.path:
             self.others_goals[msg.robot] = np.asarray(msg.path[-1], dtype=np.float64)
+            # Another robot drives to an exploration goal: the exploration has started,
+            # though this client missed the start command and got no subtask before the
+            # center went (a busy machine, a center killed early). Without this it would
+            # wait for ever while the others explore alone.
+            self.started = True
 
     def _go_autonomous(self, now: float) -> list[Out]:
         if not self.autonomous:

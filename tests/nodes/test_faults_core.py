@@ -182,6 +182,18 @@ def test_a_client_never_explores_alone_before_the_exploration_starts():
     assert core.state == "exploring"
 
 
+def test_a_client_that_missed_the_start_explores_alone_once_another_robot_drives():
+    """The start command lost and the center gone before any subtask came: another
+    robot's navigation goal shows the exploration under way (a CI run waited for ever)."""
+    core = lone_client()
+    core.on_center_alive(False, 1.0)
+    core.tick(2.0)
+    assert not core.autonomous
+    core.on_other_goal(NavGoal(robot="r2", goal_id=1, t=2.5, path=[(9.0, 9.0)]), 2.5)
+    assert progress_of(core.tick(3.0)).autonomous
+    assert core.state == "exploring"
+
+
 def test_a_client_finishes_its_subtask_then_explores_the_whole_map_away_from_the_others():
     core = lone_client()
     core.on_subtask(region_subtask(5), 0.0)
