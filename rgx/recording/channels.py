@@ -34,8 +34,10 @@ from rgx.algo.grid import BoolArray, OccupancyGrid
 from rgx.protocol import Pose as PoseMsg
 from rgx.protocol import (
     Subtask,
+    tile_grid_shape,
 )
 from rgx.recording.render import FREE_RGB, OCCUPIED_RGB, ROBOT_RGB, UNKNOWN_RGB
+from rgx.transport.tiles import changed_tiles as bus_changed_tiles
 
 log = logging.getLogger("rgx.record")
 
@@ -173,22 +175,15 @@ _REGION_FIELDS: Final = [
 
 def map_grid_message(grid: OccupancyGrid, t_s: float) -> Grid:
     """The map as a Foxglove Grid: colours for the 3D panel, and the occupancy itself."""
-    state = np.zeros(grid.shape, dtype=np.intp)  # unknown
-    state[grid.data == 0] = 1
-    state[grid.data == 100] = 2
-    return _grid_message(grid, _MAP_LUT[state], _MAP_FIELDS, t_s)
+    return _grid_message(grid, _MAP_LUT[cell_states(grid)], _MAP_FIELDS, t_s)
 
 
 def regions_grid_message(
     grid: OccupancyGrid, rois: dict[str, BoolArray], order: Sequence[str], t_s: float
 ) -> Grid:
-    """Each robot's ROI in its colour (half transparent), transparent elsewhere."""
-    cells = np.zeros((*grid.shape, 5), dtype=np.uint8)
-    for robot, mask in rois.items():
-        if mask.shape != grid.shape:
-            continue
-        index = list(order).index(robot) + 1 if robot in order else 255
-        cells[mask] = (*robot_colour(robot, order), 110, min(index, 255))
+    """Each robot's ROI in its colour (half transparent), transparent elsewhere (every
+    robot of ``rois`` is in ``order``, as the recorder's are)."""
+    cells = region_table(order)[region_values(grid.shape, rois, order)]
     return _grid_message(grid, cells, _REGION_FIELDS, t_s)
 
 
@@ -319,22 +314,36 @@ def region_values(
     return values
 
 
+REGION_ALPHA: Final = 110
+
+
+"""Opacity of a region's colour (of 255): half transparent, the map shows through."""
+
+
+def region_table(order: Sequence[str]) -> npt.NDArray[np.uint8]:
+    """The regions' cells by value of :func:`region_values`: (256, 5) rows of red, green,
+    blue, alpha and the value itself; row 0 (nobody's) all zero."""
+    table = np.zeros((256, 5), dtype=np.uint8)
+    for i, robot in enumerate(order[:255]):
+        table[i + 1] = (*robot_colour(robot, order), REGION_ALPHA, i + 1)
+    return table
+
+
 def region_colours(order: Sequence[str]) -> dict[int, tuple[int, int, int, float]]:
     """A region tile's colour per value: the robot's, half transparent (0 is not drawn)."""
-    return {i + 1: (*robot_colour(r, order), 110 / 255) for i, r in enumerate(order)}
+    return {i + 1: (*robot_colour(r, order), REGION_ALPHA / 255) for i, r in enumerate(order)}
 
 
 def changed_tiles(
     new: npt.NDArray[np.uint8], old: npt.NDArray[np.uint8] | None, cells: int = TILE_CELLS
 ) -> list[tuple[int, int]]:
     """(row, column) of every tile where ``new`` differs from ``old`` (None: from all
-    zeros, the unknown map or no regions)."""
-    diff = new != 0 if old is None or old.shape != new.shape else new != old
-    rows, cols = diff.shape
-    pr, pc = -rows % cells, -cols % cells
-    padded = np.pad(diff, ((0, pr), (0, pc)))
-    blocks = padded.reshape(padded.shape[0] // cells, cells, padded.shape[1] // cells, cells)
-    return [(int(i), int(j)) for i, j in zip(*np.nonzero(blocks.any(axis=(1, 3))), strict=True)]
+    zeros, the unknown map or no regions): the bus's tile comparison
+    (:func:`rgx.transport.tiles.changed_tiles`)."""
+    before = np.zeros_like(new) if old is None or old.shape != new.shape else old
+    rows, cols = new.shape
+    columns = tile_grid_shape(rows, cols, cells)[1]
+    return [divmod(int(i), columns) for i in bus_changed_tiles(before, new, cells)]
 
 
 def rectangles(block: npt.NDArray[np.uint8]) -> dict[int, list[tuple[int, int, int, int]]]:

@@ -502,12 +502,6 @@ class Recorder:
             if topic == TOPIC_MAP_TILES:
                 kept[MAP_BASE_ID] = map_base_entity(grid, self.t)
                 entities.append(kept[MAP_BASE_ID])
-        elapsed = self.t - self._tiles_t.get(topic, self.t)
-        self._tiles_t[topic] = self.t
-        due = math.ceil(len(kept) * elapsed / self.tile_refresh_s) if kept else 0
-        for key in list(kept)[:due]:
-            entities.append(kept.pop(key))
-            kept[key] = entities[-1]
         tiles = changed_tiles(values, old)
         self._values[topic] = values
         if topic == TOPIC_MAP_TILES:
@@ -515,6 +509,13 @@ class Recorder:
         else:
             prefix, colours = REGION_TILE_PREFIX, region_colours(self.order)
             channel = self._region_tiles
+        changed = {f"{prefix}{ti}-{tj}" for ti, tj in tiles}
+        elapsed = self.t - self._tiles_t.get(topic, self.t)
+        self._tiles_t[topic] = self.t
+        due = math.ceil(len(kept) * elapsed / self.tile_refresh_s) if kept else 0
+        for key in [k for k in kept if k not in changed][:due]:  # sent longest ago
+            entities.append(kept.pop(key))
+            kept[key] = entities[-1]
         for (ti, tj), entity in zip(
             tiles, tile_entities(values, grid, tiles, colours, prefix, self.t), strict=True
         ):

@@ -45,6 +45,7 @@ from rgx.recording.channels import (
     TOPIC_STATS,
     TOPIC_SUBTASKS,
     pose_topic,
+    region_table,
     robot_colour,
     tile_from_entity,
 )
@@ -460,11 +461,7 @@ class _Scene:
                     regions = np.zeros((canvas.rows, canvas.cols, 5), np.uint8)
                 new = values >= 0
                 label = np.clip(values, 0, 255).astype(np.uint8)
-                table = np.zeros((256, 5), np.uint8)
-                for i, robot in enumerate(self.reader.robots):
-                    if i + 1 < 256:
-                        table[i + 1] = (*robot_colour(robot, self.reader.robots), 110, i + 1)
-                regions[new] = table[label[new]]
+                regions[new] = region_table(self.reader.robots)[label[new]]
                 self._set_region_cells(regions)
 
     def _set_regions(self, geom: _Geometry, fields: dict[str, U8]) -> None:
