@@ -16,6 +16,7 @@ from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.distance import pdist
 
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
+from rgx.algo.kernels import bounding_box
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 
@@ -126,11 +127,19 @@ def cluster_frontiers(
     Clusters smaller than ``min_cells`` cells are dropped. The order is deterministic
     (by the first cell of each cluster in row-major order).
     """
-    labels, n = ndimage.label(frontier_mask, structure=_EIGHT)
+    # Labelled in the cells' bounding box: on a large map a client's frontier is a small
+    # part of it. Labels count in row-major order of first cells, in the box as in the
+    # map, so the clusters and their order are the same.
+    box = bounding_box(frontier_mask)
+    if box is None:
+        return []
+    r0, r1, c0, c1 = box
+    labels, n = ndimage.label(frontier_mask[r0:r1, c0:c1], structure=_EIGHT)
     if n == 0:
         return []
     rows, cols = np.nonzero(labels)
     lab = labels[rows, cols]
+    rows, cols = rows + r0, cols + c0
     order = np.argsort(lab, kind="stable")
     rows, cols, lab = rows[order], cols[order], lab[order]
     bounds = np.searchsorted(lab, np.arange(1, n + 2))

@@ -14,6 +14,7 @@ from scipy.sparse.csgraph import dijkstra
 from rgx.algo.frontiers import Frontier, cluster_frontiers, detect_frontier_cells
 from rgx.algo.geodesic import free_path
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
+from rgx.algo.kernels import bounding_box
 from rgx.algo.partition import partition_with_depth
 from rgx.algo.region_graph import (
     ExplorationStats,
@@ -421,15 +422,11 @@ def assemble_plan(
     ``timings_s`` are the stages so far (the basis's plus 'routing').
     """
     t = time.perf_counter()
+    masks = label_masks(basis.labels, [basis.region_labels[list(seq)] for seq in routes.sequences])
     assignments = []
     for v, seq in enumerate(routes.sequences):
-        if seq:
-            path = basis.guide_path(v, seq[0])
-            roi_mask = np.isin(basis.labels, basis.region_labels[list(seq)])
-        else:
-            path = np.zeros((0, 2))
-            roi_mask = np.zeros(basis.labels.shape, dtype=bool)
-        assignments.append(RobotAssignment(v, seq, roi_mask, path, routes.costs_m[v]))
+        path = basis.guide_path(v, seq[0]) if seq else np.zeros((0, 2))
+        assignments.append(RobotAssignment(v, seq, masks[v], path, routes.costs_m[v]))
     timings = dict(timings_s)
     timings["paths"] = time.perf_counter() - t
     return Plan(
@@ -448,6 +445,27 @@ def assemble_plan(
         rrg_update=basis.rrg_update,
         timings_s=timings,
     )
+
+
+def label_masks(labels: npt.NDArray[np.int32], groups: Sequence[npt.ArrayLike]) -> list[BoolArray]:
+    """Per group of labels (no label in two groups), the mask of the cells that carry one
+    of them: ``np.isin(labels, group)`` for each, from one lookup in the bounding box of
+    the labelled cells (a large map's 16 robots cost one pass, not 16)."""
+    out = [np.zeros(labels.shape, dtype=bool) for _ in groups]
+    box = bounding_box(labels >= 0)
+    if box is None:
+        return out
+    window = (slice(box[0], box[1]), slice(box[2], box[3]))
+    inside = labels[window]
+    group_of = np.full(int(inside.max()) + 2, -1, dtype=np.intp)  # index: label + 1
+    for g, members in enumerate(groups):
+        members = np.asarray(members, dtype=np.intp)
+        members = members[(members >= 0) & (members + 1 < group_of.size)]
+        group_of[members + 1] = g
+    which = group_of[inside + 1]
+    for g, mask in enumerate(out):
+        mask[window] = which == g
+    return out
 
 
 def plan(

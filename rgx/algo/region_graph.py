@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rgx.algo.grid import BoolArray, FloatArray, IntArray
+from rgx.algo.kernels import bounding_box
 
 
 @dataclass(frozen=True)
@@ -124,6 +125,13 @@ def build_region_graph(
     Labels whose region is empty are left out; vertex ``i`` keeps its label in ``Region.label``.
     """
     n_labels = int(frontier_of_label.shape[0])
+    # Everything below is decided in the bounding box of the labelled cells (on a large
+    # map a client's partition covers a small part of it); outside it nothing counts.
+    box = bounding_box(labels >= 0)
+    if box is not None:
+        window = (slice(box[0], box[1]), slice(box[2], box[3]))
+        labels = labels[window]
+        observable = None if observable is None else observable[window]
     counts = np.bincount(labels[labels >= 0].ravel(), minlength=n_labels)[:n_labels]
     if observable is None:
         seen = counts

@@ -20,6 +20,7 @@ import numpy as np
 
 from rgx.algo.baselines import Method, plan_method
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
+from rgx.algo.planner import label_masks
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.algo.settings import PlannerSettings
@@ -95,15 +96,12 @@ def run_plan(request: PlanRequest) -> PlanOutcome:
         avoid_xy=request.avoid_xy,
         owner=request.owner,
     )
+    regions = p.graph.regions
+    first_labels = [[regions[a.regions[0]].label] if a.regions else [] for a in p.assignments]
+    firsts = label_masks(p.labels, first_labels)
     parts = []
-    for a in p.assignments:
-        if a.regions:
-            label = p.graph.regions[a.regions[0]].label
-            first = p.labels == label
-            vp: FloatArray | None = p.graph.regions[a.regions[0]].viewpoint_xy
-        else:
-            first = np.zeros(request.grid.shape, dtype=bool)
-            vp = None
+    for a, first in zip(p.assignments, firsts, strict=True):
+        vp: FloatArray | None = p.graph.regions[a.regions[0]].viewpoint_xy if a.regions else None
         parts.append(RobotPart(len(a.regions), a.roi, a.guide_path_xy, a.cost_m, first, vp))
     return PlanOutcome(
         plan_id=request.plan_id,

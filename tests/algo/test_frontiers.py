@@ -78,3 +78,33 @@ def test_clusters_partition_the_frontier_and_respect_the_width(seed, width):
         d = np.linalg.norm(pts[:, None] - pts[None], axis=2)
         assert d.max() <= width + 1e-9
     assert (seen == mask.astype(int)).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 9), st.integers(0, 9))
+def test_clusters_do_not_depend_on_the_map_beyond_the_frontier(seed, top, left):
+    # The clusters are found in the frontier's bounding box: more map below and to the
+    # right (walls: no frontier there) gives the same clusters, and the cells are the
+    # map's own whatever the box's corner.
+    rng = np.random.default_rng(seed)
+    data = np.zeros((20 + top, 25 + left), np.int8)
+    data[top:, left:] = rng.choice(
+        np.array([0, 100, -1], np.int8), size=(20, 25), p=[0.55, 0.15, 0.3]
+    )
+    g = OccupancyGrid(data, 0.1)
+    padded = np.full((data.shape[0] + 7, data.shape[1] + 5), 100, np.int8)
+    padded[: data.shape[0], : data.shape[1]] = data
+    big = OccupancyGrid(padded, 0.1)
+    mask = detect_frontier_cells(g)
+    big_mask = detect_frontier_cells(big)
+    assert (big_mask[: data.shape[0], : data.shape[1]] == mask).all()
+    assert big_mask.sum() == mask.sum()
+    small = cluster_frontiers(g, mask, max_width_m=1.0, min_cells=1)
+    large = cluster_frontiers(big, big_mask, max_width_m=1.0, min_cells=1)
+    seen = np.zeros(big.shape, dtype=int)
+    assert len(small) == len(large)
+    for a, b in zip(small, large, strict=True):
+        assert a.index == b.index and a.width_m == b.width_m
+        assert (a.cells == b.cells).all()
+        seen[b.cells[:, 0], b.cells[:, 1]] += 1
+    assert (seen == big_mask.astype(int)).all()

@@ -5,7 +5,7 @@ from hypothesis import strategies as st
 
 from rgx.algo.grid import OCCUPIED, OccupancyGrid
 from rgx.algo.partition import NO_REGION, open_unknown
-from rgx.algo.planner import STAGES, plan, rrg_params
+from rgx.algo.planner import STAGES, label_masks, plan, rrg_params
 from rgx.algo.rrg import RRG, RRGUpdate, traversable_mask
 from rgx.algo.sensor import partially_explored
 from rgx.algo.settings import PlannerSettings, SettingsError
@@ -292,3 +292,20 @@ def test_a_latency_plan_covers_every_region_and_weighs_them_against_the_whole_ma
         plan(known, starts, rng=np.random.default_rng(0), settings=FAST).problem.weight_total
         is None
     )
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 6))
+def test_label_masks_are_the_cells_of_each_group(seed, n_groups):
+    rng = np.random.default_rng(seed)
+    labels = rng.integers(-1, 9, size=(int(rng.integers(1, 12)), int(rng.integers(1, 12))))
+    labels[rng.random(labels.shape) < 0.4] = NO_REGION  # unlabelled margins and holes
+    labels = labels.astype(np.int32)
+    order = rng.permutation(12)  # labels 9-11 are in groups but on no cell
+    groups = [order[g::n_groups] for g in range(n_groups)]
+    groups[0] = groups[0][:0]  # an empty group: an idle robot
+    masks = label_masks(labels, groups)
+    assert len(masks) == n_groups
+    for mask, group in zip(masks, groups, strict=True):
+        assert mask.shape == labels.shape
+        assert (mask == np.isin(labels, group)).all()

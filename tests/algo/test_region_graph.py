@@ -61,3 +61,24 @@ def test_travel_per_area_uses_the_prior_until_enough_is_explored():
     assert travel_per_area(ExplorationStats(0.0, 0.0), 0.1, 50.0) == 0.1
     assert travel_per_area(ExplorationStats(30.0, 40.0), 0.1, 50.0) == 0.1
     assert travel_per_area(ExplorationStats(30.0, 120.0), 0.1, 50.0) == 0.25
+
+
+def test_the_graph_does_not_depend_on_the_unlabelled_cells_around_the_partition():
+    rng = np.random.default_rng(3)
+    labels = rng.integers(-1, 4, size=(6, 7)).astype(np.int32)
+    observable = rng.random((6, 7)) < 0.7
+    padded = np.full((11, 15), -1, dtype=np.int32)
+    padded[2:8, 5:12] = labels
+    observable_padded = np.zeros(padded.shape, dtype=bool)
+    observable_padded[2:8, 5:12] = observable
+    args = (np.arange(4), rng.random((4, 2)), rng.random((4, 4)), 0.25, 0.5)
+    a = build_region_graph(labels, *args, observable=observable)
+    b = build_region_graph(padded, *args, observable=observable_padded)
+
+    def fields(g):
+        return [(r.index, r.label, r.frontier, r.cells, r.area_m2, r.workload_m) for r in g.regions]
+
+    assert fields(a) == fields(b) and len(a.regions) >= 3
+    assert (a.touching == b.touching).all()
+    assert (a.distance_m == b.distance_m).all()
+    assert (a.workload_m == b.workload_m).all()
