@@ -14,6 +14,8 @@ end with each time budget:
 - ``ortools-stop`` (with ``--stop-rate``): the same, stopped once it stops improving
   (OR-Tools' improvement limit: ``improvement_rate_coefficient`` over
   ``improvement_rate_solutions_distance`` solutions), with the budget as a cap;
+- ``ortools <strategy>`` (with ``--first-solution``): rgx's model and search from another
+  of OR-Tools' first-solution strategies;
 - ``lkh``: LKH-3 through elkai, as a min-max multiple travelling salesman problem: one
   depot, whose arcs lead only to the robots' start nodes (one per salesman), routes that
   end back at the depot for free (open routes), ``MTSP_OBJECTIVE = MINMAX``, stopped by
@@ -137,6 +139,32 @@ def solve_until_flat(
         routing.search_parameters = base
 
 
+def solve_with_first_solution(
+    problem: RoutingProblem, limit_s: float, strategy: str
+) -> list[list[int]]:
+    """rgx's OR-Tools model with another first-solution strategy (an OR-Tools
+    ``FirstSolutionStrategy`` name), then the same guided local search, for ``limit_s``."""
+    from ortools.constraint_solver import routing_enums_pb2
+
+    from rgx.algo import routing
+
+    base = routing.search_parameters
+    value = getattr(routing_enums_pb2.FirstSolutionStrategy, strategy)
+
+    def parameters(time_limit_s: float, solution_limit: int | None) -> object:
+        params = base(time_limit_s, solution_limit)
+        params.first_solution_strategy = value
+        return params
+
+    routing.search_parameters = parameters  # this script's process only
+    try:
+        return OrToolsSolver().solve(
+            problem, objective="makespan", time_limit_s=limit_s, solution_limit=None
+        )
+    finally:
+        routing.search_parameters = base
+
+
 def evaluate(problem: RoutingProblem, seqs: list[list[int]]) -> tuple[float, float]:
     covered = sorted(j for s in seqs for j in s)
     if covered != list(range(problem.n_regions)):
@@ -180,7 +208,15 @@ def main() -> int:
         default=None,
         help="COEF,SOLUTIONS: also run OR-Tools stopped by its improvement limit",
     )
+    ap.add_argument(
+        "--first-solution",
+        default="",
+        help="comma-separated OR-Tools FirstSolutionStrategy names: also run rgx's model "
+        "starting from each (for example LOCAL_CHEAPEST_COST_INSERTION)",
+    )
+    ap.add_argument("--no-lkh", action="store_true", help="leave LKH-3 (elkai) out")
     args = ap.parse_args()
+    strategies = [v for v in args.first_solution.split(",") if v]
     budgets = [float(v) for v in args.budgets_ms.split(",")]
     cases = problems(
         args.maps.split(","), args.robots, [float(v) for v in args.explored.split(",")]
@@ -204,6 +240,14 @@ def main() -> int:
                 took = time.perf_counter() - t0
                 rows.append({**case, "solver": "ortools-stop", "budget_ms": ms,
                              "ms": 1000 * took, "result": evaluate(problem, seqs)})  # fmt: skip
+            for strategy in strategies:
+                t0 = time.perf_counter()
+                seqs = solve_with_first_solution(problem, ms / 1000, strategy)
+                took = time.perf_counter() - t0
+                rows.append({**case, "solver": f"ortools {strategy.lower()}", "budget_ms": ms,
+                             "ms": 1000 * took, "result": evaluate(problem, seqs)})  # fmt: skip
+            if args.no_lkh:
+                continue
             seqs, took = solve_lkh(problem, ms / 1000)
             rows.append({**case, "solver": "lkh", "budget_ms": ms, "ms": 1000 * took,
                          "result": evaluate(problem, seqs)})  # fmt: skip
