@@ -71,6 +71,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "stale25": {"center": {"replan_work_share": 0.25}},
     "stale50": {"center": {"replan_work_share": 0.5}},
     "stale25keep": {"center": {"replan_work_share": 0.25, "keep_assignments": True}},
+    "cheaper": {"center": {"route_start": "cheaper"}},
 }
 TIME_CAP_S = 3600.0
 _FIELDS = (

@@ -184,8 +184,13 @@ class CenterSettings(NodePlanning):
     False: every subtask starts from 0 (the signal then can only fire within one subtask,
     a few seconds between two plans)."""
 
+    route_start: Literal["parallel", "cheaper"] = "parallel"
+    """rgx: how the center's routing search starts (``PlannerSettings.route_start``); the
+    centralized baselines keep "parallel" whatever this says."""
+
     def planner(self) -> PlannerSettings:
-        return replace(super().planner(), switch_cost_m=self.switch_cost_m)
+        start = "parallel" if self.centralized else self.route_start
+        return replace(super().planner(), switch_cost_m=self.switch_cost_m, route_start=start)
 
     @property
     def centralized(self) -> bool:

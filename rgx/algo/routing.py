@@ -22,7 +22,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -302,8 +302,22 @@ def search_parameters(time_limit_s: float, solution_limit: int | None) -> Any:
     return params
 
 
+RouteStart = Literal["parallel", "cheaper"]
+"""How the OR-Tools search starts: "parallel", from parallel cheapest insertion; "cheaper",
+from the cheaper (by the whole objective) of that and local cheapest cost insertion."""
+
+
 class OrToolsSolver:
     """OR-Tools routing: parallel cheapest insertion, then guided local search.
+
+    With ``start="cheaper"`` the search starts from the cheaper of two first solutions:
+    parallel cheapest insertion, which looks at arc costs only, and local cheapest cost
+    insertion, which places each region where the whole objective (with the makespan's
+    span cost) grows least. The first piles a large team's regions onto a few robots
+    (its longest route 2-3 times the best at 50 ms, 16 robots); the second starts 3-7
+    times closer there, and is the worse start on small problems
+    (``bench/results/2026-12-23-session15.md``). When parallel insertion is the cheaper,
+    the search is exactly the "parallel" one.
 
     'makespan' adds a cost dimension with a global span cost (coefficient
     ``span_coefficient``) so the longest route dominates and the total breaks ties.
@@ -314,8 +328,11 @@ class OrToolsSolver:
 
     name = "ortools"
 
-    def __init__(self, span_coefficient: int = 100) -> None:
+    def __init__(self, span_coefficient: int = 100, start: RouteStart = "parallel") -> None:
+        if start not in ("parallel", "cheaper"):
+            raise ValueError(f"start must be 'parallel' or 'cheaper', got {start!r}")
         self.span_coefficient = span_coefficient
+        self.start = start
 
     def solve(
         self,
@@ -325,6 +342,73 @@ class OrToolsSolver:
         time_limit_s: float,
         solution_limit: int | None,
     ) -> list[list[int]]:
+        t0 = time.perf_counter()
+        params = search_parameters(time_limit_s, solution_limit)
+        if self.start == "cheaper":
+            better = self._cost_insertion_start(problem, objective, time_limit_s)
+            if better is not None:
+                routing, manager, first = better
+                rest = time_limit_s - (time.perf_counter() - t0)
+                if math.isfinite(time_limit_s):
+                    if rest <= 0.001:
+                        return _routes_of(manager, first, problem)
+                    params.time_limit.FromMilliseconds(max(1, round(rest * 1000)))
+                routing.CloseModelWithParameters(params)
+                start = routing.ReadAssignmentFromRoutes(first, True)
+                solution = (
+                    None
+                    if start is None
+                    else routing.SolveFromAssignmentWithParameters(start, params)
+                )
+                if solution is not None:
+                    return _routes_of_solution(routing, manager, solution, problem)
+                return _routes_of(manager, first, problem)
+        routing, manager = self._model(problem, objective)
+        solution = routing.SolveWithParameters(params)
+        if solution is None:
+            # The time limit ran out before the first solution was built (a starved CPU):
+            # take the first solution alone, without a limit. Every region is reachable by
+            # some robot, so cheapest insertion always completes.
+            first = first_solution_parameters(params.first_solution_strategy)
+            solution = routing.SolveWithParameters(first)
+        if solution is None:
+            raise RoutingError(
+                f"OR-Tools found no route for {problem.n_regions} regions and "
+                f"{problem.n_robots} robots"
+            )
+        return _routes_of_solution(routing, manager, solution, problem)
+
+    def _cost_insertion_start(
+        self, problem: RoutingProblem, objective: Objective, time_limit_s: float
+    ) -> tuple[Any, Any, list[list[int]]] | None:
+        """A fresh model and, as routes of solver indices, the first solution of local
+        cheapest cost insertion, when it is cheaper than parallel cheapest insertion's;
+        None otherwise (or when it finds none within ``time_limit_s``)."""
+        from ortools.constraint_solver import routing_enums_pb2
+
+        strategies = routing_enums_pb2.FirstSolutionStrategy
+        found = []
+        for strategy in (
+            strategies.PARALLEL_CHEAPEST_INSERTION,
+            strategies.LOCAL_CHEAPEST_COST_INSERTION,
+        ):
+            routing, _ = self._model(problem, objective)
+            params = first_solution_parameters(strategy)
+            if math.isfinite(time_limit_s):
+                params.time_limit.FromMilliseconds(max(1, round(time_limit_s * 1000)))
+            solution = routing.SolveWithParameters(params)
+            found.append(
+                None if solution is None else (solution.ObjectiveValue(), routing, solution)
+            )
+        parallel, cost_insertion = found
+        if cost_insertion is None or (parallel is not None and parallel[0] <= cost_insertion[0]):
+            return None
+        _, routing, solution = cost_insertion
+        fresh, manager = self._model(problem, objective)
+        return fresh, manager, _index_routes(routing, solution)
+
+    def _model(self, problem: RoutingProblem, objective: Objective) -> tuple[Any, Any]:
+        """rgx's OR-Tools model of ``problem``: (routing model, index manager)."""
         from ortools.constraint_solver import pywrapcp
 
         n, k = problem.n_regions, problem.n_robots
@@ -373,29 +457,45 @@ class OrToolsSolver:
                 banned = [int(v) for v in np.flatnonzero(~reach[:, j])]
                 routing.VehicleVar(manager.NodeToIndex(j)).RemoveValues(banned)
 
-        params = search_parameters(time_limit_s, solution_limit)
-        solution = routing.SolveWithParameters(params)
-        if solution is None:
-            # The time limit ran out before the first solution was built (a starved CPU):
-            # take the first solution alone, without a limit. Every region is reachable by
-            # some robot, so cheapest insertion always completes.
-            first = pywrapcp.DefaultRoutingSearchParameters()
-            first.first_solution_strategy = params.first_solution_strategy
-            first.solution_limit = 1
-            solution = routing.SolveWithParameters(first)
-        if solution is None:
-            raise RoutingError(f"OR-Tools found no route for {n} regions and {k} robots")
-        routes: list[list[int]] = []
-        for v in range(k):
-            seq = []
-            index = routing.Start(v)
-            while not routing.IsEnd(index):
-                node = manager.IndexToNode(index)
-                if node < n:
-                    seq.append(int(node))
-                index = solution.Value(routing.NextVar(index))
-            routes.append(seq)
-        return routes
+        return routing, manager
+
+
+def first_solution_parameters(strategy: Any) -> Any:
+    """Search parameters that build one first solution with ``strategy`` and stop."""
+    from ortools.constraint_solver import pywrapcp
+
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = strategy
+    params.solution_limit = 1
+    return params
+
+
+def _index_routes(routing: Any, solution: Any) -> list[list[int]]:
+    """Per vehicle, the solver indices a solution visits between its start and end."""
+    out = []
+    for v in range(routing.vehicles()):
+        seq, index = [], solution.Value(routing.NextVar(routing.Start(v)))
+        while not routing.IsEnd(index):
+            seq.append(int(index))
+            index = solution.Value(routing.NextVar(index))
+        out.append(seq)
+    return out
+
+
+def _routes_of_solution(
+    routing: Any, manager: Any, solution: Any, problem: RoutingProblem
+) -> list[list[int]]:
+    return _routes_of(manager, _index_routes(routing, solution), problem)
+
+
+def _routes_of(
+    manager: Any, index_routes: list[list[int]], problem: RoutingProblem
+) -> list[list[int]]:
+    """Region sequences (problem indices) of routes of solver indices."""
+    n = problem.n_regions
+    return [
+        [int(node) for node in map(manager.IndexToNode, seq) if node < n] for seq in index_routes
+    ]
 
 
 class HeldKarpSolver:
@@ -437,12 +537,13 @@ class HeldKarpSolver:
         )
 
 
-def make_solver(name: str) -> RoutingSolver:
-    """The back end called ``name`` (one of :data:`SOLVERS`)."""
+def make_solver(name: str, start: RouteStart = "parallel") -> RoutingSolver:
+    """The back end called ``name`` (one of :data:`SOLVERS`); ``start``: how its OR-Tools
+    search starts (see :class:`OrToolsSolver`)."""
     if name == "ortools":
-        return OrToolsSolver()
+        return OrToolsSolver(start=start)
     if name == "held-karp":
-        return HeldKarpSolver()
+        return HeldKarpSolver(OrToolsSolver(start=start))
     raise ValueError(f"unknown routing solver {name!r}; choose one of {', '.join(SOLVERS)}")
 
 

@@ -93,6 +93,11 @@ class PlannerSettings:
     and simulated 281 s instead of 261 s; being another search, it changed 23 of 40
     tuning runs, rgx AET 1.022 at 2 robots and 1.025 at 4 (95% intervals 0.995-1.050 and
     0.986-1.066): faster, and no better."""
+    route_start: Literal["parallel", "cheaper"] = "parallel"
+    """How the OR-Tools routing search starts (:class:`rgx.algo.routing.OrToolsSolver`):
+    "parallel", from parallel cheapest insertion; "cheaper", from the cheaper of that and
+    local cheapest cost insertion, which spreads a large team's regions over its robots.
+    rgx's center sets it (``CenterSettings.route_start``); the baselines keep "parallel"."""
     solver_time_limit_s: float = 0.05
     """Wall-clock budget of the routing solver per plan. ``math.inf`` (only together with
     ``solver_solution_limit``): no wall-clock limit at all, so that the plan is a pure
@@ -156,6 +161,10 @@ class PlannerSettings:
         if self.viewpoint_score not in ("fov", "gain"):
             raise SettingsError(
                 f"viewpoint_score must be 'fov' or 'gain', got {self.viewpoint_score!r}"
+            )
+        if self.route_start not in ("parallel", "cheaper"):
+            raise SettingsError(
+                f"route_start must be 'parallel' or 'cheaper', got {self.route_start!r}"
             )
         if self.solver not in ("ortools", "held-karp"):
             raise SettingsError(f"solver must be 'ortools' or 'held-karp', got {self.solver!r}")

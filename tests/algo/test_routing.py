@@ -318,3 +318,58 @@ def test_the_latency_term_fades_as_the_map_fills_in():
             assert latency_cost(q, [[0, 1]]) == pytest.approx(q.route_cost(0, [0, 1]) + mean)
     assert routes[None] == routes[10.1] == ((1, 0),), "all of the map's worth is here"
     assert routes[10_000.0] == ((0, 1),), "almost all is known: the shortest route"
+
+
+def spread_team_problem(seed, k=16, n=50):
+    """A large team at one end of a 200 m site, regions all over it."""
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, 200, (n, 2))
+    return problem(pts, rng.uniform(0, 20, (k, 2)), rng.uniform(5, 30, n), idle_cost_m=30.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_large_team_starts_its_routes_from_the_cheaper_first_solution(seed):
+    # Parallel cheapest insertion weighs arcs only and piles the regions onto a few
+    # robots; the search from it leaves the longest route 2-4 times the one from cost
+    # insertion, on the same budget.
+    p = spread_team_problem(seed)
+    makespan = {}
+    for start in ("parallel", "cheaper"):
+        solver = OrToolsSolver(start=start)
+        seqs = solver.solve(p, objective="makespan", time_limit_s=math.inf, solution_limit=50)
+        assert sorted(i for s in seqs for i in s) == list(range(p.n_regions))
+        makespan[start] = max(p.route_cost(v, s) for v, s in enumerate(seqs))
+    assert makespan["cheaper"] < 0.6 * makespan["parallel"]
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 14), st.integers(1, 5))
+def test_the_cheaper_start_gives_every_region_once_to_a_robot_that_can_reach_it(seed, n, k):
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, 60, (n, 2))
+    p = problem(pts, rng.uniform(0, 60, (k, 2)), rng.uniform(0, 10, n), idle_cost_m=30.0)
+    start = p.start_cost_m.copy()
+    start[rng.random(start.shape) < 0.3] = np.inf
+    start[0, :] = np.where(np.isfinite(start).any(axis=0), start[0, :], 1.0)
+    p = RoutingProblem(p.region_cost_m, start, p.end_cost_m, p.idle_cost_m)
+    r = solve_open_vrp(p, solver=OrToolsSolver(start="cheaper"), solution_limit=20)
+    assert sorted(i for s in r.sequences for i in s) == list(range(n))
+    for v, seq in enumerate(r.sequences):
+        assert all(np.isfinite(p.start_cost_m[v, j]) for j in seq)
+    # A wall-clock budget too short for both first solutions still gives a route.
+    seqs = OrToolsSolver(start="cheaper").solve(
+        p, objective="makespan", time_limit_s=1e-6, solution_limit=None
+    )
+    assert sorted(i for s in seqs for i in s) == list(range(n))
+
+
+def test_the_cheaper_start_is_the_parallel_search_when_parallel_insertion_is_cheaper():
+    # One robot, regions on a line: both first solutions sweep the line, parallel
+    # insertion's is no dearer, and the search is the "parallel" one, route for route.
+    pts = [[float(x), 0.0] for x in range(0, 40, 4)]
+    p = problem(pts, [[0.0, 0.0]], [1.0] * len(pts))
+    kw = {"objective": "makespan", "time_limit_s": math.inf, "solution_limit": 30}
+    assert OrToolsSolver(start="cheaper")._cost_insertion_start(p, "makespan", math.inf) is None
+    assert OrToolsSolver(start="cheaper").solve(p, **kw) == OrToolsSolver().solve(p, **kw)
+    with pytest.raises(ValueError, match="start"):
+        OrToolsSolver(start="sideways")  # type: ignore[arg-type]

@@ -413,3 +413,13 @@ def test_the_workload_ratio_counts_each_robots_own_area_when_asked():
         assert req.stats.distance_travelled_m == 48.0
         expected = 12.4 if mode == "team" else 24.8
         assert req.stats.explored_area_m2 == pytest.approx(expected)
+
+
+def test_the_route_start_reaches_rgx_plans_and_never_a_baselines():
+    core = ready_core(route_start="cheaper")
+    core.on_command(Command(kind="start"), 0.0)
+    req = core.plan_request(0.0)
+    assert req is not None and req.settings.route_start == "cheaper"
+    assert ready_core().settings.planner().route_start == "parallel"
+    ctr = CenterSettings(method="ctr", route_start="cheaper")
+    assert ctr.planner().route_start == "parallel"
