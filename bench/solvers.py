@@ -34,7 +34,9 @@ import json
 import multiprocessing as mp
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -116,18 +118,17 @@ def solve_lkh(problem: RoutingProblem, limit_s: float) -> tuple[list[list[int]],
     return [routes.get(v, []) for v in range(k)], took
 
 
-def solve_until_flat(
-    problem: RoutingProblem, limit_s: float, coefficient: float, solutions: int
+def solve_with(
+    problem: RoutingProblem, limit_s: float, edit: Callable[[Any], None]
 ) -> list[list[int]]:
-    """rgx's OR-Tools model, stopped by OR-Tools' improvement limit (or ``limit_s``)."""
+    """rgx's OR-Tools model and search, with ``edit`` applied to its search parameters."""
     from rgx.algo import routing
 
     base = routing.search_parameters
 
     def parameters(time_limit_s: float, solution_limit: int | None) -> object:
         params = base(time_limit_s, solution_limit)
-        params.improvement_limit_parameters.improvement_rate_coefficient = coefficient
-        params.improvement_limit_parameters.improvement_rate_solutions_distance = solutions
+        edit(params)
         return params
 
     routing.search_parameters = parameters  # this script's process only
@@ -137,6 +138,18 @@ def solve_until_flat(
         )
     finally:
         routing.search_parameters = base
+
+
+def solve_until_flat(
+    problem: RoutingProblem, limit_s: float, coefficient: float, solutions: int
+) -> list[list[int]]:
+    """rgx's OR-Tools model, stopped by OR-Tools' improvement limit (or ``limit_s``)."""
+
+    def edit(params: Any) -> None:
+        params.improvement_limit_parameters.improvement_rate_coefficient = coefficient
+        params.improvement_limit_parameters.improvement_rate_solutions_distance = solutions
+
+    return solve_with(problem, limit_s, edit)
 
 
 def solve_with_first_solution(
@@ -146,23 +159,12 @@ def solve_with_first_solution(
     ``FirstSolutionStrategy`` name), then the same guided local search, for ``limit_s``."""
     from ortools.constraint_solver import routing_enums_pb2
 
-    from rgx.algo import routing
-
-    base = routing.search_parameters
     value = getattr(routing_enums_pb2.FirstSolutionStrategy, strategy)
 
-    def parameters(time_limit_s: float, solution_limit: int | None) -> object:
-        params = base(time_limit_s, solution_limit)
+    def edit(params: Any) -> None:
         params.first_solution_strategy = value
-        return params
 
-    routing.search_parameters = parameters  # this script's process only
-    try:
-        return OrToolsSolver().solve(
-            problem, objective="makespan", time_limit_s=limit_s, solution_limit=None
-        )
-    finally:
-        routing.search_parameters = base
+    return solve_with(problem, limit_s, edit)
 
 
 def evaluate(problem: RoutingProblem, seqs: list[list[int]]) -> tuple[float, float]:
