@@ -457,14 +457,16 @@ def label_masks(labels: npt.NDArray[np.int32], groups: Sequence[npt.ArrayLike]) 
         return out
     window = (slice(box[0], box[1]), slice(box[2], box[3]))
     inside = labels[window]
-    group_of = np.full(int(inside.max()) + 2, -1, dtype=np.intp)  # index: label + 1
+    # Indexed by label; the last entry stands for NO_REGION (-1). Small integers keep the
+    # per-group comparisons cheap on a large map.
+    kind = np.int8 if len(groups) < 127 else np.int32
+    group_of = np.full(int(inside.max()) + 2, -1, dtype=kind)
     for g, members in enumerate(groups):
         members = np.asarray(members, dtype=np.intp)
-        members = members[(members >= 0) & (members + 1 < group_of.size)]
-        group_of[members + 1] = g
-    which = group_of[inside + 1]
+        group_of[members[(members >= 0) & (members < group_of.size - 1)]] = g
+    which = group_of[inside]
     for g, mask in enumerate(out):
-        mask[window] = which == g
+        np.equal(which, g, out=mask[window])
     return out
 
 
