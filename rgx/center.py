@@ -187,8 +187,9 @@ class CenterSettings(NodePlanning):
     route_start: Literal["parallel", "cheaper"] = "parallel"
     """rgx: how the center's routing search starts (``PlannerSettings.route_start``); the
     centralized baselines keep "parallel" whatever this says. Left at "parallel": on 10
-    maps (rgx AET paired against it, geometric mean) "cheaper" gave 1.033 at 2 robots and
-    1.003 at 4 on tuning seeds 0-1, and 1.044 and 0.962 on fresh seeds 2-3. With 16
+    maps (rgx AET paired against it, geometric mean) "cheaper" gave 1.033 at 2 robots,
+    1.003 at 4 and 1.003 at 8 on tuning seeds 0-1, and 1.044, 0.962 and 0.969 on fresh
+    seeds 2-3. With 16
     robots on warehouse it halved the plans' longest route, and in two runs capped at
     400 s the team explored faster (49.0% against 43.8% at 400 s, and 48.6% against
     48.2%), but there is no AET at 16 robots yet
