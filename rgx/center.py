@@ -51,7 +51,7 @@ from rgx.algo.grid import BoolArray, OccupancyGrid, mostly_within
 from rgx.algo.partition import observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
-from rgx.algo.settings import PlannerSettings
+from rgx.algo.settings import PlannerSettings, RouteStart
 from rgx.node.planjob import PlanOutcome, PlanRequest, RobotPart, run_plan
 from rgx.node.serving import (
     EARLY_S,
@@ -184,15 +184,14 @@ class CenterSettings(NodePlanning):
     False: every subtask starts from 0 (the signal then can only fire within one subtask,
     a few seconds between two plans)."""
 
-    route_start: Literal["parallel", "cheaper"] = "parallel"
+    route_start: RouteStart = "parallel"
     """rgx: how the center's routing search starts (``PlannerSettings.route_start``); the
     centralized baselines keep "parallel" whatever this says. Left at "parallel": on 10
     maps (rgx AET paired against it, geometric mean) "cheaper" gave 1.033 at 2 robots,
     1.003 at 4 and 1.003 at 8 on tuning seeds 0-1, and 1.044, 0.962 and 0.969 on fresh
-    seeds 2-3. With 16
-    robots on warehouse it halved the plans' longest route, and in two runs capped at
-    400 s the team explored faster (49.0% against 43.8% at 400 s, and 48.6% against
-    48.2%), but there is no AET at 16 robots yet
+    seeds 2-3. With 16 robots on warehouse it halved the plans' longest route, and in two
+    runs capped at 400 s the team explored faster (49.0% against 43.8% at 400 s, and
+    48.6% against 48.2%), but there is no AET at 16 robots yet
     (``bench/results/2026-12-23-session15.md``)."""
 
     def planner(self) -> PlannerSettings:

@@ -22,7 +22,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -30,7 +30,7 @@ import numpy.typing as npt
 from rgx.algo.grid import BoolArray, FloatArray
 from rgx.algo.kernels import HELD_KARP_MAX_NODES, open_path_held_karp
 from rgx.algo.region_graph import RegionGraph
-from rgx.algo.settings import Objective
+from rgx.algo.settings import Objective, RouteStart
 
 CENTIMETRES_PER_METRE = 100
 _FORBIDDEN_CM = 10**9
@@ -300,11 +300,6 @@ def search_parameters(time_limit_s: float, solution_limit: int | None) -> Any:
     if solution_limit is not None:
         params.solution_limit = solution_limit
     return params
-
-
-RouteStart = Literal["parallel", "cheaper"]
-"""How the OR-Tools search starts: "parallel", from parallel cheapest insertion; "cheaper",
-from the cheaper (by the whole objective) of that and local cheapest cost insertion."""
 
 
 class OrToolsSolver:

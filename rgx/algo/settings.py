@@ -8,6 +8,8 @@ from typing import Literal
 
 Objective = Literal["makespan", "sum", "latency"]
 SolverName = Literal["ortools", "held-karp"]
+RouteStart = Literal["parallel", "cheaper"]
+"""How the OR-Tools routing search starts (see :class:`rgx.algo.routing.OrToolsSolver`)."""
 
 
 class SettingsError(ValueError):
@@ -93,7 +95,7 @@ class PlannerSettings:
     and simulated 281 s instead of 261 s; being another search, it changed 23 of 40
     tuning runs, rgx AET 1.022 at 2 robots and 1.025 at 4 (95% intervals 0.995-1.050 and
     0.986-1.066): faster, and no better."""
-    route_start: Literal["parallel", "cheaper"] = "parallel"
+    route_start: RouteStart = "parallel"
     """How the OR-Tools routing search starts (:class:`rgx.algo.routing.OrToolsSolver`):
     "parallel", from parallel cheapest insertion; "cheaper", from the cheaper of that and
     local cheapest cost insertion, which spreads a large team's regions over its robots.

@@ -101,7 +101,7 @@ def run_plan(request: PlanRequest) -> PlanOutcome:
     firsts = label_masks(p.labels, first_labels)
     parts = []
     for a, first in zip(p.assignments, firsts, strict=True):
-        vp: FloatArray | None = p.graph.regions[a.regions[0]].viewpoint_xy if a.regions else None
+        vp: FloatArray | None = regions[a.regions[0]].viewpoint_xy if a.regions else None
         parts.append(RobotPart(len(a.regions), a.roi, a.guide_path_xy, a.cost_m, first, vp))
     return PlanOutcome(
         plan_id=request.plan_id,
