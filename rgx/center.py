@@ -562,6 +562,18 @@ class CenterCore:
         )
         if self.state != "exploring":
             return []
+        if outcome.complete and outcome.unassigned > 0 and outcome.unattached > 0:
+            # Regions are left, and some robot could not be placed on the graph (its
+            # pose or the map around it is stale, or was lost): that is no proof that
+            # nothing is reachable. Plan again rather than end the exploration.
+            log.warning(
+                "plan %d: %d regions unreachable and %d robot(s) off the graph; will retry",
+                outcome.plan_id,
+                outcome.unassigned,
+                outcome.unattached,
+            )
+            self._retry(f"retry: robots off the graph in plan {outcome.plan_id}")
+            return []
         if outcome.complete:
             self._event("complete")
             self.reason = (
@@ -659,7 +671,11 @@ class CenterCore:
             return  # an older plan: a newer one has been asked for since
         self.in_flight = None
         log.error("plan %d failed: %s; will retry", plan_id, error)
-        self.pending.append(f"retry after failed plan {plan_id}")
+        self._retry(f"retry after failed plan {plan_id}")
+
+    def _retry(self, reason: str) -> None:
+        """Ask for another plan (trigger kind 'retry')."""
+        self.pending.append(reason)
         self.trigger_counts["retry"] += 1
 
     # -- periodic output ------------------------------------------------------------------

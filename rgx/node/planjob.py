@@ -74,6 +74,9 @@ class PlanOutcome:
     stages_ms: dict[str, float]
     dropped: dict[str, int] = field(default_factory=dict)
     """Frontiers left without a viewpoint, by reason (:class:`DropReason` names)."""
+    unattached: int = 0
+    """Robots the plan could not join to its graph (no free way out of where the map says
+    they stand): every region is unreachable for them."""
 
     @property
     def complete(self) -> bool:
@@ -114,6 +117,7 @@ def run_plan(request: PlanRequest) -> PlanOutcome:
         compute_s=time.perf_counter() - t0,
         stages_ms={k: 1000 * v for k, v in p.timings_s.items()},
         dropped=dict(Counter(reason.name for reason in p.viewpoints.dropped.values())),
+        unattached=int(np.count_nonzero(~p.robot_attached)),
     )
 
 

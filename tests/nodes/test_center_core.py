@@ -423,3 +423,19 @@ def test_the_route_start_reaches_rgx_plans_and_never_a_baselines():
     assert ready_core().settings.planner().route_start == "parallel"
     ctr = CenterSettings(method="ctr", route_start="cheaper")
     assert ctr.planner().route_start == "parallel"
+
+
+def test_regions_no_robot_reaches_end_the_exploration_only_with_every_robot_on_the_graph():
+    # Unreachable regions end the exploration (space seen through a gap nobody fits
+    # through); but when a robot could not be placed on the graph, that proves nothing,
+    # and the center plans again instead.
+    core = ready_core()
+    core.on_command(Command(kind="start"), 0.0)
+    req = core.plan_request(0.0)
+    off_graph = replace(fake_outcome(req, [0, 0]), unassigned=5, unattached=1)
+    assert core.on_plan_done(off_graph, 3.0) == []
+    assert core.state == "exploring" and core.trigger_counts["retry"] == 1
+    again = core.plan_request(5.0)
+    assert again is not None
+    core.on_plan_done(replace(fake_outcome(again, [0, 0]), unassigned=5), 6.0)
+    assert core.state == "complete" and "5 unreachable regions" in core.reason
