@@ -535,6 +535,67 @@ def open_unknown_cells(unknown: BoolArray, free: BoolArray) -> BoolArray:
 
 
 @njit(**_JIT)  # type: ignore[untyped-decorator]
+def _reaches_free(unknown: BoolArray, free: BoolArray, seeds: IntArray, out: BoolArray) -> None:
+    rows, cols = unknown.shape
+    seen = np.zeros(rows * cols, dtype=np.int32)  # seed number + 1 of the walk that met it
+    stack = np.empty(rows * cols, dtype=np.intp)
+    step_r = (-1, 1, 0, 0)
+    step_c = (0, 0, -1, 1)
+    for i in range(seeds.shape[0]):
+        start = seeds[i, 0] * cols + seeds[i, 1]
+        if seen[start] > 0:  # met by an earlier walk: the same component
+            out[i] = out[seen[start] - 1]
+            continue
+        seen[start] = i + 1
+        stack[0] = start
+        top = 1
+        found = False
+        while top > 0 and not found:
+            top -= 1
+            r = stack[top] // cols
+            c = stack[top] - r * cols
+            for k in range(4):
+                rr = r + step_r[k]
+                cc = c + step_c[k]
+                if rr < 0 or rr >= rows or cc < 0 or cc >= cols:
+                    continue
+                if free[rr, cc]:
+                    found = True
+                    break
+                cell = rr * cols + cc
+                if not unknown[rr, cc]:
+                    continue
+                if seen[cell] == 0:
+                    seen[cell] = i + 1
+                    stack[top] = cell
+                    top += 1
+                elif seen[cell] != i + 1:
+                    # An earlier walk in this component: it went on to the first cell
+                    # beside a free one, or it walked the whole component and found none.
+                    found = out[seen[cell] - 1]
+                    top = 0
+                    break
+        out[i] = found
+
+
+def unknown_reaches_free(unknown: BoolArray, free: BoolArray, seeds_rc: IntArray) -> BoolArray:
+    """For each seed cell (k, 2) (row, col; an ``unknown`` cell), whether its component of
+    ``unknown`` cells (4-connected) has a cell with a ``free`` 4-neighbour: the answer of
+    :func:`open_unknown_cells` at the seed, from a walk that stops at the first such cell
+    (a component's cost, at most, not the map's)."""
+    seeds = np.ascontiguousarray(np.asarray(seeds_rc).reshape(-1, 2), dtype=np.intp)
+    out = np.zeros(seeds.shape[0], dtype=bool)
+    if seeds.shape[0]:
+        _reaches_free(
+            np.ascontiguousarray(unknown, dtype=np.bool_),
+            np.ascontiguousarray(free, dtype=np.bool_),
+            seeds,
+            out,
+        )
+    return out
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
 def _flood8(mask: BoolArray, seeds: IntArray, out: BoolArray) -> None:
     rows, cols = mask.shape
     stack = np.empty(rows * cols, dtype=np.intp)

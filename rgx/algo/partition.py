@@ -10,8 +10,8 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from rgx.algo.frontiers import Frontier, frontier_mask
-from rgx.algo.grid import FREE, UNKNOWN, BoolArray, FloatArray, OccupancyGrid
-from rgx.algo.kernels import bounding_box, near_mask, open_unknown_cells
+from rgx.algo.grid import FREE, UNKNOWN, BoolArray, FloatArray, IntArray, OccupancyGrid
+from rgx.algo.kernels import bounding_box, near_mask, open_unknown_cells, unknown_reaches_free
 
 NO_REGION = -1
 
@@ -30,10 +30,11 @@ def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray
     if box is None:
         return np.zeros(grid.shape, dtype=bool)
     # A client's ROI is a small part of a large map: decide in a window around it, and
-    # fall back to the whole map only where the window cannot tell. In the window, a
-    # component with an unknown cell beside a free cell is open (it is part of an open
-    # component of the map); one without is closed unless it reaches the window's edge
-    # inside the map, beyond which it may go on to free space.
+    # look beyond it only where the window cannot tell. In the window, a component with
+    # an unknown cell beside a free cell is open (it is part of an open component of the
+    # map); one without is closed unless it reaches the window's edge inside the map,
+    # beyond which it may go on to free space. Such a component is followed through the
+    # map's unknown cells from one of its cells, up to the first cell beside a free one.
     window = _window(grid.shape, box, 1)
     unknown_w, roi_w = unknown[window], roi[window]
     open_w = open_unknown_cells(unknown_w, grid.free[window])
@@ -41,8 +42,16 @@ def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray
     if doubtful[roi_w].any():
         labels, _ = ndimage.label(doubtful)  # 4-connected, as open_unknown_cells
         asked = np.unique(labels[doubtful & roi_w])
-        if np.isin(asked, _inner_edge_values(labels, window, grid.shape)).any():
-            return np.asarray(open_unknown_cells(unknown, grid.free) & roi, dtype=bool)
+        edge = _inner_edge_cells(window, grid.shape)
+        edge_labels = labels[edge[:, 0], edge[:, 1]]
+        beyond, first = np.unique(edge_labels, return_index=True)
+        leaves = np.isin(beyond, asked[asked > 0])
+        if leaves.any():
+            beyond = beyond[leaves]
+            seeds = edge[first[leaves]] + (window[0].start, window[1].start)
+            opened = beyond[unknown_reaches_free(unknown, grid.free, seeds)]
+            if opened.size:
+                open_w |= np.isin(labels, opened)
     out = np.zeros(grid.shape, dtype=bool)
     out[window] = open_w & roi_w
     return out
@@ -60,23 +69,22 @@ def _window(
     )
 
 
-def _inner_edge_values(
-    values: npt.NDArray[np.int32], window: tuple[slice, slice], shape: tuple[int, int]
-) -> npt.NDArray[np.int32]:
-    """The ``values`` (window coordinates) on the edges of ``window`` that are not edges of
+def _inner_edge_cells(window: tuple[slice, slice], shape: tuple[int, int]) -> IntArray:
+    """(m, 2) cells (window coordinates) on the edges of ``window`` that are not edges of
     the map."""
     rows, cols = window
-    edges = [np.zeros(0, dtype=values.dtype)]
+    h, w = rows.stop - rows.start, cols.stop - cols.start
+    r, c = np.arange(h), np.arange(w)
+    edges = [np.zeros((0, 2), dtype=np.intp)]
     if rows.start > 0:
-        edges.append(values[0, :])
+        edges.append(np.stack([np.zeros_like(c), c], axis=1))
     if rows.stop < shape[0]:
-        edges.append(values[-1, :])
+        edges.append(np.stack([np.full_like(c, h - 1), c], axis=1))
     if cols.start > 0:
-        edges.append(values[:, 0])
+        edges.append(np.stack([r, np.zeros_like(r)], axis=1))
     if cols.stop < shape[1]:
-        edges.append(values[:, -1])
-    found = np.unique(np.concatenate(edges))
-    return found[found > 0]
+        edges.append(np.stack([r, np.full_like(r, w - 1)], axis=1))
+    return np.concatenate(edges)
 
 
 def observable_unknown(grid: OccupancyGrid, roi: BoolArray | None, range_m: float) -> BoolArray:

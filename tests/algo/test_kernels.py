@@ -15,6 +15,7 @@ from rgx.algo.kernels import (
     open_unknown_cells,
     segments_clear,
     unknown_in_view,
+    unknown_reaches_free,
     valid_cells,
     within_distance,
 )
@@ -176,6 +177,21 @@ def test_open_unknown_cells_matches_labelling() -> None:
         touching[labels[unknown & beside]] = True
         touching[0] = False
         assert np.array_equal(open_unknown_cells(unknown, free), touching[labels])
+
+
+def test_unknown_reaches_free_answers_as_open_unknown_cells_at_each_seed() -> None:
+    rng = np.random.default_rng(11)
+    answers = set()
+    for _ in range(30):
+        unknown = rng.random((40, 60)) < rng.uniform(0.4, 0.8)
+        free = ~unknown & (rng.random((40, 60)) < rng.uniform(0.0, 0.1))
+        cells = np.argwhere(unknown)
+        seeds = cells[rng.integers(0, cells.shape[0], 25)]
+        want = open_unknown_cells(unknown, free)[seeds[:, 0], seeds[:, 1]]
+        assert np.array_equal(unknown_reaches_free(unknown, free, seeds), want)
+        answers |= set(want.tolist())
+    assert answers == {False, True}, "both open and closed components were asked about"
+    assert unknown_reaches_free(unknown, free, np.zeros((0, 2), dtype=np.intp)).shape == (0,)
 
 
 def test_connected_to_matches_labelling() -> None:

@@ -206,3 +206,19 @@ def test_an_roi_decides_in_its_window_as_the_whole_map_would(seed, unknown_share
         assert np.array_equal(observable_unknown(grid, roi, range_m), want)
         want_all = whole & near_mask(frontier, range_m, grid.resolution)
         assert np.array_equal(observable_unknown(grid, None, range_m), want_all)
+
+
+def test_a_component_that_leaves_the_window_is_followed_to_free_space_or_its_end():
+    """Two unknown corridors start in a small ROI and leave its window through walls: one
+    ends at free space (open), the other at a wall (closed, nobody's work)."""
+    data = np.full((20, 40), 100, dtype=np.int8)
+    data[2:18, 30:38] = 0  # free space far from the ROI
+    data[5, 2:30] = -1  # reaches the free space at column 30
+    data[12, 2:29] = -1  # sealed by the wall at column 29
+    grid = OccupancyGrid(data, 0.1)
+    roi = np.zeros(data.shape, dtype=bool)
+    roi[4:14, 2:6] = True
+    got = open_unknown(grid, roi)
+    assert got[5, 2:6].all(), "the corridor that leads to free space can be uncovered"
+    assert not got[12].any(), "the sealed corridor cannot"
+    assert np.array_equal(got, open_unknown(grid) & roi)
