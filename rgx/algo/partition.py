@@ -129,12 +129,12 @@ def partition_with_depth(
     grid: OccupancyGrid, frontiers: Sequence[Frontier], roi: BoolArray | None = None
 ) -> tuple[npt.NDArray[np.int32], FloatArray]:
     """:func:`partition_unknown`, and for every labelled cell its distance (metres) to the
-    nearest frontier cell, which is a cell of its region's frontier (inf with no frontier).
+    nearest frontier cell, which is a cell of its region's frontier; inf at every other
+    cell.
 
     The distances are taken in the bounding box of the frontier cells and the open unknown
     cells inside ``roi``, which holds every labelled cell and every cell it can be nearest
-    to: a client's ROI costs a transform of about its size, not of the whole map. Cells
-    outside that box get inf.
+    to: a client's ROI costs a transform of about its size, not of the whole map.
     """
     labels = np.full(grid.shape, NO_REGION, dtype=np.int32)
     depth = np.full(grid.shape, np.inf)
@@ -154,8 +154,15 @@ def partition_with_depth(
     owner = np.full((r1 - r0, c1 - c0), NO_REGION, dtype=np.int32)
     for i, f in enumerate(frontiers):
         owner[f.cells[:, 0] - r0, f.cells[:, 1] - c0] = i
-    dist, (near_r, near_c) = ndimage.distance_transform_edt(owner == NO_REGION, return_indices=True)
-    inside = target[window]
-    labels[window][inside] = owner[near_r[inside], near_c[inside]]
-    depth[window] = np.asarray(dist, dtype=np.float64) * grid.resolution
+    near_r, near_c = ndimage.distance_transform_edt(
+        owner == NO_REGION, return_distances=False, return_indices=True
+    )
+    rows, cols = np.nonzero(target[window])
+    to_r, to_c = near_r[rows, cols], near_c[rows, cols]
+    labels[window][rows, cols] = owner[to_r, to_c]
+    # The distances at the labelled cells only, by the same float operations as
+    # distance_transform_edt's (the offsets to the nearest cell, squared and summed).
+    dr = (to_r - rows).astype(np.float64)
+    dc = (to_c - cols).astype(np.float64)
+    depth[window][rows, cols] = np.sqrt(dr * dr + dc * dc) * grid.resolution
     return labels, depth

@@ -162,6 +162,7 @@ def test_the_partition_in_the_frontiers_box_is_the_whole_maps_partition(seed, wi
     assert (labels == ref_labels).all()
     inside = labels >= 0
     assert (depth[inside] == ref_depth[inside]).all()
+    assert np.isinf(depth[~inside]).all()
 
 
 @settings(max_examples=120, deadline=None)
