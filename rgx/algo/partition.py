@@ -157,12 +157,17 @@ def partition_with_depth(
     near_r, near_c = ndimage.distance_transform_edt(
         owner == NO_REGION, return_distances=False, return_indices=True
     )
-    rows, cols = np.nonzero(target[window])
-    to_r, to_c = near_r[rows, cols], near_c[rows, cols]
-    labels[window][rows, cols] = owner[to_r, to_c]
+    inside = target[window]
+    to_r, to_c = near_r[inside], near_c[inside]
+    labels[window][inside] = owner[to_r, to_c]
     # The distances at the labelled cells only, by the same float operations as
     # distance_transform_edt's (the offsets to the nearest cell, squared and summed).
-    dr = (to_r - rows).astype(np.float64)
-    dc = (to_c - cols).astype(np.float64)
-    depth[window][rows, cols] = np.sqrt(dr * dr + dc * dc) * grid.resolution
+    h, w = inside.shape
+    dr = (to_r - np.broadcast_to(np.arange(h, dtype=np.int32)[:, None], (h, w))[inside]).astype(
+        np.float64
+    )
+    dc = (to_c - np.broadcast_to(np.arange(w, dtype=np.int32)[None, :], (h, w))[inside]).astype(
+        np.float64
+    )
+    depth[window][inside] = np.sqrt(dr * dr + dc * dc) * grid.resolution
     return labels, depth
