@@ -314,6 +314,9 @@ class OrToolsSolver:
     (``bench/results/2026-12-23-session15.md``). When parallel insertion is the cheaper,
     the search is exactly the "parallel" one.
 
+    ``stall_solutions``: the search also ends once that many solutions in a row found no
+    better one (see :meth:`_stop_when_stalled`), whatever the time and solution limits.
+
     'makespan' adds a cost dimension with a global span cost (coefficient
     ``span_coefficient``) so the longest route dominates and the total breaks ties.
     'latency' adds the mean time at which the map's area becomes known to the total (see
@@ -323,11 +326,40 @@ class OrToolsSolver:
 
     name = "ortools"
 
-    def __init__(self, span_coefficient: int = 100, start: RouteStart = "parallel") -> None:
+    def __init__(
+        self,
+        span_coefficient: int = 100,
+        start: RouteStart = "parallel",
+        stall_solutions: int | None = None,
+    ) -> None:
         if start not in ("parallel", "cheaper"):
             raise ValueError(f"start must be 'parallel' or 'cheaper', got {start!r}")
+        if stall_solutions is not None and stall_solutions < 1:
+            raise ValueError(f"stall_solutions must be >= 1 or None, got {stall_solutions!r}")
         self.span_coefficient = span_coefficient
         self.start = start
+        self.stall_solutions = stall_solutions
+
+    def _stop_when_stalled(self, routing: Any) -> None:
+        """With ``stall_solutions``, end the search of ``routing`` once that many solutions
+        in a row were no better than the best so far (counted, so the stop is the same on
+        any machine). OR-Tools' own improvement limit is no such stop: it fires only on a
+        slow improvement, never when improvements cease."""
+        if self.stall_solutions is None:
+            return
+        stall = self.stall_solutions
+        best, since = [math.inf], [0]
+
+        def at_solution() -> None:
+            cost = routing.CostVar().Value()
+            if cost < best[0]:
+                best[0], since[0] = cost, 0
+                return
+            since[0] += 1
+            if since[0] >= stall:
+                routing.solver().FinishCurrentSearch()
+
+        routing.AddAtSolutionCallback(at_solution)
 
     def solve(
         self,
@@ -348,6 +380,7 @@ class OrToolsSolver:
                     if rest <= 0.001:
                         return _routes_of(manager, first, problem)
                     params.time_limit.FromMilliseconds(max(1, round(rest * 1000)))
+                self._stop_when_stalled(routing)
                 routing.CloseModelWithParameters(params)
                 start = routing.ReadAssignmentFromRoutes(first, True)
                 solution = (
@@ -359,6 +392,7 @@ class OrToolsSolver:
                     return _routes_of_solution(routing, manager, solution, problem)
                 return _routes_of(manager, first, problem)
         routing, manager = self._model(problem, objective)
+        self._stop_when_stalled(routing)
         solution = routing.SolveWithParameters(params)
         if solution is None:
             # The time limit ran out before the first solution was built (a starved CPU):
@@ -532,13 +566,17 @@ class HeldKarpSolver:
         )
 
 
-def make_solver(name: str, start: RouteStart = "parallel") -> RoutingSolver:
-    """The back end called ``name`` (one of :data:`SOLVERS`); ``start``: how its OR-Tools
-    search starts (see :class:`OrToolsSolver`)."""
+def make_solver(
+    name: str, start: RouteStart = "parallel", stall_solutions: int | None = None
+) -> RoutingSolver:
+    """The back end called ``name`` (one of :data:`SOLVERS`); ``start`` and
+    ``stall_solutions``: how its OR-Tools search starts and stops (see
+    :class:`OrToolsSolver`)."""
+    ortools = OrToolsSolver(start=start, stall_solutions=stall_solutions)
     if name == "ortools":
-        return OrToolsSolver(start=start)
+        return ortools
     if name == "held-karp":
-        return HeldKarpSolver(OrToolsSolver(start=start))
+        return HeldKarpSolver(ortools)
     raise ValueError(f"unknown routing solver {name!r}; choose one of {', '.join(SOLVERS)}")
 
 

@@ -107,6 +107,10 @@ class PlannerSettings:
     mode)."""
     solver_solution_limit: int | None = None
     """Stop the OR-Tools search after this many solutions (reproducible tests); None = time."""
+    solver_stall_solutions: int | None = None
+    """rgx: also stop the OR-Tools search once this many solutions in a row found no better
+    one (:class:`rgx.algo.routing.OrToolsSolver`): a budget that follows the problem, not
+    the clock. None: no such stop. The baselines do not use it."""
     greedy_distance_weight_m2_per_m: float = 12.0
     """GRE baseline (:func:`rgx.algo.baselines.plan_greedy`): beta in the utility
     U(robot, p) = gain(p) - beta * travel(robot, p), square metres of gain per metre of
@@ -137,9 +141,13 @@ class PlannerSettings:
         limit = self.solver_time_limit_s
         if not (isinstance(limit, int | float) and limit > 0 and not math.isnan(limit)):
             raise SettingsError(f"solver_time_limit_s must be a positive number, got {limit!r}")
-        if math.isinf(limit) and self.solver_solution_limit is None:
+        stall = self.solver_stall_solutions
+        if stall is not None and (not isinstance(stall, int) or stall < 1):
+            raise SettingsError(f"solver_stall_solutions must be >= 1 or None, got {stall!r}")
+        if math.isinf(limit) and self.solver_solution_limit is None and stall is None:
             raise SettingsError(
-                "solver_time_limit_s may be infinite only with a solver_solution_limit"
+                "solver_time_limit_s may be infinite only with a solver_solution_limit "
+                "or solver_stall_solutions"
             )
         if not (math.isfinite(self.idle_robot_cost_m) and self.idle_robot_cost_m >= 0):
             raise SettingsError(f"idle_robot_cost_m must be >= 0, got {self.idle_robot_cost_m!r}")

@@ -373,3 +373,60 @@ def test_the_cheaper_start_is_the_parallel_search_when_parallel_insertion_is_che
     assert OrToolsSolver(start="cheaper").solve(p, **kw) == OrToolsSolver().solve(p, **kw)
     with pytest.raises(ValueError, match="start"):
         OrToolsSolver(start="sideways")  # type: ignore[arg-type]
+
+
+def _trajectory(p, solutions):
+    """The objective of each solution of rgx's search on ``p``, without a wall clock."""
+    solver = OrToolsSolver()
+    routing, _ = solver._model(p, "makespan")
+    costs = []
+    routing.AddAtSolutionCallback(lambda: costs.append(routing.CostVar().Value()))
+    routing.SolveWithParameters(search_parameters(math.inf, solutions))
+    return costs
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("stall", [5, 20])
+def test_a_stalled_search_stops_where_its_solutions_stopped_improving(seed, stall):
+    # The search has no wall clock, so it is the same search cut short: the same routes
+    # as the plain search stopped after the solution at which `stall` in a row had found
+    # nothing better.
+    p = spread_team_problem(seed, k=4, n=12)
+    costs = _trajectory(p, 400)
+    best, since, stop = math.inf, 0, None
+    for i, c in enumerate(costs):
+        best, since = (c, 0) if c < best else (best, since + 1)
+        if since >= stall:
+            stop = i + 1
+            break
+    assert stop is not None and stop < len(costs), "the search went on improving"
+    solver = OrToolsSolver(stall_solutions=stall)
+    routing, _ = solver._model(p, "makespan")
+    solver._stop_when_stalled(routing)
+    seen = []
+    routing.AddAtSolutionCallback(lambda: seen.append(1))
+    routing.SolveWithParameters(search_parameters(math.inf, None))
+    assert len(seen) == stop
+    kw = {"objective": "makespan", "time_limit_s": math.inf}
+    got = solver.solve(p, solution_limit=None, **kw)
+    assert got == OrToolsSolver().solve(p, solution_limit=stop, **kw)
+    assert got != OrToolsSolver().solve(p, solution_limit=1, **kw), "the search improved"
+
+
+def test_a_stall_budget_is_a_positive_count_and_lets_a_search_run_without_a_clock():
+    with pytest.raises(ValueError, match="stall"):
+        OrToolsSolver(stall_solutions=0)
+    from rgx.algo.settings import PlannerSettings, SettingsError
+
+    with pytest.raises(SettingsError, match="stall"):
+        PlannerSettings(solver_stall_solutions=0)
+    with pytest.raises(SettingsError, match="infinite"):
+        PlannerSettings(solver_time_limit_s=math.inf)
+    s = PlannerSettings(solver_time_limit_s=math.inf, solver_stall_solutions=10)
+    r = solve_open_vrp(
+        spread_team_problem(3, k=4, n=10),
+        solver=make_solver(s.solver, s.route_start, s.solver_stall_solutions),
+        time_limit_s=s.solver_time_limit_s,
+        solution_limit=s.solver_solution_limit,
+    )
+    assert sorted(i for q in r.sequences for i in q) == list(range(10))
