@@ -302,6 +302,11 @@ def search_parameters(time_limit_s: float, solution_limit: int | None) -> Any:
     return params
 
 
+_NO_SOLUTION_LIMIT = 10**9
+"""The solution limit of a search that only its stall stop ends (never reached: OR-Tools
+warns on every solve without a time or solution limit that it may run for ever)."""
+
+
 class OrToolsSolver:
     """OR-Tools routing: parallel cheapest insertion, then guided local search.
 
@@ -370,6 +375,8 @@ class OrToolsSolver:
         solution_limit: int | None,
     ) -> list[list[int]]:
         t0 = time.perf_counter()
+        if solution_limit is None and self.stall_solutions is not None:
+            solution_limit = _NO_SOLUTION_LIMIT
         params = search_parameters(time_limit_s, solution_limit)
         if self.start == "cheaper":
             better = self._cost_insertion_start(problem, objective, time_limit_s)
