@@ -194,9 +194,32 @@ class CenterSettings(NodePlanning):
     48.6% against 48.2%), but there is no AET at 16 robots yet
     (``bench/results/2026-12-23-session15.md``)."""
 
+    solver_stall_solutions: int | None = Field(20, ge=1)
+    """rgx: the center's routing search also ends once this many solutions in a row found
+    no better one, whatever its limits (``PlannerSettings.solver_stall_solutions``); the
+    centralized baselines never stop so. A live center keeps its time limit as a guard;
+    the benchmark gives rgx's center no other budget (``RunSpec.solver_stall_solutions``).
+    Why: a fixed budget does not follow the problem. Over the routing problems of six small
+    maps with 4 robots and of the two large ones with 16 (30-70% explored), 50 solutions
+    left the best route 3.5% and 103% above the best of a 1-3 s search on average, 50 ms
+    5.4% and 117%; 20 solutions without a better one stopped within 0.9% and 2.0%, at a
+    median of 40 ms on the small problems (10: 1.3%; 50: 0.5% at three times the time).
+    In the benchmark, against 50 solutions (rgx AET paired, geometric mean, 10 maps): the
+    stop in every plan gave 1.003 / 1.001 / 0.985 at 2 / 4 / 8 robots on tuning seeds
+    0-1 and 1.025 / 0.989 / 0.999 on seeds 2-3, the loss at 2 robots from the clients'
+    local routes (campus 1.26 and 1.24); in the center's plans only, 1.006 / 0.986 /
+    0.999 on seeds 2-3. With 16 robots on warehouse it halved the planned longest route
+    (``bench/results/2026-12-23-session16.md``)."""
+
     def planner(self) -> PlannerSettings:
         start = "parallel" if self.centralized else self.route_start
-        return replace(super().planner(), switch_cost_m=self.switch_cost_m, route_start=start)
+        stall = None if self.centralized else self.solver_stall_solutions
+        return replace(
+            super().planner(),
+            switch_cost_m=self.switch_cost_m,
+            route_start=start,
+            solver_stall_solutions=stall,
+        )
 
     @property
     def centralized(self) -> bool:

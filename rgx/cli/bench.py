@@ -111,6 +111,14 @@ def bench_cmd(
             "limits (50 ms center, 20 ms client)."
         ),
     ] = 50,
+    solver_stall: Annotated[
+        int,
+        typer.Option(
+            help="rgx's routing search ends once this many solutions in a row found no "
+            "better one, with no solution budget (the baselines keep --solver-solutions); "
+            "0: rgx stops at --solver-solutions too."
+        ),
+    ] = 20,
     pictures: Annotated[bool, typer.Option(help="Overlap pictures for the first seed.")] = True,
     reference: Annotated[
         bool,
@@ -143,8 +151,8 @@ def bench_cmd(
 
     opts = _bench_options(
         methods, maps, robots, trials, first_seed, compute_time, workers, scheduler, out,
-        time_cap_s, coverage, solver_solutions, pictures, reference, resume, record,
-        given_starts(start, starts_file),
+        time_cap_s, coverage, solver_solutions, solver_stall, pictures, reference, resume,
+        record, given_starts(start, starts_file),
     )  # fmt: skip
     folder, total = opts.out, len(opts.specs())
     command = "rgx bench " + shlex.join(sys.argv[2:]) if len(sys.argv) > 1 else "rgx bench"
@@ -175,8 +183,8 @@ def bench_cmd(
 def _bench_options(
     methods: str, maps: str, robots: str, trials: int, first_seed: int, compute_time: str,
     workers: int, scheduler: str | None, out: Path | None, time_cap_s: float, coverage: float,
-    solver_solutions: int, pictures: bool, reference: bool, resume: bool, record: bool,
-    starts: tuple[Pose, ...] = (),
+    solver_solutions: int, solver_stall: int, pictures: bool, reference: bool, resume: bool,
+    record: bool, starts: tuple[Pose, ...] = (),
 ) -> BenchOptions:  # fmt: skip
     """The sweep ``rgx bench``'s options ask for, or a one-line error."""
     import time
@@ -194,6 +202,8 @@ def _bench_options(
         fail(f"--time-cap-s must be positive, got {time_cap_s}")
     if solver_solutions < 0:
         fail(f"--solver-solutions must be >= 0, got {solver_solutions}")
+    if solver_stall < 0:
+        fail(f"--solver-stall must be >= 0, got {solver_stall}")
     try:
         names = expand_maps(_csv("--maps", maps))
     except BenchError as exc:
@@ -219,6 +229,7 @@ def _bench_options(
             time_cap_s=time_cap_s,
             coverage_goal=coverage,
             solver_solutions=solver_solutions or None,
+            solver_stall_solutions=solver_stall or None,
             reference=reference,
             starts=starts,
         ),

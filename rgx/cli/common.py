@@ -150,13 +150,20 @@ def given_starts(start: list[str] | None, starts_file: Path | None) -> tuple[Pos
 
 
 def build_settings(
-    sensor_range_m: float, robot_radius_m: float, time_limit_ms: float, objective: ObjectiveOpt
+    sensor_range_m: float,
+    robot_radius_m: float,
+    time_limit_ms: float,
+    objective: ObjectiveOpt,
+    stall_solutions: int = 0,
 ) -> PlannerSettings:
+    if stall_solutions < 0:
+        fail(f"--stall-solutions must be >= 0, got {stall_solutions}")
     try:
         return PlannerSettings(
             sensor_range_m=sensor_range_m,
             robot_radius_m=robot_radius_m,
             solver_time_limit_s=time_limit_ms / 1000.0,
+            solver_stall_solutions=stall_solutions or None,
             objective=objective.value,
         )
     except SettingsError as exc:
@@ -178,6 +185,15 @@ RadiusOpt = Annotated[float, typer.Option(help="Robot radius, metres.")]
 
 
 LimitOpt = Annotated[float, typer.Option(help="Routing solver time limit, milliseconds.")]
+
+
+StallOpt = Annotated[
+    int,
+    typer.Option(
+        help="The routing search also ends once this many solutions in a row found no "
+        "better one, as rgx's center's does (0: only the time limit ends it)."
+    ),
+]
 
 
 ObjOpt = Annotated[ObjectiveOpt, typer.Option(help="Routing objective.")]

@@ -18,6 +18,7 @@ from rgx.cli.common import (
     ObjOpt,
     RadiusOpt,
     SensorOpt,
+    StallOpt,
     app,
     build_settings,
     fail,
@@ -44,6 +45,7 @@ def plan_cmd(
     sensor_range_m: SensorOpt = 6.0,
     robot_radius_m: RadiusOpt = 0.3,
     time_limit_ms: LimitOpt = 50.0,
+    stall_solutions: StallOpt = 20,
     objective: ObjOpt = ObjectiveOpt.makespan,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
@@ -52,7 +54,9 @@ def plan_cmd(
     from rgx.algo.sensor import partially_explored
     from rgx.recording.render import render_plan, save_png
 
-    settings = build_settings(sensor_range_m, robot_radius_m, time_limit_ms, objective)
+    settings = build_settings(
+        sensor_range_m, robot_radius_m, time_limit_ms, objective, stall_solutions
+    )
     truth, starts = load_truth(map_name, robots=robots, robot_radius_m=robot_radius_m)
     xy = starts[:, :2]
     known = partially_explored(
@@ -108,6 +112,7 @@ def bench_plan_cmd(
     repeats: Annotated[int, typer.Option(min=1, help="Plans per case (medians are reported).")] = 5,
     team_sizes: Annotated[str, typer.Option(help="Comma-separated team sizes.")] = "1,2,4,8",
     time_limit_ms: LimitOpt = 50.0,
+    stall_solutions: StallOpt = 20,
     objective: ObjOpt = ObjectiveOpt.makespan,
     out: Annotated[Path | None, typer.Option(help="Write the full results as JSON here.")] = None,
 ) -> None:
@@ -115,7 +120,7 @@ def bench_plan_cmd(
     from rgx.evaluation.bench_plan import markdown as to_markdown
     from rgx.evaluation.bench_plan import run
 
-    settings = build_settings(6.0, 0.3, time_limit_ms, objective)
+    settings = build_settings(6.0, 0.3, time_limit_ms, objective, stall_solutions)
     try:
         sizes = tuple(int(v) for v in team_sizes.split(","))
     except ValueError:

@@ -103,6 +103,11 @@ class RunSpec:
     second)."""
     solver_solutions: int | None = 50
     """Routing search budget in solutions (None: the live team's time limits)."""
+    solver_stall_solutions: int | None = 20
+    """rgx's center: its routing search ends once this many solutions in a row found no
+    better one, with no solution budget (``CenterSettings.solver_stall_solutions``); the
+    clients and the baselines keep ``solver_solutions``. None: rgx's center stops at
+    ``solver_solutions`` too."""
     center_solver_ms: float = 50.0
     client_solver_ms: float = 20.0
     reference: bool = False
@@ -121,6 +126,8 @@ class RunSpec:
                 raise ValueError(f"{name} must be positive")
         if not 0.0 < self.coverage_goal <= 1.0:
             raise ValueError("coverage_goal must be in (0, 1]")
+        if self.solver_stall_solutions is not None and self.solver_stall_solutions < 1:
+            raise ValueError("solver_stall_solutions must be >= 1 or None")
 
     @property
     def label(self) -> str:
@@ -138,6 +145,7 @@ def solver_time_limits_ms(spec: RunSpec) -> tuple[float, float]:
     a starved machine from charging the clock for an endless search.
     """
     if spec.solver_solutions is None:
+        # The live team's limits (rgx's search may also end at its stall count).
         return spec.center_solver_ms, spec.client_solver_ms
     if spec.compute_time == "ignored":
         return math.inf, math.inf
@@ -225,11 +233,16 @@ def _cores(spec: RunSpec, arena: Arena) -> tuple[WorldSim, CenterCore, dict[str,
         "seed": spec.seed,
     }
     center_ms, client_ms = solver_time_limits_ms(spec)
+    stall = spec.solver_stall_solutions if spec.method == "rgx" else None
     center = CenterCore(
         CenterSettings(
             method=spec.method,
             solver_time_limit_ms=center_ms,
-            **common,
+            **common
+            | {
+                "solver_solution_limit": spec.solver_solutions if stall is None else None,
+                "solver_stall_solutions": stall,
+            },
         ),
         robots,
     )

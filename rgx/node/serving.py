@@ -55,6 +55,11 @@ class NodePlanning(BaseModel):
     solver_time_limit_ms: float = Field(50.0, gt=0)
     solver_solution_limit: int | None = Field(None, ge=1)
     """Stop the routing search after this many solutions (deterministic; the benchmark)."""
+    solver_stall_solutions: int | None = Field(None, ge=1)
+    """rgx: the routing search also ends once this many solutions in a row found no better
+    one (``PlannerSettings.solver_stall_solutions``; the baselines ignore it). None: only
+    the time and solution limits end it. The center's default is 20 (see
+    ``CenterSettings``); a client's local route keeps its limits."""
     objective: Objective = "makespan"
     seed: int = 0
 
@@ -70,6 +75,7 @@ class NodePlanning(BaseModel):
             robot_radius_m=self.robot_radius_m,
             solver_time_limit_s=self.solver_time_limit_ms / 1000.0,
             solver_solution_limit=self.solver_solution_limit,
+            solver_stall_solutions=self.solver_stall_solutions,
             objective=self.objective,
         )
 

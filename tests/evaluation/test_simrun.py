@@ -335,3 +335,21 @@ def test_given_start_poses_place_the_team(rooms: str) -> None:
     assert list(arena.starts) == ["r1", "r2", "r3"]
     assert arena.starts["r1"] == (8.0, 2.5, 1.0)
     assert all(x > 6.2 for x, _, _ in arena.starts.values())  # beside r1, in its room
+
+
+@pytest.mark.parametrize("method", ["rgx", "ctr", "mtsp", "gre"])
+def test_rgx_s_center_routes_until_its_search_stalls_and_the_others_keep_their_budget(
+    rooms: str, method: str
+) -> None:
+    spec = RunSpec(method=method, map_name=rooms, robots=2, compute_time="ignored")
+    run = TeamRun(spec, make_arena(spec))
+    center = run.center.settings.planner()
+    if method == "rgx":
+        assert (center.solver_stall_solutions, center.solver_solution_limit) == (20, None)
+    else:
+        assert (center.solver_stall_solutions, center.solver_solution_limit) == (None, 50)
+    for client in (c.settings.planner() for c in run.clients.values()):
+        assert (client.solver_stall_solutions, client.solver_solution_limit) == (None, 50)
+    old = RunSpec(method=method, map_name=rooms, robots=2, solver_stall_solutions=None)
+    s = TeamRun(old, make_arena(old)).center.settings.planner()
+    assert (s.solver_stall_solutions, s.solver_solution_limit) == (None, 50)
