@@ -208,8 +208,10 @@ class CenterSettings(NodePlanning):
     stop in every plan gave 1.003 / 1.001 / 0.985 at 2 / 4 / 8 robots on tuning seeds
     0-1 and 1.025 / 0.989 / 0.999 on seeds 2-3, the loss at 2 robots from the clients'
     local routes (campus 1.26 and 1.24); in the center's plans only, 1.006 / 0.986 /
-    0.999 on seeds 2-3. With 16 robots on warehouse it halved the planned longest route
-    (``bench/results/2026-12-23-session16.md``)."""
+    0.999 on seeds 2-3, and 1.008 / 0.989 / 1.001 on seeds 4-5, the report: neutral for
+    small teams. With 16 robots on warehouse it halved the planned longest route, and in
+    two runs capped at 400 s the team knew 53.8% and 49.9% of the map against 48.2% and
+    43.8%, for 1-6 s of routing per plan (``bench/results/2026-12-23-session16.md``)."""
 
     def planner(self) -> PlannerSettings:
         start = "parallel" if self.centralized else self.route_start
