@@ -45,7 +45,7 @@ def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray
         edge = _inner_edge_cells(window, grid.shape)
         edge_labels = labels[edge[:, 0], edge[:, 1]]
         beyond, first = np.unique(edge_labels, return_index=True)
-        leaves = np.isin(beyond, asked[asked > 0])
+        leaves = np.isin(beyond, asked)  # labels 0 (not doubtful) are never asked
         if leaves.any():
             beyond = beyond[leaves]
             seeds = edge[first[leaves]] + (window[0].start, window[1].start)
