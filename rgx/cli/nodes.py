@@ -188,7 +188,7 @@ def center_cmd(
     )
 
     async def body(bus: Bus, stop: asyncio.Event) -> None:
-        with plan_worker() as executor:
+        with plan_worker(warm=True) as executor:
             await run_center(bus, CenterCore(settings, names), stop=stop, executor=executor)
 
     raise typer.Exit(node.run("center", body))

@@ -8,11 +8,13 @@ worker keeps no state of its own.
 
 from __future__ import annotations
 
+import logging
+import math
 import multiprocessing
 import time
 from collections import Counter
 from collections.abc import Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -24,6 +26,8 @@ from rgx.algo.planner import label_masks
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.algo.settings import PlannerSettings
+
+log = logging.getLogger("rgx.planjob")
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,18 +130,56 @@ def _warm_up() -> None:
     import ortools.constraint_solver.pywrapcp  # noqa: F401
 
 
-def make_executor() -> Executor:
-    """One spawned worker process for plans (kept alive between plans)."""
+def warm_up_request() -> PlanRequest:
+    """A small plan that touches every stage of the planner: a 12 x 12 m room, known
+    around its two robots, with unknown on every side and a wall across it."""
+    data = np.full((120, 120), -1, dtype=np.int8)
+    data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = 100
+    data[40:80, 30:90] = 0
+    data[60, 50:70] = 100
+    grid = OccupancyGrid(data, 0.1)
+    xy = np.array([[4.0, 5.0], [8.0, 5.0]])
+    settings = PlannerSettings(solver_time_limit_s=math.inf, solver_solution_limit=5)
+    return PlanRequest(plan_id=-1, grid=grid, robots_xy=xy, settings=settings, seed=0)
+
+
+def _warm_up_plan() -> float:
+    """Run :func:`warm_up_request`'s plan (its compute time, seconds)."""
+    return run_plan(warm_up_request()).compute_s
+
+
+def _log_warm_up(done: Future[float]) -> None:
+    error = done.exception()
+    if error is not None:
+        log.warning("plan worker: the warm-up plan failed: %s", error)
+    else:
+        log.debug("plan worker ready (warm-up plan %.0f ms)", 1000 * done.result())
+
+
+def make_executor(*, warm: bool = False) -> Executor:
+    """One spawned worker process for plans (kept alive between plans).
+
+    A pool spawns its worker at the first job, and a fresh worker pays for its imports
+    and the planner's first calls: 1.8 s for a 0.1 s plan on an idle machine, more while
+    a team's processes start together. With ``warm`` the worker starts now and runs a
+    small plan, which spends that while the node waits for its first work. The center
+    warms its worker: its first plan is what every robot waits for. A client's first
+    local plan comes after its first guide path, and 16 clients warming at once on a
+    2-core machine slowed the team's start (first motion 35-66 s after launch, against
+    22 s).
+    """
     ctx = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_warm_up)
+    if warm:
+        pool.submit(_warm_up_plan).add_done_callback(_log_warm_up)
     return pool
 
 
 @contextmanager
-def plan_worker() -> Iterator[Executor]:
+def plan_worker(*, warm: bool = False) -> Iterator[Executor]:
     """A node's plan worker (:func:`make_executor`), shut down at the end of the block
     without waiting for a plan in progress."""
-    executor = make_executor()
+    executor = make_executor(warm=warm)
     try:
         yield executor
     finally:

@@ -1,0 +1,45 @@
+"""The plan worker starts with its node and has run a plan before the first real one."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from rgx.node.planjob import make_executor, run_plan, warm_up_request
+
+
+def test_the_warm_up_plan_uses_every_stage_and_gives_each_robot_a_region():
+    out = run_plan(warm_up_request())
+    assert out.regions >= 2
+    assert all(part.regions >= 1 for part in out.parts)
+    for stage in ("rrg", "frontiers", "viewpoints", "partition", "distances", "routing"):
+        assert out.stages_ms[stage] > 0
+
+
+def test_a_cold_worker_starts_with_the_first_job():
+    executor = make_executor()
+    try:
+        assert len(executor._processes) == 0  # type: ignore[attr-defined]
+    finally:
+        executor.shutdown(wait=True)
+
+
+def test_a_warm_worker_starts_and_plans_before_any_job_is_sent():
+    executor = make_executor(warm=True)
+    try:
+        # No job from us yet: the pool already spawned its worker for the warm-up plan.
+        processes = executor._processes  # type: ignore[attr-defined]
+        assert len(processes) == 1
+        # The warm-up is the first job in the queue; ours comes after it, on a worker
+        # that has planned once.
+        deadline = time.monotonic() + 120
+        while executor._pending_work_items and time.monotonic() < deadline:  # type: ignore[attr-defined]
+            time.sleep(0.05)
+        assert not executor._pending_work_items  # type: ignore[attr-defined]
+        request = warm_up_request()
+        out = executor.submit(run_plan, request).result(timeout=120)
+        assert out.plan_id == request.plan_id
+        assert np.isfinite(out.makespan_m)
+    finally:
+        executor.shutdown(wait=True)
