@@ -21,8 +21,9 @@ take over its regions; when it comes back the center replans with it. A subtask 
 robot's progress reports have not acknowledged within ``subtask_resend_s`` is sent again
 (a repeated subtask is harmless: clients ignore ids they have seen). A center that starts
 while clients already report subtasks (it was restarted) takes the exploration over:
-subtask ids continue above every id the clients report, and the first plan waits for a
-map from every robot (robots publish full maps, so one of each is the whole picture).
+subtask ids continue above every id the clients report. The first plan, a fresh
+center's as a restarted one's, waits for a map from every robot (robots publish full maps,
+so one of each is the whole picture), for at most ``map_wait_s``.
 
 ``method`` chooses the framework. "rgx" is the hierarchy above. The centralized baselines
 ("ctr": the same RegionGraph plan, "mtsp", "gre") send each robot its navigation goal as a
@@ -133,6 +134,10 @@ class CenterSettings(NodePlanning):
     """A robot left without a region asks for a new plan this often (simulated s)."""
     subtask_resend_s: float = Field(3.0, gt=0)
     """Send a subtask again when no progress report acknowledged it this long (simulated s)."""
+    map_wait_s: float = Field(10.0, gt=0)
+    """The first plan, and a restarted center's, waits this long (simulated s) for a map
+    from every robot, then plans with the maps it has (a robot whose map never comes
+    must not hold the team back)."""
     keep_assignments: bool = False
     """rgx: a plan does not re-issue a robot's subtask when the robot is still working on
     it and the new first region lies mostly in its current ROI (see
@@ -323,6 +328,8 @@ class CenterCore:
     """Maps merged so far (the stale trigger's input changes with each)."""
     _stale_checked: tuple[int, float] | None = None
     """(merges, planned known area) when the stale trigger was last judged."""
+    _map_wait_t: float | None = None
+    """When the first plan (or a restarted center's) began to wait for robots' maps."""
 
     def __post_init__(self) -> None:
         self.views = {r: RobotView() for r in self.robots}
@@ -508,8 +515,20 @@ class CenterCore:
             return None
         if any(self.views[r].pose is None for r in robots):
             return None
-        if self.taking_over and any(r not in self.local_maps for r in robots):
-            return None  # a restarted center: wait for the whole picture
+        missing = [r for r in robots if r not in self.local_maps]
+        if missing and (self.taking_over or self.plan_id == 0):
+            # The first plan, and a restarted center's: wait for the whole picture. A
+            # first plan made on the first robots' scans alone gave 11 regions for 16
+            # robots instead of 19, and five robots stood 30 s for the next plan.
+            if self._map_wait_t is None:
+                self._map_wait_t = now
+            if now - self._map_wait_t < self.settings.map_wait_s:
+                return None
+            log.warning(
+                "planning without a map from %s after %.0f s",
+                ", ".join(missing),
+                now - self._map_wait_t,
+            )
         self.plan_id += 1
         self.in_flight = self.plan_id
         self._in_flight_reasons = tuple(self.pending)

@@ -14,6 +14,7 @@ ROBOTS = ["r1", "r2"]
 def ready_core(**kw) -> CenterCore:
     core = CenterCore(CenterSettings(min_replan_interval_s=0.0, **kw), ROBOTS)
     core.on_map(map_msg("r1", open_room()), 0.0)
+    core.on_map(map_msg("r2", open_room()), 0.0)
     core.on_pose(pose("r1", 1.0, 1.0), 0.0)
     core.on_pose(pose("r2", 2.0, 1.0), 0.0)
     return core
@@ -45,7 +46,27 @@ def test_waits_for_a_map_and_every_robot_pose():
     core.on_pose(pose("r1"), 0.0)
     assert core.plan_request(0.0) is None, "r2 has no pose yet"
     core.on_pose(pose("r2"), 0.0)
-    assert core.plan_request(0.0) is not None
+    assert core.plan_request(0.5) is None, "the first plan waits for r2's map"
+    core.on_map(map_msg("r2", open_room()), 1.0)
+    assert core.plan_request(1.0) is not None
+
+
+def test_the_first_plan_waits_for_every_robots_map_only_so_long(caplog):
+    core = CenterCore(CenterSettings(min_replan_interval_s=0.0, map_wait_s=4.0), ROBOTS)
+    core.on_command(Command(kind="start"), 0.0)
+    core.on_map(map_msg("r1", open_room()), 0.0)
+    core.on_pose(pose("r1"), 0.0)
+    core.on_pose(pose("r2"), 0.0)
+    assert core.plan_request(1.0) is None  # waiting for r2's map since t = 1
+    assert core.plan_request(4.9) is None
+    with caplog.at_level("WARNING", logger="rgx.center"):
+        req = core.plan_request(5.0)
+    assert req is not None, "r2's map never came: plan with r1's"
+    assert "without a map from r2" in caplog.text
+    # Later plans never wait for maps.
+    core.on_plan_done(fake_outcome(req, [1, 1]), 5.0)
+    core.on_command(Command(kind="replan", issued_by="test"), 6.0)
+    assert core.plan_request(6.0) is not None
 
 
 def test_done_or_failed_current_subtask_triggers_a_replan_old_ones_do_not():
@@ -180,6 +201,7 @@ def test_triggers_during_a_plan_are_merged_into_one_plan_after_it():
 def test_a_stale_plan_result_is_ignored_and_min_interval_is_respected():
     core = CenterCore(CenterSettings(min_replan_interval_s=5.0), ROBOTS)
     core.on_map(map_msg("r1", open_room()), 0.0)
+    core.on_map(map_msg("r2", open_room()), 0.0)
     core.on_pose(pose("r1"), 0.0)
     core.on_pose(pose("r2"), 0.0)
     core.on_command(Command(kind="start"), 0.0)
@@ -246,6 +268,7 @@ def test_an_idle_robot_asks_for_a_plan_every_idle_replan_s():
 def test_centralized_methods_send_goals_and_replan_at_once_when_a_goal_is_reached(method):
     core = CenterCore(CenterSettings(method=method), ROBOTS)
     core.on_map(map_msg("r1", open_room()), 0.0)
+    core.on_map(map_msg("r2", open_room()), 0.0)
     core.on_pose(pose("r1", 1.0, 1.0), 0.0)
     core.on_pose(pose("r2", 2.0, 1.0), 0.0)
     core.on_command(Command(kind="start"), 0.0)

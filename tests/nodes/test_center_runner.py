@@ -50,6 +50,7 @@ async def test_center_runner_replans_on_each_trigger_only():
             test_bus.declare_liveliness(Keys.alive("client", robot))
         pub = test_bus.publish
         pub(Keys.maps("r1"), encode(map_tiles("r1", open_room())))
+        pub(Keys.maps("r2"), encode(map_tiles("r2", open_room())))
         pub(Keys.pose("r1"), encode(pose("r1", 1.0, 1.0)))
         pub(Keys.pose("r2"), encode(pose("r2", 2.0, 1.0)))
         pub(Keys.CMD, encode(Command(kind="start", issued_by="test")))
