@@ -131,8 +131,8 @@ def _warm_up() -> None:
 
 
 def warm_up_request() -> PlanRequest:
-    """A small plan that touches every stage of the planner: a 12 x 12 m room, known
-    around its two robots, with unknown on every side and a wall across it."""
+    """A small plan that touches every stage of the planner: a 12 x 12 m map, unknown but
+    for 6 x 4 m around its two robots, with a wall inside that."""
     data = np.full((120, 120), -1, dtype=np.int8)
     data[0, :] = data[-1, :] = data[:, 0] = data[:, -1] = 100
     data[40:80, 30:90] = 0
@@ -164,9 +164,9 @@ def make_executor(*, warm: bool = False) -> Executor:
     a team's processes start together. With ``warm`` the worker starts now and runs a
     small plan, which spends that while the node waits for its first work. The center
     warms its worker: its first plan is what every robot waits for. A client's first
-    local plan comes after its first guide path, and 16 clients warming at once on a
-    2-core machine slowed the team's start (first motion 35-66 s after launch, against
-    22 s).
+    local plan comes after its first guide path; 16 clients warming at once load a
+    2-core machine while every node starts, and in three live 16-robot runs their robots
+    moved no sooner (21-66 s after launch, against 22-61 s without).
     """
     ctx = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_warm_up)
