@@ -515,8 +515,12 @@ class CenterCore:
             return None
         if any(self.views[r].pose is None for r in robots):
             return None
-        missing = [r for r in robots if r not in self.local_maps]
-        if missing and (self.taking_over or self.plan_id == 0):
+        missing = (
+            [r for r in robots if r not in self.local_maps]
+            if self.taking_over or self.plan_id == 0
+            else []
+        )
+        if missing:
             # The first plan, and a restarted center's: wait for the whole picture. A
             # first plan made on the first robots' scans alone gave 11 regions for 16
             # robots instead of 19, and five robots stood 30 s for the next plan.

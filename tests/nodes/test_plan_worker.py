@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from rgx.node.planjob import make_executor, run_plan, warm_up_request
@@ -25,21 +23,20 @@ def test_a_cold_worker_starts_with_the_first_job():
         executor.shutdown(wait=True)
 
 
-def test_a_warm_worker_starts_and_plans_before_any_job_is_sent():
-    executor = make_executor(warm=True)
-    try:
-        # No job from us yet: the pool already spawned its worker for the warm-up plan.
-        processes = executor._processes  # type: ignore[attr-defined]
-        assert len(processes) == 1
-        # The warm-up is the first job in the queue; ours comes after it, on a worker
-        # that has planned once.
-        deadline = time.monotonic() + 120
-        while executor._pending_work_items and time.monotonic() < deadline:  # type: ignore[attr-defined]
-            time.sleep(0.05)
-        assert not executor._pending_work_items  # type: ignore[attr-defined]
-        request = warm_up_request()
-        out = executor.submit(run_plan, request).result(timeout=120)
-        assert out.plan_id == request.plan_id
-        assert np.isfinite(out.makespan_m)
-    finally:
-        executor.shutdown(wait=True)
+def test_a_warm_worker_starts_and_plans_before_any_job_is_sent(caplog):
+    with caplog.at_level("DEBUG", logger="rgx.planjob"):
+        executor = make_executor(warm=True)
+        try:
+            # No job from us yet: the pool already spawned its worker for the warm-up plan.
+            processes = executor._processes  # type: ignore[attr-defined]
+            assert len(processes) == 1
+            # One worker takes its jobs in order: once ours is done, so is the warm-up.
+            request = warm_up_request()
+            out = executor.submit(run_plan, request).result(timeout=120)
+            assert out.plan_id == request.plan_id
+            assert np.isfinite(out.makespan_m)
+            assert not executor._pending_work_items  # type: ignore[attr-defined]
+        finally:
+            executor.shutdown(wait=True)
+    assert "plan worker ready" in caplog.text
+    assert "warm-up plan failed" not in caplog.text
