@@ -52,7 +52,7 @@ from rgx.algo.grid import BoolArray, OccupancyGrid, mostly_within
 from rgx.algo.partition import observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
-from rgx.algo.settings import PlannerSettings, RouteStart
+from rgx.algo.settings import PlannerSettings, RouteSearch, RouteStart
 from rgx.node.planjob import PlanOutcome, PlanRequest, RobotPart, run_plan
 from rgx.node.serving import (
     EARLY_S,
@@ -199,6 +199,11 @@ class CenterSettings(NodePlanning):
     48.6% against 48.2%), but there is no AET at 16 robots yet
     (``bench/results/2026-12-23-session15.md``)."""
 
+    route_search: RouteSearch = "guided"
+    """rgx: how the center's routing search improves its first solution
+    (``PlannerSettings.route_search``); the centralized baselines keep "guided" whatever
+    this says."""
+
     solver_stall_solutions: int | None = Field(20, ge=1)
     """rgx: the center's routing search also ends once this many solutions in a row found
     no better one, whatever its limits (``PlannerSettings.solver_stall_solutions``); the
@@ -225,6 +230,7 @@ class CenterSettings(NodePlanning):
             super().planner(),
             switch_cost_m=self.switch_cost_m,
             route_start=start,
+            route_search="guided" if self.centralized else self.route_search,
             solver_stall_solutions=stall,
         )
 

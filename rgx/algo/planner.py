@@ -284,7 +284,8 @@ def _route(
     routes = solve_open_vrp(
         solved,
         objective=s.objective,
-        solver=solver or make_solver(s.solver, s.route_start, s.solver_stall_solutions),
+        solver=solver
+        or make_solver(s.solver, s.route_start, s.solver_stall_solutions, s.route_search),
         time_limit_s=s.solver_time_limit_s,
         solution_limit=s.solver_solution_limit,
     )

@@ -30,7 +30,7 @@ import numpy.typing as npt
 from rgx.algo.grid import BoolArray, FloatArray
 from rgx.algo.kernels import HELD_KARP_MAX_NODES, open_path_held_karp
 from rgx.algo.region_graph import RegionGraph
-from rgx.algo.settings import Objective, RouteStart
+from rgx.algo.settings import Objective, RouteSearch, RouteStart
 
 CENTIMETRES_PER_METRE = 100
 _FORBIDDEN_CM = 10**9
@@ -273,9 +273,12 @@ NO_WALL_CLOCK_S = 10**9
 years: never reached)."""
 
 
-def search_parameters(time_limit_s: float, solution_limit: int | None) -> Any:
-    """OR-Tools' search parameters: parallel cheapest insertion, then guided local search,
-    stopped after ``time_limit_s`` or ``solution_limit`` solutions.
+def search_parameters(
+    time_limit_s: float, solution_limit: int | None, search: RouteSearch = "guided"
+) -> Any:
+    """OR-Tools' search parameters: parallel cheapest insertion, then guided local search
+    (``search="guided"``) or greedy descent (``"descent"``, which also ends at its first
+    local optimum), stopped after ``time_limit_s`` or ``solution_limit`` solutions.
 
     With ``time_limit_s`` infinite nothing in the search depends on the wall clock: not
     the search, and not the large-neighbourhood sub-searches, which OR-Tools otherwise
@@ -290,9 +293,13 @@ def search_parameters(time_limit_s: float, solution_limit: int | None) -> Any:
     params.first_solution_strategy = (
         routing_enums_pb2.FirstSolutionStrategy.PARALLEL_CHEAPEST_INSERTION
     )
-    params.local_search_metaheuristic = (
-        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
-    )
+    heuristics = routing_enums_pb2.LocalSearchMetaheuristic
+    if search == "guided":
+        params.local_search_metaheuristic = heuristics.GUIDED_LOCAL_SEARCH
+    elif search == "descent":
+        params.local_search_metaheuristic = heuristics.GREEDY_DESCENT
+    else:
+        raise ValueError(f"search must be 'guided' or 'descent', got {search!r}")
     if math.isfinite(time_limit_s):
         params.time_limit.FromMilliseconds(max(1, round(time_limit_s * 1000)))
     else:
@@ -322,6 +329,10 @@ class OrToolsSolver:
     ``stall_solutions``: the search also ends once that many solutions in a row found no
     better one (see :meth:`_stop_when_stalled`), whatever the time and solution limits.
 
+    ``search``: what improves the first solution: "guided" local search, which escapes
+    local optima and runs until a limit or the stall stop ends it, or greedy "descent",
+    which ends at its first local optimum (see :func:`search_parameters`).
+
     'makespan' adds a cost dimension with a global span cost (coefficient
     ``span_coefficient``) so the longest route dominates and the total breaks ties.
     'latency' adds the mean time at which the map's area becomes known to the total (see
@@ -336,14 +347,18 @@ class OrToolsSolver:
         span_coefficient: int = 100,
         start: RouteStart = "parallel",
         stall_solutions: int | None = None,
+        search: RouteSearch = "guided",
     ) -> None:
         if start not in ("parallel", "cheaper"):
             raise ValueError(f"start must be 'parallel' or 'cheaper', got {start!r}")
+        if search not in ("guided", "descent"):
+            raise ValueError(f"search must be 'guided' or 'descent', got {search!r}")
         if stall_solutions is not None and stall_solutions < 1:
             raise ValueError(f"stall_solutions must be >= 1 or None, got {stall_solutions!r}")
         self.span_coefficient = span_coefficient
         self.start = start
         self.stall_solutions = stall_solutions
+        self.search = search
 
     def _stop_when_stalled(self, routing: Any) -> None:
         """With ``stall_solutions``, end the search of ``routing`` once that many solutions
@@ -377,7 +392,7 @@ class OrToolsSolver:
         t0 = time.perf_counter()
         if solution_limit is None and self.stall_solutions is not None:
             solution_limit = _NO_SOLUTION_LIMIT
-        params = search_parameters(time_limit_s, solution_limit)
+        params = search_parameters(time_limit_s, solution_limit, self.search)
         if self.start == "cheaper":
             better = self._cost_insertion_start(problem, objective, time_limit_s)
             if better is not None:
@@ -574,12 +589,15 @@ class HeldKarpSolver:
 
 
 def make_solver(
-    name: str, start: RouteStart = "parallel", stall_solutions: int | None = None
+    name: str,
+    start: RouteStart = "parallel",
+    stall_solutions: int | None = None,
+    search: RouteSearch = "guided",
 ) -> RoutingSolver:
-    """The back end called ``name`` (one of :data:`SOLVERS`); ``start`` and
-    ``stall_solutions``: how its OR-Tools search starts and stops (see
-    :class:`OrToolsSolver`)."""
-    ortools = OrToolsSolver(start=start, stall_solutions=stall_solutions)
+    """The back end called ``name`` (one of :data:`SOLVERS`); ``start``,
+    ``stall_solutions`` and ``search``: how its OR-Tools search starts, stops and improves
+    (see :class:`OrToolsSolver`)."""
+    ortools = OrToolsSolver(start=start, stall_solutions=stall_solutions, search=search)
     if name == "ortools":
         return ortools
     if name == "held-karp":

@@ -10,6 +10,9 @@ Objective = Literal["makespan", "sum", "latency"]
 SolverName = Literal["ortools", "held-karp"]
 RouteStart = Literal["parallel", "cheaper"]
 """How the OR-Tools routing search starts (see :class:`rgx.algo.routing.OrToolsSolver`)."""
+RouteSearch = Literal["guided", "descent"]
+"""How the OR-Tools routing search improves its first solution (see
+:class:`rgx.algo.routing.OrToolsSolver`)."""
 
 
 class SettingsError(ValueError):
@@ -100,6 +103,12 @@ class PlannerSettings:
     "parallel", from parallel cheapest insertion; "cheaper", from the cheaper of that and
     local cheapest cost insertion, which spreads a large team's regions over its robots.
     rgx's center sets it (``CenterSettings.route_start``); the baselines keep "parallel"."""
+    route_search: RouteSearch = "guided"
+    """How the OR-Tools routing search improves its first solution
+    (:class:`rgx.algo.routing.OrToolsSolver`): "guided", guided local search, which
+    escapes local optima until a limit ends it; "descent", greedy descent, which ends at
+    the first local optimum. rgx's center sets it (``CenterSettings.route_search``); the
+    baselines keep "guided"."""
     solver_time_limit_s: float = 0.05
     """Wall-clock budget of the routing solver per plan. ``math.inf`` (only together with
     ``solver_solution_limit``): no wall-clock limit at all, so that the plan is a pure
@@ -175,6 +184,10 @@ class PlannerSettings:
         if self.route_start not in ("parallel", "cheaper"):
             raise SettingsError(
                 f"route_start must be 'parallel' or 'cheaper', got {self.route_start!r}"
+            )
+        if self.route_search not in ("guided", "descent"):
+            raise SettingsError(
+                f"route_search must be 'guided' or 'descent', got {self.route_search!r}"
             )
         if self.solver not in ("ortools", "held-karp"):
             raise SettingsError(f"solver must be 'ortools' or 'held-karp', got {self.solver!r}")

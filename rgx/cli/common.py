@@ -71,6 +71,11 @@ class ObjectiveOpt(StrEnum):
     latency = "latency"
 
 
+class SearchOpt(StrEnum):
+    guided = "guided"
+    descent = "descent"
+
+
 class MethodOpt(StrEnum):
     """rgx: the hierarchy; the others are the centralized baselines."""
 
@@ -155,6 +160,7 @@ def build_settings(
     time_limit_ms: float,
     objective: ObjectiveOpt,
     stall_solutions: int = 0,
+    route_search: SearchOpt = SearchOpt.guided,
 ) -> PlannerSettings:
     if stall_solutions < 0:
         fail(f"--stall-solutions must be >= 0, got {stall_solutions}")
@@ -165,6 +171,7 @@ def build_settings(
             solver_time_limit_s=time_limit_ms / 1000.0,
             solver_stall_solutions=stall_solutions or None,
             objective=objective.value,
+            route_search=route_search.value,
         )
     except SettingsError as exc:
         fail(str(exc))
@@ -197,6 +204,14 @@ StallOpt = Annotated[
 
 
 ObjOpt = Annotated[ObjectiveOpt, typer.Option(help="Routing objective.")]
+SearchOptT = Annotated[
+    SearchOpt,
+    typer.Option(
+        "--route-search",
+        help="How the routing search improves its first solution: guided local search, or "
+        "greedy descent (ends at its first local optimum).",
+    ),
+]
 
 
 ConnectOpt = Annotated[

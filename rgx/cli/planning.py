@@ -17,6 +17,8 @@ from rgx.cli.common import (
     ObjectiveOpt,
     ObjOpt,
     RadiusOpt,
+    SearchOpt,
+    SearchOptT,
     SensorOpt,
     StallOpt,
     app,
@@ -47,6 +49,7 @@ def plan_cmd(
     time_limit_ms: LimitOpt = 50.0,
     stall_solutions: StallOpt = 20,
     objective: ObjOpt = ObjectiveOpt.makespan,
+    route_search: SearchOptT = SearchOpt.guided,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
     """Plan once on a partly explored map and draw the plan (regions, RRG, routes)."""
@@ -55,7 +58,7 @@ def plan_cmd(
     from rgx.recording.render import render_plan, save_png
 
     settings = build_settings(
-        sensor_range_m, robot_radius_m, time_limit_ms, objective, stall_solutions
+        sensor_range_m, robot_radius_m, time_limit_ms, objective, stall_solutions, route_search
     )
     truth, starts = load_truth(map_name, robots=robots, robot_radius_m=robot_radius_m)
     xy = starts[:, :2]
@@ -114,13 +117,14 @@ def bench_plan_cmd(
     time_limit_ms: LimitOpt = 50.0,
     stall_solutions: StallOpt = 20,
     objective: ObjOpt = ObjectiveOpt.makespan,
+    route_search: SearchOptT = SearchOpt.guided,
     out: Annotated[Path | None, typer.Option(help="Write the full results as JSON here.")] = None,
 ) -> None:
     """Time plan() per stage on half-explored maps; print Markdown tables."""
     from rgx.evaluation.bench_plan import markdown as to_markdown
     from rgx.evaluation.bench_plan import run
 
-    settings = build_settings(6.0, 0.3, time_limit_ms, objective, stall_solutions)
+    settings = build_settings(6.0, 0.3, time_limit_ms, objective, stall_solutions, route_search)
     try:
         sizes = tuple(int(v) for v in team_sizes.split(","))
     except ValueError:

@@ -413,6 +413,33 @@ def test_a_stalled_search_stops_where_its_solutions_stopped_improving(seed, stal
     assert got != OrToolsSolver().solve(p, solution_limit=1, **kw), "the search improved"
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_descent_ends_at_its_first_local_optimum_with_no_limit(seed):
+    # No clock, no solution budget, and a stall count far beyond the search: greedy
+    # descent ends on its own, no worse than where it started, with every region routed.
+    p = spread_team_problem(seed, k=4, n=12)
+    kw = {"objective": "makespan", "time_limit_s": math.inf}
+    solver = OrToolsSolver(stall_solutions=10**6, search="descent")
+    routing, _ = solver._model(p, "makespan")
+    costs: list[int] = []
+    routing.AddAtSolutionCallback(lambda: costs.append(routing.CostVar().Value()))
+    params = search_parameters(math.inf, 10**9, "descent")
+    assert routing.SolveWithParameters(params) is not None
+    assert 1 < len(costs) < 10**4
+    assert costs[-1] == min(costs) and costs[-1] < costs[0], "the descent improved"
+    got = solver.solve(p, solution_limit=None, **kw)
+    assert sorted(i for q in got for i in q) == list(range(12))
+    guided = OrToolsSolver().solve(p, solution_limit=len(costs) + 200, **kw)
+    assert (
+        max(p.route_cost(v, q) for v, q in enumerate(guided))
+        <= max(p.route_cost(v, q) for v, q in enumerate(got)) + 1e-9
+    ), "guided local search goes on from the descent's optimum"
+    with pytest.raises(ValueError, match="search"):
+        OrToolsSolver(search="sideways")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="search"):
+        search_parameters(0.05, None, "sideways")  # type: ignore[arg-type]
+
+
 def test_a_stall_budget_is_a_positive_count_and_lets_a_search_run_without_a_clock():
     with pytest.raises(ValueError, match="stall"):
         OrToolsSolver(stall_solutions=0)
@@ -422,10 +449,12 @@ def test_a_stall_budget_is_a_positive_count_and_lets_a_search_run_without_a_cloc
         PlannerSettings(solver_stall_solutions=0)
     with pytest.raises(SettingsError, match="infinite"):
         PlannerSettings(solver_time_limit_s=math.inf)
+    with pytest.raises(SettingsError, match="route_search"):
+        PlannerSettings(route_search="sideways")  # type: ignore[arg-type]
     s = PlannerSettings(solver_time_limit_s=math.inf, solver_stall_solutions=10)
     r = solve_open_vrp(
         spread_team_problem(3, k=4, n=10),
-        solver=make_solver(s.solver, s.route_start, s.solver_stall_solutions),
+        solver=make_solver(s.solver, s.route_start, s.solver_stall_solutions, s.route_search),
         time_limit_s=s.solver_time_limit_s,
         solution_limit=s.solver_solution_limit,
     )

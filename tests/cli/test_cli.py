@@ -23,6 +23,15 @@ def test_plan_writes_a_picture_and_a_summary(tmp_path):
     assert out.stat().st_size > 1000
 
 
+@pytest.mark.parametrize("search", ["guided", "descent"])
+def test_plan_routes_every_region_with_either_route_search(tmp_path, search):
+    args = ["plan", "--map", "grid", "--robots", "4", "-o", str(tmp_path / "p.png"), "--json"]
+    r = runner.invoke(app, [*args, "--route-search", search, "--time-limit-ms", "5000"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert sorted(i for s in summary["routes"] for i in s) == list(range(summary["regions"]))
+
+
 def test_a_team_larger_than_the_start_area_starts_beside_it(tmp_path):
     r = runner.invoke(
         app,
@@ -72,6 +81,8 @@ def test_bad_inputs_exit_2_with_one_clear_line(tmp_path):
     assert r.exit_code == 2 and "cannot write" in r.stderr
     r = runner.invoke(app, ["bench-plan", "--team-sizes", "1,x"])
     assert r.exit_code == 2 and "--team-sizes" in r.stderr
+    r = runner.invoke(app, ["plan", "--map", "empty", "--route-search", "sideways"])
+    assert r.exit_code == 2 and "--route-search" in r.stderr and "Traceback" not in r.output
 
 
 def test_export_map_round_trips_a_builtin_map(tmp_path):

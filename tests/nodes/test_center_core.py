@@ -2,6 +2,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from rgx.center import CenterCore, CenterSettings
 from rgx.protocol import Command, Keys, Subtask
@@ -446,6 +447,19 @@ def test_the_route_start_reaches_rgx_plans_and_never_a_baselines():
     assert ready_core().settings.planner().route_start == "parallel"
     ctr = CenterSettings(method="ctr", route_start="cheaper")
     assert ctr.planner().route_start == "parallel"
+
+
+def test_the_route_search_reaches_rgx_plans_and_never_a_baselines():
+    core = ready_core(route_search="descent")
+    core.on_command(Command(kind="start"), 0.0)
+    req = core.plan_request(0.0)
+    assert req is not None and req.settings.route_search == "descent"
+    assert ready_core().settings.planner().route_search == "guided"
+    for method in ("ctr", "mtsp", "gre"):
+        other = CenterSettings(method=method, route_search="descent")
+        assert other.planner().route_search == "guided"
+    with pytest.raises(ValidationError):
+        CenterSettings(route_search="sideways")  # type: ignore[arg-type]
 
 
 def test_regions_no_robot_reaches_end_the_exploration_only_with_every_robot_on_the_graph():
