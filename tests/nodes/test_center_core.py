@@ -450,14 +450,14 @@ def test_the_route_start_reaches_rgx_plans_and_never_a_baselines():
 
 
 def test_the_route_search_reaches_rgx_plans_and_never_a_baselines():
-    core = ready_core(route_search="descent")
+    core = ready_core(route_search="guided")
     core.on_command(Command(kind="start"), 0.0)
     req = core.plan_request(0.0)
-    assert req is not None and req.settings.route_search == "descent"
-    assert ready_core().settings.planner().route_search == "guided"
+    assert req is not None and req.settings.route_search == "guided"
+    assert ready_core().settings.planner().route_search == "descent"
     for method in ("ctr", "mtsp", "gre"):
-        other = CenterSettings(method=method, route_search="descent")
-        assert other.planner().route_search == "guided"
+        other = CenterSettings(method=method)
+        assert other.route_search == "descent" and other.planner().route_search == "guided"
     with pytest.raises(ValidationError):
         CenterSettings(route_search="sideways")  # type: ignore[arg-type]
 
