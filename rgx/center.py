@@ -52,7 +52,7 @@ from rgx.algo.grid import BoolArray, OccupancyGrid, mostly_within
 from rgx.algo.partition import observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
-from rgx.algo.settings import PlannerSettings, RouteSearch, RouteStart
+from rgx.algo.settings import Assignment, PlannerSettings, RouteSearch, RouteStart
 from rgx.node.planjob import PlanOutcome, PlanRequest, RobotPart, run_plan
 from rgx.node.serving import (
     EARLY_S,
@@ -199,6 +199,12 @@ class CenterSettings(NodePlanning):
     48.6% against 48.2%), but there is no AET at 16 robots yet
     (``bench/results/2026-12-23-session15.md``)."""
 
+    assignment: Assignment = "routes"
+    """rgx: how the center gives robots regions (``PlannerSettings.assignment``): "routes",
+    the RegionGraph's open VRP; "greedy", one region per robot by GRE's coordinated greedy
+    utility, explored locally by the robot's client. The centralized baselines keep
+    "routes" (GRE assigns greedily in any case)."""
+
     route_search: RouteSearch = "descent"
     """rgx: how the center's routing search improves its first solution
     (``PlannerSettings.route_search``); the centralized baselines keep "guided" whatever
@@ -240,6 +246,7 @@ class CenterSettings(NodePlanning):
             switch_cost_m=self.switch_cost_m,
             route_start=start,
             route_search="guided" if self.centralized else self.route_search,
+            assignment="routes" if self.centralized else self.assignment,
             solver_stall_solutions=stall,
         )
 

@@ -43,8 +43,10 @@ from rgx.algo.routing import (
     Routes,
     RoutingProblem,
     fill_empty_routes,
+    greedy_assign,
     make_solver,
     solve_open_vrp,
+    unreachable_regions,
 )
 from rgx.algo.rrg import RRG
 from rgx.algo.settings import PlannerSettings
@@ -65,10 +67,6 @@ def travel_problem(basis: PlanBasis) -> RoutingProblem:
     np.fill_diagonal(region, 0.0)
     start = np.array(basis.region_robot_distance_m, dtype=np.float64)
     return RoutingProblem(region, start, np.zeros(basis.graph.size), 0.0)
-
-
-def _unreachable(problem: RoutingProblem) -> tuple[int, ...]:
-    return tuple(int(j) for j in np.flatnonzero(~problem.reachable.any(axis=0)))
 
 
 def voronoi_owner(robot_distance_m: FloatArray) -> npt.NDArray[np.intp]:
@@ -129,7 +127,7 @@ def plan_mtsp(
     routes = Routes(
         sequences=tuple(tuple(q) for q in seqs),
         costs_m=tuple(problem.route_cost(v, q) for v, q in enumerate(seqs)),
-        unassigned=_unreachable(problem),
+        unassigned=unreachable_regions(problem),
         solver=solver.name,
         objective="sum",
         solve_time_s=time.perf_counter() - t,
@@ -143,41 +141,6 @@ def greedy_gain_m2(basis: PlanBasis) -> FloatArray:
     return np.array([r.area_m2 for r in basis.graph.regions], dtype=np.float64)
 
 
-def greedy_assign(
-    gain_m2: FloatArray,
-    robot_distance_m: FloatArray,
-    viewpoint_xy: FloatArray,
-    *,
-    distance_weight_m2_per_m: float,
-    spread_radius_m: float,
-) -> list[int | None]:
-    """Coordinated greedy assignment: per robot, its goal (column index) or None.
-
-    While some robot and some point it can reach are both unassigned, the pair with the
-    highest utility ``gain - weight * distance`` is assigned (first robot, then first point,
-    on a tie); then every point within ``spread_radius_m`` (Euclidean, between viewpoints)
-    of the chosen one has its gain multiplied by ``distance / spread_radius_m``.
-    """
-    gain = np.array(gain_m2, dtype=np.float64)
-    d = np.asarray(robot_distance_m, dtype=np.float64)
-    xy = np.asarray(viewpoint_xy, dtype=np.float64).reshape(-1, 2)
-    k, n = d.shape
-    goal: list[int | None] = [None] * k
-    open_robot = np.ones(k, dtype=bool)
-    open_point = np.ones(n, dtype=bool)
-    while True:
-        ok = np.isfinite(d) & open_robot[:, None] & open_point[None, :]
-        if not ok.any():
-            return goal
-        utility = np.where(ok, gain[None, :] - distance_weight_m2_per_m * d, -np.inf)
-        v, j = np.unravel_index(int(np.argmax(utility)), utility.shape)
-        goal[int(v)] = int(j)
-        open_robot[v] = False
-        open_point[j] = False
-        near = np.linalg.norm(xy - xy[j], axis=1)
-        gain *= np.minimum(1.0, near / spread_radius_m)
-
-
 def plan_greedy(
     grid: OccupancyGrid,
     robots_xy: npt.ArrayLike,
@@ -189,8 +152,9 @@ def plan_greedy(
 
     Arguments as :func:`rgx.algo.planner.plan`. Gain of a viewpoint: the whole unknown
     area of its region (:func:`greedy_gain_m2`), i.e. the area of the subtask the robot is
-    sent to, not a one-scan estimate. Utility and spreading: :func:`greedy_assign` with
-    ``settings.greedy_distance_weight_m2_per_m`` and ``settings.greedy_spread_radius_m``.
+    sent to, not a one-scan estimate. Utility and spreading:
+    :func:`rgx.algo.routing.greedy_assign` with ``settings.greedy_distance_weight_m2_per_m``
+    and ``settings.greedy_spread_radius_m``.
     Robots left over (more robots than reachable regions) get no region.
     """
     s = inputs.get("settings") or PlannerSettings()
@@ -210,7 +174,7 @@ def plan_greedy(
     routes = Routes(
         sequences=tuple(seqs),
         costs_m=tuple(problem.route_cost(v, q) for v, q in enumerate(seqs)),
-        unassigned=_unreachable(problem),
+        unassigned=unreachable_regions(problem),
         solver="greedy",
         objective="sum",
         solve_time_s=time.perf_counter() - t,

@@ -28,9 +28,11 @@ from rgx.algo.routing import (
     RoutingSolver,
     build_routing_problem,
     fill_empty_routes,
+    greedy_assign,
     make_solver,
     solve_open_vrp,
     switch_penalty,
+    unreachable_regions,
 )
 from rgx.algo.rrg import RRG, RRGParams, RRGUpdate, segments_free
 from rgx.algo.settings import PlannerSettings
@@ -275,6 +277,8 @@ def _route(
         problem = replace(
             problem, weight_total=graph.travel_per_area_m_per_m2 * (known + observable)
         )
+    if s.assignment == "greedy":
+        return problem, _greedy_routes(basis, problem, s)
     solved = problem
     if owner is not None and s.switch_cost_m > 0:
         penalty = switch_penalty(
@@ -301,6 +305,29 @@ def _route(
             costs_m=tuple(problem.route_cost(v, q) for v, q in enumerate(seqs)),
         )
     return problem, routes
+
+
+def _greedy_routes(basis: PlanBasis, problem: RoutingProblem, s: PlannerSettings) -> Routes:
+    """One region per robot by the coordinated greedy utility (``assignment="greedy"``),
+    with each route's cost in ``problem``."""
+    t = time.perf_counter()
+    graph = basis.graph
+    goals = greedy_assign(
+        np.array([r.area_m2 for r in graph.regions], dtype=np.float64),
+        basis.region_robot_distance_m,
+        np.array([r.viewpoint_xy for r in graph.regions], dtype=np.float64).reshape(-1, 2),
+        distance_weight_m2_per_m=s.greedy_distance_weight_m2_per_m,
+        spread_radius_m=s.greedy_spread_radius_m,
+    )
+    seqs = tuple(() if g is None else (g,) for g in goals)
+    return Routes(
+        sequences=seqs,
+        costs_m=tuple(problem.route_cost(v, q) for v, q in enumerate(seqs)),
+        unassigned=unreachable_regions(problem),
+        solver="greedy",
+        objective="sum",
+        solve_time_s=time.perf_counter() - t,
+    )
 
 
 def _region_graph(

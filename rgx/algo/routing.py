@@ -588,6 +588,46 @@ class HeldKarpSolver:
         )
 
 
+def greedy_assign(
+    gain_m2: FloatArray,
+    robot_distance_m: FloatArray,
+    viewpoint_xy: FloatArray,
+    *,
+    distance_weight_m2_per_m: float,
+    spread_radius_m: float,
+) -> list[int | None]:
+    """Coordinated greedy assignment: per robot, its goal (column index) or None.
+
+    While some robot and some point it can reach are both unassigned, the pair with the
+    highest utility ``gain - weight * distance`` is assigned (first robot, then first point,
+    on a tie); then every point within ``spread_radius_m`` (Euclidean, between viewpoints)
+    of the chosen one has its gain multiplied by ``distance / spread_radius_m``.
+    """
+    gain = np.array(gain_m2, dtype=np.float64)
+    d = np.asarray(robot_distance_m, dtype=np.float64)
+    xy = np.asarray(viewpoint_xy, dtype=np.float64).reshape(-1, 2)
+    k, n = d.shape
+    goal: list[int | None] = [None] * k
+    open_robot = np.ones(k, dtype=bool)
+    open_point = np.ones(n, dtype=bool)
+    while True:
+        ok = np.isfinite(d) & open_robot[:, None] & open_point[None, :]
+        if not ok.any():
+            return goal
+        utility = np.where(ok, gain[None, :] - distance_weight_m2_per_m * d, -np.inf)
+        v, j = np.unravel_index(int(np.argmax(utility)), utility.shape)
+        goal[int(v)] = int(j)
+        open_robot[v] = False
+        open_point[j] = False
+        near = np.linalg.norm(xy - xy[j], axis=1)
+        gain *= np.minimum(1.0, near / spread_radius_m)
+
+
+def unreachable_regions(problem: RoutingProblem) -> tuple[int, ...]:
+    """The regions no robot of ``problem`` can reach."""
+    return tuple(int(j) for j in np.flatnonzero(~problem.reachable.any(axis=0)))
+
+
 def make_solver(
     name: str,
     start: RouteStart = "parallel",

@@ -10,6 +10,8 @@ Objective = Literal["makespan", "sum", "latency"]
 SolverName = Literal["ortools", "held-karp"]
 RouteStart = Literal["parallel", "cheaper"]
 """How the OR-Tools routing search starts (see :class:`rgx.algo.routing.OrToolsSolver`)."""
+Assignment = Literal["routes", "greedy"]
+"""How a plan gives robots regions (see ``PlannerSettings.assignment``)."""
 RouteSearch = Literal["guided", "descent"]
 """How the OR-Tools routing search improves its first solution (see
 :class:`rgx.algo.routing.OrToolsSolver`)."""
@@ -91,6 +93,14 @@ class PlannerSettings:
     maps, against the makespan (rgx, every plan, paired): AET 0.996 at 2 robots and
     0.997 at 4, half the building known 5% sooner at both; with the makespan in place of
     the total, AET 1.042 and 1.030."""
+    assignment: Assignment = "routes"
+    """How the plan gives robots regions: "routes", the RegionGraph's open VRP (a sequence
+    of regions per robot, by ``objective``); "greedy", one region per robot by the GRE
+    baseline's coordinated greedy utility (:func:`rgx.algo.routing.greedy_assign`: the
+    region's whole unknown area less ``greedy_distance_weight_m2_per_m`` per metre of
+    travel, spread by ``greedy_spread_radius_m``), which the robot's client then explores
+    locally. rgx's center sets it (``CenterSettings.assignment``); a client's one-robot
+    plan keeps "routes"."""
     solver: SolverName = "ortools"
     """Routing back end (see rgx.algo.routing.SOLVERS): "ortools", or "held-karp" (exact
     for one robot and up to 13 regions, a client's local route; OR-Tools otherwise). Left
@@ -185,6 +195,8 @@ class PlannerSettings:
             raise SettingsError(
                 f"route_start must be 'parallel' or 'cheaper', got {self.route_start!r}"
             )
+        if self.assignment not in ("routes", "greedy"):
+            raise SettingsError(f"assignment must be 'routes' or 'greedy', got {self.assignment!r}")
         if self.route_search not in ("guided", "descent"):
             raise SettingsError(
                 f"route_search must be 'guided' or 'descent', got {self.route_search!r}"

@@ -245,6 +245,32 @@ def test_no_robot_is_left_empty_while_it_could_take_a_region(seed):
     assert any(not a.regions for a in off.assignments), "the routing alone leaves one empty"
 
 
+@pytest.mark.parametrize("seed", [0, 3])
+def test_a_greedy_assignment_gives_each_robot_its_best_region_as_gre_would(seed):
+    from rgx.algo.baselines import plan_greedy
+
+    truth = rooms(seed)
+    starts = np.array([[0.6, 0.6], [1.2, 0.6], [0.6, 1.2]])
+    known = partially_explored(truth, starts, 0.3)
+    greedy = PlannerSettings(solver_solution_limit=20, assignment="greedy")
+    p = plan(known, starts, rng=np.random.default_rng(seed), settings=greedy)
+    gre = plan_greedy(known, starts, rng=np.random.default_rng(seed), settings=FAST)
+    assert p.graph.size > len(starts), "more regions than robots: the greedy choice matters"
+    # The same basis (same seed), and the same goals as the GRE baseline's.
+    assert [a.regions for a in p.assignments] == [a.regions for a in gre.assignments]
+    firsts = [a.regions for a in p.assignments]
+    assert all(len(q) == 1 for q in firsts) and len({q[0] for q in firsts}) == len(firsts)
+    for a in p.assignments:
+        (j,) = a.regions
+        assert (a.roi == (p.labels == p.graph.regions[j].label)).all()
+        assert a.cost_m == pytest.approx(p.problem.route_cost(a.robot, [j]))
+        check_guide_path(p, a, known)
+    routed = plan(known, starts, rng=np.random.default_rng(seed), settings=FAST)
+    assert sorted(r for a in routed.assignments for r in a.regions) == list(range(p.graph.size))
+    with pytest.raises(SettingsError, match="assignment"):
+        PlannerSettings(assignment="auction")  # type: ignore[arg-type]
+
+
 def test_a_working_robot_keeps_its_target_under_a_switch_cost_and_costs_stay_true():
     truth = rooms(0)
     starts = np.array([[0.6, 0.6], [1.2, 0.6], [0.6, 1.2]])

@@ -462,6 +462,19 @@ def test_the_route_search_reaches_rgx_plans_and_never_a_baselines():
         CenterSettings(route_search="sideways")  # type: ignore[arg-type]
 
 
+def test_the_assignment_reaches_rgx_plans_and_never_a_baselines():
+    core = ready_core(assignment="greedy")
+    core.on_command(Command(kind="start"), 0.0)
+    req = core.plan_request(0.0)
+    assert req is not None and req.settings.assignment == "greedy"
+    assert ready_core().settings.planner().assignment == "routes"
+    for method in ("ctr", "mtsp", "gre"):
+        other = CenterSettings(method=method, assignment="greedy")
+        assert other.planner().assignment == "routes"
+    with pytest.raises(ValidationError):
+        CenterSettings(assignment="auction")  # type: ignore[arg-type]
+
+
 def test_regions_no_robot_reaches_end_the_exploration_only_with_every_robot_on_the_graph():
     # Unreachable regions end the exploration (space seen through a gap nobody fits
     # through); but when a robot could not be placed on the graph, that proves nothing,
