@@ -439,40 +439,28 @@ def test_the_workload_ratio_counts_each_robots_own_area_when_asked():
         assert req.stats.explored_area_m2 == pytest.approx(expected)
 
 
-def test_the_route_start_reaches_rgx_plans_and_never_a_baselines():
-    core = ready_core(route_start="cheaper")
+@pytest.mark.parametrize(
+    ("field", "rgx_default", "other", "baselines", "bad"),
+    [
+        ("route_start", "parallel", "cheaper", "parallel", "sideways"),
+        ("route_search", "descent", "guided", "guided", "sideways"),
+        ("assignment", "routes", "greedy", "routes", "auction"),
+    ],
+)
+def test_a_center_routing_setting_reaches_rgx_plans_and_never_a_baselines(
+    field, rgx_default, other, baselines, bad
+):
+    core = ready_core(**{field: other})
     core.on_command(Command(kind="start"), 0.0)
     req = core.plan_request(0.0)
-    assert req is not None and req.settings.route_start == "cheaper"
-    assert ready_core().settings.planner().route_start == "parallel"
-    ctr = CenterSettings(method="ctr", route_start="cheaper")
-    assert ctr.planner().route_start == "parallel"
-
-
-def test_the_route_search_reaches_rgx_plans_and_never_a_baselines():
-    core = ready_core(route_search="guided")
-    core.on_command(Command(kind="start"), 0.0)
-    req = core.plan_request(0.0)
-    assert req is not None and req.settings.route_search == "guided"
-    assert ready_core().settings.planner().route_search == "descent"
+    assert req is not None and getattr(req.settings, field) == other
+    assert getattr(ready_core().settings.planner(), field) == rgx_default
     for method in ("ctr", "mtsp", "gre"):
-        other = CenterSettings(method=method)
-        assert other.route_search == "descent" and other.planner().route_search == "guided"
+        for value in (rgx_default, other):
+            settings = CenterSettings(method=method, **{field: value})
+            assert getattr(settings.planner(), field) == baselines
     with pytest.raises(ValidationError):
-        CenterSettings(route_search="sideways")  # type: ignore[arg-type]
-
-
-def test_the_assignment_reaches_rgx_plans_and_never_a_baselines():
-    core = ready_core(assignment="greedy")
-    core.on_command(Command(kind="start"), 0.0)
-    req = core.plan_request(0.0)
-    assert req is not None and req.settings.assignment == "greedy"
-    assert ready_core().settings.planner().assignment == "routes"
-    for method in ("ctr", "mtsp", "gre"):
-        other = CenterSettings(method=method, assignment="greedy")
-        assert other.planner().assignment == "routes"
-    with pytest.raises(ValidationError):
-        CenterSettings(assignment="auction")  # type: ignore[arg-type]
+        CenterSettings(**{field: bad})
 
 
 def test_regions_no_robot_reaches_end_the_exploration_only_with_every_robot_on_the_graph():
