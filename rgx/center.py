@@ -212,8 +212,8 @@ class CenterSettings(NodePlanning):
     small built-in maps with 4 robots, half explored, a warm plan's routing took 8-33 ms
     against 21-52 ms for guided local search within the live 50 ms guard
     (``rgx bench-plan --team-sizes 4 --route-search``, a loaded machine); over 28 such
-    routing problems under that guard its longest route was 2.1% above the best found
-    against 1.9%. In the benchmark (rgx AET paired against
+    routing problems under that guard its objective (the longest route, then the total)
+    was 2.1% above the best against 1.9%. In the benchmark (rgx AET paired against
     "guided", geometric mean, 10 maps): 1.000 / 1.013 / 1.002 at 2 / 4 / 8 robots on
     tuning seeds 4-5, and 1.002 / 0.975 / 1.000 on fresh seeds 6-7, with 0.91-0.97 of the
     runs' wall time (``bench/results/2026-12-24-session18.md``): the same exploration
