@@ -76,6 +76,11 @@ class SearchOpt(StrEnum):
     descent = "descent"
 
 
+class AssignmentOpt(StrEnum):
+    routes = "routes"
+    greedy = "greedy"
+
+
 class MethodOpt(StrEnum):
     """rgx: the hierarchy; the others are the centralized baselines."""
 
@@ -204,6 +209,14 @@ StallOpt = Annotated[
 
 
 ObjOpt = Annotated[ObjectiveOpt, typer.Option(help="Routing objective.")]
+AssignOpt = Annotated[
+    AssignmentOpt,
+    typer.Option(
+        "--assignment",
+        help="How the center gives robots regions: the RegionGraph's routes, or one region "
+        "per robot by GRE's greedy utility (the client explores it locally).",
+    ),
+]
 SearchOptT = Annotated[
     SearchOpt,
     typer.Option(

@@ -12,6 +12,8 @@ from typing import Annotated
 import typer
 
 from rgx.cli.common import (
+    AssignmentOpt,
+    AssignOpt,
     ConnectOpt,
     LimitOpt,
     ListenOpt,
@@ -24,6 +26,8 @@ from rgx.cli.common import (
     ObjOpt,
     ParentOpt,
     RadiusOpt,
+    SearchOpt,
+    SearchOptT,
     SensorOpt,
     ZenohFileOpt,
     app,
@@ -157,6 +161,8 @@ def center_cmd(
     robot_radius_m: RadiusOpt = 0.3,
     time_limit_ms: LimitOpt = 50.0,
     objective: ObjOpt = ObjectiveOpt.makespan,
+    route_search: SearchOptT = SearchOpt.descent,
+    assignment: AssignOpt = AssignmentOpt.routes,
     abnormal_threshold_m: Annotated[
         float, typer.Option(help="Replan when a subtask runs this many metres over.")
     ] = 20.0,
@@ -181,6 +187,8 @@ def center_cmd(
             robot_radius_m=robot_radius_m,
             solver_time_limit_ms=time_limit_ms,
             objective=objective.value,
+            route_search=route_search.value,
+            assignment=assignment.value,
             abnormal_threshold_m=abnormal_threshold_m,
             seed=seed,
             method=method.value,

@@ -218,6 +218,31 @@ def test_bad_map_files_are_one_line_for_every_map_command(tmp_path):
             assert problem in line, (cmd, line)
 
 
+def test_the_centers_routing_options_reach_its_settings(monkeypatch):
+    import asyncio
+    import contextlib
+
+    from rgx.cli.common import NodeOptions
+
+    seen = {}
+
+    async def fake_center(bus, core, **kw):
+        seen["settings"] = core.settings
+
+    monkeypatch.setattr("rgx.center.run_center", fake_center)
+    monkeypatch.setattr("rgx.node.planjob.plan_worker", lambda warm=False: contextlib.nullcontext())
+    monkeypatch.setattr(NodeOptions, "run", lambda self, name, body: asyncio.run(body(None, None)))
+    r = runner.invoke(app, ["center"])
+    assert r.exit_code == 0, r.output
+    assert (seen["settings"].route_search, seen["settings"].assignment) == ("descent", "routes")
+    r = runner.invoke(app, ["center", "--route-search", "guided", "--assignment", "greedy"])
+    assert r.exit_code == 0, r.output
+    assert (seen["settings"].route_search, seen["settings"].assignment) == ("guided", "greedy")
+    assert seen["settings"].planner().assignment == "greedy"
+    r = runner.invoke(app, ["center", "--assignment", "auction"])
+    assert r.exit_code == 2 and "--assignment" in r.stderr and "Traceback" not in r.output
+
+
 def test_bad_option_values_are_one_line():
     for cmd, problem in [
         (["sim", "--map", "empty", "--speed", "-1"], "time_scale"),
