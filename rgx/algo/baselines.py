@@ -37,13 +37,20 @@ import numpy as np
 import numpy.typing as npt
 
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
-from rgx.algo.planner import Inputs, Plan, PlanBasis, assemble_plan, plan, plan_basis
+from rgx.algo.planner import (
+    Inputs,
+    Plan,
+    PlanBasis,
+    assemble_plan,
+    greedy_routes,
+    plan,
+    plan_basis,
+)
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.routing import (
     Routes,
     RoutingProblem,
     fill_empty_routes,
-    greedy_assign,
     make_solver,
     solve_open_vrp,
     unreachable_regions,
@@ -136,11 +143,6 @@ def plan_mtsp(
     return assemble_plan(basis, problem, routes, timings)
 
 
-def greedy_gain_m2(basis: PlanBasis) -> FloatArray:
-    """(n,) information gain of each region's viewpoint: the region's unknown area (m2)."""
-    return np.array([r.area_m2 for r in basis.graph.regions], dtype=np.float64)
-
-
 def plan_greedy(
     grid: OccupancyGrid,
     robots_xy: npt.ArrayLike,
@@ -148,37 +150,17 @@ def plan_greedy(
     rng: np.random.Generator,
     **inputs: Unpack[Inputs],
 ) -> Plan:
-    """GRE baseline: one goal region per robot by coordinated greedy utility.
+    """GRE baseline: one goal region per robot by coordinated greedy utility
+    (:func:`rgx.algo.planner.greedy_routes`), on the travel-only problem.
 
-    Arguments as :func:`rgx.algo.planner.plan`. Gain of a viewpoint: the whole unknown
-    area of its region (:func:`greedy_gain_m2`), i.e. the area of the subtask the robot is
-    sent to, not a one-scan estimate. Utility and spreading:
-    :func:`rgx.algo.routing.greedy_assign` with ``settings.greedy_distance_weight_m2_per_m``
-    and ``settings.greedy_spread_radius_m``.
-    Robots left over (more robots than reachable regions) get no region.
+    Arguments as :func:`rgx.algo.planner.plan`.
     """
     s = inputs.get("settings") or PlannerSettings()
     basis = plan_basis(grid, robots_xy, rng=rng, **(inputs | {"settings": s}))
     timings = dict(basis.timings_s)
     t = time.perf_counter()
     problem = travel_problem(basis)
-    vp_xy = np.array([r.viewpoint_xy for r in basis.graph.regions]).reshape(-1, 2)
-    goals = greedy_assign(
-        greedy_gain_m2(basis),
-        problem.start_cost_m,
-        vp_xy,
-        distance_weight_m2_per_m=s.greedy_distance_weight_m2_per_m,
-        spread_radius_m=s.greedy_spread_radius_m,
-    )
-    seqs = [() if g is None else (g,) for g in goals]
-    routes = Routes(
-        sequences=tuple(seqs),
-        costs_m=tuple(problem.route_cost(v, q) for v, q in enumerate(seqs)),
-        unassigned=unreachable_regions(problem),
-        solver="greedy",
-        objective="sum",
-        solve_time_s=time.perf_counter() - t,
-    )
+    routes = greedy_routes(basis, problem, s)
     timings["routing"] = time.perf_counter() - t
     return assemble_plan(basis, problem, routes, timings)
 

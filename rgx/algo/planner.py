@@ -278,7 +278,7 @@ def _route(
             problem, weight_total=graph.travel_per_area_m_per_m2 * (known + observable)
         )
     if s.assignment == "greedy":
-        return problem, _greedy_routes(basis, problem, s)
+        return problem, greedy_routes(basis, problem, s)
     solved = problem
     if owner is not None and s.switch_cost_m > 0:
         penalty = switch_penalty(
@@ -307,9 +307,13 @@ def _route(
     return problem, routes
 
 
-def _greedy_routes(basis: PlanBasis, problem: RoutingProblem, s: PlannerSettings) -> Routes:
-    """One region per robot by the coordinated greedy utility (``assignment="greedy"``),
-    with each route's cost in ``problem``."""
+def greedy_routes(basis: PlanBasis, problem: RoutingProblem, s: PlannerSettings) -> Routes:
+    """One region per robot by the coordinated greedy utility
+    (:func:`rgx.algo.routing.greedy_assign`, with ``s.greedy_distance_weight_m2_per_m`` and
+    ``s.greedy_spread_radius_m``), with each route's cost in ``problem``: the GRE
+    baseline's assignment, and rgx's with ``assignment="greedy"``. A region's gain is its
+    whole unknown area, i.e. the area of the subtask the robot is sent to, not a one-scan
+    estimate; robots left over (more robots than reachable regions) get no region."""
     t = time.perf_counter()
     graph = basis.graph
     goals = greedy_assign(

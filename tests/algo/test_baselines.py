@@ -7,7 +7,6 @@ from hypothesis import strategies as st
 
 from rgx.algo.baselines import (
     PLANNER_METHODS,
-    greedy_assign,
     plan_greedy,
     plan_method,
     plan_mtsp,
@@ -15,6 +14,7 @@ from rgx.algo.baselines import (
 )
 from rgx.algo.grid import OCCUPIED, OccupancyGrid
 from rgx.algo.planner import STAGES, plan, plan_basis
+from rgx.algo.routing import greedy_assign
 from rgx.algo.sensor import partially_explored
 from rgx.algo.settings import PlannerSettings, SettingsError
 from rgx.maps.builtin import resolve_map
