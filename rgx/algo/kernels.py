@@ -637,6 +637,63 @@ def connected_to(mask: BoolArray, seeds_rc: IntArray) -> BoolArray:
     return out
 
 
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _pool_nth(
+    mask: BoolArray, row_count: npt.NDArray[np.int64], ranks: npt.NDArray[np.int64]
+) -> IntArray:
+    cols = mask.shape[1]
+    cum = np.cumsum(row_count)
+    out = np.empty(ranks.shape[0], dtype=np.intp)
+    for k in range(ranks.shape[0]):
+        rank = ranks[k]
+        row = np.searchsorted(cum, rank, side="right")
+        left = rank - (cum[row] - row_count[row])
+        col = 0
+        for c in range(cols):
+            if mask[row, c]:
+                if left == 0:
+                    col = c
+                    break
+                left -= 1
+        out[k] = row * cols + col
+    return out
+
+
+def pool_nth(mask: BoolArray, row_count: npt.NDArray[np.int64], ranks: IntArray) -> IntArray:
+    """Flat indices of the True cells of ``mask`` of the given ranks in row-major order
+    (each below the count of True cells), ``np.flatnonzero(mask)[ranks]``; ``row_count``
+    holds the True cells of each row."""
+    return np.asarray(
+        _pool_nth(
+            np.ascontiguousarray(mask, dtype=np.bool_),
+            np.ascontiguousarray(row_count, dtype=np.int64),
+            np.ascontiguousarray(ranks, dtype=np.int64),
+        )
+    )
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _pool_discard(mask: BoolArray, row_count: npt.NDArray[np.int64], flat: IntArray) -> int:
+    cols = mask.shape[1]
+    cells = mask.reshape(-1)
+    removed = 0
+    for k in range(flat.shape[0]):
+        i = flat[k]
+        if cells[i]:
+            cells[i] = False
+            row_count[i // cols] -= 1
+            removed += 1
+    return removed
+
+
+def pool_discard(mask: BoolArray, row_count: npt.NDArray[np.int64], flat: IntArray) -> int:
+    """Set the cells of the flat indices ``flat`` (present or not, repeated or not) False
+    in ``mask`` (C-contiguous, changed in place), keep ``row_count`` (int64, in place) the
+    count of True cells per row, and return how many cells were True."""
+    assert mask.flags.c_contiguous and row_count.dtype == np.int64
+    return int(_pool_discard(mask, row_count, np.ascontiguousarray(flat, dtype=np.intp)))
+
+
 # -- routing -------------------------------------------------------------------------------
 
 

@@ -12,6 +12,7 @@ blocked and grows into the new space; nodes and edges that stay valid are kept.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -28,6 +29,8 @@ from rgx.algo.kernels import (
     connected_to,
     drop_later_of_pairs,
     near_mask,
+    pool_discard,
+    pool_nth,
     segments_clear,
     within_distance,
 )
@@ -106,11 +109,13 @@ class NodeIndex:
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         rows, found = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)]
         if pts.shape[0]:
-            query = cKDTree(pts)
+            # A ball query per point: for a few dozen points against thousands, several
+            # times faster than a second tree and a sparse distance matrix.
             for tree, offset in self._trees():
-                pairs = query.sparse_distance_matrix(tree, radius, output_type="ndarray")
-                rows.append(pairs["i"].astype(np.intp))
-                found.append(pairs["j"].astype(np.intp) + offset)
+                lists = tree.query_ball_point(pts, radius)
+                counts = np.fromiter(map(len, lists), np.intp, len(lists))
+                rows.append(np.repeat(np.arange(pts.shape[0]), counts))
+                found.append(np.fromiter(itertools.chain.from_iterable(lists), np.intp) + offset)
         row, idx = np.concatenate(rows), np.concatenate(found)
         order = np.lexsort((idx, row))
         return row[order], idx[order]
@@ -534,34 +539,17 @@ class _CellPool:
     """
 
     def __init__(self, mask: BoolArray) -> None:
-        self._mask = mask
+        self._mask = np.ascontiguousarray(mask)
         self._row_count = np.count_nonzero(mask, axis=1).astype(np.int64)
         self.size = int(self._row_count.sum())
 
     def nth(self, ranks: IntArray) -> IntArray:
         """Flat indices of the cells of the given ranks (each < :attr:`size`)."""
-        ranks = np.asarray(ranks, dtype=np.int64)
-        cum = np.cumsum(self._row_count)
-        rows = np.searchsorted(cum, ranks, side="right")
-        within = ranks - (cum[rows] - self._row_count[rows])
-        distinct, which = np.unique(rows, return_inverse=True)
-        # Per draw, the first column of its row where the running count passes its rank.
-        running = np.cumsum(self._mask[distinct], axis=1, dtype=np.int32)[which]
-        col = np.argmax(running > within[:, None], axis=1)
-        out: IntArray = (rows * self._mask.shape[1] + col).astype(np.intp)
-        return out
+        return pool_nth(self._mask, self._row_count, ranks)
 
     def discard(self, flat: IntArray) -> None:
         """Remove the cells of the flat indices ``flat`` (present or not, repeated or not)."""
-        flat = np.asarray(flat, dtype=np.intp)
-        present = flat[self._mask.flat[flat]]
-        if present.size == 0:
-            return
-        present = np.unique(present)
-        self._mask.flat[present] = False
-        lost = np.bincount(present // self._mask.shape[1], minlength=self._mask.shape[0])
-        self._row_count -= lost
-        self.size -= int(present.size)
+        self.size -= pool_discard(self._mask, self._row_count, flat)
 
 
 def _thin(points: FloatArray, spacing: float) -> BoolArray:

@@ -11,6 +11,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
+from rgx.center import CenterSettings
 from rgx.cli.common import (
     LimitOpt,
     MapOpt,
@@ -29,6 +30,10 @@ from rgx.cli.common import (
 from rgx.fileio import atomic_write
 from rgx.maps import BUILTIN_MAPS, MAX_ROBOTS, SMALL_MAPS, save_map
 from rgx.maps.mapserver import start_pose_comment
+
+CENTER_SEARCH = SearchOpt(CenterSettings.model_fields["route_search"].default)
+"""The routing search ``rgx plan`` and ``rgx bench-plan`` use unless told: the center's,
+so that what they draw and time is what a center plans."""
 
 
 @app.command("plan")
@@ -49,7 +54,7 @@ def plan_cmd(
     time_limit_ms: LimitOpt = 50.0,
     stall_solutions: StallOpt = 20,
     objective: ObjOpt = ObjectiveOpt.makespan,
-    route_search: SearchOptT = SearchOpt.guided,
+    route_search: SearchOptT = CENTER_SEARCH,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
     """Plan once on a partly explored map and draw the plan (regions, RRG, routes)."""
@@ -117,7 +122,7 @@ def bench_plan_cmd(
     time_limit_ms: LimitOpt = 50.0,
     stall_solutions: StallOpt = 20,
     objective: ObjOpt = ObjectiveOpt.makespan,
-    route_search: SearchOptT = SearchOpt.guided,
+    route_search: SearchOptT = CENTER_SEARCH,
     out: Annotated[Path | None, typer.Option(help="Write the full results as JSON here.")] = None,
 ) -> None:
     """Time plan() per stage on half-explored maps; print Markdown tables."""

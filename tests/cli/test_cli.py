@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from rgx.center import CenterSettings
 from rgx.cli import app
 from rgx.maps import load_map
 
@@ -119,6 +120,8 @@ def test_bench_plan_runs_a_tiny_case(tmp_path):
     data = json.loads(out.read_text())
     assert {c["mode"] for c in data["cases"]} == {"cold", "warm"}
     assert "| empty |" in r.stdout
+    # It times the center's plan unless told otherwise: the center's routing search.
+    assert data["settings"]["route_search"] == CenterSettings().route_search
 
 
 def test_node_commands_refuse_bad_options_with_one_line():
