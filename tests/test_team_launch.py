@@ -42,6 +42,32 @@ def test_the_simulator_is_given_every_robots_start_pose_in_order(tmp_path, given
     )
 
 
+@pytest.mark.parametrize(
+    ("extra", "want"),
+    [
+        ([], ("descent", "routes")),
+        (["--route-search", "guided", "--assignment", "greedy"], ("guided", "greedy")),
+    ],
+)
+def test_rgx_team_hands_its_routing_options_to_the_center(tmp_path, monkeypatch, extra, want):
+    """``rgx team --route-search/--assignment`` reach the center's command line."""
+    import rgx.team
+
+    seen: dict[str, list[str]] = {}
+
+    async def fake_run_team(opts: TeamOptions) -> object:
+        seen.update(_team(opts, tmp_path)._node_args())
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(rgx.team, "run_team", fake_run_team)
+    r = CliRunner().invoke(app, ["team", "--map", "campus", "--robots", "2", *extra])
+    assert r.exit_code == 2 and "stop here" in r.stderr, r.output
+    center = seen["center"]
+    got = (center[center.index("--route-search") + 1], center[center.index("--assignment") + 1])
+    assert got == want
+    assert "--route-search" not in seen["client-r1"]
+
+
 def test_rgx_sim_takes_the_given_poses_and_refuses_bad_ones(tmp_path) -> None:
     r = CliRunner().invoke(app, ["sim", "--map", "campus", "--start=0.05,0.05"])
     assert r.exit_code == 2 and "not on a free cell" in r.stderr

@@ -209,6 +209,14 @@ StallOpt = Annotated[
 
 
 ObjOpt = Annotated[ObjectiveOpt, typer.Option(help="Routing objective.")]
+CENTER_SEARCH = SearchOpt.descent
+"""The routing search of rgx's center unless told (``CenterSettings.route_search``; a
+test holds the two equal, and the CLI does not import the center to start): also what
+``rgx plan`` and ``rgx bench-plan`` use, so that what they draw and time is what a
+center plans."""
+CENTER_ASSIGNMENT = AssignmentOpt.routes
+"""How rgx's center gives robots regions unless told (``CenterSettings.assignment``)."""
+
 AssignOpt = Annotated[
     AssignmentOpt,
     typer.Option(

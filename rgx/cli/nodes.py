@@ -12,7 +12,8 @@ from typing import Annotated
 import typer
 
 from rgx.cli.common import (
-    AssignmentOpt,
+    CENTER_ASSIGNMENT,
+    CENTER_SEARCH,
     AssignOpt,
     ConnectOpt,
     LimitOpt,
@@ -26,7 +27,6 @@ from rgx.cli.common import (
     ObjOpt,
     ParentOpt,
     RadiusOpt,
-    SearchOpt,
     SearchOptT,
     SensorOpt,
     ZenohFileOpt,
@@ -161,8 +161,8 @@ def center_cmd(
     robot_radius_m: RadiusOpt = 0.3,
     time_limit_ms: LimitOpt = 50.0,
     objective: ObjOpt = ObjectiveOpt.makespan,
-    route_search: SearchOptT = SearchOpt.descent,
-    assignment: AssignOpt = AssignmentOpt.routes,
+    route_search: SearchOptT = CENTER_SEARCH,
+    assignment: AssignOpt = CENTER_ASSIGNMENT,
     abnormal_threshold_m: Annotated[
         float, typer.Option(help="Replan when a subtask runs this many metres over.")
     ] = 20.0,

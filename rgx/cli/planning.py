@@ -11,14 +11,13 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from rgx.center import CenterSettings
 from rgx.cli.common import (
+    CENTER_SEARCH,
     LimitOpt,
     MapOpt,
     ObjectiveOpt,
     ObjOpt,
     RadiusOpt,
-    SearchOpt,
     SearchOptT,
     SensorOpt,
     StallOpt,
@@ -30,10 +29,6 @@ from rgx.cli.common import (
 from rgx.fileio import atomic_write
 from rgx.maps import BUILTIN_MAPS, MAX_ROBOTS, SMALL_MAPS, save_map
 from rgx.maps.mapserver import start_pose_comment
-
-CENTER_SEARCH = SearchOpt(CenterSettings.model_fields["route_search"].default)
-"""The routing search ``rgx plan`` and ``rgx bench-plan`` use unless told: the center's,
-so that what they draw and time is what a center plans."""
 
 
 @app.command("plan")

@@ -9,6 +9,9 @@ from typing import Annotated
 import typer
 
 from rgx.cli.common import (
+    CENTER_ASSIGNMENT,
+    CENTER_SEARCH,
+    AssignOpt,
     LiveHostOpt,
     LivePortOpt,
     LogOpt,
@@ -16,6 +19,7 @@ from rgx.cli.common import (
     MethodArg,
     MethodOpt,
     RecordOpt,
+    SearchOptT,
     StartOpt,
     StartsFileOpt,
     app,
@@ -48,6 +52,8 @@ def team_cmd(
         typer.Option(help="Router endpoint to listen on (default: a free port on 127.0.0.1)."),
     ] = None,
     method: MethodArg = MethodOpt.rgx,
+    route_search: SearchOptT = CENTER_SEARCH,
+    assignment: AssignOpt = CENTER_ASSIGNMENT,
     fault: Annotated[
         list[str] | None,
         typer.Option(
@@ -110,6 +116,8 @@ def team_cmd(
         log_level=log_level,
         router=router,
         method=method.value,
+        route_search=route_search.value,
+        assignment=assignment.value,
         faults=faults,
         checkpoint_s=checkpoint_s,
         secure=secure,

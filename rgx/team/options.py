@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Literal
 
 from rgx.algo.baselines import Method
+from rgx.algo.settings import Assignment, RouteSearch
 
 log = logging.getLogger("rgx.team")
 
@@ -86,6 +87,12 @@ class TeamOptions:
     log_level: str = "INFO"
     method: Method = "rgx"
     """The center's framework: rgx or a centralized baseline (see ``rgx center``)."""
+    route_search: RouteSearch = "descent"
+    """rgx's center: how its routing search improves the first solution (``rgx center
+    --route-search``; the baselines keep theirs)."""
+    assignment: Assignment = "routes"
+    """rgx's center: routes of regions, or one region per robot (``rgx center
+    --assignment``; the baselines always route)."""
     faults: tuple[Fault, ...] = ()
     checkpoint_s: float = 10.0
     """Real seconds between two checkpoints of the results."""

@@ -222,7 +222,8 @@ class _Team:
         launch = [
             ("sim", ["sim", "--map", opts.map_name, *poses,
                      "--speed", str(opts.time_scale), "--speed-mps", str(opts.speed_mps)]),
-            ("center", ["center", "--robots", ",".join(self.robots), "--method", opts.method]),
+            ("center", ["center", "--robots", ",".join(self.robots), "--method", opts.method,
+                        "--route-search", opts.route_search, "--assignment", opts.assignment]),
             *((f"client-{r}", ["client", "--robot", r]) for r in self.robots),
         ]  # fmt: skip
         return [(name, [*args, *shared, *self._identity_config(name)]) for name, args in launch]
@@ -543,6 +544,8 @@ class _Team:
                 "map": opts.map_name,
                 "robots": opts.robots,
                 "method": opts.method,
+                "route_search": opts.route_search,
+                "assignment": opts.assignment,
                 "time_scale": opts.time_scale,
                 "seed": opts.seed,
                 "fault_plan": [str(f) for f in opts.faults],

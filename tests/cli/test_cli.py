@@ -221,6 +221,17 @@ def test_bad_map_files_are_one_line_for_every_map_command(tmp_path):
             assert problem in line, (cmd, line)
 
 
+def test_the_clis_center_defaults_are_the_centers():
+    """The CLI names the center's defaults without importing the center (its start-up)."""
+    from rgx.cli.common import CENTER_ASSIGNMENT, CENTER_SEARCH
+
+    default = CenterSettings()
+    assert (CENTER_SEARCH.value, CENTER_ASSIGNMENT.value) == (
+        default.route_search,
+        default.assignment,
+    )
+
+
 def test_the_centers_routing_options_reach_its_settings(monkeypatch):
     import asyncio
     import contextlib
@@ -237,7 +248,11 @@ def test_the_centers_routing_options_reach_its_settings(monkeypatch):
     monkeypatch.setattr(NodeOptions, "run", lambda self, name, body: asyncio.run(body(None, None)))
     r = runner.invoke(app, ["center"])
     assert r.exit_code == 0, r.output
-    assert (seen["settings"].route_search, seen["settings"].assignment) == ("descent", "routes")
+    default = CenterSettings()
+    assert (seen["settings"].route_search, seen["settings"].assignment) == (
+        default.route_search,
+        default.assignment,
+    )
     r = runner.invoke(app, ["center", "--route-search", "guided", "--assignment", "greedy"])
     assert r.exit_code == 0, r.output
     assert (seen["settings"].route_search, seen["settings"].assignment) == ("guided", "greedy")
