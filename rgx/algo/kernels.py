@@ -694,6 +694,52 @@ def pool_discard(mask: BoolArray, row_count: npt.NDArray[np.int64], flat: IntArr
     return int(_pool_discard(mask, row_count, np.ascontiguousarray(flat, dtype=np.intp)))
 
 
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _label_nearest(
+    near_r: npt.NDArray[np.int32],
+    near_c: npt.NDArray[np.int32],
+    inside: BoolArray,
+    owner: npt.NDArray[np.int32],
+    resolution: float,
+    labels: npt.NDArray[np.int32],
+    depth: FloatArray,
+) -> None:
+    h, w = inside.shape
+    for i in range(h):
+        for j in range(w):
+            if inside[i, j]:
+                tr, tc = near_r[i, j], near_c[i, j]
+                labels[i, j] = owner[tr, tc]
+                dr = np.float64(tr - np.int32(i))
+                dc = np.float64(tc - np.int32(j))
+                depth[i, j] = math.sqrt(dr * dr + dc * dc) * resolution
+
+
+def label_nearest(
+    near: tuple[npt.NDArray[np.int32], npt.NDArray[np.int32]],
+    inside: BoolArray,
+    owner: npt.NDArray[np.int32],
+    resolution: float,
+    labels: npt.NDArray[np.int32],
+    depth: FloatArray,
+) -> None:
+    """At every ``inside`` cell, the label ``owner`` holds at its nearest feature cell
+    (``near``: the row and column indices of a feature transform) into ``labels``, and its
+    distance to that cell in metres into ``depth`` (both changed in place, views allowed):
+    ``labels[inside] = owner[near_r[inside], near_c[inside]]`` and the offsets, squared and
+    summed, as ``distance_transform_edt`` takes them."""
+    near_r, near_c = near
+    _label_nearest(
+        np.asarray(near_r, dtype=np.int32),
+        np.asarray(near_c, dtype=np.int32),
+        np.asarray(inside, dtype=np.bool_),
+        np.asarray(owner, dtype=np.int32),
+        float(resolution),
+        labels,
+        depth,
+    )
+
+
 # -- routing -------------------------------------------------------------------------------
 
 

@@ -11,7 +11,13 @@ from scipy import ndimage
 
 from rgx.algo.frontiers import Frontier, frontier_mask
 from rgx.algo.grid import FREE, UNKNOWN, BoolArray, FloatArray, IntArray, OccupancyGrid
-from rgx.algo.kernels import bounding_box, near_mask, open_unknown_cells, unknown_reaches_free
+from rgx.algo.kernels import (
+    bounding_box,
+    label_nearest,
+    near_mask,
+    open_unknown_cells,
+    unknown_reaches_free,
+)
 
 NO_REGION = -1
 
@@ -157,17 +163,9 @@ def partition_with_depth(
     near_r, near_c = ndimage.distance_transform_edt(
         owner == NO_REGION, return_distances=False, return_indices=True
     )
-    inside = target[window]
-    to_r, to_c = near_r[inside], near_c[inside]
-    labels[window][inside] = owner[to_r, to_c]
-    # The distances at the labelled cells only, by the same float operations as
-    # distance_transform_edt's (the offsets to the nearest cell, squared and summed).
-    h, w = inside.shape
-    dr = (to_r - np.broadcast_to(np.arange(h, dtype=np.int32)[:, None], (h, w))[inside]).astype(
-        np.float64
+    # The label of each cell's nearest frontier cell, and the distance to it by the same
+    # float operations as distance_transform_edt's (the offsets, squared and summed).
+    label_nearest(
+        (near_r, near_c), target[window], owner, grid.resolution, labels[window], depth[window]
     )
-    dc = (to_c - np.broadcast_to(np.arange(w, dtype=np.int32)[None, :], (h, w))[inside]).astype(
-        np.float64
-    )
-    depth[window][inside] = np.sqrt(dr * dr + dc * dc) * grid.resolution
     return labels, depth

@@ -249,3 +249,28 @@ def test_unknown_in_view_counts_only_the_masked_cells() -> None:
     assert left == pytest.approx(np.pi * 60**2 / 2, rel=0.03)
     assert right == pytest.approx(left, rel=0.03)
     assert both == pytest.approx(left + right)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_label_nearest_is_the_feature_transforms_labels_and_distances(seed: int) -> None:
+    from rgx.algo.kernels import label_nearest
+
+    rng = np.random.default_rng(seed)
+    owner = np.full((37, 53), -1, dtype=np.int32)
+    cells = rng.integers(0, owner.size, size=12)
+    owner.flat[cells] = np.arange(12, dtype=np.int32)
+    inside = rng.random(owner.shape) < 0.6
+    near_r, near_c = ndimage.distance_transform_edt(
+        owner == -1, return_distances=False, return_indices=True
+    )
+    # Written into views of larger arrays, as the partition writes into a window.
+    labels = np.full((40, 60), -1, dtype=np.int32)
+    depth = np.full((40, 60), np.inf)
+    label_nearest((near_r, near_c), inside, owner, 0.05, labels[2:39, 3:56], depth[2:39, 3:56])
+    want_labels = np.full(owner.shape, -1, dtype=np.int32)
+    want_labels[inside] = owner[near_r[inside], near_c[inside]]
+    distance = ndimage.distance_transform_edt(owner == -1) * 0.05
+    want_depth = np.where(inside, distance, np.inf)
+    assert np.array_equal(labels[2:39, 3:56], want_labels)
+    assert np.array_equal(depth[2:39, 3:56], want_depth)
+    assert (labels[:2] == -1).all() and np.isinf(depth[:, :3]).all()  # nothing outside
