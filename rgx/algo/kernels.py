@@ -740,6 +740,214 @@ def label_nearest(
     )
 
 
+# -- a bucket grid of points, for the RRG's nearest-node queries --------------------------
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _bounds(points: FloatArray) -> FloatArray:
+    out = np.zeros(4)  # x min, y min, x max, y max
+    if points.shape[0]:
+        out[0], out[1] = points[0, 0], points[0, 1]
+        out[2], out[3] = points[0, 0], points[0, 1]
+    for i in range(1, points.shape[0]):
+        out[0] = min(out[0], points[i, 0])
+        out[1] = min(out[1], points[i, 1])
+        out[2] = max(out[2], points[i, 0])
+        out[3] = max(out[3], points[i, 1])
+    return out
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _bucket_points(
+    points: FloatArray, x0: float, y0: float, cell: float, nx: int, ny: int
+) -> tuple[IntArray, IntArray]:
+    n = points.shape[0]
+    key = np.empty(n, dtype=np.intp)
+    start = np.zeros(nx * ny + 1, dtype=np.intp)
+    for i in range(n):
+        cx = min(max(math.floor((points[i, 0] - x0) / cell), 0), nx - 1)
+        cy = min(max(math.floor((points[i, 1] - y0) / cell), 0), ny - 1)
+        key[i] = cy * nx + cx
+        start[key[i] + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, dtype=np.intp)
+    for i in range(n):  # in index order: each bucket lists its points by index
+        order[fill[key[i]]] = i
+        fill[key[i]] += 1
+    return start, order
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _cell_of(v: float, v0: float, cell: float, n: int) -> tuple[int, float]:
+    """The bucket of coordinate ``v`` along one axis (clamped into the grid) and how far
+    ``v`` lies outside that bucket."""
+    c = math.floor((v - v0) / cell)
+    if c < 0:
+        return 0, v0 - v
+    if c > n - 1:
+        return n - 1, v - (v0 + n * cell)
+    return c, 0.0
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _bucket_knn(
+    points: FloatArray,
+    start: IntArray,
+    order: IntArray,
+    grid: FloatArray,
+    queries: FloatArray,
+    k: int,
+    bound: float,
+    dist: FloatArray,
+    idx: IntArray,
+) -> None:
+    x0, y0, cell = grid[0], grid[1], grid[2]
+    nx, ny = int(grid[3]), int(grid[4])
+    n = points.shape[0]
+    bound2 = bound * bound
+    best2 = np.empty(k, dtype=np.float64)
+    besti = np.empty(k, dtype=np.intp)
+    for q in range(queries.shape[0]):
+        qx, qy = queries[q, 0], queries[q, 1]
+        best2[:] = np.inf
+        besti[:] = n
+        cx, ox = _cell_of(qx, x0, cell, nx)
+        cy, oy = _cell_of(qy, y0, cell, ny)
+        outside = math.sqrt(ox * ox + oy * oy)
+        rmax = max(cx, nx - 1 - cx, cy, ny - 1 - cy)
+        for r in range(rmax + 1):
+            # Every point of ring r lies at least (r - 1) cells from the query's bucket.
+            low = (r - 1) * cell - outside - 1e-9 * cell
+            if r > 0 and low > 0.0:
+                low2 = low * low
+                if best2[k - 1] < low2 or low2 >= bound2:
+                    break
+            for gy in range(max(cy - r, 0), min(cy + r, ny - 1) + 1):
+                ring_row = gy == cy - r or gy == cy + r
+                step = 1 if ring_row else 2 * r
+                gx = cx - r
+                while gx <= cx + r:
+                    if 0 <= gx < nx:
+                        c = gy * nx + gx
+                        for s in range(start[c], start[c + 1]):
+                            i = order[s]
+                            dx = qx - points[i, 0]
+                            dy = qy - points[i, 1]
+                            d2 = dx * dx + dy * dy
+                            if d2 >= bound2:
+                                continue
+                            if d2 > best2[k - 1] or (d2 == best2[k - 1] and i > besti[k - 1]):
+                                continue
+                            j = k - 1
+                            while j > 0 and (
+                                best2[j - 1] > d2 or (best2[j - 1] == d2 and besti[j - 1] > i)
+                            ):
+                                best2[j] = best2[j - 1]
+                                besti[j] = besti[j - 1]
+                                j -= 1
+                            best2[j] = d2
+                            besti[j] = i
+                    if r == 0:
+                        break
+                    gx += step
+        for j in range(k):
+            dist[q, j] = math.sqrt(best2[j]) if best2[j] < np.inf else np.inf
+            idx[q, j] = besti[j]
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _bucket_ball(
+    points: FloatArray,
+    start: IntArray,
+    order: IntArray,
+    grid: FloatArray,
+    queries: FloatArray,
+    radius: float,
+    count_only: bool,
+    counts: IntArray,
+    found: IntArray,
+) -> None:
+    x0, y0, cell = grid[0], grid[1], grid[2]
+    nx, ny = int(grid[3]), int(grid[4])
+    r2 = radius * radius
+    at = 0
+    for q in range(queries.shape[0]):
+        qx, qy = queries[q, 0], queries[q, 1]
+        gx0 = max(math.floor((qx - radius - x0) / cell), 0)
+        gx1 = min(math.floor((qx + radius - x0) / cell), nx - 1)
+        gy0 = max(math.floor((qy - radius - y0) / cell), 0)
+        gy1 = min(math.floor((qy + radius - y0) / cell), ny - 1)
+        first = at
+        for gy in range(gy0, gy1 + 1):
+            for gx in range(gx0, gx1 + 1):
+                c = gy * nx + gx
+                for s in range(start[c], start[c + 1]):
+                    i = order[s]
+                    dx = qx - points[i, 0]
+                    dy = qy - points[i, 1]
+                    if dx * dx + dy * dy <= r2:
+                        if not count_only:
+                            found[at] = i
+                        at += 1
+        counts[q] = at - first
+        if not count_only:
+            found[first:at].sort()
+
+
+class BucketGrid:
+    """Points in square buckets, for nearest-``k`` and within-radius queries that answer
+    as a k-d tree over the same points does (``scipy.spatial.cKDTree.query`` and
+    ``query_ball_point``: the same squared distances compared the same way). Ties in
+    distance go to the lower index, where a tree's order among them depends on its shape;
+    the RRG's nodes, at least ``min_spacing_m`` apart at random positions, make none.
+
+    A query costs the buckets it looks into, so it is cheap where points are dense around
+    it, as the RRG's nodes are around the points its growth asks about; building is one
+    pass over the points, so a grid is rebuilt rather than updated.
+    """
+
+    def __init__(self, points: FloatArray, cell: float) -> None:
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+        self.points = pts
+        box = _bounds(pts)  # numpy's min and max along axis 0 cost 10 times more
+        lo, hi = box[:2], box[2:]
+        nx = math.floor((hi[0] - lo[0]) / cell) + 1
+        ny = math.floor((hi[1] - lo[1]) / cell) + 1
+        self._grid = np.array([lo[0], lo[1], cell, nx, ny], dtype=np.float64)
+        self._start, self._order = _bucket_points(pts, lo[0], lo[1], cell, nx, ny)
+
+    @property
+    def size(self) -> int:
+        return int(self.points.shape[0])
+
+    def query(
+        self, queries: FloatArray, k: int, distance_upper_bound: float = np.inf
+    ) -> tuple[FloatArray, IntArray]:
+        """(m, k) distances and indices of the ``k`` nearest points strictly closer than
+        ``distance_upper_bound``, nearest first; missing ones get inf and :attr:`size`."""
+        q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 2)
+        dist = np.empty((q.shape[0], k))
+        idx = np.empty((q.shape[0], k), dtype=np.intp)
+        _bucket_knn(
+            self.points, self._start, self._order, self._grid, q, k,
+            float(distance_upper_bound), dist, idx,
+        )  # fmt: skip
+        return dist, idx
+
+    def within(self, queries: FloatArray, radius: float) -> tuple[IntArray, IntArray]:
+        """Every (query, point) pair at most ``radius`` apart, as the row in ``queries``
+        and the point's index, ordered by row and then index."""
+        q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 2)
+        counts = np.empty(q.shape[0], dtype=np.intp)
+        args = (self.points, self._start, self._order, self._grid, q, float(radius))
+        _bucket_ball(*args, True, counts, np.empty(0, dtype=np.intp))
+        found = np.empty(int(counts.sum()), dtype=np.intp)
+        _bucket_ball(*args, False, counts, found)
+        return np.repeat(np.arange(q.shape[0]), counts), found
+
+
 # -- routing -------------------------------------------------------------------------------
 
 

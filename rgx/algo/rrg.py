@@ -12,7 +12,6 @@ blocked and grows into the new space; nodes and edges that stay valid are kept.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -25,6 +24,7 @@ from scipy.spatial import cKDTree
 from rgx.algo.geodesic import geodesic_distance, grid_graph
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
 from rgx.algo.kernels import (
+    BucketGrid,
     boxes_touch,
     connected_to,
     drop_later_of_pairs,
@@ -38,93 +38,46 @@ from rgx.algo.kernels import (
 _STEER_TRIES = 4
 """Nearest nodes tried, in order, when steering towards a random target."""
 
-_RECENT_SHARE = 8
-"""The tree over the recent nodes is merged into the main tree once it holds more than
-1/_RECENT_SHARE of the main tree's nodes."""
-_ONE_TREE_NODES = 4096
-"""Up to this many nodes one tree is rebuilt each time (well under a millisecond): two
-trees pay only on large maps."""
-
 
 class NodeIndex:
     """Nearest-node queries over a growing set of points, answered as by one k-d tree.
 
-    A growth round adds a few dozen nodes to thousands. Rebuilding one k-d tree over all
-    of them every round made the tree most of a large map's plan (0.5 s of 1.3 s for
-    19,000 nodes over 230 rounds). Here the older nodes sit in a main tree, rebuilt
-    rarely, and the nodes added since in a small tree, rebuilt when they change; queries
-    ask both and merge. The answers are those of a single tree over all the points (ties
-    in distance, which random points do not make, aside).
+    A growth round adds a few dozen nodes to thousands and asks about a few hundred
+    points. Rebuilding one k-d tree over all of them every round made the tree most of a
+    large map's plan (0.5 s of 1.3 s for 19,000 nodes over 230 rounds), and a tree's
+    queries cost about 0.1 ms each before they look at a point. Here the points sit in
+    square buckets of ``cell`` metres (:class:`~rgx.algo.kernels.BucketGrid`), rebuilt in
+    one pass when points are added, and the queries are compiled loops over the nearby
+    buckets. The answers are those of a single ``cKDTree`` over all the points: the same
+    distances, compared the same way (ties in distance, which random points do not make,
+    go to the lower index).
     """
 
-    def __init__(self, points: FloatArray) -> None:
-        self._points = points
-        self._main = cKDTree(points)
-        self._main_size = int(points.shape[0])
-        self._recent: cKDTree | None = None
+    def __init__(self, points: FloatArray, cell: float = 1.5) -> None:
+        self._cell = cell
+        self._grid = BucketGrid(points, cell)
 
     @property
     def size(self) -> int:
-        return int(self._points.shape[0])
+        return self._grid.size
 
-    def extend(self, points: FloatArray, *, merge: bool = False) -> None:
-        """Index ``points``, whose first :attr:`size` rows are the points indexed so far;
-        with ``merge``, in one tree."""
-        self._points = points
-        extra = self.size - self._main_size
-        if extra > 0 and (
-            merge or self.size <= _ONE_TREE_NODES or extra > self._main_size // _RECENT_SHARE
-        ):
-            self._main = cKDTree(points)
-            self._main_size = self.size
-            self._recent = None
-        elif extra > 0:
-            self._recent = cKDTree(points[self._main_size :])
+    def extend(self, points: FloatArray) -> None:
+        """Index ``points``, whose first :attr:`size` rows are the points indexed so far."""
+        if points.shape[0] != self.size:
+            self._grid = BucketGrid(points, self._cell)
 
     def query(
         self, points: FloatArray, k: int = 1, distance_upper_bound: float = np.inf
     ) -> tuple[FloatArray, IntArray]:
         """(m, k) distances and indices of the ``k`` nearest points, nearest first;
-        missing neighbours (fewer points, or beyond the bound) get inf and :attr:`size`."""
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        m = pts.shape[0]
-        # k from each tree (inf where it has fewer), the nearest k of both: nearest first.
-        dist, idx = np.full((m, 0), np.inf), np.zeros((m, 0), dtype=np.intp)
-        for tree, offset in self._trees():
-            d, i = tree.query(pts, k=k, distance_upper_bound=distance_upper_bound)
-            dist = np.concatenate([dist, np.reshape(d, (m, k))], axis=1)
-            idx = np.concatenate([idx, np.reshape(i, (m, k)) + offset], axis=1)
-        if dist.shape[1] > k:
-            order = np.argsort(dist, axis=1, kind="stable")[:, :k]
-            dist = np.take_along_axis(dist, order, axis=1)
-            idx = np.take_along_axis(idx, order, axis=1)
-        elif dist.shape[1] < k:  # no point indexed
-            dist, idx = np.full((m, k), np.inf), np.zeros((m, k), dtype=np.intp)
-        idx[~np.isfinite(dist)] = self.size
-        return dist, idx
+        missing neighbours (fewer points, or not closer than the bound) get inf and
+        :attr:`size`."""
+        return self._grid.query(points, k, distance_upper_bound)
 
     def pairs_within(self, points: FloatArray, radius: float) -> tuple[IntArray, IntArray]:
         """Every (point, indexed point) pair at most ``radius`` apart, as the row in
         ``points`` and the index, ordered by row and then index."""
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        rows, found = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)]
-        if pts.shape[0]:
-            # A ball query per point: for a few dozen points against thousands, several
-            # times faster than a second tree and a sparse distance matrix.
-            for tree, offset in self._trees():
-                lists = tree.query_ball_point(pts, radius)
-                counts = np.fromiter(map(len, lists), np.intp, len(lists))
-                rows.append(np.repeat(np.arange(pts.shape[0]), counts))
-                found.append(np.fromiter(itertools.chain.from_iterable(lists), np.intp) + offset)
-        row, idx = np.concatenate(rows), np.concatenate(found)
-        order = np.lexsort((idx, row))
-        return row[order], idx[order]
-
-    def _trees(self) -> list[tuple[cKDTree, int]]:
-        trees = [(self._main, 0)] if self._main_size else []
-        if self._recent is not None:
-            trees.append((self._recent, self._main_size))
-        return trees
+        return self._grid.within(points, radius)
 
 
 def traversable_mask(grid: OccupancyGrid, robot_radius_m: float) -> BoolArray:
@@ -188,14 +141,12 @@ class RRG:
     _grid: OccupancyGrid | None = None
     _index: NodeIndex | None = field(default=None, repr=False)
 
-    def index(self, *, merged: bool = False) -> NodeIndex:
-        """The nearest-node index of the nodes, brought up to date when nodes were added;
-        ``merged``: in one k-d tree (the queries after growth: one tree over a set of
-        points always breaks ties in distance the same way)."""
+    def index(self) -> NodeIndex:
+        """The nearest-node index of the nodes, brought up to date when nodes were added."""
         if self._index is None:
-            self._index = NodeIndex(self.nodes)
-        elif self._index.size != self.n_nodes or merged:
-            self._index.extend(self.nodes, merge=merged)
+            self._index = NodeIndex(self.nodes, self.params.connect_radius_m / 2)
+        else:
+            self._index.extend(self.nodes)
         return self._index
 
     @property
@@ -443,7 +394,7 @@ class RRG:
         if self.n_nodes == 0 or pts.shape[0] == 0:
             return [(np.zeros(0, dtype=np.intp), np.zeros(0)) for _ in range(pts.shape[0])]
         radius = self.params.connect_radius_m if radius_m is None else radius_m
-        tree = self.index(merged=True)
+        tree = self.index()
         kk = min(k, self.n_nodes)
         dist, idx = tree.query(pts, k=kk, distance_upper_bound=radius)
         dist = dist.reshape(pts.shape[0], kk)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import ndimage
 
 from rgx.algo.grid import OccupancyGrid
@@ -274,3 +276,51 @@ def test_label_nearest_is_the_feature_transforms_labels_and_distances(seed: int)
     assert np.array_equal(labels[2:39, 3:56], want_labels)
     assert np.array_equal(depth[2:39, 3:56], want_depth)
     assert (labels[:2] == -1).all() and np.isinf(depth[:, :3]).all()  # nothing outside
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(0, 400),
+    extent=st.floats(0.5, 60.0),
+    cell=st.floats(0.2, 4.0),
+    k=st.sampled_from([1, 4, 8]),
+)
+def test_a_bucket_grid_answers_as_a_kd_tree(seed, n, extent, cell, k) -> None:
+    """Nearest-k (with and without a bound) and within-radius queries, near the points
+    and far outside them, against ``cKDTree`` over the same points, exactly."""
+    from scipy.spatial import cKDTree
+
+    from rgx.algo.kernels import BucketGrid
+
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(0, extent, (n, 2))
+    grid = BucketGrid(points, cell)
+    probe = rng.uniform(-20, extent + 20, (40, 2))
+    probe[:5] = points[:5] if n >= 5 else probe[:5]
+    if n:
+        tree = cKDTree(points)
+        for bound in (np.inf, 2.0, 0.7):
+            want_d, want_i = tree.query(probe, k=k, distance_upper_bound=bound)
+            got_d, got_i = grid.query(probe, k, bound)
+            assert np.array_equal(got_d, np.reshape(want_d, (40, k)))
+            assert np.array_equal(got_i, np.reshape(want_i, (40, k)))
+        want = [sorted(found) for found in tree.query_ball_point(probe, 3.0)]
+    else:
+        got_d, got_i = grid.query(probe, k)
+        assert np.isinf(got_d).all() and (got_i == 0).all()
+        want = [[] for _ in range(40)]
+    rows, idx = grid.within(probe, 3.0)
+    assert [idx[rows == r].tolist() for r in range(40)] == want
+
+
+def test_a_bucket_grid_breaks_ties_in_distance_by_index() -> None:
+    """Equal distances go to the lower index, in every bucket layout (a k-d tree's order
+    among ties depends on its shape)."""
+    from rgx.algo.kernels import BucketGrid
+
+    points = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0], [5.0, 5.0], [1.0, 0.0]])
+    for cell in (0.3, 1.0, 7.0):
+        d, i = BucketGrid(points, cell).query(np.zeros((1, 2)), 6)
+        assert i.tolist() == [[0, 1, 2, 3, 5, 4]]
+        assert d[0, :5].tolist() == [1.0] * 5

@@ -181,20 +181,14 @@ def test_a_robot_no_segment_joins_is_joined_along_free_cells():
 def test_the_node_index_answers_as_one_tree_over_every_node(seed, batches, k):
     from scipy.spatial import cKDTree
 
-    from rgx.algo import rrg
     from rgx.algo.rrg import NodeIndex
 
     rng = np.random.default_rng(seed)
     points = rng.uniform(0, 30, (batches[0], 2))
     index = NodeIndex(points)
-    small_maps_use_one_tree = rrg._ONE_TREE_NODES
-    rrg._ONE_TREE_NODES = 0  # two trees at any size, as on a large map
-    try:
-        for n in batches[1:]:
-            points = np.concatenate([points, rng.uniform(0, 30, (n, 2))])
-            index.extend(points)
-    finally:
-        rrg._ONE_TREE_NODES = small_maps_use_one_tree
+    for n in batches[1:]:
+        points = np.concatenate([points, rng.uniform(0, 30, (n, 2))])
+        index.extend(points)
     assert index.size == points.shape[0]
     probe = rng.uniform(-2, 32, (50, 2))
     one = cKDTree(points)
