@@ -48,7 +48,7 @@ import numpy as np
 from pydantic import Field
 
 from rgx.algo.baselines import Method
-from rgx.algo.grid import BoolArray, OccupancyGrid, mostly_within
+from rgx.algo.grid import BoolArray, FloatArray, OccupancyGrid, mostly_within
 from rgx.algo.partition import observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
@@ -288,6 +288,9 @@ class RobotView:
     barren: list[tuple[float, float]] = field(default_factory=list)
     """The goals it reached without seeing a cell of their region (its latest report):
     no plan chooses a viewpoint near one."""
+    route_xy: FloatArray | None = None
+    """The viewpoints of its route's regions in the last plan that had it, in order (the
+    warm start of the next plan's routing, ``route_start="warm"``)."""
 
 
 @dataclass(frozen=True)
@@ -588,7 +591,18 @@ class CenterCore:
             method=self.settings.method,
             avoid_xy=self._barren_xy(),
             owner=self._owner(robots),
+            route_hint_xy=self._route_hint(robots),
         )
+
+    def _route_hint(self, robots: Sequence[str]) -> tuple[FloatArray, ...] | None:
+        """rgx with ``route_start="warm"``: each robot's route in the last plan (empty for
+        a robot that had none); None otherwise, or before the first plan."""
+        if self.settings.centralized or self.settings.route_start != "warm":
+            return None
+        routes = [self.views[r].route_xy for r in robots]
+        if all(q is None for q in routes):
+            return None
+        return tuple(np.zeros((0, 2)) if q is None else q for q in routes)
 
     def _owner(self, robots: Sequence[str]) -> np.ndarray | None:
         """rgx: each cell's robot (its position in ``robots``) in the subtasks the robots
@@ -657,6 +671,7 @@ class CenterCore:
         goal_mode = self.settings.centralized
         for robot, part in zip(self._in_flight_robots, outcome.parts, strict=True):
             view = self.views[robot]
+            view.route_xy = part.route_viewpoints_xy
             if not view.alive:
                 continue  # lost while the plan ran; a replan without it is pending
             if not goal_mode and self.settings.keep_assignments and self._keeps(view, part):

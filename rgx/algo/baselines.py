@@ -30,8 +30,8 @@ assignment).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from typing import Literal, Unpack
+from collections.abc import Callable, Sequence
+from typing import Any, Literal, Unpack
 
 import numpy as np
 import numpy.typing as npt
@@ -180,6 +180,7 @@ def plan_method(
     stats: ExplorationStats | None = None,
     avoid_xy: npt.ArrayLike | None = None,
     owner: IntArray | None = None,
+    route_hint_xy: Sequence[npt.ArrayLike] | None = None,
 ) -> Plan:
     """Plan with the method called ``method`` (one of :data:`PLANNER_METHODS`).
 
@@ -199,7 +200,11 @@ def plan_method(
         raise ValueError(
             f"unknown planner method {method!r}; choose one of {', '.join(PLANNER_METHODS)}"
         )
-    extra = {"owner": owner} if owner is not None and method in ("rgx", "ctr") else {}
+    extra: dict[str, Any] = {}
+    if owner is not None and method in ("rgx", "ctr"):
+        extra["owner"] = owner
+    if route_hint_xy is not None and method == "rgx":
+        extra["route_hint_xy"] = route_hint_xy
     return planners[method](
         grid, robots_xy, rng=rng, settings=settings, roi=roi, rrg=rrg, stats=stats,
         avoid_xy=avoid_xy, **extra,

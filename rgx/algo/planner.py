@@ -259,6 +259,7 @@ def _route(
     s: PlannerSettings,
     solver: RoutingSolver | None,
     owner: IntArray | None,
+    route_hint_xy: Sequence[npt.ArrayLike] | None = None,
 ) -> tuple[RoutingProblem, Routes]:
     """The routing problem of ``basis`` and its solution, with the costs as the robots
     will drive them (see :func:`plan`)."""
@@ -285,6 +286,9 @@ def _route(
             basis.labels, basis.region_labels, owner, basis.n_robots, s.switch_cost_m
         )
         solved = replace(problem, start_cost_m=problem.start_cost_m + penalty)
+    if s.route_start == "warm" and route_hint_xy is not None:
+        hint = match_route_hint(basis, route_hint_xy, s.sensor_range_m)
+        solved = replace(solved, hint=hint)
     routes = solve_open_vrp(
         solved,
         objective=s.objective,
@@ -305,6 +309,37 @@ def _route(
             costs_m=tuple(problem.route_cost(v, q) for v, q in enumerate(seqs)),
         )
     return problem, routes
+
+
+def match_route_hint(
+    basis: PlanBasis, route_hint_xy: Sequence[npt.ArrayLike], radius_m: float
+) -> tuple[tuple[int, ...], ...]:
+    """The last plan's routes (per robot, its regions' viewpoints in order) as routes of
+    this plan's regions: each old viewpoint goes to the nearest region viewpoint within
+    ``radius_m`` (straight line), the closest pairs first and each region to one old
+    viewpoint at most. An old region that is gone (explored, or moved farther) drops out.
+
+    The radius is the sensor range: a viewpoint that close to the old one sees much of
+    the same frontier, so it stands for the same work."""
+    graph = basis.graph
+    xy = np.array([r.viewpoint_xy for r in graph.regions], dtype=np.float64).reshape(-1, 2)
+    old = [np.asarray(q, dtype=np.float64).reshape(-1, 2) for q in route_hint_xy]
+    pairs: list[tuple[float, int, int, int]] = []
+    for v, q in enumerate(old[: basis.n_robots]):
+        for p in range(q.shape[0]):
+            d = np.hypot(*(xy - q[p]).T) if xy.shape[0] else np.zeros(0)
+            pairs.extend((float(d[j]), v, p, int(j)) for j in np.flatnonzero(d <= radius_m))
+    pairs.sort()
+    used_old: set[tuple[int, int]] = set()
+    used_region: set[int] = set()
+    picked: list[list[tuple[int, int]]] = [[] for _ in range(basis.n_robots)]
+    for _, v, p, j in pairs:
+        if (v, p) in used_old or j in used_region:
+            continue
+        used_old.add((v, p))
+        used_region.add(j)
+        picked[v].append((p, j))
+    return tuple(tuple(j for _, j in sorted(q)) for q in picked)
 
 
 def greedy_routes(basis: PlanBasis, problem: RoutingProblem, s: PlannerSettings) -> Routes:
@@ -509,6 +544,7 @@ def plan(
     rng: np.random.Generator,
     solver: RoutingSolver | None = None,
     owner: IntArray | None = None,
+    route_hint_xy: Sequence[npt.ArrayLike] | None = None,
     **inputs: Unpack[Inputs],
 ) -> Plan:
     """Plan the exploration of the unknown cells of ``grid`` inside ``roi``.
@@ -529,13 +565,16 @@ def plan(
             -1 for nobody's: a robot at work pays ``settings.switch_cost_m`` to be given
             a first region that is not mostly its own (see
             :func:`rgx.algo.routing.switch_penalty`).
+        route_hint_xy: per robot, the viewpoints of the regions of its route in the last
+            plan, in order: with ``settings.route_start == "warm"`` the routing search
+            starts from those routes (see :func:`match_route_hint`).
     """
     s = inputs.get("settings") or PlannerSettings()
     basis = plan_basis(grid, robots_xy, rng=rng, **(inputs | {"settings": s}))
     timings = dict(basis.timings_s)
 
     t = time.perf_counter()
-    problem, routes = _route(basis, grid, s, solver, owner)
+    problem, routes = _route(basis, grid, s, solver, owner, route_hint_xy)
     timings["routing"] = time.perf_counter() - t
 
     return assemble_plan(basis, problem, routes, timings)

@@ -27,7 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from rgx.algo.grid import BoolArray, FloatArray
+from rgx.algo.grid import BoolArray, FloatArray, IntArray
 from rgx.algo.kernels import HELD_KARP_MAX_NODES, open_path_held_karp
 from rgx.algo.region_graph import RegionGraph
 from rgx.algo.settings import Objective, RouteSearch, RouteStart
@@ -61,6 +61,10 @@ class RoutingProblem:
     """What the whole map is worth in the same unit (at least the regions' sum): the
     'latency' objective's mean arrival time is taken over it, with what is already known
     arriving at 0, so that it fades as the map fills in. None: the regions' sum."""
+    hint: tuple[tuple[int, ...], ...] | None = None
+    """Per robot, regions in order to start the search from (a solver started "warm"):
+    the last plan's routes carried over. Regions may be missing or repeated; see
+    :func:`complete_routes`. None: no hint."""
 
     @property
     def n_regions(self) -> int:
@@ -109,6 +113,53 @@ def makespan_lower_bound(problem: RoutingProblem) -> float:
     single = float(np.max(incoming + outgoing))
     total = float(incoming.sum() + end.min())
     return max(single, total / k)
+
+
+def complete_routes(
+    problem: RoutingProblem, hint: Sequence[Sequence[int]], span_coefficient: float
+) -> list[list[int]]:
+    """Routes visiting every region some robot can reach once, from ``hint``: each robot
+    keeps, in order, the hinted regions it can reach and that no route before it took;
+    every region left is then inserted, lowest index first, where the makespan objective
+    (``span_coefficient`` x the longest route + the total) grows least (ties: the first
+    robot, the first place). Robots beyond the hint start empty."""
+    n, k = problem.n_regions, problem.n_robots
+    reach = problem.reachable
+    taken = np.zeros(n, dtype=bool)
+    routes: list[list[int]] = []
+    for v in range(k):
+        seq = []
+        for j in hint[v] if v < len(hint) else ():
+            if 0 <= j < n and not taken[j] and reach[v, j]:
+                taken[j] = True
+                seq.append(int(j))
+        routes.append(seq)
+    cost = [problem.route_cost(v, q) for v, q in enumerate(routes)]
+    for j in np.flatnonzero(~taken & reach.any(axis=0)).tolist():
+        best: tuple[float, int, int] | None = None
+        for v in np.flatnonzero(reach[:, j]).tolist():
+            q = routes[v]
+            # Arcs (before, after) at each place: the route's start to its first region
+            # (or the end), region to region, the last region to the end.
+            into = np.array([problem.start_cost_m[v, j]] + [problem.region_cost_m[a, j] for a in q])
+            out = np.array([problem.region_cost_m[j, b] for b in q] + [problem.end_cost_m[j]])
+            old = np.array(
+                ([problem.start_cost_m[v, q[0]]] if q else [0.0])
+                + [problem.region_cost_m[a, b] for a, b in itertools.pairwise(q)]
+                + ([problem.end_cost_m[q[-1]]] if q else [])
+            )
+            delta = into + out - old
+            delta[np.isnan(delta)] = np.inf  # a forbidden arc replaced by another
+            others = max((c for u, c in enumerate(cost) if u != v), default=0.0)
+            grown = span_coefficient * np.maximum(others, cost[v] + delta) + delta
+            place = int(np.argmin(grown))
+            if best is None or grown[place] < best[0]:
+                best = (float(grown[place]), int(v), place)
+        assert best is not None  # some robot reaches j
+        _, v, place = best
+        routes[v].insert(place, int(j))
+        cost[v] = problem.route_cost(v, routes[v])
+    return routes
 
 
 def build_routing_problem(
@@ -349,8 +400,8 @@ class OrToolsSolver:
         stall_solutions: int | None = None,
         search: RouteSearch = "guided",
     ) -> None:
-        if start not in ("parallel", "cheaper"):
-            raise ValueError(f"start must be 'parallel' or 'cheaper', got {start!r}")
+        if start not in ("parallel", "cheaper", "warm"):
+            raise ValueError(f"start must be 'parallel', 'cheaper' or 'warm', got {start!r}")
         if search not in ("guided", "descent"):
             raise ValueError(f"search must be 'guided' or 'descent', got {search!r}")
         if stall_solutions is not None and stall_solutions < 1:
@@ -393,6 +444,21 @@ class OrToolsSolver:
         if solution_limit is None and self.stall_solutions is not None:
             solution_limit = _NO_SOLUTION_LIMIT
         params = search_parameters(time_limit_s, solution_limit, self.search)
+        if self.start == "warm" and problem.hint is not None:
+            routing, manager = self._model(problem, objective)
+            self._stop_when_stalled(routing)
+            routing.CloseModelWithParameters(params)
+            first = complete_routes(problem, problem.hint, self.span_coefficient)
+            start = routing.ReadAssignmentFromRoutes(
+                [[manager.NodeToIndex(j) for j in q] for q in first], True
+            )
+            solution = (
+                None if start is None else routing.SolveFromAssignmentWithParameters(start, params)
+            )
+            if solution is not None:
+                return _routes_of_solution(routing, manager, solution, problem)
+            if start is not None:  # the clock ran out: the completed hint is a solution
+                return first
         if self.start == "cheaper":
             better = self._cost_insertion_start(problem, objective, time_limit_s)
             if better is not None:
@@ -628,6 +694,19 @@ def unreachable_regions(problem: RoutingProblem) -> tuple[int, ...]:
     return tuple(int(j) for j in np.flatnonzero(~problem.reachable.any(axis=0)))
 
 
+def _hint_within(
+    hint: tuple[tuple[int, ...], ...] | None, keep: IntArray, n: int
+) -> tuple[tuple[int, ...], ...] | None:
+    """``hint`` in the indices of the sub-problem of regions ``keep`` (of ``n``)."""
+    if hint is None:
+        return None
+    position = np.full(n, -1, dtype=np.intp)
+    position[keep] = np.arange(keep.size)
+    return tuple(
+        tuple(int(position[j]) for j in seq if 0 <= j < n and position[j] >= 0) for seq in hint
+    )
+
+
 def make_solver(
     name: str,
     start: RouteStart = "parallel",
@@ -682,6 +761,7 @@ def solve_open_vrp(
             problem.idle_cost_m,
             weight=None if problem.weight is None else problem.weight[keep],
             weight_total=problem.weight_total,
+            hint=_hint_within(problem.hint, keep, problem.n_regions),
         )
         local = solver.solve(
             sub, objective=objective, time_limit_s=time_limit_s, solution_limit=solution_limit

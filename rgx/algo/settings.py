@@ -8,7 +8,7 @@ from typing import Literal
 
 Objective = Literal["makespan", "sum", "latency"]
 SolverName = Literal["ortools", "held-karp"]
-RouteStart = Literal["parallel", "cheaper"]
+RouteStart = Literal["parallel", "cheaper", "warm"]
 """How the OR-Tools routing search starts (see :class:`rgx.algo.routing.OrToolsSolver`)."""
 Assignment = Literal["routes", "greedy"]
 """How a plan gives robots regions (see ``PlannerSettings.assignment``)."""
@@ -111,7 +111,10 @@ class PlannerSettings:
     route_start: RouteStart = "parallel"
     """How the OR-Tools routing search starts (:class:`rgx.algo.routing.OrToolsSolver`):
     "parallel", from parallel cheapest insertion; "cheaper", from the cheaper of that and
-    local cheapest cost insertion, which spreads a large team's regions over its robots.
+    local cheapest cost insertion, which spreads a large team's regions over its robots;
+    "warm", from the last plan's routes carried over to this plan's regions, the regions
+    left inserted where they cost least (:func:`rgx.algo.planner.match_route_hint`,
+    :func:`rgx.algo.routing.complete_routes`; "parallel" when there is no last plan).
     rgx's center sets it (``CenterSettings.route_start``); the baselines keep "parallel"."""
     route_search: RouteSearch = "guided"
     """How the OR-Tools routing search improves its first solution
@@ -191,9 +194,9 @@ class PlannerSettings:
             raise SettingsError(
                 f"viewpoint_score must be 'fov' or 'gain', got {self.viewpoint_score!r}"
             )
-        if self.route_start not in ("parallel", "cheaper"):
+        if self.route_start not in ("parallel", "cheaper", "warm"):
             raise SettingsError(
-                f"route_start must be 'parallel' or 'cheaper', got {self.route_start!r}"
+                f"route_start must be 'parallel', 'cheaper' or 'warm', got {self.route_start!r}"
             )
         if self.assignment not in ("routes", "greedy"):
             raise SettingsError(f"assignment must be 'routes' or 'greedy', got {self.assignment!r}")

@@ -49,6 +49,9 @@ class PlanRequest:
     owner: IntArray | None = None
     """Each cell's robot (row of ``robots_xy``) in the subtasks being worked on, -1 for
     nobody's (the switch cost of :func:`rgx.algo.planner.plan`)."""
+    route_hint_xy: tuple[FloatArray, ...] | None = None
+    """Per robot (row of ``robots_xy``), the viewpoints of its route's regions in the last
+    plan: a warm start of the routing (:func:`rgx.algo.planner.match_route_hint`)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,6 +65,8 @@ class RobotPart:
     first_region: BoolArray
     """Cells of the first region in the sequence (empty mask when there is none)."""
     first_viewpoint_xy: FloatArray | None
+    route_viewpoints_xy: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    """(m, 2) the viewpoints of the route's regions, in order (the next plan's warm start)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,6 +107,7 @@ def run_plan(request: PlanRequest) -> PlanOutcome:
         stats=request.stats,
         avoid_xy=request.avoid_xy,
         owner=request.owner,
+        route_hint_xy=request.route_hint_xy,
     )
     regions = p.graph.regions
     first_labels = [[regions[a.regions[0]].label] if a.regions else [] for a in p.assignments]
@@ -109,7 +115,12 @@ def run_plan(request: PlanRequest) -> PlanOutcome:
     parts = []
     for a, first in zip(p.assignments, firsts, strict=True):
         vp: FloatArray | None = regions[a.regions[0]].viewpoint_xy if a.regions else None
-        parts.append(RobotPart(len(a.regions), a.roi, a.guide_path_xy, a.cost_m, first, vp))
+        route = np.array([regions[j].viewpoint_xy for j in a.regions], dtype=np.float64)
+        parts.append(
+            RobotPart(
+                len(a.regions), a.roi, a.guide_path_xy, a.cost_m, first, vp, route.reshape(-1, 2)
+            )
+        )
     return PlanOutcome(
         plan_id=request.plan_id,
         parts=tuple(parts),

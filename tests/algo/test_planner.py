@@ -335,3 +335,36 @@ def test_label_masks_are_the_cells_of_each_group(seed, n_groups):
     for mask, group in zip(masks, groups, strict=True):
         assert mask.shape == labels.shape
         assert (mask == np.isin(labels, group)).all()
+
+
+def test_a_warm_plan_starts_from_the_last_plans_routes_carried_to_its_regions():
+    from rgx.algo.planner import match_route_hint, plan_basis
+
+    truth = rooms(0)
+    starts = np.array([[0.6, 0.6], [1.2, 0.6], [0.6, 1.2]])
+    known = partially_explored(truth, starts, 0.3)
+    warm = PlannerSettings(solver_solution_limit=20, route_start="warm")
+    first = plan(known, starts, rng=np.random.default_rng(0), settings=warm)
+    assert first.graph.size >= 3
+    regions = first.graph.regions
+    hint = [np.array([regions[j].viewpoint_xy for j in a.regions]) for a in first.assignments]
+    # On the same map the old viewpoints are the regions' own: the same routes come back.
+    basis = plan_basis(known, starts, rng=np.random.default_rng(0), settings=warm)
+    assert match_route_hint(basis, hint, 6.0) == first.routes.sequences
+    # An old viewpoint matches the nearest region within the radius, the closest pairs
+    # first and each region once; one beyond every region's reach, or with no robot, drops
+    # out (a radius well under the regions' spacing, on this small map).
+    xy = np.array([r.viewpoint_xy for r in regions])
+    gap = np.linalg.norm(xy[:, None] - xy[None], axis=2)[~np.eye(len(xy), dtype=bool)].min()
+    radius = min(0.5, gap / 3)
+    moved = [
+        xy[[1]] + radius / 2,
+        np.vstack([xy[1] + radius / 4, [500.0, 500.0]]),
+        xy[[0]],
+        xy[[2]],
+    ]
+    assert match_route_hint(basis, moved, radius) == ((), (1,), (0,))
+    # The plan with a hint covers every region, as any plan does.
+    again = plan(known, starts, rng=np.random.default_rng(0), settings=warm, route_hint_xy=moved)
+    assert sorted(j for q in again.routes.sequences for j in q) == list(range(again.graph.size))
+    check_plan(again, known)

@@ -13,6 +13,7 @@ from rgx.algo.routing import (
     OrToolsSolver,
     RoutingProblem,
     build_routing_problem,
+    complete_routes,
     fill_empty_routes,
     latency_cost,
     make_solver,
@@ -459,3 +460,63 @@ def test_a_stall_budget_is_a_positive_count_and_lets_a_search_run_without_a_cloc
         solution_limit=s.solver_solution_limit,
     )
     assert sorted(i for q in r.sequences for i in q) == list(range(10))
+
+
+def test_a_completed_hint_keeps_its_order_and_inserts_the_rest_where_it_costs_least():
+    # Regions on a line, robot 0 at the left end and robot 1 at the right end.
+    pts = [[float(x), 0.0] for x in (0, 10, 20, 30, 40, 50)]
+    p = problem(pts, [[0.0, 0.0], [50.0, 0.0]], [0.0] * 6, count_end_workloads=False)
+    # The hint repeats region 1, names a region that does not exist, and leaves out 2 and
+    # 4: robot 0 keeps (0, 1), robot 1 keeps (5, 3).
+    routes = complete_routes(p, ((0, 1, 1, 99), (5, 3)), span_coefficient=100)
+    assert sorted(j for q in routes for j in q) == list(range(6))
+    assert [j for j in routes[0] if j in (0, 1)] == [0, 1]
+    assert [j for j in routes[1] if j in (3, 5)] == [5, 3]
+    # 4 lies between 5 and 3 on robot 1's way; 2 is 10 m past 1 and past 3 either way,
+    # and the routes are 10 m (robot 0) and 20 m (robot 1) long: 2 goes to robot 0.
+    assert routes == [[0, 1, 2], [5, 4, 3]]
+    # A robot beyond the hint starts empty; a region only one robot can reach is its.
+    start = p.start_cost_m.copy()
+    start[0, 3] = np.inf
+    q = RoutingProblem(p.region_cost_m, start, p.end_cost_m)
+    routes = complete_routes(q, ((3, 0),), span_coefficient=100)
+    assert 3 in routes[1] and sorted(j for r in routes for j in r) == list(range(6))
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 14), st.integers(1, 5))
+def test_a_warm_search_gives_every_region_once_and_never_worse_than_its_hint(seed, n, k):
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, 60, (n, 2))
+    p = problem(pts, rng.uniform(0, 60, (k, 2)), rng.uniform(0, 10, n))
+    start = p.start_cost_m.copy()
+    start[rng.random(start.shape) < 0.3] = np.inf
+    start[0, :] = np.where(np.isfinite(start).any(axis=0), start[0, :], 1.0)
+    hint = tuple(
+        tuple(int(j) for j in rng.integers(-1, n + 1, size=rng.integers(0, n + 1)))
+        for _ in range(rng.integers(0, k + 2))
+    )
+    p = RoutingProblem(p.region_cost_m, start, p.end_cost_m, hint=hint)
+    first = complete_routes(p, hint, span_coefficient=100)
+
+    def objective(seqs):
+        costs = [p.route_cost(v, q) for v, q in enumerate(seqs)]
+        return 100 * max(costs) + sum(costs)
+
+    solver = OrToolsSolver(start="warm", stall_solutions=20, search="descent")
+    seqs = solver.solve(p, objective="makespan", time_limit_s=math.inf, solution_limit=None)
+    for routes in (first, seqs):
+        assert sorted(i for q in routes for i in q) == list(range(n))
+        for v, q in enumerate(routes):
+            assert all(np.isfinite(p.start_cost_m[v, j]) for j in q)
+    # Descent from the completed hint only improves it (to within the centimetre rounding).
+    assert objective(seqs) <= objective(first) + 0.01 * 101 * n
+    # solve_open_vrp carries the hint into its sub-problem of reachable regions.
+    r = solve_open_vrp(p, solver=solver, time_limit_s=math.inf)
+    assert sorted(i for q in r.sequences for i in q) == list(range(n))
+
+
+def test_a_warm_start_without_a_hint_is_the_parallel_search():
+    p = spread_team_problem(0)
+    kw = {"objective": "makespan", "time_limit_s": math.inf, "solution_limit": 30}
+    assert OrToolsSolver(start="warm").solve(p, **kw) == OrToolsSolver().solve(p, **kw)

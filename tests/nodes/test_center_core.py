@@ -443,6 +443,7 @@ def test_the_workload_ratio_counts_each_robots_own_area_when_asked():
     ("field", "rgx_default", "other", "baselines", "bad"),
     [
         ("route_start", "parallel", "cheaper", "parallel", "sideways"),
+        ("route_start", "parallel", "warm", "parallel", "sideways"),
         ("route_search", "descent", "guided", "guided", "sideways"),
         ("assignment", "routes", "greedy", "routes", "auction"),
     ],
@@ -461,6 +462,28 @@ def test_a_center_routing_setting_reaches_rgx_plans_and_never_a_baselines(
             assert getattr(settings.planner(), field) == baselines
     with pytest.raises(ValidationError):
         CenterSettings(**{field: bad})
+
+
+@pytest.mark.parametrize("start", ["warm", "parallel"])
+def test_a_warm_center_hands_each_robots_last_route_to_the_next_plan(start):
+    core = ready_core(route_start=start)
+    core.on_command(Command(kind="start"), 0.0)
+    req = core.plan_request(0.0)
+    assert req is not None and req.route_hint_xy is None  # no last plan yet
+    outcome = fake_outcome(req, [2, 0])
+    route = np.array([[3.0, 1.0], [4.0, 2.0]])
+    outcome = replace(outcome, parts=(replace(outcome.parts[0], route_viewpoints_xy=route),
+                                      outcome.parts[1]))  # fmt: skip
+    core.on_plan_done(outcome, 0.0)
+    core._retry("test")
+    again = core.plan_request(1.0)
+    assert again is not None
+    if start == "parallel":
+        assert again.route_hint_xy is None
+        return
+    assert again.route_hint_xy is not None and len(again.route_hint_xy) == 2
+    assert np.array_equal(again.route_hint_xy[0], route)
+    assert again.route_hint_xy[1].shape == (0, 2)  # r2 had no region
 
 
 def test_regions_no_robot_reaches_end_the_exploration_only_with_every_robot_on_the_graph():

@@ -11,6 +11,11 @@ def test_the_warm_up_plan_uses_every_stage_and_gives_each_robot_a_region():
     out = run_plan(warm_up_request())
     assert out.regions >= 2
     assert all(part.regions >= 1 for part in out.parts)
+    # Each part lists its route's viewpoints in order, the first the first region's.
+    for part in out.parts:
+        assert part.route_viewpoints_xy.shape == (part.regions, 2)
+        assert part.first_viewpoint_xy is not None
+        assert np.array_equal(part.route_viewpoints_xy[0], part.first_viewpoint_xy)
     for stage in ("rrg", "frontiers", "viewpoints", "partition", "distances", "routing"):
         assert out.stages_ms[stage] > 0
 
