@@ -197,7 +197,12 @@ class CenterSettings(NodePlanning):
     seeds 2-3. With 16 robots on warehouse it halved the plans' longest route, and in two
     runs capped at 400 s the team explored faster (49.0% against 43.8% at 400 s, and
     48.6% against 48.2%), but there is no AET at 16 robots yet
-    (``bench/results/2026-12-23-session15.md``)."""
+    (``bench/results/2026-12-23-session15.md``). "warm" (the last plan's routes carried
+    over) gave 1.032, 1.036 and 0.978 on fresh seeds 6-7; with 16 robots it found a
+    shorter longest route in 0.32-0.63 of the routing time without a clock, and under the
+    live 50 ms guard a longest route 0.57-0.79 of the parallel start's, while a capped
+    16-robot benchmark run explored the same (24.9% against 25.1% at 200 s, 40.6% against
+    40.3% at 300 s; ``bench/results/2026-12-24-session19.md``)."""
 
     assignment: Assignment = "routes"
     """rgx: how the center gives robots regions (``PlannerSettings.assignment``): "routes",

@@ -45,12 +45,15 @@ def test_the_simulator_is_given_every_robots_start_pose_in_order(tmp_path, given
 @pytest.mark.parametrize(
     ("extra", "want"),
     [
-        ([], ("descent", "routes")),
-        (["--route-search", "guided", "--assignment", "greedy"], ("guided", "greedy")),
+        ([], ("descent", "parallel", "routes")),
+        (
+            ["--route-search", "guided", "--route-start", "warm", "--assignment", "greedy"],
+            ("guided", "warm", "greedy"),
+        ),
     ],
 )
 def test_rgx_team_hands_its_routing_options_to_the_center(tmp_path, monkeypatch, extra, want):
-    """``rgx team --route-search/--assignment`` reach the center's command line."""
+    """``rgx team --route-search/--route-start/--assignment`` reach the center."""
     import rgx.team
 
     seen: dict[str, list[str]] = {}
@@ -63,8 +66,8 @@ def test_rgx_team_hands_its_routing_options_to_the_center(tmp_path, monkeypatch,
     r = CliRunner().invoke(app, ["team", "--map", "campus", "--robots", "2", *extra])
     assert r.exit_code == 2 and "stop here" in r.stderr, r.output
     center = seen["center"]
-    got = (center[center.index("--route-search") + 1], center[center.index("--assignment") + 1])
-    assert got == want
+    options = ("route-search", "route-start", "assignment")
+    assert tuple(center[center.index(f"--{o}") + 1] for o in options) == want
     assert "--route-search" not in seen["client-r1"]
 
 

@@ -445,10 +445,15 @@ class OrToolsSolver:
             solution_limit = _NO_SOLUTION_LIMIT
         params = search_parameters(time_limit_s, solution_limit, self.search)
         if self.start == "warm" and problem.hint is not None:
+            first = complete_routes(problem, problem.hint, self.span_coefficient)
             routing, manager = self._model(problem, objective)
+            if math.isfinite(time_limit_s):  # the clock counts the completion and the model
+                rest = time_limit_s - (time.perf_counter() - t0)
+                if rest <= 0.001:
+                    return first
+                params.time_limit.FromMilliseconds(max(1, round(rest * 1000)))
             self._stop_when_stalled(routing)
             routing.CloseModelWithParameters(params)
-            first = complete_routes(problem, problem.hint, self.span_coefficient)
             start = routing.ReadAssignmentFromRoutes(
                 [[manager.NodeToIndex(j) for j in q] for q in first], True
             )

@@ -71,6 +71,12 @@ class ObjectiveOpt(StrEnum):
     latency = "latency"
 
 
+class RouteStartChoice(StrEnum):
+    parallel = "parallel"
+    cheaper = "cheaper"
+    warm = "warm"
+
+
 class SearchOpt(StrEnum):
     guided = "guided"
     descent = "descent"
@@ -216,6 +222,17 @@ test holds the two equal, and the CLI does not import the center to start): also
 center plans."""
 CENTER_ASSIGNMENT = AssignmentOpt.routes
 """How rgx's center gives robots regions unless told (``CenterSettings.assignment``)."""
+CENTER_START = RouteStartChoice.parallel
+"""How rgx's center starts its routing search unless told (``CenterSettings.route_start``)."""
+
+RouteStartOpt = Annotated[
+    RouteStartChoice,
+    typer.Option(
+        "--route-start",
+        help="Where the center's routing search starts: parallel cheapest insertion, the "
+        "cheaper of that and cost insertion, or the last plan's routes (warm).",
+    ),
+]
 
 AssignOpt = Annotated[
     AssignmentOpt,

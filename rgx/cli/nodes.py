@@ -14,6 +14,7 @@ import typer
 from rgx.cli.common import (
     CENTER_ASSIGNMENT,
     CENTER_SEARCH,
+    CENTER_START,
     AssignOpt,
     ConnectOpt,
     LimitOpt,
@@ -27,6 +28,7 @@ from rgx.cli.common import (
     ObjOpt,
     ParentOpt,
     RadiusOpt,
+    RouteStartOpt,
     SearchOptT,
     SensorOpt,
     ZenohFileOpt,
@@ -162,6 +164,7 @@ def center_cmd(
     time_limit_ms: LimitOpt = 50.0,
     objective: ObjOpt = ObjectiveOpt.makespan,
     route_search: SearchOptT = CENTER_SEARCH,
+    route_start: RouteStartOpt = CENTER_START,
     assignment: AssignOpt = CENTER_ASSIGNMENT,
     abnormal_threshold_m: Annotated[
         float, typer.Option(help="Replan when a subtask runs this many metres over.")
@@ -188,6 +191,7 @@ def center_cmd(
             solver_time_limit_ms=time_limit_ms,
             objective=objective.value,
             route_search=route_search.value,
+            route_start=route_start.value,
             assignment=assignment.value,
             abnormal_threshold_m=abnormal_threshold_m,
             seed=seed,

@@ -11,6 +11,7 @@ import typer
 from rgx.cli.common import (
     CENTER_ASSIGNMENT,
     CENTER_SEARCH,
+    CENTER_START,
     AssignOpt,
     LiveHostOpt,
     LivePortOpt,
@@ -19,6 +20,7 @@ from rgx.cli.common import (
     MethodArg,
     MethodOpt,
     RecordOpt,
+    RouteStartOpt,
     SearchOptT,
     StartOpt,
     StartsFileOpt,
@@ -53,6 +55,7 @@ def team_cmd(
     ] = None,
     method: MethodArg = MethodOpt.rgx,
     route_search: SearchOptT = CENTER_SEARCH,
+    route_start: RouteStartOpt = CENTER_START,
     assignment: AssignOpt = CENTER_ASSIGNMENT,
     fault: Annotated[
         list[str] | None,
@@ -117,6 +120,7 @@ def team_cmd(
         router=router,
         method=method.value,
         route_search=route_search.value,
+        route_start=route_start.value,
         assignment=assignment.value,
         faults=faults,
         checkpoint_s=checkpoint_s,

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Literal
 
 from rgx.algo.baselines import Method
-from rgx.algo.settings import Assignment, RouteSearch
+from rgx.algo.settings import Assignment, RouteSearch, RouteStart
 
 log = logging.getLogger("rgx.team")
 
@@ -90,6 +90,8 @@ class TeamOptions:
     route_search: RouteSearch = "descent"
     """rgx's center: how its routing search improves the first solution (``rgx center
     --route-search``; the baselines keep theirs)."""
+    route_start: RouteStart = "parallel"
+    """rgx's center: where its routing search starts (``rgx center --route-start``)."""
     assignment: Assignment = "routes"
     """rgx's center: routes of regions, or one region per robot (``rgx center
     --assignment``; the baselines always route)."""

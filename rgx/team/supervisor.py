@@ -223,7 +223,8 @@ class _Team:
             ("sim", ["sim", "--map", opts.map_name, *poses,
                      "--speed", str(opts.time_scale), "--speed-mps", str(opts.speed_mps)]),
             ("center", ["center", "--robots", ",".join(self.robots), "--method", opts.method,
-                        "--route-search", opts.route_search, "--assignment", opts.assignment]),
+                        "--route-search", opts.route_search, "--route-start", opts.route_start,
+                        "--assignment", opts.assignment]),
             *((f"client-{r}", ["client", "--robot", r]) for r in self.robots),
         ]  # fmt: skip
         return [(name, [*args, *shared, *self._identity_config(name)]) for name, args in launch]
@@ -545,6 +546,7 @@ class _Team:
                 "robots": opts.robots,
                 "method": opts.method,
                 "route_search": opts.route_search,
+                "route_start": opts.route_start,
                 "assignment": opts.assignment,
                 "time_scale": opts.time_scale,
                 "seed": opts.seed,

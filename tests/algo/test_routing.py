@@ -514,6 +514,9 @@ def test_a_warm_search_gives_every_region_once_and_never_worse_than_its_hint(see
     # solve_open_vrp carries the hint into its sub-problem of reachable regions.
     r = solve_open_vrp(p, solver=solver, time_limit_s=math.inf)
     assert sorted(i for q in r.sequences for i in q) == list(range(n))
+    # A clock too short for any search still gives routes: the completed hint at least.
+    seqs = solver.solve(p, objective="makespan", time_limit_s=1e-6, solution_limit=None)
+    assert sorted(i for q in seqs for i in q) == list(range(n))
 
 
 def test_a_warm_start_without_a_hint_is_the_parallel_search():

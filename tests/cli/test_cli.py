@@ -223,11 +223,12 @@ def test_bad_map_files_are_one_line_for_every_map_command(tmp_path):
 
 def test_the_clis_center_defaults_are_the_centers():
     """The CLI names the center's defaults without importing the center (its start-up)."""
-    from rgx.cli.common import CENTER_ASSIGNMENT, CENTER_SEARCH
+    from rgx.cli.common import CENTER_ASSIGNMENT, CENTER_SEARCH, CENTER_START
 
     default = CenterSettings()
-    assert (CENTER_SEARCH.value, CENTER_ASSIGNMENT.value) == (
+    assert (CENTER_SEARCH.value, CENTER_START.value, CENTER_ASSIGNMENT.value) == (
         default.route_search,
+        default.route_start,
         default.assignment,
     )
 
@@ -253,9 +254,13 @@ def test_the_centers_routing_options_reach_its_settings(monkeypatch):
         default.route_search,
         default.assignment,
     )
-    r = runner.invoke(app, ["center", "--route-search", "guided", "--assignment", "greedy"])
+    r = runner.invoke(
+        app,
+        ["center", "--route-search", "guided", "--route-start", "warm", "--assignment", "greedy"],
+    )
     assert r.exit_code == 0, r.output
     assert (seen["settings"].route_search, seen["settings"].assignment) == ("guided", "greedy")
+    assert seen["settings"].route_start == "warm"
     assert seen["settings"].planner().assignment == "greedy"
     r = runner.invoke(app, ["center", "--assignment", "auction"])
     assert r.exit_code == 2 and "--assignment" in r.stderr and "Traceback" not in r.output
