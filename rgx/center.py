@@ -429,6 +429,7 @@ class CenterCore:
         if not alive:
             view.subtask = None  # it may come back with a fresh client: a new subtask then
             view.progress = None
+            view.route_xy = None  # back, it starts afresh: no old route for a warm start
         if self.state == "exploring":
             what = "rejoined" if alive else "lost"
             log.warning(
@@ -676,9 +677,9 @@ class CenterCore:
         goal_mode = self.settings.centralized
         for robot, part in zip(self._in_flight_robots, outcome.parts, strict=True):
             view = self.views[robot]
-            view.route_xy = part.route_viewpoints_xy
             if not view.alive:
                 continue  # lost while the plan ran; a replan without it is pending
+            view.route_xy = part.route_viewpoints_xy
             if not goal_mode and self.settings.keep_assignments and self._keeps(view, part):
                 self.kept += 1
                 continue

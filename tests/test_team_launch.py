@@ -71,6 +71,17 @@ def test_rgx_team_hands_its_routing_options_to_the_center(tmp_path, monkeypatch,
     assert "--route-search" not in seen["client-r1"]
 
 
+def test_a_teams_center_defaults_are_the_centers() -> None:
+    from rgx.center import CenterSettings
+
+    opts, default = TeamOptions(map_name="campus"), CenterSettings()
+    assert (opts.route_search, opts.route_start, opts.assignment) == (
+        default.route_search,
+        default.route_start,
+        default.assignment,
+    )
+
+
 def test_rgx_sim_takes_the_given_poses_and_refuses_bad_ones(tmp_path) -> None:
     r = CliRunner().invoke(app, ["sim", "--map", "campus", "--start=0.05,0.05"])
     assert r.exit_code == 2 and "not on a free cell" in r.stderr

@@ -663,6 +663,9 @@ def pool_nth(mask: BoolArray, row_count: npt.NDArray[np.int64], ranks: IntArray)
     """Flat indices of the True cells of ``mask`` of the given ranks in row-major order
     (each below the count of True cells), ``np.flatnonzero(mask)[ranks]``; ``row_count``
     holds the True cells of each row."""
+    ranks = np.asarray(ranks)
+    if ranks.size and not 0 <= int(ranks.min()) <= int(ranks.max()) < int(row_count.sum()):
+        raise IndexError(f"ranks must be in [0, {int(row_count.sum())})")
     return np.asarray(
         _pool_nth(
             np.ascontiguousarray(mask, dtype=np.bool_),
@@ -875,10 +878,12 @@ def _bucket_ball(
     at = 0
     for q in range(queries.shape[0]):
         qx, qy = queries[q, 0], queries[q, 1]
-        gx0 = max(math.floor((qx - radius - x0) / cell), 0)
-        gx1 = min(math.floor((qx + radius - x0) / cell), nx - 1)
-        gy0 = max(math.floor((qy - radius - y0) / cell), 0)
-        gy1 = min(math.floor((qy + radius - y0) / cell), ny - 1)
+        # A hair wider than the radius: a point at the radius across a bucket edge counts.
+        reach = radius + 1e-9 * cell
+        gx0 = max(math.floor((qx - reach - x0) / cell), 0)
+        gx1 = min(math.floor((qx + reach - x0) / cell), nx - 1)
+        gy0 = max(math.floor((qy - reach - y0) / cell), 0)
+        gy1 = min(math.floor((qy + reach - y0) / cell), ny - 1)
         first = at
         for gy in range(gy0, gy1 + 1):
             for gx in range(gx0, gx1 + 1):

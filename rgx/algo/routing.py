@@ -122,7 +122,8 @@ def complete_routes(
     keeps, in order, the hinted regions it can reach and that no route before it took;
     every region left is then inserted, lowest index first, where the makespan objective
     (``span_coefficient`` x the longest route + the total) grows least (ties: the first
-    robot, the first place). Robots beyond the hint start empty."""
+    robot, the first place), whatever objective the search then minimises: this is only
+    where it starts. Robots beyond the hint start empty."""
     n, k = problem.n_regions, problem.n_robots
     reach = problem.reachable
     taken = np.zeros(n, dtype=bool)
@@ -134,31 +135,44 @@ def complete_routes(
                 taken[j] = True
                 seq.append(int(j))
         routes.append(seq)
-    cost = [problem.route_cost(v, q) for v, q in enumerate(routes)]
-    for j in np.flatnonzero(~taken & reach.any(axis=0)).tolist():
-        best: tuple[float, int, int] | None = None
-        for v in np.flatnonzero(reach[:, j]).tolist():
-            q = routes[v]
-            # Arcs (before, after) at each place: the route's start to its first region
-            # (or the end), region to region, the last region to the end.
-            into = np.array([problem.start_cost_m[v, j]] + [problem.region_cost_m[a, j] for a in q])
-            out = np.array([problem.region_cost_m[j, b] for b in q] + [problem.end_cost_m[j]])
-            old = np.array(
-                ([problem.start_cost_m[v, q[0]]] if q else [0.0])
-                + [problem.region_cost_m[a, b] for a, b in itertools.pairwise(q)]
-                + ([problem.end_cost_m[q[-1]]] if q else [])
-            )
-            delta = into + out - old
-            delta[np.isnan(delta)] = np.inf  # a forbidden arc replaced by another
-            others = max((c for u, c in enumerate(cost) if u != v), default=0.0)
-            grown = span_coefficient * np.maximum(others, cost[v] + delta) + delta
-            place = int(np.argmin(grown))
-            if best is None or grown[place] < best[0]:
-                best = (float(grown[place]), int(v), place)
-        assert best is not None  # some robot reaches j
-        _, v, place = best
-        routes[v].insert(place, int(j))
-        cost[v] = problem.route_cost(v, routes[v])
+    missing = np.flatnonzero(~taken & reach.any(axis=0))
+    if missing.size == 0:
+        return routes
+    # One matrix of arcs: rows are the regions and then the robots' starts, columns the
+    # regions and then the route end (a robot's start to the end costs nothing).
+    end = n
+    arc = np.zeros((n + k, n + 1))
+    arc[:n, :n] = problem.region_cost_m
+    arc[n:, :n] = problem.start_cost_m
+    arc[:n, end] = problem.end_cost_m
+    # The places to insert at, robot by robot and in route order: the arcs of each route.
+    slot_from: list[int] = []
+    slot_to: list[int] = []
+    slot_robot: list[int] = []
+    for v, q in enumerate(routes):
+        stops = [n + v, *q, end]
+        slot_from += stops[:-1]
+        slot_to += stops[1:]
+        slot_robot += [v] * (len(stops) - 1)
+    a, b, owner = np.array(slot_from), np.array(slot_to), np.array(slot_robot)
+    cost = np.array([problem.route_cost(v, q) for v, q in enumerate(routes)])
+    for j in missing.tolist():
+        delta = arc[a, j] + arc[j, b] - arc[a, b]
+        delta[np.isnan(delta)] = np.inf  # a forbidden arc replaced by another
+        # The longest of the other robots' routes, for each place's robot.
+        top = np.argmax(cost)
+        others = np.where(owner == top, np.delete(cost, top).max(initial=0.0), cost[top])
+        grown = span_coefficient * np.maximum(others, cost[owner] + delta) + delta
+        grown[~reach[owner, j]] = np.inf
+        place = int(np.argmin(grown))
+        v = int(owner[place])
+        # The place is the route's arc a -> b: it becomes a -> j -> b.
+        position = place - int(np.flatnonzero(owner == v)[0])
+        routes[v].insert(position, j)
+        cost[v] += delta[place]
+        a = np.insert(a, place + 1, j)
+        b = np.insert(b, place, j)
+        owner = np.insert(owner, place, v)
     return routes
 
 

@@ -484,6 +484,16 @@ def test_a_warm_center_hands_each_robots_last_route_to_the_next_plan(start):
     assert again.route_hint_xy is not None and len(again.route_hint_xy) == 2
     assert np.array_equal(again.route_hint_xy[0], route)
     assert again.route_hint_xy[1].shape == (0, 2)  # r2 had no region
+    # A robot lost and back starts afresh: no route of a plan it left is handed on.
+    second = fake_outcome(again, [1, 1])
+    second = replace(second, parts=(replace(second.parts[0], route_viewpoints_xy=route[:1]),
+                                    second.parts[1]))  # fmt: skip
+    core.on_plan_done(second, 1.0)
+    core.on_robot_alive("r1", False, 2.0)
+    core.on_robot_alive("r1", True, 3.0)
+    third = core.plan_request(4.0)
+    assert third is not None and third.route_hint_xy is not None
+    assert all(q.shape == (0, 2) for q in third.route_hint_xy)
 
 
 def test_regions_no_robot_reaches_end_the_exploration_only_with_every_robot_on_the_graph():
