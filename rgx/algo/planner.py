@@ -324,21 +324,21 @@ def match_route_hint(
     graph = basis.graph
     xy = np.array([r.viewpoint_xy for r in graph.regions], dtype=np.float64).reshape(-1, 2)
     old = [np.asarray(q, dtype=np.float64).reshape(-1, 2) for q in route_hint_xy]
-    pairs: list[tuple[float, int, int, int]] = []
-    for v, q in enumerate(old[: basis.n_robots]):
-        for p in range(q.shape[0]):
-            d = np.hypot(*(xy - q[p]).T) if xy.shape[0] else np.zeros(0)
-            pairs.extend((float(d[j]), v, p, int(j)) for j in np.flatnonzero(d <= radius_m))
-    pairs.sort()
-    used_old: set[tuple[int, int]] = set()
-    used_region: set[int] = set()
+    old = old[: basis.n_robots]
+    points = np.concatenate([np.zeros((0, 2)), *old])
+    robot = np.repeat(np.arange(len(old)), [q.shape[0] for q in old])
+    place = np.concatenate([np.zeros(0, dtype=np.intp), *(np.arange(q.shape[0]) for q in old)])
+    d = np.hypot(points[:, None, 0] - xy[None, :, 0], points[:, None, 1] - xy[None, :, 1])
+    i, j = np.nonzero(d <= radius_m)
+    order = np.lexsort((j, place[i], robot[i], d[i, j]))  # the closest pairs first
+    used_old = np.zeros(points.shape[0], dtype=bool)
+    used_region = np.zeros(xy.shape[0], dtype=bool)
     picked: list[list[tuple[int, int]]] = [[] for _ in range(basis.n_robots)]
-    for _, v, p, j in pairs:
-        if (v, p) in used_old or j in used_region:
+    for a, b in zip(i[order].tolist(), j[order].tolist(), strict=True):
+        if used_old[a] or used_region[b]:
             continue
-        used_old.add((v, p))
-        used_region.add(j)
-        picked[v].append((p, j))
+        used_old[a] = used_region[b] = True
+        picked[int(robot[a])].append((int(place[a]), b))
     return tuple(tuple(j for _, j in sorted(q)) for q in picked)
 
 

@@ -459,45 +459,21 @@ class OrToolsSolver:
             solution_limit = _NO_SOLUTION_LIMIT
         params = search_parameters(time_limit_s, solution_limit, self.search)
         if self.start == "warm" and problem.hint is not None:
-            first = complete_routes(problem, problem.hint, self.span_coefficient)
+            hinted = complete_routes(problem, problem.hint, self.span_coefficient)
             routing, manager = self._model(problem, objective)
-            if math.isfinite(time_limit_s):  # the clock counts the completion and the model
-                rest = time_limit_s - (time.perf_counter() - t0)
-                if rest <= 0.001:
-                    return first
-                params.time_limit.FromMilliseconds(max(1, round(rest * 1000)))
-            self._stop_when_stalled(routing)
-            routing.CloseModelWithParameters(params)
-            start = routing.ReadAssignmentFromRoutes(
-                [[manager.NodeToIndex(j) for j in q] for q in first], True
-            )
-            solution = (
-                None if start is None else routing.SolveFromAssignmentWithParameters(start, params)
-            )
-            if solution is not None:
-                return _routes_of_solution(routing, manager, solution, problem)
-            if start is not None:  # the clock ran out: the completed hint is a solution
-                return first
+            first = [[manager.NodeToIndex(j) for j in q] for q in hinted]
+            routes = self._search_from(routing, manager, first, params, time_limit_s, t0, problem)
+            if routes is not None:
+                return routes
+            # The completed hint is no solution of the model (a forbidden arc): start anew.
         if self.start == "cheaper":
             better = self._cost_insertion_start(problem, objective, time_limit_s)
             if better is not None:
                 routing, manager, first = better
-                rest = time_limit_s - (time.perf_counter() - t0)
-                if math.isfinite(time_limit_s):
-                    if rest <= 0.001:
-                        return _routes_of(manager, first, problem)
-                    params.time_limit.FromMilliseconds(max(1, round(rest * 1000)))
-                self._stop_when_stalled(routing)
-                routing.CloseModelWithParameters(params)
-                start = routing.ReadAssignmentFromRoutes(first, True)
-                solution = (
-                    None
-                    if start is None
-                    else routing.SolveFromAssignmentWithParameters(start, params)
+                routes = self._search_from(
+                    routing, manager, first, params, time_limit_s, t0, problem
                 )
-                if solution is not None:
-                    return _routes_of_solution(routing, manager, solution, problem)
-                return _routes_of(manager, first, problem)
+                return _routes_of(manager, first, problem) if routes is None else routes
         routing, manager = self._model(problem, objective)
         self._stop_when_stalled(routing)
         solution = routing.SolveWithParameters(params)
@@ -512,6 +488,35 @@ class OrToolsSolver:
                 f"OR-Tools found no route for {problem.n_regions} regions and "
                 f"{problem.n_robots} robots"
             )
+        return _routes_of_solution(routing, manager, solution, problem)
+
+    def _search_from(
+        self,
+        routing: Any,
+        manager: Any,
+        first: list[list[int]],
+        params: Any,
+        time_limit_s: float,
+        t0: float,
+        problem: RoutingProblem,
+    ) -> list[list[int]] | None:
+        """The search of ``routing`` (not yet closed) from ``first`` (routes of solver
+        indices), on what is left of ``time_limit_s`` since ``t0``: its routes, or
+        ``first``'s when the clock runs out before it finds better; None when ``first`` is
+        no solution of the model."""
+        if math.isfinite(time_limit_s):
+            rest = time_limit_s - (time.perf_counter() - t0)
+            if rest <= 0.001:
+                return _routes_of(manager, first, problem)
+            params.time_limit.FromMilliseconds(max(1, round(rest * 1000)))
+        self._stop_when_stalled(routing)
+        routing.CloseModelWithParameters(params)
+        start = routing.ReadAssignmentFromRoutes(first, True)
+        if start is None:
+            return None
+        solution = routing.SolveFromAssignmentWithParameters(start, params)
+        if solution is None:
+            return _routes_of(manager, first, problem)
         return _routes_of_solution(routing, manager, solution, problem)
 
     def _cost_insertion_start(
