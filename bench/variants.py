@@ -73,6 +73,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "stale25keep": {"center": {"replan_work_share": 0.25, "keep_assignments": True}},
     "cheaper": {"center": {"route_start": "cheaper"}},
     "warm": {"center": {"route_start": "warm"}},
+    "compiled": {"center": {"route_search": "compiled"}},
     "guided": {"center": {"route_search": "guided"}},
     "greedyc": {"center": {"assignment": "greedy"}},
     "stall20": {"planner": {"solver_stall_solutions": 20, "solver_solution_limit": None}},

@@ -27,6 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from rgx.algo.descent import descend
 from rgx.algo.grid import BoolArray, FloatArray, IntArray
 from rgx.algo.kernels import HELD_KARP_MAX_NODES, open_path_held_karp
 from rgx.algo.region_graph import RegionGraph
@@ -361,10 +362,11 @@ def search_parameters(
     heuristics = routing_enums_pb2.LocalSearchMetaheuristic
     if search == "guided":
         params.local_search_metaheuristic = heuristics.GUIDED_LOCAL_SEARCH
-    elif search == "descent":
+    elif search in ("descent", "compiled"):
+        # "compiled": OR-Tools' descent finishes from the compiled descent's routes.
         params.local_search_metaheuristic = heuristics.GREEDY_DESCENT
     else:
-        raise ValueError(f"search must be 'guided' or 'descent', got {search!r}")
+        raise ValueError(f"search must be 'guided', 'descent' or 'compiled', got {search!r}")
     if math.isfinite(time_limit_s):
         params.time_limit.FromMilliseconds(max(1, round(time_limit_s * 1000)))
     else:
@@ -396,7 +398,12 @@ class OrToolsSolver:
 
     ``search``: what improves the first solution: "guided" local search, which escapes
     local optima and runs until a limit or the stall stop ends it, or greedy "descent",
-    which ends at its first local optimum (see :func:`search_parameters`).
+    which ends at its first local optimum (see :func:`search_parameters`). "compiled"
+    first takes the first solution to a local optimum of rgx's compiled descent
+    (:mod:`rgx.algo.descent`: the same objective, in milliseconds where OR-Tools'
+    descent takes seconds past 100 regions and 16 robots), then lets OR-Tools' descent,
+    whose moves are richer, go on from there on what is left of the clock. It needs
+    the 'makespan' or 'sum' objective; with 'latency' it is OR-Tools' descent alone.
 
     'makespan' adds a cost dimension with a global span cost (coefficient
     ``span_coefficient``) so the longest route dominates and the total breaks ties.
@@ -416,8 +423,8 @@ class OrToolsSolver:
     ) -> None:
         if start not in ("parallel", "cheaper", "warm"):
             raise ValueError(f"start must be 'parallel', 'cheaper' or 'warm', got {start!r}")
-        if search not in ("guided", "descent"):
-            raise ValueError(f"search must be 'guided' or 'descent', got {search!r}")
+        if search not in ("guided", "descent", "compiled"):
+            raise ValueError(f"search must be 'guided', 'descent' or 'compiled', got {search!r}")
         if stall_solutions is not None and stall_solutions < 1:
             raise ValueError(f"stall_solutions must be >= 1 or None, got {stall_solutions!r}")
         self.span_coefficient = span_coefficient
@@ -458,6 +465,8 @@ class OrToolsSolver:
         if solution_limit is None and self.stall_solutions is not None:
             solution_limit = _NO_SOLUTION_LIMIT
         params = search_parameters(time_limit_s, solution_limit, self.search)
+        if self.search == "compiled" and objective != "latency":
+            return self._compiled_search(problem, objective, params, time_limit_s, t0)
         if self.start == "warm" and problem.hint is not None:
             hinted = complete_routes(problem, problem.hint, self.span_coefficient)
             routing, manager = self._model(problem, objective)
@@ -486,6 +495,51 @@ class OrToolsSolver:
         if solution is None:
             raise RoutingError(
                 f"OR-Tools found no route for {problem.n_regions} regions and "
+                f"{problem.n_robots} robots"
+            )
+        return _routes_of_solution(routing, manager, solution, problem)
+
+    def _compiled_search(
+        self,
+        problem: RoutingProblem,
+        objective: Objective,
+        params: Any,
+        time_limit_s: float,
+        t0: float,
+    ) -> list[list[int]]:
+        """The "compiled" search: the start's first routes, improved by the compiled
+        descent, then by OR-Tools' descent on what is left of the clock."""
+        first = self._first_routes(problem, objective, time_limit_s)
+        transit, arc = self._matrices(problem, objective)
+        k = problem.n_robots
+        coefficient = self.span_coefficient if objective == "makespan" and k > 1 else 0
+        improved, _ = descend(arc, transit, problem.reachable, first, coefficient)
+        routing, manager = self._model(problem, objective)
+        start = [[manager.NodeToIndex(j) for j in q] for q in improved]
+        routes = self._search_from(routing, manager, start, params, time_limit_s, t0, problem)
+        return improved if routes is None else routes
+
+    def _first_routes(
+        self, problem: RoutingProblem, objective: Objective, time_limit_s: float
+    ) -> list[list[int]]:
+        """Region routes to start a search from, by ``start``: the completed hint
+        ("warm", when there is one), the cheaper of the two insertions ("cheaper"), or
+        parallel cheapest insertion."""
+        if self.start == "warm" and problem.hint is not None:
+            return complete_routes(problem, problem.hint, self.span_coefficient)
+        if self.start == "cheaper":
+            better = self._cost_insertion_start(problem, objective, time_limit_s)
+            if better is not None:
+                _, manager, first = better
+                return _routes_of(manager, first, problem)
+        from ortools.constraint_solver import routing_enums_pb2
+
+        routing, manager = self._model(problem, objective)
+        strategy = routing_enums_pb2.FirstSolutionStrategy.PARALLEL_CHEAPEST_INSERTION
+        solution = routing.SolveWithParameters(first_solution_parameters(strategy))
+        if solution is None:
+            raise RoutingError(
+                f"OR-Tools found no first route for {problem.n_regions} regions and "
                 f"{problem.n_robots} robots"
             )
         return _routes_of_solution(routing, manager, solution, problem)
@@ -548,10 +602,13 @@ class OrToolsSolver:
         fresh, manager = self._model(problem, objective)
         return fresh, manager, _index_routes(routing, solution)
 
-    def _model(self, problem: RoutingProblem, objective: Objective) -> tuple[Any, Any]:
-        """rgx's OR-Tools model of ``problem``: (routing model, index manager)."""
-        from ortools.constraint_solver import pywrapcp
-
+    @staticmethod
+    def _matrices(problem: RoutingProblem, objective: Objective) -> tuple[np.ndarray, np.ndarray]:
+        """The model's (transit, arc cost) matrices in integer centimetres over the
+        regions, then the robots' starts, then the one route end. The arc cost (the
+        objective) charges an empty route start -> end the idle cost (and is scaled for
+        'latency'); the transit (the makespan, or the arrival times) keeps the true,
+        zero cost."""
         n, k = problem.n_regions, problem.n_robots
         size = n + k + 1
         end = n + k
@@ -563,22 +620,31 @@ class OrToolsSolver:
         m[end, :] = 0.0
         np.fill_diagonal(m, 0.0)
         cm = to_centimetres(m)
+        # 'latency': LATENCY_SCALE x (the routes' total + the mean arrival time). A span
+        # cost on top (the makespan in the total's place) was tried: it gave later
+        # exploration times (see PlannerSettings.objective).
+        scale = LATENCY_SCALE if objective == "latency" else 1
+        if problem.idle_cost_m <= 0 and scale == 1:
+            return cm, cm
+        arc = cm.copy()
+        if problem.idle_cost_m > 0:
+            arc[n:end, end] = round(problem.idle_cost_m * CENTIMETRES_PER_METRE)
+        return cm, np.minimum(arc * scale, _FORBIDDEN_CM * scale)
+
+    def _model(self, problem: RoutingProblem, objective: Objective) -> tuple[Any, Any]:
+        """rgx's OR-Tools model of ``problem``: (routing model, index manager)."""
+        from ortools.constraint_solver import pywrapcp
+
+        n, k = problem.n_regions, problem.n_robots
+        size = n + k + 1
+        end = n + k
+        cm, arc = self._matrices(problem, objective)
+        latency = objective == "latency"
 
         manager = pywrapcp.RoutingIndexManager(size, k, [n + v for v in range(k)], [end] * k)
         routing = pywrapcp.RoutingModel(manager)
         transit = routing.RegisterTransitMatrix(cm.tolist())
-        latency = objective == "latency"
-        # 'latency': LATENCY_SCALE x (the routes' total + the mean arrival time). A span
-        # cost on top (the makespan in the total's place) was tried: it gave later
-        # exploration times (see PlannerSettings.objective).
-        scale = LATENCY_SCALE if latency else 1
-        if problem.idle_cost_m > 0 or scale != 1:
-            # The arc cost (the objective) charges an empty route start -> end; the
-            # dimension (the makespan, or the arrival times) keeps the true, zero cost.
-            arc = cm.copy()
-            if problem.idle_cost_m > 0:
-                arc[n:end, end] = round(problem.idle_cost_m * CENTIMETRES_PER_METRE)
-            arc = np.minimum(arc * scale, _FORBIDDEN_CM * scale)
+        if arc is not cm:
             routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitMatrix(arc.tolist()))
         else:
             routing.SetArcCostEvaluatorOfAllVehicles(transit)

@@ -12,7 +12,7 @@ RouteStart = Literal["parallel", "cheaper", "warm"]
 """How the OR-Tools routing search starts (see :class:`rgx.algo.routing.OrToolsSolver`)."""
 Assignment = Literal["routes", "greedy"]
 """How a plan gives robots regions (see ``PlannerSettings.assignment``)."""
-RouteSearch = Literal["guided", "descent"]
+RouteSearch = Literal["guided", "descent", "compiled"]
 """How the OR-Tools routing search improves its first solution (see
 :class:`rgx.algo.routing.OrToolsSolver`)."""
 
@@ -120,8 +120,10 @@ class PlannerSettings:
     """How the OR-Tools routing search improves its first solution
     (:class:`rgx.algo.routing.OrToolsSolver`): "guided", guided local search, which
     escapes local optima until a limit ends it; "descent", greedy descent, which ends at
-    the first local optimum. rgx's center sets it (``CenterSettings.route_search``); the
-    baselines keep "guided"."""
+    the first local optimum; "compiled", rgx's own compiled descent on the same objective
+    (:mod:`rgx.algo.descent`, milliseconds where OR-Tools' descent takes seconds on a
+    16-robot plan), then OR-Tools' descent from its routes on what is left of the clock.
+    rgx's center sets it (``CenterSettings.route_search``); the baselines keep "guided"."""
     solver_time_limit_s: float = 0.05
     """Wall-clock budget of the routing solver per plan. ``math.inf`` (only together with
     ``solver_solution_limit``): no wall-clock limit at all, so that the plan is a pure
@@ -200,9 +202,9 @@ class PlannerSettings:
             )
         if self.assignment not in ("routes", "greedy"):
             raise SettingsError(f"assignment must be 'routes' or 'greedy', got {self.assignment!r}")
-        if self.route_search not in ("guided", "descent"):
+        if self.route_search not in ("guided", "descent", "compiled"):
             raise SettingsError(
-                f"route_search must be 'guided' or 'descent', got {self.route_search!r}"
+                f"route_search must be 'guided', 'descent' or 'compiled', got {self.route_search!r}"
             )
         if self.solver not in ("ortools", "held-karp"):
             raise SettingsError(f"solver must be 'ortools' or 'held-karp', got {self.solver!r}")

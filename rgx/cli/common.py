@@ -80,6 +80,7 @@ class RouteStartChoice(StrEnum):
 class SearchOpt(StrEnum):
     guided = "guided"
     descent = "descent"
+    compiled = "compiled"
 
 
 class AssignmentOpt(StrEnum):
@@ -246,8 +247,9 @@ SearchOptT = Annotated[
     SearchOpt,
     typer.Option(
         "--route-search",
-        help="How the routing search improves its first solution: guided local search, or "
-        "greedy descent (ends at its first local optimum).",
+        help="How the routing search improves its first solution: guided local search, "
+        "greedy descent (ends at its first local optimum), or compiled (rgx's compiled "
+        "descent on the same objective, then greedy descent on what is left of the clock).",
     ),
 ]
 

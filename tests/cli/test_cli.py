@@ -24,7 +24,7 @@ def test_plan_writes_a_picture_and_a_summary(tmp_path):
     assert out.stat().st_size > 1000
 
 
-@pytest.mark.parametrize("search", ["guided", "descent"])
+@pytest.mark.parametrize("search", ["guided", "descent", "compiled"])
 def test_plan_routes_every_region_with_either_route_search(tmp_path, search):
     args = ["plan", "--map", "grid", "--robots", "4", "-o", str(tmp_path / "p.png"), "--json"]
     r = runner.invoke(app, [*args, "--route-search", search, "--time-limit-ms", "5000"])
