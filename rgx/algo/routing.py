@@ -27,7 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from rgx.algo.descent import descend
+from rgx.algo.descent import descend, objective_cm
 from rgx.algo.grid import BoolArray, FloatArray, IntArray
 from rgx.algo.kernels import HELD_KARP_MAX_NODES, open_path_held_karp
 from rgx.algo.region_graph import RegionGraph
@@ -363,7 +363,7 @@ def search_parameters(
     if search == "guided":
         params.local_search_metaheuristic = heuristics.GUIDED_LOCAL_SEARCH
     elif search in ("descent", "compiled"):
-        # "compiled": OR-Tools' descent finishes from the compiled descent's routes.
+        # "compiled" with the latency objective, which the compiled descent does not model.
         params.local_search_metaheuristic = heuristics.GREEDY_DESCENT
     else:
         raise ValueError(f"search must be 'guided', 'descent' or 'compiled', got {search!r}")
@@ -399,11 +399,10 @@ class OrToolsSolver:
     ``search``: what improves the first solution: "guided" local search, which escapes
     local optima and runs until a limit or the stall stop ends it, or greedy "descent",
     which ends at its first local optimum (see :func:`search_parameters`). "compiled"
-    first takes the first solution to a local optimum of rgx's compiled descent
-    (:mod:`rgx.algo.descent`: the same objective, in milliseconds where OR-Tools'
-    descent takes seconds past 100 regions and 16 robots), then lets OR-Tools' descent,
-    whose moves are richer, go on from there on what is left of the clock. It needs
-    the 'makespan' or 'sum' objective; with 'latency' it is OR-Tools' descent alone.
+    is rgx's compiled descent instead (:mod:`rgx.algo.descent`: the same objective, in
+    milliseconds where OR-Tools' descent takes seconds past 100 regions and 16 robots;
+    see :meth:`_compiled_search`). It needs the 'makespan' or 'sum' objective; with
+    'latency' it is OR-Tools' descent. It has no clock: it ends at its local optimum.
 
     'makespan' adds a cost dimension with a global span cost (coefficient
     ``span_coefficient``) so the longest route dominates and the total breaks ties.
@@ -466,7 +465,7 @@ class OrToolsSolver:
             solution_limit = _NO_SOLUTION_LIMIT
         params = search_parameters(time_limit_s, solution_limit, self.search)
         if self.search == "compiled" and objective != "latency":
-            return self._compiled_search(problem, objective, params, time_limit_s, t0)
+            return self._compiled_search(problem, objective, time_limit_s)
         if self.start == "warm" and problem.hint is not None:
             hinted = complete_routes(problem, problem.hint, self.span_coefficient)
             routing, manager = self._model(problem, objective)
@@ -500,24 +499,37 @@ class OrToolsSolver:
         return _routes_of_solution(routing, manager, solution, problem)
 
     def _compiled_search(
-        self,
-        problem: RoutingProblem,
-        objective: Objective,
-        params: Any,
-        time_limit_s: float,
-        t0: float,
+        self, problem: RoutingProblem, objective: Objective, time_limit_s: float
     ) -> list[list[int]]:
-        """The "compiled" search: the start's first routes, improved by the compiled
-        descent, then by OR-Tools' descent on what is left of the clock."""
-        first = self._first_routes(problem, objective, time_limit_s)
+        """The "compiled" search: the compiled descent from two first solutions, the
+        start's (see :meth:`_first_routes`) and the makespan rule's cheapest insertion
+        (:func:`complete_routes` from empty routes), and the better of the two local
+        optima (the start's on a tie).
+
+        Why two: a min-max objective has many local optima, and which one a descent ends
+        in depends on where it starts. Over 24 routing problems of the small maps (4 and
+        8 robots) the descent from parallel cheapest insertion alone ended 4.9% above
+        OR-Tools' descent in objective, from the makespan rule's insertion 0.65%, and the
+        better of both 0.25%; over 24 problems of a 16-robot warehouse run (41-178
+        regions) the better of both was 1.0% below OR-Tools' descent, which took 0.5-53 s
+        a problem against 1-16 ms (``bench/results/2026-12-24-session20.md``). Letting
+        OR-Tools' descent go on from the result was tried: its first scan over its moves
+        alone takes 4-8 s past 150 regions and 16 robots, and it improved none of those."""
         transit, arc = self._matrices(problem, objective)
         k = problem.n_robots
         coefficient = self.span_coefficient if objective == "makespan" and k > 1 else 0
-        improved, _ = descend(arc, transit, problem.reachable, first, coefficient)
-        routing, manager = self._model(problem, objective)
-        start = [[manager.NodeToIndex(j) for j in q] for q in improved]
-        routes = self._search_from(routing, manager, start, params, time_limit_s, t0, problem)
-        return improved if routes is None else routes
+        best: list[list[int]] | None = None
+        best_cost = 0
+        for first in (
+            self._first_routes(problem, objective, time_limit_s),
+            complete_routes(problem, [[] for _ in range(k)], self.span_coefficient),
+        ):
+            routes, _ = descend(arc, transit, problem.reachable, first, coefficient)
+            cost = objective_cm(arc, transit, routes, coefficient)
+            if best is None or cost < best_cost:
+                best, best_cost = routes, cost
+        assert best is not None
+        return best
 
     def _first_routes(
         self, problem: RoutingProblem, objective: Objective, time_limit_s: float

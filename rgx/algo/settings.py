@@ -121,8 +121,9 @@ class PlannerSettings:
     (:class:`rgx.algo.routing.OrToolsSolver`): "guided", guided local search, which
     escapes local optima until a limit ends it; "descent", greedy descent, which ends at
     the first local optimum; "compiled", rgx's own compiled descent on the same objective
-    (:mod:`rgx.algo.descent`, milliseconds where OR-Tools' descent takes seconds on a
-    16-robot plan), then OR-Tools' descent from its routes on what is left of the clock.
+    from two first solutions (:mod:`rgx.algo.descent`; milliseconds where OR-Tools'
+    descent takes seconds on a 16-robot plan; it ends at its local optimum, without a
+    clock).
     rgx's center sets it (``CenterSettings.route_search``); the baselines keep "guided"."""
     solver_time_limit_s: float = 0.05
     """Wall-clock budget of the routing solver per plan. ``math.inf`` (only together with

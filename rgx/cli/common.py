@@ -249,7 +249,7 @@ SearchOptT = Annotated[
         "--route-search",
         help="How the routing search improves its first solution: guided local search, "
         "greedy descent (ends at its first local optimum), or compiled (rgx's compiled "
-        "descent on the same objective, then greedy descent on what is left of the clock).",
+        "descent on the same objective, milliseconds where descent takes seconds on large teams).",
     ),
 ]
 
