@@ -22,6 +22,10 @@ end with each time budget:
   ``TIME_LIMIT``. Each solve runs in a child process (elkai crashes on a call after an
   mTSP one in the same process), and its time is measured inside the child.
 
+With ``--searches``, rgx's center's own searches (``--route-search``: OR-Tools' greedy
+"descent", rgx's "compiled" descent, "guided" local search) also run once per problem as
+the benchmark runs them: without a clock, ended by their local optimum or their stall stop.
+
 Reported: the makespan (the longest route, what the exploration time follows) and the
 total, the gap of the makespan above the best any back end found on that problem, and the
 solve's wall time. Pure measurement: rgx's planner is not changed by this script.
@@ -217,7 +221,15 @@ def main() -> int:
         "starting from each (for example LOCAL_CHEAPEST_COST_INSERTION)",
     )
     ap.add_argument("--no-lkh", action="store_true", help="leave LKH-3 (elkai) out")
+    ap.add_argument(
+        "--searches",
+        default="",
+        help="comma-separated route searches of rgx's center (descent, compiled, guided): "
+        "also run each as the benchmark does, without a clock, ended by its local optimum "
+        "or its stall stop (20 solutions); budget 'inf' in the table",
+    )
     args = ap.parse_args()
+    searches = [v for v in args.searches.split(",") if v]
     strategies = [v for v in args.first_solution.split(",") if v]
     budgets = [float(v) for v in args.budgets_ms.split(",")]
     cases = problems(
@@ -227,6 +239,15 @@ def main() -> int:
     ortools = OrToolsSolver()
     for case in cases:
         problem: RoutingProblem = case["problem"]
+        for search in searches:
+            solver = OrToolsSolver(stall_solutions=20, search=search)  # type: ignore[arg-type]
+            t0 = time.perf_counter()
+            seqs = solver.solve(
+                problem, objective="makespan", time_limit_s=float("inf"), solution_limit=None
+            )
+            took = time.perf_counter() - t0
+            rows.append({**case, "solver": f"ortools {search}", "budget_ms": float("inf"),
+                         "ms": 1000 * took, "result": evaluate(problem, seqs)})  # fmt: skip
         for ms in budgets:
             t0 = time.perf_counter()
             seqs = ortools.solve(

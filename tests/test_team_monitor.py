@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from rgx.algo.grid import FREE, UNKNOWN, OccupancyGrid
-from rgx.protocol import CenterStatus, Clock, GridPayload, Keys, MapUpdate, encode
+from rgx.protocol import CenterStatus, Clock, GridPayload, Keys, MapUpdate, Pose, encode
 from rgx.team.display import Display
 from rgx.team.monitor import Monitor
 from rgx.transport.bus import Sample
@@ -70,3 +70,21 @@ def test_the_explored_curve_counts_cells_known_in_any_map_once_per_batch():
     assert m.explored[-1] == (3.5, 12 * 0.25, 0.75)
     m.note_explored()  # nothing new: the curve stays
     assert len(m.explored) == 2
+
+
+def test_first_motion_is_timed_from_the_launch_and_from_the_start():
+    # The launch (every process starting) and the start (every node up, the center
+    # exploring) are both reported, so that the wait for processes to come up and the
+    # wait for the first plan can be told apart.
+    now = [100.0]
+    m = _monitor()
+    m.started_real, m.clock = 100.0, lambda: now[0]
+    now[0] = 118.0
+    m.feed(_status(0.0))
+    now[0] = 121.5
+    pose = Pose(robot="r1", seq=1, t=2.0, x=1.0, y=1.0, yaw=0.0, odometry_m=0.2)
+    m.feed(Sample(Keys.pose("r1"), encode(pose)))
+    metrics = m.metrics()
+    assert metrics["first_motion_by_robot_s"] == {"r1": 21.5}
+    assert metrics["exploring_after_s"] == 18.0
+    assert metrics["first_motion_after_start_by_robot_s"] == {"r1": 3.5}

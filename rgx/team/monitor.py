@@ -8,6 +8,7 @@ import logging
 import math
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -75,6 +76,11 @@ class Monitor:
     """(simulated s, known observable m2, share of the observable area)."""
     center_plan_ms: list[float] = field(default_factory=list)
     first_motion_real_s: float | None = None
+    exploring_real_s: float | None = None
+    """Wall seconds from the launch until the center first reported exploring (the start:
+    every node up, the start command taken)."""
+    clock: Callable[[], float] = time.monotonic
+    """The wall clock that ``started_real`` and the real times are read on."""
     drops: DropCounter = field(default_factory=lambda: DropCounter(log))
     events: list[dict[str, object]] = field(default_factory=list)
     """Faults injected and what the team noticed (real and simulated times)."""
@@ -112,6 +118,7 @@ class Monitor:
             self.center_plan_ms.append(msg.last_plan_ms)
         if msg.state == "exploring" and self.start_t is None:
             self.start_t = msg.t
+            self.exploring_real_s = self.clock() - self.started_real
         if msg.state == "complete" and self.complete_t is None:
             self.complete_t = msg.t
         self.center = msg
@@ -127,7 +134,7 @@ class Monitor:
             tr.trajectory.append((msg.t, msg.x, msg.y))
         tr.odometry_m = msg.odometry_m
         if msg.odometry_m > 0 and tr.first_motion_real_s is None:
-            tr.first_motion_real_s = time.monotonic() - self.started_real
+            tr.first_motion_real_s = self.clock() - self.started_real
             if self.first_motion_real_s is None:
                 self.first_motion_real_s = tr.first_motion_real_s
 
@@ -253,6 +260,11 @@ class Monitor:
             "client_plan_ms": _summary([v for tr in self.tracks.values() for v in tr.plan_ms]),
             "first_motion_after_s": self.first_motion_real_s,
             "first_motion_by_robot_s": {r: tr.first_motion_real_s for r, tr in self.tracks.items()},
+            "exploring_after_s": self.exploring_real_s,
+            "first_motion_after_start_by_robot_s": {
+                r: _since(tr.first_motion_real_s, self.exploring_real_s)
+                for r, tr in self.tracks.items()
+            },
             "time_to_coverage_s": {
                 f"{share:.2f}": self.time_to_share(share) for share in COVERAGE_MARKS
             },
@@ -286,3 +298,8 @@ def key_kind(key: str) -> str:
     if parts[0] == "maps" and len(parts) > 1 and parts[1] == GLOBAL:
         return "maps/global"
     return parts[0]
+
+
+def _since(t: float | None, start: float | None) -> float | None:
+    """Wall seconds from the start to ``t`` (None when either is unknown)."""
+    return None if t is None or start is None else round(t - start, 3)
