@@ -465,7 +465,7 @@ class OrToolsSolver:
             solution_limit = _NO_SOLUTION_LIMIT
         params = search_parameters(time_limit_s, solution_limit, self.search)
         if self.search == "compiled" and objective != "latency":
-            return self._compiled_search(problem, objective, time_limit_s)
+            return self._compiled_search(problem, objective, time_limit_s, t0)
         if self.start == "warm" and problem.hint is not None:
             hinted = complete_routes(problem, problem.hint, self.span_coefficient)
             routing, manager = self._model(problem, objective)
@@ -499,7 +499,7 @@ class OrToolsSolver:
         return _routes_of_solution(routing, manager, solution, problem)
 
     def _compiled_search(
-        self, problem: RoutingProblem, objective: Objective, time_limit_s: float
+        self, problem: RoutingProblem, objective: Objective, time_limit_s: float, t0: float
     ) -> list[list[int]]:
         """The "compiled" search: the compiled descent from two first solutions, the
         start's (see :meth:`_first_routes`) and the makespan rule's cheapest insertion
@@ -514,21 +514,28 @@ class OrToolsSolver:
         regions) the better of both was 1.0% below OR-Tools' descent, which took 0.5-53 s
         a problem against 1-16 ms (``bench/results/2026-12-24-session20.md``). Letting
         OR-Tools' descent go on from the result was tried: its first scan over its moves
-        alone takes 4-8 s past 150 regions and 16 robots, and it improved none of those."""
+        alone takes 4-8 s past 150 regions and 16 robots, and it improved none of those.
+
+        A finite ``time_limit_s`` (since ``t0``) is a guard: each descent stops at it, and
+        the second is left out once it has passed. Without one nothing depends on the
+        clock."""
+        deadline = t0 + time_limit_s if math.isfinite(time_limit_s) else None
         transit, arc = self._matrices(problem, objective)
         k = problem.n_robots
         coefficient = self.span_coefficient if objective == "makespan" and k > 1 else 0
-        best: list[list[int]] | None = None
+        best: list[list[int]] = []
         best_cost = 0
-        for first in (
-            self._first_routes(problem, objective, time_limit_s),
-            complete_routes(problem, [[] for _ in range(k)], self.span_coefficient),
-        ):
-            routes, _ = descend(arc, transit, problem.reachable, first, coefficient)
+        for which in ("start", "makespan insertion"):
+            if best and deadline is not None and time.perf_counter() >= deadline:
+                break  # the live guard: the first start's local optimum (or its way there)
+            if which == "start":
+                start = self._first_routes(problem, objective, time_limit_s)
+            else:
+                start = complete_routes(problem, [[] for _ in range(k)], self.span_coefficient)
+            routes, _ = descend(arc, transit, problem.reachable, start, coefficient, None, deadline)
             cost = objective_cm(arc, transit, routes, coefficient)
-            if best is None or cost < best_cost:
+            if not best or cost < best_cost:
                 best, best_cost = routes, cost
-        assert best is not None
         return best
 
     def _first_routes(

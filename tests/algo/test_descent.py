@@ -3,13 +3,14 @@ objective, it stops only where no move of its kinds improves it, and it keeps ev
 region on one route of a robot allowed to take it."""
 
 import itertools
+import time
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rgx.algo.descent import descend, objective_cm
+from rgx.algo.descent import CHUNK_MOVES, descend, objective_cm
 from rgx.algo.routing import OrToolsSolver, RoutingProblem, solve_open_vrp
 
 
@@ -98,18 +99,18 @@ def test_each_move_improves_and_the_end_is_a_local_optimum(case):
             assert objective_cm(arc, transit, other, coef) >= cost
 
 
-def test_the_whole_descent_equals_its_moves_one_at_a_time():
-    arc, transit, allowed, first = instance(7, 40, 6, symmetric=True, restricted=True, idle=3000)
+def test_a_deadline_that_does_not_bind_changes_nothing_and_one_that_does_stops_it():
+    arc, transit, allowed, first = instance(7, 60, 6, symmetric=True, restricted=True, idle=3000)
     whole, moves = descend(arc, transit, allowed, first, 100)
-    assert moves > 0
-    routes = first
-    for _ in range(moves):
-        routes, made = descend(arc, transit, allowed, routes, 100, max_moves=1)
-        assert made == 1
-    # Each call restarts the sweep at region 0, so the path may differ; both end at a
-    # local optimum no worse than the first solution, and the whole run is repeatable.
-    assert descend(arc, transit, allowed, first, 100) == (whole, moves)
-    assert objective_cm(arc, transit, whole, 100) < objective_cm(arc, transit, first, 100)
+    assert moves > CHUNK_MOVES  # so that the deadline's chunks are several
+    far = time.perf_counter() + 3600.0
+    assert descend(arc, transit, allowed, first, 100, deadline=far) == (whole, moves)
+    assert descend(arc, transit, allowed, first, 100) == (whole, moves)  # repeatable
+    cut, made = descend(arc, transit, allowed, first, 100, deadline=time.perf_counter())
+    assert made == CHUNK_MOVES
+    valid(cut, allowed)
+    start = objective_cm(arc, transit, first, 100)
+    assert objective_cm(arc, transit, whole, 100) < objective_cm(arc, transit, cut, 100) < start
 
 
 def test_bad_routes_are_refused():
@@ -136,7 +137,7 @@ def problem(seed: int, n: int, k: int) -> RoutingProblem:
 
 
 @pytest.mark.parametrize("start", ["parallel", "cheaper", "warm"])
-@pytest.mark.parametrize("limit", [0.05, float("inf")])
+@pytest.mark.parametrize("limit", [1e-6, 0.05, float("inf")])
 def test_the_compiled_search_gives_valid_routes_no_worse_than_its_start(start, limit):
     pr = problem(3, 30, 5)
     pr = RoutingProblem(
@@ -147,6 +148,8 @@ def test_the_compiled_search_gives_valid_routes_no_worse_than_its_start(start, l
     seen = sorted(j for q in routes.sequences for j in q)
     assert seen == list(range(30))
     assert all(pr.reachable[v, j] for v, q in enumerate(routes.sequences) for j in q)
+    if limit < 0.001:
+        return  # the guard bound: valid routes are all there is to check
     transit, arc = solver._matrices(pr, "makespan")
     first = solver._first_routes(pr, "makespan", limit)
     assert objective_cm(arc, transit, routes.sequences, 100) <= objective_cm(
