@@ -142,6 +142,7 @@ def _descend(
     where_i = np.full(n, -1, dtype=np.int64)
     buf_a = np.empty(width, dtype=np.int64)
     buf_b = np.empty(width, dtype=np.int64)
+    chain = np.empty(_MAX_CHAIN, dtype=np.int64)
     moves = 0
     region = state[0]
     since = state[1]
@@ -306,41 +307,33 @@ def _descend(
         if best_kind == _RELOCATE:
             seg = best_len
             j_end = i + seg - 1
-            nv = 0
-            for t in range(m[v] + 2):
-                if t < i or t > j_end:
-                    buf_a[nv] = ev[t]
-                    nv += 1
-            if u == v:
-                # Insert after the old position p (p lies outside the chain).
-                nb = 0
+            for s in range(seg):  # the chain, in the order it is inserted in
+                chain[s] = ev[j_end - s] if best_rev else ev[i + s]
+            # Route u anew: the chain after its old position p (on route v itself, the
+            # chain leaves its place first; p lies outside it).
+            eu = ext[u]
+            nb = 0
+            for t in range(m[u] + 2):
+                if u == v and i <= t <= j_end:
+                    continue
+                buf_b[nb] = eu[t]
+                nb += 1
+                if t == p:
+                    for s in range(seg):
+                        buf_b[nb] = chain[s]
+                        nb += 1
+            if u != v:
+                nv = 0
                 for t in range(m[v] + 2):
-                    if i <= t <= j_end:
-                        continue
-                    buf_b[nb] = ev[t]
-                    nb += 1
-                    if t == p:
-                        for s in range(seg):
-                            buf_b[nb] = ev[j_end - s] if best_rev else ev[i + s]
-                            nb += 1
-                for t in range(nb):
-                    ext[v, t] = buf_b[t]
-            else:
-                eu = ext[u]
-                nb = 0
-                for t in range(m[u] + 2):
-                    buf_b[nb] = eu[t]
-                    nb += 1
-                    if t == p:
-                        for s in range(seg):
-                            buf_b[nb] = ev[j_end - s] if best_rev else ev[i + s]
-                            nb += 1
+                    if t < i or t > j_end:
+                        buf_a[nv] = ev[t]
+                        nv += 1
                 for t in range(nv):
                     ext[v, t] = buf_a[t]
-                for t in range(nb):
-                    ext[u, t] = buf_b[t]
                 m[v] -= seg
                 m[u] += seg
+            for t in range(nb):
+                ext[u, t] = buf_b[t]
         elif best_kind == _EXCHANGE:
             y = ext[u, p]
             ext[u, p] = ext[v, i]
