@@ -74,6 +74,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "cheaper": {"center": {"route_start": "cheaper"}},
     "warm": {"center": {"route_start": "warm"}},
     "compiled": {"center": {"route_search": "compiled"}},
+    "descent": {"center": {"route_search": "descent"}},
     "guided": {"center": {"route_search": "guided"}},
     "greedyc": {"center": {"assignment": "greedy"}},
     "stall20": {"planner": {"solver_stall_solutions": 20, "solver_solution_limit": None}},

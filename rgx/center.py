@@ -210,11 +210,19 @@ class CenterSettings(NodePlanning):
     utility, explored locally by the robot's client. The centralized baselines keep
     "routes" (GRE assigns greedily in any case)."""
 
-    route_search: RouteSearch = "descent"
+    route_search: RouteSearch = "compiled"
     """rgx: how the center's routing search improves its first solution
     (``PlannerSettings.route_search``); the centralized baselines keep "guided" whatever
-    this says. "descent" (greedy descent, which ends at its first local optimum): on the
-    small built-in maps with 4 robots, half explored, a warm plan's routing took 8-33 ms
+    this says. "compiled" (rgx's compiled descent on the same objective, the better of
+    two starts' local optima; :meth:`rgx.algo.routing.OrToolsSolver._compiled_search`):
+    the same exploration as OR-Tools' descent with 2-8 robots (rgx AET paired against it,
+    geometric mean over 10 maps: 0.985 / 0.990 / 0.985 at 2 / 4 / 8 robots on seeds 6-7,
+    0.971 / 1.003 / 1.020 on fresh seeds 8-9), and a 16-robot plan's routing in 1-50 ms
+    where OR-Tools' descent takes 0.5-53 s without a clock and stops near its first
+    solution within the live 50 ms guard (``bench/results/2026-12-24-session20.md``).
+    Before it, "descent" (OR-Tools' greedy descent, which ends at its first local
+    optimum): on the small built-in maps with 4 robots, half explored, a warm plan's
+    routing took 8-33 ms
     against 21-52 ms for guided local search within the live 50 ms guard
     (``rgx bench-plan --team-sizes 4 --route-search``, a loaded machine); over 28 such
     routing problems under that guard its objective (the longest route, then the total)

@@ -45,7 +45,7 @@ def test_the_simulator_is_given_every_robots_start_pose_in_order(tmp_path, given
 @pytest.mark.parametrize(
     ("extra", "want"),
     [
-        ([], ("descent", "parallel", "routes")),
+        ([], ("compiled", "parallel", "routes")),
         (
             ["--route-search", "guided", "--route-start", "warm", "--assignment", "greedy"],
             ("guided", "warm", "greedy"),

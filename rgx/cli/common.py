@@ -216,7 +216,7 @@ StallOpt = Annotated[
 
 
 ObjOpt = Annotated[ObjectiveOpt, typer.Option(help="Routing objective.")]
-CENTER_SEARCH = SearchOpt.descent
+CENTER_SEARCH = SearchOpt.compiled
 """The routing search of rgx's center unless told (``CenterSettings.route_search``; a
 test holds the two equal, and the CLI does not import the center to start): also what
 ``rgx plan`` and ``rgx bench-plan`` use, so that what they draw and time is what a

@@ -87,7 +87,7 @@ class TeamOptions:
     log_level: str = "INFO"
     method: Method = "rgx"
     """The center's framework: rgx or a centralized baseline (see ``rgx center``)."""
-    route_search: RouteSearch = "descent"
+    route_search: RouteSearch = "compiled"
     """rgx's center: how its routing search improves the first solution (``rgx center
     --route-search``; the baselines keep theirs)."""
     route_start: RouteStart = "parallel"

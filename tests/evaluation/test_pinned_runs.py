@@ -7,7 +7,9 @@ must give them to the last bit. A change that deliberately changes what a run co
 RegionGraph's cost model of issue 13 (travel distances between touching regions,
 workloads of the observable unknown, no robot left empty, local goals done when their
 observable part is known, a local replan every 1.5 s; was rgx 82.0 s and 70.4 m, ctr
-86.0 s).
+86.0 s); rgx again by its center's compiled routing descent (session 20; was 80.0 s,
+79.5 m: one run of one seed; the paired 10-map comparison is in
+``bench/results/2026-12-24-session20.md``).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from rgx.evaluation.simrun import RunSpec, run_once, solver_time_limits_ms
 
 PINNED = [
     # method, map, robots: AET [s], ADT [m], AOR, center plans, client plans
-    ("rgx", "grid", 4, 80.0, 79.50717801867307, 1.9422122043643015),
+    ("rgx", "grid", 4, 84.0, 83.53931946990011, 1.9479818638805382),
     ("ctr", "empty", 4, 61.0, 60.68430275676383, 1.6923139675590422),
     ("mtsp", "empty", 2, 159.0, 157.92373635160132, 1.8219293421061566),
     ("gre", "grid", 4, 71.0, 70.73427467654076, 1.7283487867429472),

@@ -444,8 +444,8 @@ def test_the_workload_ratio_counts_each_robots_own_area_when_asked():
     [
         ("route_start", "parallel", "cheaper", "parallel", "sideways"),
         ("route_start", "parallel", "warm", "parallel", "sideways"),
-        ("route_search", "descent", "guided", "guided", "sideways"),
-        ("route_search", "descent", "compiled", "guided", "sideways"),
+        ("route_search", "compiled", "guided", "guided", "sideways"),
+        ("route_search", "compiled", "descent", "guided", "sideways"),
         ("assignment", "routes", "greedy", "routes", "auction"),
     ],
 )
