@@ -607,11 +607,14 @@ async def test_a_late_receiver_asks_for_the_whole_map_and_a_lost_update_is_repai
         if publish:
             net.a.publish("maps/r1", payload)
 
-    async def next_tiles(sub: Subscription) -> Sample:
-        while (s := await sub.get()) is not None and s.payload == PROBE:
-            pass
-        assert s is not None
-        return s
+    async def next_tiles(sub: Subscription, i: int) -> Sample:
+        """The sample of update ``i`` (sent at t = i): probes, and updates sent before the
+        subscription that the router still delivers (seen on a loaded machine), are
+        passed over."""
+        while (s := await sub.get()) is not None:
+            if s.payload != PROBE and decode(s.payload, MapTiles).t >= i:
+                return s
+        raise AssertionError("the subscription ended")
 
     async with asyncio.timeout(TEST_S):
         for i in range(1, 4):  # before the receiver listens
@@ -619,14 +622,14 @@ async def test_a_late_receiver_asks_for_the_whole_map_and_a_lost_update_is_repai
         sub = net.b.subscribe("maps/r1")
         await until_connected(net.a, [sub], "maps/r1")
         send(4)
-        s = await next_tiles(sub)
+        s = await next_tiles(sub, 4)
         assert receiver.receive(s.key, decode(s.payload, MapTiles)) is None  # came late
         await arrived.wait()
         arrived.clear()
         np.testing.assert_array_equal(delivered[-1].grid.to_grid().data, seen(4).data)
         send(5, publish=False)  # lost
         send(6)
-        s = await next_tiles(sub)
+        s = await next_tiles(sub, 6)
         assert receiver.receive(s.key, decode(s.payload, MapTiles)) is None  # a gap
         await arrived.wait()  # asked again a second after the first question
         np.testing.assert_array_equal(delivered[-1].grid.to_grid().data, seen(6).data)
