@@ -150,7 +150,11 @@ def warm_up_request() -> PlanRequest:
     data[60, 50:70] = 100
     grid = OccupancyGrid(data, 0.1)
     xy = np.array([[4.0, 5.0], [8.0, 5.0]])
-    settings = PlannerSettings(solver_time_limit_s=math.inf, solver_solution_limit=5)
+    # The center's compiled routing descent too: its machine code is loaded (or, the first
+    # time on a machine, compiled: seconds) here rather than in the first real plan.
+    settings = PlannerSettings(
+        solver_time_limit_s=math.inf, solver_solution_limit=5, route_search="compiled"
+    )
     return PlanRequest(plan_id=-1, grid=grid, robots_xy=xy, settings=settings, seed=0)
 
 

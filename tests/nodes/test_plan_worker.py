@@ -20,6 +20,14 @@ def test_the_warm_up_plan_uses_every_stage_and_gives_each_robot_a_region():
         assert out.stages_ms[stage] > 0
 
 
+def test_the_warm_up_plan_routes_with_the_centers_search():
+    # So that the compiled descent's machine code is loaded (or compiled, seconds the
+    # first time on a machine) before the center's first plan, which every robot awaits.
+    from rgx.center import CenterSettings
+
+    assert warm_up_request().settings.route_search == CenterSettings().route_search
+
+
 def test_a_cold_worker_starts_with_the_first_job():
     executor = make_executor()
     try:
