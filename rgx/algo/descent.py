@@ -21,6 +21,9 @@ scored in O(1) from the routes' prefix sums, so a sweep costs O(n^2) for n regio
 where OR-Tools' own descent pays for its constraint propagation on every move scored
 (seconds per move past 150 regions and 16 robots, ``bench/results/2026-12-24-session20.md``).
 
+:func:`cheapest_insertions` is the inner loop of the makespan rule's insertion
+(:func:`rgx.algo.routing.complete_routes`), the descent's other first solution.
+
 Nothing in it depends on the clock or on chance: the same routes come out on any
 machine. ``max_moves`` bounds the work when a caller needs a bound, and a deadline stops
 it on the clock (a live center's guard).
@@ -38,6 +41,7 @@ import numpy.typing as npt
 from numba import njit
 
 I64Array = npt.NDArray[np.int64]
+FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
 _JIT: dict[str, Any] = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
@@ -455,3 +459,125 @@ def descend(
         if deadline is not None and time.perf_counter() >= deadline:
             break
     return [[int(x) for x in ext[v, 1 : m[v] + 1]] for v in range(k)], made
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _insertions(
+    arc: FloatArray,
+    reach: npt.NDArray[np.bool_],
+    slot_from: I64Array,
+    slot_to: I64Array,
+    slot_robot: I64Array,
+    slots: int,
+    cost: FloatArray,
+    missing: I64Array,
+    coef: float,
+    robot_out: I64Array,
+    position_out: I64Array,
+) -> None:
+    k = cost.shape[0]
+    for m in range(missing.shape[0]):
+        j = missing[m]
+        # numpy's argmax and max, NaN included (a route through a forbidden arc).
+        top = 0
+        for v in range(1, k):
+            if cost[top] != cost[top]:
+                break
+            if cost[v] > cost[top] or cost[v] != cost[v]:
+                top = v
+        second = 0.0
+        for v in range(k):
+            if v != top and (cost[v] > second or cost[v] != cost[v]):
+                second = cost[v]
+                if second != second:
+                    break
+        place = -1
+        best = np.inf
+        best_delta = 0.0
+        for i in range(slots):
+            v = slot_robot[i]
+            a, b = slot_from[i], slot_to[i]
+            delta = arc[a, j] + arc[j, b] - arc[a, b]
+            if delta != delta:
+                delta = np.inf  # a forbidden arc replaced by another
+            if not reach[v, j]:
+                grown = np.inf
+            else:
+                others = second if v == top else cost[top]
+                mine = cost[v] + delta
+                larger = others if others > mine or others != others else mine
+                grown = coef * larger + delta
+            if grown != grown:  # numpy's argmin takes the first NaN
+                place, best_delta = i, delta
+                break
+            if grown < best or (place < 0 and grown == best):
+                place, best, best_delta = i, grown, delta
+        v = slot_robot[place]
+        first = place
+        while first > 0 and slot_robot[first - 1] == v:
+            first -= 1
+        robot_out[m] = v
+        position_out[m] = place - first
+        cost[v] += best_delta
+        # The place's arc a -> b becomes a -> j -> b: shift the later places by one.
+        for i in range(slots, place + 1, -1):
+            slot_from[i] = slot_from[i - 1]
+            slot_to[i] = slot_to[i - 1]
+            slot_robot[i] = slot_robot[i - 1]
+        slot_from[place + 1] = j
+        slot_to[place + 1] = slot_to[place]
+        slot_robot[place + 1] = v
+        slot_to[place] = j
+        slots += 1
+
+
+def cheapest_insertions(
+    arc: FloatArray,
+    reach: npt.NDArray[np.bool_],
+    routes: Sequence[Sequence[int]],
+    cost: FloatArray,
+    missing: I64Array,
+    coef: float,
+) -> list[tuple[int, int]]:
+    """Where the makespan rule inserts each region of ``missing``, in that order: the
+    (robot, position in its route) whose arc a -> b, turned into a -> j -> b, grows
+    ``coef`` x the longest route + the total least (ties: the first robot, the first
+    place; a region no robot can reach goes to the first place).
+
+    ``arc`` is (n + k, n + 1): rows the regions then the robots' starts, columns the
+    regions then the route end. ``cost`` holds each route's cost (metres) and is not
+    changed. Exactly the float operations of the numpy form it replaces, in the same
+    order (``tests/algo/test_routing.py`` keeps that form as the reference)."""
+    n = arc.shape[1] - 1
+    k = len(routes)
+    frm: list[int] = []
+    to: list[int] = []
+    owner: list[int] = []
+    for v, q in enumerate(routes):
+        stops = [n + v, *q, n]
+        frm += stops[:-1]
+        to += stops[1:]
+        owner += [v] * (len(stops) - 1)
+    slots = len(frm)
+    room = slots + missing.shape[0]
+    slot_from = np.zeros(room, dtype=np.int64)
+    slot_to = np.zeros(room, dtype=np.int64)
+    slot_robot = np.zeros(room, dtype=np.int64)
+    slot_from[:slots], slot_to[:slots], slot_robot[:slots] = frm, to, owner
+    robot_out = np.zeros(missing.shape[0], dtype=np.int64)
+    position_out = np.zeros(missing.shape[0], dtype=np.int64)
+    assert cost.shape == (k,)
+    _insertions(
+        np.ascontiguousarray(arc, dtype=np.float64),
+        np.ascontiguousarray(reach, dtype=np.bool_),
+        slot_from,
+        slot_to,
+        slot_robot,
+        slots,
+        np.array(cost, dtype=np.float64),
+        np.ascontiguousarray(missing, dtype=np.int64),
+        float(coef),
+        robot_out,
+        position_out,
+    )
+    return [(int(v), int(p)) for v, p in zip(robot_out, position_out, strict=True)]

@@ -27,7 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from rgx.algo.descent import descend, objective_cm
+from rgx.algo.descent import cheapest_insertions, descend, objective_cm
 from rgx.algo.grid import BoolArray, FloatArray, IntArray
 from rgx.algo.kernels import HELD_KARP_MAX_NODES, open_path_held_karp
 from rgx.algo.region_graph import RegionGraph
@@ -146,34 +146,13 @@ def complete_routes(
     arc[:n, :n] = problem.region_cost_m
     arc[n:, :n] = problem.start_cost_m
     arc[:n, end] = problem.end_cost_m
-    # The places to insert at, robot by robot and in route order: the arcs of each route.
-    slot_from: list[int] = []
-    slot_to: list[int] = []
-    slot_robot: list[int] = []
-    for v, q in enumerate(routes):
-        stops = [n + v, *q, end]
-        slot_from += stops[:-1]
-        slot_to += stops[1:]
-        slot_robot += [v] * (len(stops) - 1)
-    a, b, owner = np.array(slot_from), np.array(slot_to), np.array(slot_robot)
     cost = np.array([problem.route_cost(v, q) for v, q in enumerate(routes)])
-    for j in missing.tolist():
-        delta = arc[a, j] + arc[j, b] - arc[a, b]
-        delta[np.isnan(delta)] = np.inf  # a forbidden arc replaced by another
-        # The longest of the other robots' routes, for each place's robot.
-        top = np.argmax(cost)
-        others = np.where(owner == top, np.delete(cost, top).max(initial=0.0), cost[top])
-        grown = span_coefficient * np.maximum(others, cost[owner] + delta) + delta
-        grown[~reach[owner, j]] = np.inf
-        place = int(np.argmin(grown))
-        v = int(owner[place])
-        # The place is the route's arc a -> b: it becomes a -> j -> b.
-        position = place - int(np.flatnonzero(owner == v)[0])
+    for j, (v, position) in zip(
+        missing.tolist(),
+        cheapest_insertions(arc, reach, routes, cost, missing, span_coefficient),
+        strict=True,
+    ):
         routes[v].insert(position, j)
-        cost[v] += delta[place]
-        a = np.insert(a, place + 1, j)
-        b = np.insert(b, place, j)
-        owner = np.insert(owner, place, v)
     return routes
 
 

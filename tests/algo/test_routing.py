@@ -483,6 +483,88 @@ def test_a_completed_hint_keeps_its_order_and_inserts_the_rest_where_it_costs_le
     assert 3 in routes[1] and sorted(j for r in routes for j in r) == list(range(6))
 
 
+def _numpy_complete_routes(problem, hint, span_coefficient):
+    """The numpy form of :func:`complete_routes` that the compiled insertion replaced: the
+    reference it must match exactly."""
+    n, k = problem.n_regions, problem.n_robots
+    reach = problem.reachable
+    taken = np.zeros(n, dtype=bool)
+    routes = []
+    for v in range(k):
+        seq = []
+        for j in hint[v] if v < len(hint) else ():
+            if 0 <= j < n and not taken[j] and reach[v, j]:
+                taken[j] = True
+                seq.append(int(j))
+        routes.append(seq)
+    missing = np.flatnonzero(~taken & reach.any(axis=0))
+    end = n
+    arc = np.zeros((n + k, n + 1))
+    arc[:n, :n] = problem.region_cost_m
+    arc[n:, :n] = problem.start_cost_m
+    arc[:n, end] = problem.end_cost_m
+    slot_from, slot_to, slot_robot = [], [], []
+    for v, q in enumerate(routes):
+        stops = [n + v, *q, end]
+        slot_from += stops[:-1]
+        slot_to += stops[1:]
+        slot_robot += [v] * (len(stops) - 1)
+    a, b, owner = np.array(slot_from), np.array(slot_to), np.array(slot_robot)
+    cost = np.array([problem.route_cost(v, q) for v, q in enumerate(routes)])
+    for j in missing.tolist():
+        delta = arc[a, j] + arc[j, b] - arc[a, b]
+        delta[np.isnan(delta)] = np.inf
+        top = np.argmax(cost)
+        others = np.where(owner == top, np.delete(cost, top).max(initial=0.0), cost[top])
+        grown = span_coefficient * np.maximum(others, cost[owner] + delta) + delta
+        grown[~reach[owner, j]] = np.inf
+        place = int(np.argmin(grown))
+        v = int(owner[place])
+        position = place - int(np.flatnonzero(owner == v)[0])
+        routes[v].insert(position, j)
+        cost[v] += delta[place]
+        a = np.insert(a, place + 1, j)
+        b = np.insert(b, place, j)
+        owner = np.insert(owner, place, v)
+    return routes
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 40),
+    st.integers(1, 9),
+    st.sampled_from([0.0, 1.0, 100.0]),
+    st.booleans(),
+)
+def test_the_compiled_insertion_is_the_numpy_insertion(seed, n, k, coef, ties):
+    rng = np.random.default_rng(seed)
+    if ties:  # regions and robots on a small lattice: many equal costs
+        pts = rng.integers(0, 4, (n, 2)).astype(float)
+        robots = rng.integers(0, 4, (k, 2)).astype(float)
+        work = rng.integers(0, 3, n).astype(float)
+    else:
+        pts, robots, work = (
+            rng.uniform(0, 60, (n, 2)),
+            rng.uniform(0, 60, (k, 2)),
+            rng.uniform(0, 9, n),
+        )
+    p = problem(pts, robots, work)
+    start = p.start_cost_m.copy()
+    start[rng.random(start.shape) < 0.25] = np.inf  # regions some robots cannot reach
+    region = p.region_cost_m.copy()
+    region[rng.random(region.shape) < 0.1] = np.inf  # forbidden arcs
+    np.fill_diagonal(region, 0.0)
+    q = RoutingProblem(region, start, p.end_cost_m)
+    hint = tuple(
+        tuple(int(j) for j in rng.integers(-1, n + 1, size=rng.integers(0, n + 1)))
+        for _ in range(rng.integers(0, k + 1))
+    )
+    with np.errstate(invalid="ignore"):  # inf - inf: a forbidden arc replaced by another
+        reference = _numpy_complete_routes(q, hint, coef)
+    assert complete_routes(q, hint, coef) == reference
+
+
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(2, 14), st.integers(1, 5))
 def test_a_warm_search_gives_every_region_once_and_never_worse_than_its_hint(seed, n, k):
