@@ -124,6 +124,10 @@ class CenterSettings(NodePlanning):
     """The planning framework: "rgx" (hierarchical) or a centralized baseline."""
     abnormal_threshold_m: float = Field(20.0, gt=0)
     """Replan when a subtask looks this many metres longer than the center expected."""
+    abnormal_share: float | None = Field(None, gt=0)
+    """rgx: the abnormal-progress excess must also reach this share of the subtask's
+    expected workload (``max(abnormal_threshold_m, share * expected)``). None: the fixed
+    threshold alone."""
     min_replan_interval_s: float | None = Field(None, ge=0)
     """Simulated seconds between two plans (triggers in between are merged). Default: 1 s
     for rgx; 0 for the centralized baselines, which replan at every goal reached."""
@@ -517,9 +521,21 @@ class CenterCore:
         if current.mode == "goal":
             return  # a goal has no workload to watch: its end triggers the next plan
         excess = view.carried_excess_m + _excess(msg)
-        if excess >= self.settings.abnormal_threshold_m and not view.abnormal_reported:
+        if excess >= self._abnormal_at(msg) and not view.abnormal_reported:
             view.abnormal_reported = True
-            self._trigger(now, f"{msg.robot} abnormal progress (+{excess:.1f} m)", "abnormal")
+            self._trigger(
+                now,
+                f"{msg.robot} abnormal progress (+{excess:.1f} m"
+                f" over {msg.expected_workload_m:.1f} m expected)",
+                "abnormal",
+            )
+
+    def _abnormal_at(self, report: Progress) -> float:
+        """The excess (metres) at which ``report``'s subtask counts as abnormal."""
+        s = self.settings
+        if s.abnormal_share is None:
+            return s.abnormal_threshold_m
+        return max(s.abnormal_threshold_m, s.abnormal_share * report.expected_workload_m)
 
     def on_command(self, msg: Command, now: float) -> None:
         if msg.kind == "stop":

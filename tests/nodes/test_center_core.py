@@ -96,8 +96,33 @@ def test_abnormal_progress_triggers_once_per_subtask():
     # 9 + 6 - 10 = 5 >= 5: abnormal, built on purpose
     core.on_progress(progress("r2", sid, 2, explored=9.0, remaining=6.0, expected=10.0), 2.0)
     core.on_progress(progress("r2", sid, 3, explored=12.0, remaining=6.0, expected=10.0), 2.5)
-    assert [r for _, r in core.triggers if "abnormal" in r] == ["r2 abnormal progress (+5.0 m)"]
+    assert [r for _, r in core.triggers if "abnormal" in r] == [
+        "r2 abnormal progress (+5.0 m over 10.0 m expected)"
+    ]
     assert core.plan_request(3.0) is not None
+
+
+def test_abnormal_progress_with_a_share_is_judged_against_the_expected_workload():
+    # With abnormal_share, a long subtask must run over by that share of its estimate too:
+    # 20 m over 200 m expected is within the estimate's error; 20 m over 30 m is not.
+    core = ready_core(abnormal_threshold_m=20.0, abnormal_share=0.5)
+    core.on_command(Command(kind="start"), 0.0)
+    subs = plan_round(core, 0.0)
+    r1, r2 = subs[0].subtask_id, subs[1].subtask_id
+    core.on_progress(progress("r1", r1, 1, explored=120.0, remaining=100.0, expected=200.0), 1.0)
+    assert not any("abnormal" in r for _, r in core.triggers), "+20 m < 0.5 * 200 m"
+    core.on_progress(progress("r1", r1, 2, explored=200.0, remaining=100.0, expected=200.0), 2.0)
+    core.on_progress(progress("r2", r2, 3, explored=30.0, remaining=20.0, expected=30.0), 2.0)
+    assert [r for _, r in core.triggers if "abnormal" in r] == [
+        "r1 abnormal progress (+100.0 m over 200.0 m expected)",
+        "r2 abnormal progress (+20.0 m over 30.0 m expected)",  # the floor: 20 m > 15 m
+    ]
+    # Without a share, the fixed threshold alone: +20 m over 200 m is abnormal.
+    fixed = ready_core(abnormal_threshold_m=20.0)
+    fixed.on_command(Command(kind="start"), 0.0)
+    sid = plan_round(fixed, 0.0)[0].subtask_id
+    fixed.on_progress(progress("r1", sid, 1, explored=120.0, remaining=100.0, expected=200.0), 1.0)
+    assert sum("abnormal" in r for _, r in fixed.triggers) == 1
 
 
 def _replan(core: CenterCore, now: float, regions=(2, 1), shift: int = 0) -> list[Subtask]:
@@ -128,7 +153,9 @@ def test_abnormal_progress_spans_the_re_issues_of_one_assignment():
     assert -1 < again[0].assignment_id != again[1].assignment_id
     assert core.continued == 2, "both robots were handed their regions again"
     core.on_progress(progress("r2", again[1].subtask_id, 2, explored=3.0, remaining=8.0), 2.0)
-    assert [r for _, r in core.triggers if "abnormal" in r] == ["r2 abnormal progress (+5.0 m)"]
+    assert [r for _, r in core.triggers if "abnormal" in r] == [
+        "r2 abnormal progress (+5.0 m over 10.0 m expected)"
+    ]
     # The plan it causes is the new judgment: the next subtask starts from zero again.
     third = _replan(core, 3.0)
     core.on_progress(progress("r2", third[1].subtask_id, 3, explored=3.0, remaining=8.0), 4.0)

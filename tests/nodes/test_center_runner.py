@@ -71,7 +71,10 @@ async def test_center_runner_replans_on_each_trigger_only():
         assert min(s.subtask_id for s in second) > max(s.subtask_id for s in first)
         stop.set()
     assert drops.total >= 2  # the bad bytes and the key/robot mismatch are both dropped
-    assert [r for _, r in core.triggers] == ["start", "r2 abnormal progress (+6.0 m)"]
+    assert [r for _, r in core.triggers] == [
+        "start",
+        "r2 abnormal progress (+6.0 m over 10.0 m expected)",
+    ]
     await center_bus.aclose()
     await test_bus.aclose()
 
