@@ -127,7 +127,17 @@ class CenterSettings(NodePlanning):
     abnormal_share: float | None = Field(None, gt=0)
     """rgx: the abnormal-progress excess must also reach this share of the subtask's
     expected workload (``max(abnormal_threshold_m, share * expected)``). None: the fixed
-    threshold alone."""
+    threshold alone, the default. Why it was tried: with 16 robots on the warehouse (seed
+    0) abnormal progress was a reason for 629 of 264 plans, and 4,175 of 4,224 subtasks
+    were cut short; 20 m is within the estimate's error on a 50-170 m subtask. Measured
+    (rgx AET paired against None, geometric mean over 10 maps, 2 / 4 / 8 robots): 0.5 gave
+    1.000 / 1.012 / 1.000 on tuning seeds 10-11 and 1.019 / 1.011 / 1.000 on fresh seeds
+    12-13; 1.0 gave 1.001 / 1.020 / 1.007 on seeds 10-11. With 16 robots on the warehouse
+    0.5 made 191 plans against 264 and sent 3,056 subtasks against 4,224, the robots spent
+    5,128 robot-seconds on guide paths against 7,100, and the team knew more until 700 s
+    (28.5% against 25.4% at 200 s, 41.9% against 38.2% at 300 s), but the AET was 935 s
+    against 920 s: the last tenth of the map, where the subtasks are small and the 20 m
+    floor rules, took longer (``bench/results/2026-12-24-session21.md``)."""
     min_replan_interval_s: float | None = Field(None, ge=0)
     """Simulated seconds between two plans (triggers in between are merged). Default: 1 s
     for rgx; 0 for the centralized baselines, which replan at every goal reached."""
