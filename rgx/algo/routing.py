@@ -125,6 +125,24 @@ def complete_routes(
     (``span_coefficient`` x the longest route + the total) grows least (ties: the first
     robot, the first place), whatever objective the search then minimises: this is only
     where it starts. Robots beyond the hint start empty."""
+    routes, missing = kept_hint(problem, hint)
+    if missing.size == 0:
+        return routes
+    cost = np.array([problem.route_cost(v, q) for v, q in enumerate(routes)])
+    places = cheapest_insertions(
+        insertion_arcs(problem), problem.reachable, routes, cost, missing, span_coefficient
+    )
+    for j, (v, position) in zip(missing.tolist(), places, strict=True):
+        routes[v].insert(position, j)
+    return routes
+
+
+def kept_hint(
+    problem: RoutingProblem, hint: Sequence[Sequence[int]]
+) -> tuple[list[list[int]], IntArray]:
+    """The part of ``hint`` that :func:`complete_routes` keeps (per robot, in order, the
+    hinted regions it can reach and that no route before it took), and the regions some
+    robot can reach that it leaves out, in index order."""
     n, k = problem.n_regions, problem.n_robots
     reach = problem.reachable
     taken = np.zeros(n, dtype=bool)
@@ -136,24 +154,19 @@ def complete_routes(
                 taken[j] = True
                 seq.append(int(j))
         routes.append(seq)
-    missing = np.flatnonzero(~taken & reach.any(axis=0))
-    if missing.size == 0:
-        return routes
-    # One matrix of arcs: rows are the regions and then the robots' starts, columns the
-    # regions and then the route end (a robot's start to the end costs nothing).
-    end = n
+    return routes, np.flatnonzero(~taken & reach.any(axis=0))
+
+
+def insertion_arcs(problem: RoutingProblem) -> FloatArray:
+    """One matrix of arcs (n + k, n + 1): rows the regions and then the robots' starts,
+    columns the regions and then the route end (a robot's start to the end costs
+    nothing)."""
+    n, k = problem.n_regions, problem.n_robots
     arc = np.zeros((n + k, n + 1))
     arc[:n, :n] = problem.region_cost_m
     arc[n:, :n] = problem.start_cost_m
-    arc[:n, end] = problem.end_cost_m
-    cost = np.array([problem.route_cost(v, q) for v, q in enumerate(routes)])
-    for j, (v, position) in zip(
-        missing.tolist(),
-        cheapest_insertions(arc, reach, routes, cost, missing, span_coefficient),
-        strict=True,
-    ):
-        routes[v].insert(position, j)
-    return routes
+    arc[:n, n] = problem.end_cost_m
+    return arc
 
 
 def build_routing_problem(

@@ -15,6 +15,8 @@ from rgx.algo.routing import (
     build_routing_problem,
     complete_routes,
     fill_empty_routes,
+    insertion_arcs,
+    kept_hint,
     latency_cost,
     make_solver,
     makespan_lower_bound,
@@ -486,26 +488,13 @@ def test_a_completed_hint_keeps_its_order_and_inserts_the_rest_where_it_costs_le
 def _numpy_complete_routes(problem, hint, span_coefficient):
     """The numpy form of :func:`complete_routes` that the compiled insertion replaced: the
     reference it must match exactly."""
-    n, k = problem.n_regions, problem.n_robots
+    n = problem.n_regions
     reach = problem.reachable
-    taken = np.zeros(n, dtype=bool)
-    routes = []
-    for v in range(k):
-        seq = []
-        for j in hint[v] if v < len(hint) else ():
-            if 0 <= j < n and not taken[j] and reach[v, j]:
-                taken[j] = True
-                seq.append(int(j))
-        routes.append(seq)
-    missing = np.flatnonzero(~taken & reach.any(axis=0))
-    end = n
-    arc = np.zeros((n + k, n + 1))
-    arc[:n, :n] = problem.region_cost_m
-    arc[n:, :n] = problem.start_cost_m
-    arc[:n, end] = problem.end_cost_m
+    routes, missing = kept_hint(problem, hint)
+    arc = insertion_arcs(problem)
     slot_from, slot_to, slot_robot = [], [], []
     for v, q in enumerate(routes):
-        stops = [n + v, *q, end]
+        stops = [n + v, *q, n]
         slot_from += stops[:-1]
         slot_to += stops[1:]
         slot_robot += [v] * (len(stops) - 1)
