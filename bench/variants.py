@@ -75,7 +75,6 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "warm": {"center": {"route_start": "warm"}},
     "compiled": {"center": {"route_search": "compiled"}},
     "descent": {"center": {"route_search": "descent"}},
-    "ab25": {"center": {"abnormal_share": 0.25}},
     "ab50": {"center": {"abnormal_share": 0.5}},
     "ab100": {"center": {"abnormal_share": 1.0}},
     "guided": {"center": {"route_search": "guided"}},
