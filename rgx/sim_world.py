@@ -48,8 +48,8 @@ from rgx.algo.navigation import (
     polyline_length,
     segment_clear,
 )
-from rgx.algo.rrg import traversable_mask
 from rgx.algo.sensor import scan_window
+from rgx.algo.traversable import traversable_mask
 from rgx.protocol import (
     GLOBAL,
     Clock,

@@ -457,6 +457,65 @@ def boxes_touch(a_rc: FloatArray, b_rc: FloatArray, mask: BoolArray) -> BoolArra
 
 
 @njit(**_JIT)  # type: ignore[untyped-decorator]
+def _boxes_touch_cells(
+    a: FloatArray,
+    b: FloatArray,
+    cells: IntArray,
+    start: IntArray,
+    block: int,
+    block_cols: int,
+    rows: int,
+    cols: int,
+    out: BoolArray,
+) -> None:
+    for i in range(a.shape[0]):
+        r0 = max(0, min(math.floor(a[i, 0]), math.floor(b[i, 0])) - 1)
+        r1 = min(rows, max(math.floor(a[i, 0]), math.floor(b[i, 0])) + 2)
+        c0 = max(0, min(math.floor(a[i, 1]), math.floor(b[i, 1])) - 1)
+        c1 = min(cols, max(math.floor(a[i, 1]), math.floor(b[i, 1])) + 2)
+        hit = False
+        if r0 < r1 and c0 < c1:
+            for br in range(r0 // block, (r1 - 1) // block + 1):
+                for bc in range(c0 // block, (c1 - 1) // block + 1):
+                    k = br * block_cols + bc
+                    for j in range(start[k], start[k + 1]):
+                        r, c = cells[j, 0], cells[j, 1]
+                        if r0 <= r < r1 and c0 <= c < c1:
+                            hit = True
+                            break
+                    if hit:
+                        break
+                if hit:
+                    break
+        out[i] = hit
+
+
+def boxes_touch_cells(
+    a_rc: FloatArray, b_rc: FloatArray, cells_rc: IntArray, shape: tuple[int, int]
+) -> BoolArray:
+    """:func:`boxes_touch` for the mask of ``cells_rc`` (n, 2), inside a grid of
+    ``shape``, from the cells themselves: they are sorted into blocks of 16 x 16 cells and
+    each box looks only at the cells of the blocks it overlaps. A few scattered cells of a
+    large map cost their number, not the map's area."""
+    a = np.ascontiguousarray(a_rc, dtype=np.float64).reshape(-1, 2)
+    b = np.ascontiguousarray(b_rc, dtype=np.float64).reshape(-1, 2)
+    out = np.zeros(a.shape[0], dtype=bool)
+    cells = np.asarray(cells_rc, dtype=np.intp).reshape(-1, 2)
+    if a.shape[0] == 0 or cells.shape[0] == 0:
+        return out
+    block = 16
+    rows, cols = int(shape[0]), int(shape[1])
+    block_rows, block_cols = -(-rows // block), -(-cols // block)
+    key = (cells[:, 0] // block) * block_cols + cells[:, 1] // block
+    order = np.argsort(key, kind="stable")
+    start = np.searchsorted(key[order], np.arange(block_rows * block_cols + 1)).astype(np.intp)
+    _boxes_touch_cells(
+        a, b, np.ascontiguousarray(cells[order]), start, block, block_cols, rows, cols, out
+    )
+    return out
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
 def _find(parent: IntArray, i: int) -> int:
     while parent[i] != i:
         parent[i] = parent[parent[i]]

@@ -23,7 +23,8 @@ from scipy.sparse.csgraph import dijkstra
 
 from rgx.algo.geodesic import grid_graph
 from rgx.algo.grid import BoolArray, FloatArray, OccupancyGrid
-from rgx.algo.rrg import segments_free, traversable_mask
+from rgx.algo.rrg import segments_free
+from rgx.algo.traversable import traversable_mask
 
 LabelArray = npt.NDArray[np.integer[Any]]
 """Component labels from :func:`scipy.ndimage.label`."""

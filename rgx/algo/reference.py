@@ -31,8 +31,8 @@ from scipy.sparse.csgraph import dijkstra
 from rgx.algo.geodesic import geodesic_distance, grid_graph
 from rgx.algo.grid import BoolArray, FloatArray, OccupancyGrid
 from rgx.algo.routing import RoutingProblem, solve_open_vrp
-from rgx.algo.rrg import traversable_mask
 from rgx.algo.sensor import scan_window
+from rgx.algo.traversable import traversable_mask
 
 LATTICE_M = 1.0
 """Spacing of the candidate viewpoints (the observable mask's own lattice)."""

@@ -25,15 +25,13 @@ from rgx.algo.geodesic import geodesic_distance, grid_graph
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
 from rgx.algo.kernels import (
     BucketGrid,
-    boxes_touch,
-    connected_to,
+    boxes_touch_cells,
     drop_later_of_pairs,
-    near_mask,
     pool_discard,
     pool_nth,
     segments_clear,
-    within_distance,
 )
+from rgx.algo.traversable import TraversableSpace
 
 _STEER_TRIES = 4
 """Nearest nodes tried, in order, when steering towards a random target."""
@@ -78,15 +76,6 @@ class NodeIndex:
         """Every (point, indexed point) pair at most ``radius`` apart, as the row in
         ``points`` and the index, ordered by row and then index."""
         return self._grid.within(points, radius)
-
-
-def traversable_mask(grid: OccupancyGrid, robot_radius_m: float) -> BoolArray:
-    """Free cells whose centre is farther than ``robot_radius_m`` from every occupied cell."""
-    occupied = grid.occupied
-    if not occupied.any():
-        return grid.free.copy()
-    # The same cells as ``distance_transform_edt(~occupied) * resolution > radius``.
-    return np.asarray(grid.free & ~near_mask(occupied, robot_radius_m, grid.resolution))
 
 
 def segments_free(grid: OccupancyGrid, mask: BoolArray, a: FloatArray, b: FloatArray) -> BoolArray:
@@ -140,6 +129,14 @@ class RRG:
     traversable: BoolArray | None = None
     _grid: OccupancyGrid | None = None
     _index: NodeIndex | None = field(default=None, repr=False)
+    _space: TraversableSpace | None = field(default=None, repr=False)
+    """The masks kept between updates (see :mod:`rgx.algo.traversable`). Not pickled: a
+    graph sent to a plan worker rebuilds them from its grid, to the same masks."""
+
+    def __getstate__(self) -> dict[str, object]:
+        state = dict(self.__dict__)
+        state["_space"] = None
+        return state
 
     def index(self) -> NodeIndex:
         """The nearest-node index of the nodes, brought up to date when nodes were added."""
@@ -173,13 +170,18 @@ class RRG:
             self.edges = np.zeros((0, 2), dtype=np.intp)
             self.lengths = np.zeros(0)
             self.traversable = None
-        trav = traversable_mask(grid, self.params.robot_radius_m)
-        previous = self.traversable
+            self._space = None
+        if self._space is None:
+            self._space = TraversableSpace(self.params.robot_radius_m, self.params.min_spacing_m)
+            rc = grid.world_to_cell(self.nodes)
+            nodes_rc = rc[grid.in_bounds(rc)]
+            trav, lost = self._space.update(grid, self.traversable, nodes_rc)
+        else:
+            trav, lost = self._space.update(grid)
         self._grid = grid
         self.traversable = trav
         pruned_nodes = pruned_edges = 0
-        lost = None if previous is None else previous & ~trav
-        if lost is not None and self.n_nodes and lost.any():
+        if self.n_nodes and lost.shape[0]:
             pruned_nodes, pruned_edges = self._prune(grid, trav, lost)
         self._add_roots(grid, trav, np.asarray(roots_xy, dtype=np.float64).reshape(-1, 2))
         added, rounds = self._grow(grid, trav, rng)
@@ -234,9 +236,9 @@ class RRG:
         self.bridges = np.stack([ends, others], axis=1)
         self.bridge_lengths = np.maximum(d * grid.resolution, 1e-6)
 
-    def _prune(self, grid: OccupancyGrid, trav: BoolArray, lost: BoolArray) -> tuple[int, int]:
-        """Drop the nodes and edges that ``trav`` no longer holds; ``lost``: the cells that
-        were traversable at the previous update and are not now.
+    def _prune(self, grid: OccupancyGrid, trav: BoolArray, lost: IntArray) -> tuple[int, int]:
+        """Drop the nodes and edges that ``trav`` no longer holds; ``lost``: the (n, 2)
+        cells that were traversable at the previous update and are not now.
 
         Every edge was clear in the previous traversable space (it was checked against
         it, or against a smaller one when no cell was lost), so only an edge that may
@@ -251,10 +253,12 @@ class RRG:
         ok: BoolArray = np.asarray((e >= 0).all(axis=1))
         a_rc = grid.world_to_continuous(self.nodes[self.edges[ok, 0]])
         b_rc = grid.world_to_continuous(self.nodes[self.edges[ok, 1]])
-        near_lost = boxes_touch(a_rc, b_rc, lost)
+        near_lost = boxes_touch_cells(a_rc, b_rc, lost, grid.shape)
         check = np.flatnonzero(ok)[near_lost]
         ok[check] = segments_clear(a_rc[near_lost], b_rc[near_lost], trav)
         n_pruned = int((~keep).sum())
+        assert self._space is not None
+        self._space.cover(rc[~keep], -1)
         e_pruned = int((~ok).sum())
         self.nodes = self.nodes[keep]
         self._index = None
@@ -295,6 +299,8 @@ class RRG:
         """
         first = self.n_nodes
         self.nodes = np.concatenate([self.nodes, new])
+        assert self._space is not None
+        self._space.cover(grid.world_to_cell(new), +1)
         idx = np.arange(first, self.n_nodes)
         row, j = self.index().pairs_within(new, self.params.connect_radius_m)
         if row.size:
@@ -319,10 +325,9 @@ class RRG:
         # Only space connected to the graph can be reached by steering.
         rc = grid.world_to_cell(self.nodes)
         inb = grid.in_bounds(rc)
-        reachable = connected_to(trav, rc[inb])
-        # Cells farther than min_spacing from every node (centre to centre).
-        covered = within_distance(rc[inb], grid.shape, p.min_spacing_m, res)
-        candidates = reachable & ~covered
+        # Cells farther than min_spacing from every node (centre to centre) among them.
+        assert self._space is not None
+        candidates = self._space.candidates(rc[inb])
         added = 0
         stale = 0
         rounds = 0

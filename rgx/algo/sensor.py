@@ -14,7 +14,7 @@ import numpy.typing as npt
 from rgx.algo.geodesic import geodesic_distance
 from rgx.algo.grid import OCCUPIED, UNKNOWN, BoolArray, FloatArray, OccupancyGrid
 from rgx.algo.kernels import beam_walk
-from rgx.algo.rrg import traversable_mask
+from rgx.algo.traversable import traversable_mask
 
 Window = tuple[slice, slice]
 """(rows, cols) slices of a grid."""

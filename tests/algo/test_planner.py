@@ -6,9 +6,10 @@ from hypothesis import strategies as st
 from rgx.algo.grid import OCCUPIED, OccupancyGrid
 from rgx.algo.partition import NO_REGION, open_unknown
 from rgx.algo.planner import STAGES, label_masks, plan, rrg_params
-from rgx.algo.rrg import RRG, RRGUpdate, traversable_mask
+from rgx.algo.rrg import RRG, RRGUpdate
 from rgx.algo.sensor import partially_explored
 from rgx.algo.settings import PlannerSettings, SettingsError
+from rgx.algo.traversable import traversable_mask
 from rgx.algo.viewpoints import DropReason
 
 from .helpers import add_pocket, check_guide_path, rooms

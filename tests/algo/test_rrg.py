@@ -4,7 +4,8 @@ from hypothesis import strategies as st
 from scipy.sparse.csgraph import connected_components
 
 from rgx.algo.grid import OCCUPIED, OccupancyGrid
-from rgx.algo.rrg import RRG, RRGParams, segments_free, traversable_mask
+from rgx.algo.rrg import RRG, RRGParams, segments_free
+from rgx.algo.traversable import traversable_mask
 
 from .helpers import add_pocket
 
