@@ -53,7 +53,7 @@ from rgx.algo.partition import observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.algo.settings import Assignment, PlannerSettings, RouteSearch, RouteStart
-from rgx.node.planjob import PlanOutcome, PlanRequest, RobotPart, run_plan
+from rgx.node.planjob import KeptGraph, PlanOutcome, PlanRequest, RobotPart, run_plan
 from rgx.node.serving import (
     EARLY_S,
     Inbound,
@@ -357,7 +357,7 @@ class CenterCore:
     last_plan_t: float = -math.inf
     _in_flight_reasons: tuple[str, ...] = ()
     _in_flight_t: float = 0.0
-    _rrg: RRG | None = None
+    _rrg: RRG | KeptGraph | None = None
     _map_seq: int = 0
     _status_seq: int = 0
     _next_map_t: float = 0.0

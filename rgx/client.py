@@ -46,7 +46,7 @@ from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.algo.viewpoints import view_gain_m2
 from rgx.center import on_map
-from rgx.node.planjob import PlanOutcome, PlanRequest, run_plan
+from rgx.node.planjob import KeptGraph, PlanOutcome, PlanRequest, run_plan
 from rgx.node.serving import EARLY_S, Inbound, Input, Liveliness, NodePlanning, PlanFn, serve_core
 from rgx.node.states import from_any, next_state
 from rgx.protocol import (
@@ -214,7 +214,7 @@ class ClientCore:
     odometry_at_start: float = 0.0
     progress_seq: int = 0
     _next_progress_t: float = 0.0
-    _rrg: RRG | None = None
+    _rrg: RRG | KeptGraph | None = None
     _plan_subtask: int = -1
     center_alive: bool = True
     started: bool = False

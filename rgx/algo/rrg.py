@@ -133,10 +133,28 @@ class RRG:
     """The masks kept between updates (see :mod:`rgx.algo.traversable`). Not pickled: a
     graph sent to a plan worker rebuilds them from its grid, to the same masks."""
 
+    _geometry: tuple[tuple[int, int], float, tuple[float, float, float]] | None = field(
+        default=None, repr=False
+    )
+    """The grid's shape, resolution and origin at the last update."""
+
     def __getstate__(self) -> dict[str, object]:
+        # A graph crosses to a plan worker and back with every plan: it travels without
+        # what the next update rebuilds (the masks, the node index, the last grid), and
+        # with the traversable mask as bits (a large map's 4 MB as 0.5 MB).
         state = dict(self.__dict__)
-        state["_space"] = None
+        state["_space"] = state["_index"] = state["_grid"] = None
+        if self.traversable is not None:
+            state["traversable"] = (self.traversable.shape, np.packbits(self.traversable))
         return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        trav = state["traversable"]
+        if isinstance(trav, tuple):
+            shape, bits = trav
+            n = int(shape[0]) * int(shape[1])
+            state["traversable"] = np.unpackbits(bits, count=n).reshape(shape).astype(bool)
+        self.__dict__.update(state)
 
     def index(self) -> NodeIndex:
         """The nearest-node index of the nodes, brought up to date when nodes were added."""
@@ -159,11 +177,8 @@ class RRG:
         self, grid: OccupancyGrid, roots_xy: FloatArray, rng: np.random.Generator
     ) -> RRGUpdate:
         """Adapt the graph to ``grid``: prune blocked nodes and edges, add roots, grow."""
-        if self._grid is not None and (
-            self._grid.shape != grid.shape
-            or self._grid.resolution != grid.resolution
-            or self._grid.origin != grid.origin
-        ):
+        geometry = (grid.shape, grid.resolution, grid.origin)
+        if self._geometry is not None and self._geometry != geometry:
             # A different geometry invalidates every cell lookup: start again.
             self.nodes = np.zeros((0, 2))
             self._index = None
@@ -179,6 +194,7 @@ class RRG:
         else:
             trav, lost = self._space.update(grid)
         self._grid = grid
+        self._geometry = geometry
         self.traversable = trav
         pruned_nodes = pruned_edges = 0
         if self.n_nodes and lost.shape[0]:

@@ -179,7 +179,7 @@ def center_cmd(
 ) -> None:
     """Run the center: merge maps, plan over the whole map, send subtasks."""
     from rgx.center import CenterCore, CenterSettings, run_center
-    from rgx.node.planjob import plan_worker
+    from rgx.node.planjob import plan_worker, run_plan_keeping_graph
 
     node = NodeOptions(connect, listen, config_file, exit_with_parent, log_level)
     node.setup("center")
@@ -201,7 +201,13 @@ def center_cmd(
 
     async def body(bus: Bus, stop: asyncio.Event) -> None:
         with plan_worker(warm=True) as executor:
-            await run_center(bus, CenterCore(settings, names), stop=stop, executor=executor)
+            await run_center(
+                bus,
+                CenterCore(settings, names),
+                stop=stop,
+                executor=executor,
+                plan_fn=run_plan_keeping_graph,
+            )
 
     raise typer.Exit(node.run("center", body))
 
@@ -221,7 +227,7 @@ def client_cmd(
 ) -> None:
     """Run the client of one robot: follow subtasks, plan locally, drive the robot."""
     from rgx.client import ClientCore, ClientSettings, run_client
-    from rgx.node.planjob import plan_worker
+    from rgx.node.planjob import plan_worker, run_plan_keeping_graph
 
     node = NodeOptions(connect, listen, config_file, exit_with_parent, log_level)
     node.setup(f"client-{robot}")
@@ -238,7 +244,13 @@ def client_cmd(
 
     async def body(bus: Bus, stop: asyncio.Event) -> None:
         with plan_worker() as executor:
-            await run_client(bus, ClientCore(settings), stop=stop, executor=executor)
+            await run_client(
+                bus,
+                ClientCore(settings),
+                stop=stop,
+                executor=executor,
+                plan_fn=run_plan_keeping_graph,
+            )
 
     raise typer.Exit(node.run(f"client-{robot}", body))
 

@@ -2,8 +2,9 @@
 
 OR-Tools holds the GIL for most of a solve, so a plan in a thread would still stall the
 node's event loop; plans run in a separate worker process (spawned, never forked: the
-parent holds Zenoh threads). The RRG travels with each job and comes back grown, so the
-worker keeps no state of its own.
+parent holds Zenoh threads). In a node's worker the RRG stays between plans and the node
+holds a token for it (:class:`KeptGraph`); a worker that lost it grows a new one. What
+does cross (the grid, the masks of the ROIs) travels packed to the box of its cells.
 """
 
 from __future__ import annotations
@@ -11,23 +12,82 @@ from __future__ import annotations
 import logging
 import math
 import multiprocessing
+import random
 import time
 from collections import Counter
 from collections.abc import Iterator
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from rgx.algo.baselines import Method, plan_method
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
+from rgx.algo.kernels import bounding_box
 from rgx.algo.planner import label_masks
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.algo.settings import PlannerSettings
 
 log = logging.getLogger("rgx.planjob")
+
+PackedMask = tuple[tuple[int, int], tuple[int, int, int, int] | None, bytes]
+PackedCells = tuple[
+    tuple[int, int], tuple[int, int, int, int] | None, np.ndarray | tuple[np.ndarray, str]
+]
+
+
+def pack_mask(mask: BoolArray) -> PackedMask:
+    """A mask as its shape, the bounding box of its cells and their bits there.
+
+    Plans cross a process boundary twice. The masks of a large map's plan are mostly
+    empty: a 16-robot center outcome on the 4M-cell warehouse held 32 of them, 128 MB
+    pickled, where their boxes' bits take a few hundred kB."""
+    box = bounding_box(mask)
+    if box is None:
+        return (mask.shape[0], mask.shape[1]), None, b""
+    r0, r1, c0, c1 = box
+    return (mask.shape[0], mask.shape[1]), box, np.packbits(mask[r0:r1, c0:c1]).tobytes()
+
+
+def unpack_mask(packed: PackedMask) -> BoolArray:
+    """The mask :func:`pack_mask` packed."""
+    shape, box, bits = packed
+    out = np.zeros(shape, dtype=bool)
+    if box is not None:
+        r0, r1, c0, c1 = box
+        n = (r1 - r0) * (c1 - c0)
+        cells = np.unpackbits(np.frombuffer(bits, dtype=np.uint8), count=n)
+        out[r0:r1, c0:c1] = cells.reshape(r1 - r0, c1 - c0).astype(bool)
+    return out
+
+
+def pack_cells(values: np.ndarray, empty: int) -> PackedCells:
+    """An integer array as its shape, its dtype and the box of the cells that are not
+    ``empty`` (as int8 when they fit: a robot's number does)."""
+    shape = (values.shape[0], values.shape[1])
+    box = bounding_box(values != empty)
+    if box is None:
+        return shape, None, values[:0, :0].copy()
+    r0, r1, c0, c1 = box
+    inside = values[r0:r1, c0:c1]
+    if inside.dtype != np.int8 and inside.min() >= -128 and inside.max() <= 127:
+        return shape, box, (inside.astype(np.int8), inside.dtype.str)
+    return shape, box, inside.copy()
+
+
+def unpack_cells(packed: PackedCells, empty: int) -> np.ndarray:
+    """The array :func:`pack_cells` packed."""
+    shape, box, inside = packed
+    if isinstance(inside, tuple):
+        cells, dtype = inside[0], np.dtype(inside[1])
+    else:
+        cells, dtype = inside, inside.dtype
+    out = np.full(shape, empty, dtype=dtype)
+    if box is not None:
+        out[box[0] : box[1], box[2] : box[3]] = cells
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,7 +100,7 @@ class PlanRequest:
     settings: PlannerSettings
     seed: int
     roi: BoolArray | None = None
-    rrg: RRG | None = None
+    rrg: RRG | KeptGraph | None = None
     stats: ExplorationStats | None = None
     method: Method = "rgx"
     """The planner behind the seam (:func:`rgx.algo.baselines.plan_method`)."""
@@ -52,6 +112,21 @@ class PlanRequest:
     route_hint_xy: tuple[FloatArray, ...] | None = None
     """Per robot (row of ``robots_xy``), the viewpoints of its route's regions in the last
     plan: a warm start of the routing (:func:`rgx.algo.planner.match_route_hint`)."""
+
+    def __getstate__(self) -> dict[str, object]:
+        state = dict(self.__dict__)
+        if self.roi is not None:
+            state["roi"] = pack_mask(self.roi)
+        if self.owner is not None and self.owner.ndim == 2:
+            state["owner"] = pack_cells(self.owner, -1)
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        if isinstance(state["roi"], tuple):
+            state["roi"] = unpack_mask(state["roi"])
+        if isinstance(state["owner"], tuple):
+            state["owner"] = unpack_cells(state["owner"], -1)
+        self.__dict__.update(state)
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,6 +143,17 @@ class RobotPart:
     route_viewpoints_xy: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     """(m, 2) the viewpoints of the route's regions, in order (the next plan's warm start)."""
 
+    def __getstate__(self) -> dict[str, object]:
+        state = dict(self.__dict__)
+        state["roi"] = pack_mask(self.roi)
+        state["first_region"] = pack_mask(self.first_region)
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        state["roi"] = unpack_mask(state["roi"])  # type: ignore[arg-type]
+        state["first_region"] = unpack_mask(state["first_region"])  # type: ignore[arg-type]
+        self.__dict__.update(state)
+
 
 @dataclass(frozen=True, eq=False)
 class PlanOutcome:
@@ -77,7 +163,8 @@ class PlanOutcome:
     unassigned: int
     makespan_m: float
     travel_per_area_m_per_m2: float
-    rrg: RRG
+    rrg: RRG | KeptGraph
+    """The grown graph, or with :func:`run_plan_keeping_graph` the worker's token for it."""
     compute_s: float
     """Wall time of plan() in the worker."""
     stages_ms: dict[str, float]
@@ -93,8 +180,46 @@ class PlanOutcome:
         return all(p.regions == 0 for p in self.parts)
 
 
+@dataclass(frozen=True)
+class KeptGraph:
+    """The RRG a plan worker kept after a plan, as the node holds it: a token.
+
+    A graph crossed to the worker and back with every plan: on the 4M-cell warehouse,
+    1.6 MB each way, and the worker rebuilt its masks (:mod:`rgx.algo.traversable`) from
+    the grid every time, about 50 ms of a 16-robot client's plan. With
+    :func:`run_plan_keeping_graph` the worker keeps it between plans and the node sends
+    the token back. A worker that does not hold the token (it was restarted, or its last
+    plan failed) grows a graph afresh, as a new node would.
+    """
+
+    token: int
+
+
+_kept: dict[int, RRG] = {}
+"""In a plan worker: the graph of the last plan, by its token (at most one)."""
+
+
+def run_plan_keeping_graph(request: PlanRequest) -> PlanOutcome:
+    """:func:`run_plan` in a plan worker that keeps the graph (see :class:`KeptGraph`)."""
+    rrg = request.rrg
+    if isinstance(rrg, KeptGraph):
+        rrg = _kept.get(rrg.token)
+        if rrg is None:
+            log.info("plan worker: the node's graph is not here (a new worker): growing one")
+    _kept.clear()  # a failed plan leaves no half-updated graph behind
+    outcome = run_plan(replace(request, rrg=rrg))
+    token = random.getrandbits(62)
+    assert isinstance(outcome.rrg, RRG)
+    _kept[token] = outcome.rrg
+    return replace(outcome, rrg=KeptGraph(token))
+
+
 def run_plan(request: PlanRequest) -> PlanOutcome:
-    """Run the request's planner and keep what a node needs (picklable)."""
+    """Run the request's planner and keep what a node needs (picklable).
+
+    A :class:`KeptGraph` in the request stands for no graph here: only the worker that
+    kept it (:func:`run_plan_keeping_graph`) has it.
+    """
     t0 = time.perf_counter()
     p = plan_method(
         request.method,
@@ -103,7 +228,7 @@ def run_plan(request: PlanRequest) -> PlanOutcome:
         rng=np.random.default_rng(request.seed),
         settings=request.settings,
         roi=request.roi,
-        rrg=request.rrg,
+        rrg=request.rrg if isinstance(request.rrg, RRG) else None,
         stats=request.stats,
         avoid_xy=request.avoid_xy,
         owner=request.owner,

@@ -2,9 +2,25 @@
 
 from __future__ import annotations
 
-import numpy as np
+import pickle
+from dataclasses import replace
 
-from rgx.node.planjob import make_executor, run_plan, warm_up_request
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rgx.algo.rrg import RRG
+from rgx.node.planjob import (
+    KeptGraph,
+    make_executor,
+    pack_cells,
+    pack_mask,
+    run_plan,
+    run_plan_keeping_graph,
+    unpack_cells,
+    unpack_mask,
+    warm_up_request,
+)
 
 
 def test_the_warm_up_plan_uses_every_stage_and_gives_each_robot_a_region():
@@ -53,3 +69,81 @@ def test_a_warm_worker_starts_and_plans_before_any_job_is_sent(caplog):
             executor.shutdown(wait=True)
     assert "plan worker ready" in caplog.text
     assert "warm-up plan failed" not in caplog.text
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    density=st.sampled_from([0.0, 0.001, 0.05, 1.0]),
+    dtype=st.sampled_from(["int16", "int64", "int8"]),
+)
+def test_masks_and_owner_cells_pack_to_their_box_and_back(seed, density, dtype):
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(1, 60)), int(rng.integers(1, 60)))
+    mask = rng.random(shape) < density
+    assert np.array_equal(unpack_mask(pack_mask(mask)), mask)
+    owner = np.where(mask, rng.integers(0, 40, shape), -1).astype(dtype)
+    if dtype != "int8" and owner.size > 3:
+        owner.flat[2] = 300 if mask.flat[2] else -1  # a value int8 cannot hold
+    back = unpack_cells(pack_cells(owner, -1), -1)
+    assert back.dtype == owner.dtype
+    assert np.array_equal(back, owner)
+
+
+def test_a_plan_crosses_to_a_worker_and_back_unchanged():
+    request = warm_up_request()
+    roi = np.zeros(request.grid.shape, dtype=bool)
+    roi[40:80, 30:60] = True
+    owner = np.full(request.grid.shape, -1, dtype=np.int16)
+    owner[40:80, 60:90] = 1
+    request = replace(request, roi=None, owner=owner)
+    out = run_plan(request)
+    again = pickle.loads(pickle.dumps(replace(request, roi=roi, rrg=out.rrg)))
+    assert np.array_equal(again.roi, roi)
+    assert np.array_equal(again.owner, owner) and again.owner.dtype == owner.dtype
+    assert np.array_equal(again.rrg.traversable, out.rrg.traversable)
+    assert np.array_equal(again.rrg.nodes, out.rrg.nodes)
+    back = pickle.loads(pickle.dumps(out))
+    for part, other in zip(out.parts, back.parts, strict=True):
+        assert np.array_equal(part.roi, other.roi)
+        assert np.array_equal(part.first_region, other.first_region)
+        assert part.regions == other.regions
+    # The graph that crossed twice plans as the one that stayed.
+    follow = replace(request, plan_id=2, seed=5)
+    crossed = pickle.loads(pickle.dumps(out.rrg))
+    here = run_plan(replace(follow, rrg=out.rrg))
+    there = run_plan(replace(follow, rrg=crossed))
+    assert np.array_equal(here.rrg.nodes, there.rrg.nodes)
+    assert [p.regions for p in here.parts] == [p.regions for p in there.parts]
+
+
+def test_a_worker_keeps_the_graph_between_plans_and_a_new_one_grows_its_own():
+    first = warm_up_request()
+    requests = [replace(first, plan_id=i, seed=i) for i in (1, 2, 3)]
+    # In the node's process, with the graph carried along.
+    here, rrg = [], None
+    for request in requests:
+        out = run_plan(replace(request, rrg=rrg))
+        rrg = out.rrg
+        here.append([(p.regions, p.cost_m) for p in out.parts])
+    executor = make_executor()
+    try:
+        there, kept = [], None
+        for request in requests:
+            out = executor.submit(run_plan_keeping_graph, replace(request, rrg=kept)).result()
+            assert isinstance(out.rrg, KeptGraph)
+            kept = out.rrg
+            there.append([(p.regions, p.cost_m) for p in out.parts])
+        assert there == here
+        # A token the worker does not hold: it plans with a graph of its own, as on the
+        # first plan.
+        lost = executor.submit(
+            run_plan_keeping_graph, replace(requests[0], rrg=KeptGraph(12345))
+        ).result()
+        assert [(p.regions, p.cost_m) for p in lost.parts] == here[0]
+    finally:
+        executor.shutdown(wait=True)
+    # The node's own run_plan has no kept graph: a token means a fresh one.
+    alone = run_plan(replace(requests[0], rrg=KeptGraph(1)))
+    assert isinstance(alone.rrg, RRG)
+    assert [(p.regions, p.cost_m) for p in alone.parts] == here[0]
