@@ -40,8 +40,8 @@ import numpy as np
 from pydantic import Field
 
 from rgx.algo.grid import UNKNOWN, BoolArray, IntArray, OccupancyGrid, merge_grids, mostly_within
-from rgx.algo.kernels import within_distance
-from rgx.algo.partition import observable_unknown
+from rgx.algo.kernels import bounding_box, within_distance
+from rgx.algo.partition import Box, count_observable_unknown, observable_unknown
 from rgx.algo.region_graph import ExplorationStats
 from rgx.algo.rrg import RRG
 from rgx.algo.viewpoints import view_gain_m2
@@ -226,6 +226,8 @@ class ClientCore:
     _idle_since: float = 0.0
     failed_cells: BoolArray | None = None
     """Regions of this subtask's goals that failed: kept out of its later local plans."""
+    _roi_box: tuple[BoolArray, Box | None] | None = None
+    """The ROI the box was found for, and its box (masks are replaced, never changed)."""
     barren_xy: list[tuple[float, float]] = field(default_factory=list)
     """Goals reached that showed nothing of their region (see
     ``ClientSettings.skip_barren_goals``), for the rest of the run."""
@@ -676,7 +678,14 @@ class ClientCore:
             return 0.0
         if self.roi.shape != self.view.shape:
             return 0.0
-        cells = int(observable_unknown(self.view, self.roi, self.settings.sensor_range_m).sum())
+        if self._roi_box is None or self._roi_box[0] is not self.roi:
+            self._roi_box = (self.roi, bounding_box(self.roi))
+        # With every progress report: counted in a window around the ROI, whose box is
+        # found once per ROI (on a 4M-cell map the whole-map form cost 8 ms a report).
+        box = self._roi_box[1]
+        if box is None:
+            return 0.0
+        cells = count_observable_unknown(self.view, self.roi, self.settings.sensor_range_m, box)
         return self._ratio() * cells * self.view.cell_area_m2
 
     def _progress(self, now: float) -> Out:

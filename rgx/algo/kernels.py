@@ -594,8 +594,9 @@ def open_unknown_cells(unknown: BoolArray, free: BoolArray) -> BoolArray:
 
 
 @njit(**_JIT)  # type: ignore[untyped-decorator]
-def _reaches_free(unknown: BoolArray, free: BoolArray, seeds: IntArray, out: BoolArray) -> None:
-    rows, cols = unknown.shape
+def _reaches_free(data: npt.NDArray[np.int8], seeds: IntArray, out: BoolArray) -> None:
+    # Cell states as in rgx.algo.grid (which imports this module): -1 unknown, 0 free.
+    rows, cols = data.shape
     seen = np.zeros(rows * cols, dtype=np.int32)  # seed number + 1 of the walk that met it
     stack = np.empty(rows * cols, dtype=np.intp)
     step_r = (-1, 1, 0, 0)
@@ -618,11 +619,11 @@ def _reaches_free(unknown: BoolArray, free: BoolArray, seeds: IntArray, out: Boo
                 cc = c + step_c[k]
                 if rr < 0 or rr >= rows or cc < 0 or cc >= cols:
                     continue
-                if free[rr, cc]:
+                if data[rr, cc] == 0:
                     found = True
                     break
                 cell = rr * cols + cc
-                if not unknown[rr, cc]:
+                if data[rr, cc] != -1:
                     continue
                 if seen[cell] == 0:
                     seen[cell] = i + 1
@@ -637,20 +638,16 @@ def _reaches_free(unknown: BoolArray, free: BoolArray, seeds: IntArray, out: Boo
         out[i] = found
 
 
-def unknown_reaches_free(unknown: BoolArray, free: BoolArray, seeds_rc: IntArray) -> BoolArray:
-    """For each seed cell (k, 2) (row, col; an ``unknown`` cell), whether its component of
-    ``unknown`` cells (4-connected) has a cell with a ``free`` 4-neighbour: the answer of
-    :func:`open_unknown_cells` at the seed, from a walk that stops at the first such cell
-    (a component's cost, at most, not the map's)."""
+def unknown_reaches_free(data: npt.NDArray[np.int8], seeds_rc: IntArray) -> BoolArray:
+    """For each seed cell (k, 2) (row, col; an unknown cell of the grid cells ``data``),
+    whether its component of unknown cells (4-connected) has a cell with a free
+    4-neighbour: the answer of :func:`open_unknown_cells` at the seed, from a walk that
+    stops at the first such cell (a component's cost, at most, not the map's). The cells
+    are read as they are: no mask of the whole map is made."""
     seeds = np.ascontiguousarray(np.asarray(seeds_rc).reshape(-1, 2), dtype=np.intp)
     out = np.zeros(seeds.shape[0], dtype=bool)
     if seeds.shape[0]:
-        _reaches_free(
-            np.ascontiguousarray(unknown, dtype=np.bool_),
-            np.ascontiguousarray(free, dtype=np.bool_),
-            seeds,
-            out,
-        )
+        _reaches_free(np.ascontiguousarray(data, dtype=np.int8), seeds, out)
     return out
 
 

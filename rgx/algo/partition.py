@@ -22,28 +22,54 @@ from rgx.algo.kernels import (
 NO_REGION = -1
 
 
-def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray:
+Box = tuple[int, int, int, int]
+"""Rows ``r0..r1 - 1`` and columns ``c0..c1 - 1`` (see :func:`rgx.algo.kernels.bounding_box`)."""
+Windowed = tuple[tuple[slice, slice], BoolArray] | None
+"""A mask as a window of the map and the mask's cells there (None: no cell)."""
+
+
+def open_unknown(
+    grid: OccupancyGrid, roi: BoolArray | None = None, roi_box: Box | None = None
+) -> BoolArray:
     """Unknown cells inside ``roi`` that a robot could still uncover: those 4-connected,
     through unknown cells (anywhere in the map), to an unknown cell beside a free cell.
 
     Unknown pockets sealed by obstacles (the inside of a wall or a block, a closed room)
-    are nobody's work and belong to no region.
+    are nobody's work and belong to no region. ``roi_box``, a box that holds every cell of
+    ``roi``, spares finding the ROI's box (the answer is the same).
     """
     if roi is None:
         return open_unknown_cells(grid.unknown, grid.free)
-    unknown = grid.unknown
-    box = bounding_box(unknown & roi)
+    return _full(grid.shape, _open_window(grid, roi, roi_box))
+
+
+def _full(shape: tuple[int, int], found: Windowed) -> BoolArray:
+    out = np.zeros(shape, dtype=bool)
+    if found is not None:
+        out[found[0]] = found[1]
+    return out
+
+
+def _open_window(grid: OccupancyGrid, roi: BoolArray, roi_box: Box | None) -> Windowed:
+    """:func:`open_unknown` inside ``roi``, in a window around it."""
+    box = bounding_box(roi) if roi_box is None else roi_box
     if box is None:
-        return np.zeros(grid.shape, dtype=bool)
+        return None
     # A client's ROI is a small part of a large map: decide in a window around it, and
     # look beyond it only where the window cannot tell. In the window, a component with
     # an unknown cell beside a free cell is open (it is part of an open component of the
     # map); one without is closed unless it reaches the window's edge inside the map,
     # beyond which it may go on to free space. Such a component is followed through the
     # map's unknown cells from one of its cells, up to the first cell beside a free one.
-    window = _window(grid.shape, box, 1)
-    unknown_w, roi_w = unknown[window], roi[window]
-    open_w = open_unknown_cells(unknown_w, grid.free[window])
+    around = _window(grid.shape, box, 0)
+    inner = bounding_box((grid.data[around] == UNKNOWN) & roi[around])
+    if inner is None:
+        return None
+    r, c = around[0].start, around[1].start
+    window = _window(grid.shape, (inner[0] + r, inner[1] + r, inner[2] + c, inner[3] + c), 1)
+    cells = grid.data[window]
+    unknown_w, roi_w = cells == UNKNOWN, roi[window]
+    open_w = open_unknown_cells(unknown_w, cells == FREE)
     doubtful = unknown_w & ~open_w
     if doubtful[roi_w].any():
         labels, _ = ndimage.label(doubtful)  # 4-connected, as open_unknown_cells
@@ -55,12 +81,10 @@ def open_unknown(grid: OccupancyGrid, roi: BoolArray | None = None) -> BoolArray
         if leaves.any():
             beyond = beyond[leaves]
             seeds = edge[first[leaves]] + (window[0].start, window[1].start)
-            opened = beyond[unknown_reaches_free(unknown, grid.free, seeds)]
+            opened = beyond[unknown_reaches_free(grid.data, seeds)]
             if opened.size:
                 open_w |= np.isin(labels, opened)
-    out = np.zeros(grid.shape, dtype=bool)
-    out[window] = open_w & roi_w
-    return out
+    return window, open_w & roi_w
 
 
 def _window(
@@ -93,15 +117,44 @@ def _inner_edge_cells(window: tuple[slice, slice], shape: tuple[int, int]) -> In
     return np.concatenate(edges)
 
 
-def observable_unknown(grid: OccupancyGrid, roi: BoolArray | None, range_m: float) -> BoolArray:
+def observable_unknown(
+    grid: OccupancyGrid, roi: BoolArray | None, range_m: float, roi_box: Box | None = None
+) -> BoolArray:
     """The open unknown cells inside ``roi`` within ``range_m`` of a frontier cell (a free
     cell beside unknown, anywhere in the map): the unknown a robot at the frontiers can
     uncover now, which is what a region's workload counts (see
-    :mod:`rgx.algo.region_graph`)."""
-    target = open_unknown(grid, roi)
-    box = bounding_box(target)
-    if box is None:
-        return target
+    :mod:`rgx.algo.region_graph`). ``roi_box`` as for :func:`open_unknown`."""
+    return _full(grid.shape, _observable_window(grid, roi, range_m, roi_box))
+
+
+def count_observable_unknown(
+    grid: OccupancyGrid, roi: BoolArray | None, range_m: float, roi_box: Box | None = None
+) -> int:
+    """The number of cells of :func:`observable_unknown`, counted in its window (a client
+    asks for its ROI's with every progress report)."""
+    found = _observable_window(grid, roi, range_m, roi_box)
+    return 0 if found is None else int(np.count_nonzero(found[1]))
+
+
+def _observable_window(
+    grid: OccupancyGrid, roi: BoolArray | None, range_m: float, roi_box: Box | None
+) -> Windowed:
+    if roi is None:
+        target = open_unknown_cells(grid.unknown, grid.free)
+        box = bounding_box(target)
+        if box is None:
+            return None
+        target_at = (slice(0, grid.shape[0]), slice(0, grid.shape[1]))
+    else:
+        found = _open_window(grid, roi, roi_box)
+        if found is None:
+            return None
+        target_at, target = found
+        inner = bounding_box(target)
+        if inner is None:
+            return None
+        r, c = target_at[0].start, target_at[1].start
+        box = (inner[0] + r, inner[1] + r, inner[2] + c, inner[3] + c)
     # Only frontier cells within range of a target cell matter, and they lie in the
     # target's bounding box grown by the range: the distances are taken in that window
     # (the same cells, the same answer; a small ROI costs a small window).
@@ -110,12 +163,29 @@ def observable_unknown(grid: OccupancyGrid, roi: BoolArray | None, range_m: floa
     # The frontier cells of the window, from the window and a cell more on each side.
     outer = _window(grid.shape, box, pad + 1)
     cells = grid.data[outer]
-    inner = tuple(
+    inner_at = tuple(
         slice(w.start - o.start, w.stop - o.start) for w, o in zip(window, outer, strict=True)
     )
-    frontier = frontier_mask(cells == FREE, cells == UNKNOWN)[inner]
-    out = np.zeros_like(target)
-    out[window] = target[window] & near_mask(frontier, range_m, grid.resolution)
+    frontier = frontier_mask(cells == FREE, cells == UNKNOWN)[inner_at]
+    target_w = _in_window((target_at, target), window)
+    return window, target_w & near_mask(frontier, range_m, grid.resolution)
+
+
+def _in_window(found: Windowed, window: tuple[slice, slice]) -> BoolArray:
+    """The cells of the windowed mask ``found`` that lie in ``window``, as its mask."""
+    out = np.zeros((window[0].stop - window[0].start, window[1].stop - window[1].start), bool)
+    if found is None:
+        return out
+    at, mask = found
+    lo = [max(w.start, t.start) for w, t in zip(window, at, strict=True)]
+    hi = [min(w.stop, t.stop) for w, t in zip(window, at, strict=True)]
+    if lo[0] < hi[0] and lo[1] < hi[1]:
+        out[
+            lo[0] - window[0].start : hi[0] - window[0].start,
+            lo[1] - window[1].start : hi[1] - window[1].start,
+        ] = mask[
+            lo[0] - at[0].start : hi[0] - at[0].start, lo[1] - at[1].start : hi[1] - at[1].start
+        ]
     return out
 
 
@@ -149,13 +219,18 @@ def partition_with_depth(
     cells = np.concatenate([f.cells for f in frontiers])
     if cells.shape[0] == 0:
         return labels, depth
-    target = open_unknown(grid, roi)
+    found: Windowed
+    if roi is None:
+        found = ((slice(0, grid.shape[0]), slice(0, grid.shape[1])), open_unknown(grid))
+    else:
+        found = _open_window(grid, roi, None)
     r0, r1 = int(cells[:, 0].min()), int(cells[:, 0].max()) + 1
     c0, c1 = int(cells[:, 1].min()), int(cells[:, 1].max()) + 1
-    box = bounding_box(target)
-    if box is not None:
-        r0, r1 = min(r0, box[0]), max(r1, box[1])
-        c0, c1 = min(c0, box[2]), max(c1, box[3])
+    box = None if found is None else bounding_box(found[1])
+    if box is not None and found is not None:
+        at = found[0]
+        r0, r1 = min(r0, box[0] + at[0].start), max(r1, box[1] + at[0].start)
+        c0, c1 = min(c0, box[2] + at[1].start), max(c1, box[3] + at[1].start)
     window = (slice(r0, r1), slice(c0, c1))
     owner = np.full((r1 - r0, c1 - c0), NO_REGION, dtype=np.int32)
     for i, f in enumerate(frontiers):
@@ -166,6 +241,11 @@ def partition_with_depth(
     # The label of each cell's nearest frontier cell, and the distance to it by the same
     # float operations as distance_transform_edt's (the offsets, squared and summed).
     label_nearest(
-        (near_r, near_c), target[window], owner, grid.resolution, labels[window], depth[window]
+        (near_r, near_c),
+        _in_window(found, window),
+        owner,
+        grid.resolution,
+        labels[window],
+        depth[window],
     )
     return labels, depth

@@ -190,10 +190,11 @@ def test_unknown_reaches_free_answers_as_open_unknown_cells_at_each_seed() -> No
         cells = np.argwhere(unknown)
         seeds = cells[rng.integers(0, cells.shape[0], 25)]
         want = open_unknown_cells(unknown, free)[seeds[:, 0], seeds[:, 1]]
-        assert np.array_equal(unknown_reaches_free(unknown, free, seeds), want)
+        data = np.where(unknown, -1, np.where(free, 0, 100)).astype(np.int8)
+        assert np.array_equal(unknown_reaches_free(data, seeds), want)
         answers |= set(want.tolist())
     assert answers == {False, True}, "both open and closed components were asked about"
-    assert unknown_reaches_free(unknown, free, np.zeros((0, 2), dtype=np.intp)).shape == (0,)
+    assert unknown_reaches_free(data, np.zeros((0, 2), dtype=np.intp)).shape == (0,)
 
 
 def test_connected_to_matches_labelling() -> None:

@@ -176,8 +176,8 @@ def test_an_roi_decides_in_its_window_as_the_whole_map_would(seed, unknown_share
     answer is the whole map's, also when components leave the window or the map."""
     from scipy import ndimage
 
-    from rgx.algo.kernels import near_mask, open_unknown_cells
-    from rgx.algo.partition import observable_unknown, open_unknown
+    from rgx.algo.kernels import bounding_box, near_mask, open_unknown_cells
+    from rgx.algo.partition import count_observable_unknown, observable_unknown, open_unknown
 
     rng = np.random.default_rng(seed)
     shape = (int(rng.integers(8, 60)), int(rng.integers(8, 60)))
@@ -201,12 +201,22 @@ def test_an_roi_decides_in_its_window_as_the_whole_map_would(seed, unknown_share
         roi[:] = True
     whole = open_unknown_cells(grid.unknown, grid.free)
     assert np.array_equal(open_unknown(grid, roi), whole & roi)
+    # A box given for the ROI (its own, or any larger one) changes nothing.
+    box = bounding_box(roi)
+    wider = None if box is None else (0, box[1], max(0, box[2] - 3), shape[1])
+    for roi_box in (box, wider):
+        if roi_box is not None:
+            assert np.array_equal(open_unknown(grid, roi, roi_box), whole & roi)
     frontier = detect_frontier_cells(grid)
     for range_m in (0.3, 1.0):
         want = whole & roi & near_mask(frontier, range_m, grid.resolution)
         assert np.array_equal(observable_unknown(grid, roi, range_m), want)
+        assert count_observable_unknown(grid, roi, range_m) == int(want.sum())
+        if wider is not None:
+            assert count_observable_unknown(grid, roi, range_m, wider) == int(want.sum())
         want_all = whole & near_mask(frontier, range_m, grid.resolution)
         assert np.array_equal(observable_unknown(grid, None, range_m), want_all)
+        assert count_observable_unknown(grid, None, range_m) == int(want_all.sum())
 
 
 def test_a_component_that_leaves_the_window_is_followed_to_free_space_or_its_end():
