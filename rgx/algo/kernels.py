@@ -1136,3 +1136,121 @@ def unknown_in_view(
             pts, np.ascontiguousarray(data), float(range_cells), int(n_beams), inside, masked, out
         )
     return out
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _heap_push(keys: FloatArray, items: IntArray, size: int, key: float, item: int) -> int:
+    i = size
+    keys[i] = key
+    items[i] = item
+    while i > 0:
+        parent = (i - 1) // 2
+        if keys[parent] <= keys[i]:
+            break
+        keys[parent], keys[i] = keys[i], keys[parent]
+        items[parent], items[i] = items[i], items[parent]
+        i = parent
+    return size + 1
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _heap_pop(keys: FloatArray, items: IntArray, size: int) -> int:
+    """Remove the root (read it before the call); returns the new size."""
+    size -= 1
+    keys[0] = keys[size]
+    items[0] = items[size]
+    i = 0
+    while True:
+        low = i
+        left, right = 2 * i + 1, 2 * i + 2
+        if left < size and keys[left] < keys[low]:
+            low = left
+        if right < size and keys[right] < keys[low]:
+            low = right
+        if low == i:
+            break
+        keys[low], keys[i] = keys[i], keys[low]
+        items[low], items[i] = items[i], items[low]
+        i = low
+    return size
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _dijkstra_until_targets(
+    indptr: IntArray,
+    indices: IntArray,
+    weights: FloatArray,
+    sources: IntArray,
+    target_slot: IntArray,
+    n_targets: int,
+    out: FloatArray,
+    pred: npt.NDArray[np.int32],
+) -> None:
+    n = indptr.shape[0] - 1
+    dist = np.empty(n, dtype=np.float64)
+    done = np.zeros(n, dtype=np.bool_)
+    keys = np.empty(indices.shape[0] + 1, dtype=np.float64)
+    items = np.empty(indices.shape[0] + 1, dtype=np.intp)
+    for s in range(sources.shape[0]):
+        dist[:] = np.inf
+        done[:] = False
+        src = sources[s]
+        dist[src] = 0.0
+        size = _heap_push(keys, items, 0, 0.0, src)
+        left = n_targets
+        while size > 0 and left > 0:
+            d = keys[0]
+            u = items[0]
+            size = _heap_pop(keys, items, size)
+            if done[u]:
+                continue
+            done[u] = True
+            if target_slot[u] >= 0:
+                out[s, target_slot[u]] = d
+                left -= 1
+            for a in range(indptr[u], indptr[u + 1]):
+                v = indices[a]
+                if done[v]:
+                    continue
+                nd = d + weights[a]
+                if nd < dist[v]:
+                    dist[v] = nd
+                    pred[s, v] = u
+                    size = _heap_push(keys, items, size, nd, v)
+
+
+def shortest_paths_to_targets(
+    indptr: IntArray, indices: IntArray, weights: FloatArray, sources: IntArray, targets: IntArray
+) -> tuple[FloatArray, npt.NDArray[np.int32]]:
+    """Dijkstra from each of ``sources`` over a CSR graph (arc weights > 0), stopped when
+    every one of ``targets`` is settled: the (sources, targets) distances (inf for a
+    target not reached) and each source's predecessor row (-9999 where none).
+
+    The distances are :func:`scipy.sparse.csgraph.dijkstra`'s, by the same float
+    operations (a settled node's distance is the least ``dist[u] + w`` over its settled
+    in-neighbours, whatever the order among ties), and so is the predecessor on the
+    shortest path to every settled node, but for exact ties between two paths. A search
+    whose targets lie near its source, as a client's ROI does, settles the nodes around
+    them and not the whole graph.
+    """
+    n = indptr.shape[0] - 1
+    src = np.ascontiguousarray(sources, dtype=np.intp)
+    tgt = np.asarray(targets, dtype=np.intp)
+    if np.unique(tgt).shape[0] != tgt.shape[0]:
+        raise ValueError("targets must be distinct")
+    slot = np.full(n, -1, dtype=np.intp)
+    slot[tgt] = np.arange(tgt.shape[0])
+    out = np.full((src.shape[0], tgt.shape[0]), np.inf)
+    pred = np.full((src.shape[0], n), -9999, dtype=np.int32)
+    if src.shape[0] and n:
+        _dijkstra_until_targets(
+            np.ascontiguousarray(indptr, dtype=np.intp),
+            np.ascontiguousarray(indices, dtype=np.intp),
+            np.ascontiguousarray(weights, dtype=np.float64),
+            src,
+            slot,
+            int(tgt.shape[0]),
+            out,
+            pred,
+        )
+    return out, pred

@@ -9,12 +9,11 @@ from typing import TypedDict, Unpack
 
 import numpy as np
 import numpy.typing as npt
-from scipy.sparse.csgraph import dijkstra
 
 from rgx.algo.frontiers import Frontier, cluster_frontiers, detect_frontier_cells
 from rgx.algo.geodesic import free_path
 from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
-from rgx.algo.kernels import bounding_box
+from rgx.algo.kernels import bounding_box, shortest_paths_to_targets
 from rgx.algo.partition import partition_with_depth
 from rgx.algo.region_graph import (
     ExplorationStats,
@@ -131,8 +130,9 @@ class PlanBasis:
     rrg: RRG
     rrg_update: RRGUpdate
     timings_s: dict[str, float]
-    predecessors: IntArray
-    """Dijkstra predecessor rows, one per source (robots first, then viewpoints)."""
+    predecessors: npt.NDArray[np.int32]
+    """Dijkstra predecessor rows, one per source (robots first, then viewpoints), valid
+    on the shortest paths to the viewpoints."""
     sources: IntArray
     """Node index of each source (robot v: ``sources[v]``; viewpoint l: ``sources[k + l]``)."""
     node_xy: FloatArray
@@ -437,7 +437,7 @@ def _select(
 
 def _distances(
     graph_rrg: RRG, grid: OccupancyGrid, robots: FloatArray, vps: Sequence[Viewpoint]
-) -> tuple[BoolArray, FloatArray, FloatArray, IntArray, IntArray]:
+) -> tuple[BoolArray, FloatArray, FloatArray, npt.NDArray[np.int32], IntArray]:
     """Graph distances from each robot to each viewpoint and between viewpoints, with the
     robots that could be attached to the graph, the Dijkstra predecessors and sources."""
     k, m = robots.shape[0], len(vps)
@@ -451,9 +451,13 @@ def _distances(
     # Robots only leave their position: no shortest path runs through another robot.
     adjacency = graph_rrg.adjacency(extra, outgoing_only=[True] * k + [False] * m)
     sources = graph_rrg.n_nodes + np.arange(k + m)
-    dist, pred = dijkstra(adjacency, directed=True, indices=sources, return_predecessors=True)
-    between = dist[:, sources]
-    robot_distance = between[:k, k:]
+    # Only the distances to viewpoints are used, and the paths to them: each search stops
+    # when every viewpoint is settled (a client's, near its robot, after a small part of
+    # the graph). No path leads to a robot (its links only leave it).
+    to_viewpoints, pred = shortest_paths_to_targets(
+        adjacency.indptr, adjacency.indices, adjacency.data, sources, sources[k:]
+    )
+    robot_distance = to_viewpoints[:k]
     # Shortest paths never pass through a robot's position (so none runs through another
     # robot), but a robot may drive back through where it stands: a robot that joins two
     # parts of the graph otherwise leaves viewpoints on either side "unreachable" from
@@ -461,7 +465,7 @@ def _distances(
     via_robot = (robot_distance[:, :, None] + robot_distance[:, None, :]).min(
         axis=0, initial=np.inf
     )
-    vp_distance = np.minimum(between[k:, k:], via_robot)
+    vp_distance = np.minimum(to_viewpoints[k:], via_robot)
     return attached, robot_distance, vp_distance, pred, sources
 
 
@@ -580,7 +584,7 @@ def plan(
     return assemble_plan(basis, problem, routes, timings)
 
 
-def _walk(pred: IntArray, source: int, target: int, coords: FloatArray) -> FloatArray:
+def _walk(pred: npt.NDArray[np.int32], source: int, target: int, coords: FloatArray) -> FloatArray:
     """The shortest path source -> target from a predecessor row, as world points."""
     chain = [target]
     while chain[-1] != source:

@@ -325,3 +325,44 @@ def test_a_bucket_grid_breaks_ties_in_distance_by_index() -> None:
         d, i = BucketGrid(points, cell).query(np.zeros((1, 2)), 6)
         assert i.tolist() == [[0, 1, 2, 3, 5, 4]]
         assert d[0, :5].tolist() == [1.0] * 5
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), tie_weights=st.booleans())
+def test_shortest_paths_to_targets_answer_as_scipys_dijkstra(seed, tie_weights):
+    from scipy import sparse
+    from scipy.sparse.csgraph import dijkstra
+
+    from rgx.algo.kernels import shortest_paths_to_targets
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 120))
+    arcs = int(rng.integers(0, 4 * n))
+    src, dst = rng.integers(0, n, arcs), rng.integers(0, n, arcs)
+    # Equal weights make equally short paths, where the predecessor may differ.
+    w = rng.integers(1, 4, arcs).astype(float) if tie_weights else rng.uniform(0.01, 5, arcs)
+    graph = sparse.coo_matrix((w, (src, dst)), shape=(n, n)).tocsr()
+    sources = rng.choice(n, size=int(rng.integers(1, min(n, 8) + 1)), replace=False)
+    targets = rng.choice(n, size=int(rng.integers(0, n + 1)), replace=False)
+    got, pred = shortest_paths_to_targets(
+        graph.indptr, graph.indices, graph.data, sources, targets
+    )
+    dist, want_pred = dijkstra(graph, directed=True, indices=sources, return_predecessors=True)
+    assert np.array_equal(got, dist[:, targets])
+    for i, s in enumerate(sources):
+        for t in targets[np.isfinite(got[i])]:
+            # The predecessors lead from the target back to the source along a path of
+            # the target's distance (the same path as scipy's, but for ties).
+            path, node = [int(t)], int(t)
+            while node != s:
+                node = int(pred[i, node])
+                assert node >= 0
+                path.append(node)
+            length = 0.0
+            for a, b in zip(path[::-1][:-1], path[::-1][1:], strict=True):
+                length += graph[a, b]
+            assert length == got[i, list(targets).index(t)]
+            if not tie_weights:
+                assert pred[i, t] == want_pred[i, t]
+    with pytest.raises(ValueError, match="distinct"):
+        shortest_paths_to_targets(graph.indptr, graph.indices, graph.data, sources, [0, 0])
