@@ -3,11 +3,12 @@
 The RRG needs, at every update, four masks of the whole grid: the traversable cells
 (known free and at least the robot radius from every occupied cell), the cells that
 stopped being traversable, the traversable cells connected to a node, and the cells no
-node covers. Computed afresh they cost four passes over the grid, whatever changed: on a
-200 x 200 m map (4M cells) about 60-80 ms of a 16-robot client's 170 ms plan, while a
-step of the team changes a few thousand cells. :class:`TraversableSpace` keeps them
-between updates and redoes only the tiles (square blocks of :data:`TILE` cells) that a
-change can reach. Every mask it returns is the one the whole-grid computation gives:
+node covers. Computed afresh they cost four passes over the grid, whatever changed: on
+the half-explored 200 x 200 m warehouse (4M cells), half of a 16-robot client's RRG
+update (about 60 of 120 ms), while a step of the team changes a few thousand cells.
+:class:`TraversableSpace` keeps them between updates and redoes only the tiles (square
+blocks of :data:`TILE` cells) that a change can reach. Every mask it returns is the one
+the whole-grid computation gives:
 
 * traversable: :func:`traversable_mask`, redone in each changed tile widened by the
   clearance disc, from the occupied boundary cells around it;
