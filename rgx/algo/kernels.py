@@ -1254,3 +1254,65 @@ def shortest_paths_to_targets(
             pred,
         )
     return out, pred
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _cells_near(
+    cells: IntArray,
+    others: IntArray,
+    start: IntArray,
+    block: int,
+    r_lo: int,
+    c_lo: int,
+    block_rows: int,
+    block_cols: int,
+    reach: int,
+    out: BoolArray,
+) -> None:
+    for i in range(cells.shape[0]):
+        r, c = cells[i, 0], cells[i, 1]
+        br, bc = (r - r_lo) // block, (c - c_lo) // block
+        hit = False
+        for rr in range(max(0, br - 1), min(block_rows, br + 2)):
+            for cc in range(max(0, bc - 1), min(block_cols, bc + 2)):
+                k = rr * block_cols + cc
+                for j in range(start[k], start[k + 1]):
+                    if abs(others[j, 0] - r) <= reach and abs(others[j, 1] - c) <= reach:
+                        hit = True
+                        break
+                if hit:
+                    break
+            if hit:
+                break
+        out[i] = hit
+
+
+def cells_near(cells_rc: IntArray, others_rc: IntArray, reach: int) -> BoolArray:
+    """For each cell (n, 2), whether one of ``others_rc`` (m, 2) lies within ``reach``
+    cells of it in both rows and columns. The others are sorted into blocks of ``reach``
+    cells, and each cell looks at the blocks around its own: O(n + m), not O(n m)."""
+    cells = np.ascontiguousarray(np.asarray(cells_rc).reshape(-1, 2), dtype=np.intp)
+    others = np.asarray(others_rc, dtype=np.intp).reshape(-1, 2)
+    out = np.zeros(cells.shape[0], dtype=bool)
+    if cells.shape[0] == 0 or others.shape[0] == 0:
+        return out
+    block = max(1, int(reach))
+    r_lo, c_lo = int(others[:, 0].min()), int(others[:, 1].min())
+    block_rows = (int(others[:, 0].max()) - r_lo) // block + 1
+    block_cols = (int(others[:, 1].max()) - c_lo) // block + 1
+    key = ((others[:, 0] - r_lo) // block) * block_cols + (others[:, 1] - c_lo) // block
+    order = np.argsort(key, kind="stable")
+    start = np.searchsorted(key[order], np.arange(block_rows * block_cols + 1)).astype(np.intp)
+    _cells_near(
+        cells,
+        np.ascontiguousarray(others[order]),
+        start,
+        block,
+        r_lo,
+        c_lo,
+        block_rows,
+        block_cols,
+        int(reach),
+        out,
+    )
+    return out

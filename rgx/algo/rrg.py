@@ -26,6 +26,7 @@ from rgx.algo.grid import BoolArray, FloatArray, IntArray, OccupancyGrid
 from rgx.algo.kernels import (
     BucketGrid,
     boxes_touch_cells,
+    cells_near,
     drop_later_of_pairs,
     pool_discard,
     pool_nth,
@@ -267,10 +268,16 @@ class RRG:
         remap[keep] = np.arange(int(keep.sum()))
         e = remap[self.edges]
         ok: BoolArray = np.asarray((e >= 0).all(axis=1))
-        a_rc = grid.world_to_continuous(self.nodes[self.edges[ok, 0]])
-        b_rc = grid.world_to_continuous(self.nodes[self.edges[ok, 1]])
+        # A lost cell in an edge's box (widened by a cell) lies within the edge's length
+        # and two cells of both its ends' cells: only edges between nodes that near a
+        # lost cell need their boxes looked at (a few hundred of a large map's 70,000).
+        reach = math.ceil(self.params.connect_radius_m / grid.resolution) + 3
+        near = cells_near(rc, lost, reach)
+        maybe = np.flatnonzero(ok & near[self.edges[:, 0]] & near[self.edges[:, 1]])
+        a_rc = grid.world_to_continuous(self.nodes[self.edges[maybe, 0]])
+        b_rc = grid.world_to_continuous(self.nodes[self.edges[maybe, 1]])
         near_lost = boxes_touch_cells(a_rc, b_rc, lost, grid.shape)
-        check = np.flatnonzero(ok)[near_lost]
+        check = maybe[near_lost]
         ok[check] = segments_clear(a_rc[near_lost], b_rc[near_lost], trav)
         n_pruned = int((~keep).sum())
         assert self._space is not None

@@ -344,9 +344,7 @@ def test_shortest_paths_to_targets_answer_as_scipys_dijkstra(seed, tie_weights):
     graph = sparse.coo_matrix((w, (src, dst)), shape=(n, n)).tocsr()
     sources = rng.choice(n, size=int(rng.integers(1, min(n, 8) + 1)), replace=False)
     targets = rng.choice(n, size=int(rng.integers(0, n + 1)), replace=False)
-    got, pred = shortest_paths_to_targets(
-        graph.indptr, graph.indices, graph.data, sources, targets
-    )
+    got, pred = shortest_paths_to_targets(graph.indptr, graph.indices, graph.data, sources, targets)
     dist, want_pred = dijkstra(graph, directed=True, indices=sources, return_predecessors=True)
     assert np.array_equal(got, dist[:, targets])
     for i, s in enumerate(sources):
@@ -366,3 +364,19 @@ def test_shortest_paths_to_targets_answer_as_scipys_dijkstra(seed, tie_weights):
                 assert pred[i, t] == want_pred[i, t]
     with pytest.raises(ValueError, match="distinct"):
         shortest_paths_to_targets(graph.indptr, graph.indices, graph.data, sources, [0, 0])
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), reach=st.integers(0, 12))
+def test_cells_near_finds_every_other_cell_within_reach(seed, reach):
+    from rgx.algo.kernels import cells_near
+
+    rng = np.random.default_rng(seed)
+    cells = rng.integers(-5, 60, (int(rng.integers(0, 40)), 2))
+    others = rng.integers(0, 50, (int(rng.integers(0, 30)), 2))
+    want = np.zeros(cells.shape[0], dtype=bool)
+    for i, (r, c) in enumerate(cells):
+        want[i] = bool(
+            ((np.abs(others[:, 0] - r) <= reach) & (np.abs(others[:, 1] - c) <= reach)).any()
+        )
+    assert np.array_equal(cells_near(cells, others, reach), want)

@@ -151,3 +151,30 @@ def test_a_graph_grown_with_kept_masks_equals_one_rebuilt_every_update(seed):
     assert np.array_equal(kept.nodes, rebuilt.nodes)
     assert np.array_equal(kept.edges, rebuilt.edges)
     assert np.array_equal(kept.traversable, rebuilt.traversable)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_the_prune_keeps_exactly_the_old_edges_still_clear(seed):
+    from rgx.algo.rrg import segments_free
+
+    rng = np.random.default_rng(seed)
+    data = random_grid(rng, (60, 80))
+    rrg = RRG(RRGParams(batch=32, max_rounds=40))
+    grid = OccupancyGrid(data, RES)
+    rrg.update(grid, np.array([[1.0, 1.0], [5.0, 3.0], [7.0, 5.0]]), np.random.default_rng(1))
+    nodes, edges = rrg.nodes.copy(), rrg.edges.copy()
+    after = OccupancyGrid(change(rng, data), RES)
+    assert rrg._space is not None
+    trav, lost = rrg._space.update(after)
+    if not (rrg.n_nodes and lost.shape[0]):
+        return
+    rrg._prune(after, trav, lost)
+    rc = after.world_to_cell(nodes)
+    kept = trav[rc[:, 0], rc[:, 1]]
+    both = kept[edges[:, 0]] & kept[edges[:, 1]]
+    clear = np.zeros(edges.shape[0], dtype=bool)
+    clear[both] = segments_free(after, trav, nodes[edges[both, 0]], nodes[edges[both, 1]])
+    remap = np.cumsum(kept) - 1
+    assert np.array_equal(rrg.edges, remap[edges[clear]])
+    assert np.array_equal(rrg.nodes, nodes[kept])
