@@ -42,8 +42,8 @@ def pack_mask(mask: BoolArray) -> PackedMask:
     """A mask as its shape, the bounding box of its cells and their bits there.
 
     Plans cross a process boundary twice. The masks of a large map's plan are mostly
-    empty: a 16-robot center outcome on the 4M-cell warehouse held 32 of them, 128 MB
-    pickled, where their boxes' bits take a few hundred kB."""
+    empty: a 16-robot center outcome on the half-explored 4M-cell warehouse held 32 of
+    them, 128 MB pickled, where their boxes' bits took 1.7 MB."""
     box = bounding_box(mask)
     if box is None:
         return (mask.shape[0], mask.shape[1]), None, b""
