@@ -54,7 +54,9 @@ FUZZ = settings(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
 SLOW_DECODE_S = 2.0
-"""A decode taking longer than this counts as a hang (generous: the machine may be busy)."""
+"""A decode whose thread used more CPU time than this counts as a hang. CPU time, not wall
+time: a decode that waited for a busy machine's cores did not work longer (a wall-clock
+bound failed once under load, 2.3 s for a decode of a few milliseconds' work)."""
 
 _GRID = OccupancyGrid(
     np.array([[100, 100, 100, 100], [100, 0, 0, -1], [100, 0, -1, -1]], dtype=np.int8),
@@ -112,8 +114,9 @@ def pack(value: Any) -> bytes:
 
 def decode_checked(payload: bytes, kind: type[Message]) -> Message | None:
     """decode(): a valid message of ``kind`` (its encoding decodes to the same bytes), or
-    None for a ProtocolError. Any other exception, or a slow decode, fails the test."""
-    t0 = time.perf_counter()
+    None for a ProtocolError. Any other exception, or a decode of pathological cost, fails
+    the test."""
+    t0 = time.thread_time()
     refused_as: str | None = None
     try:
         msg = decode(payload, kind)
@@ -121,8 +124,8 @@ def decode_checked(payload: bytes, kind: type[Message]) -> Message | None:
         refused_as = exc.kind
         msg = None
     assert refused_as in (None, kind.TYPE)
-    took = time.perf_counter() - t0
-    assert took < SLOW_DECODE_S, f"decode as {kind.TYPE} took {took:.1f} s"
+    took = time.thread_time() - t0
+    assert took < SLOW_DECODE_S, f"decode as {kind.TYPE} took {took:.1f} s of CPU"
     if msg is not None:
         assert type(msg) is kind
         wire = encode(msg)
@@ -507,10 +510,10 @@ def _container_bomb(kind: str) -> bytes:
 def test_container_bombs_are_refused_quickly_and_in_bounded_memory(bomb: str) -> None:
     payload = _container_bomb(bomb)
     assert len(payload) <= MAX_PAYLOAD_BYTES
-    t0 = time.perf_counter()
+    t0 = time.thread_time()  # CPU time, as SLOW_DECODE_S
     for kind in (MapUpdate, Subtask, Pose):
         _bounded(_refused(payload, kind), max_mb=64)
-    assert time.perf_counter() - t0 < 3.0
+    assert time.thread_time() - t0 < 3.0
 
 
 def test_a_large_real_grid_still_decodes() -> None:
