@@ -131,8 +131,8 @@ class PlanBasis:
     rrg_update: RRGUpdate
     timings_s: dict[str, float]
     predecessors: npt.NDArray[np.int32]
-    """Dijkstra predecessor rows, one per source (robots first, then viewpoints), valid
-    on the shortest paths to the viewpoints."""
+    """Dijkstra predecessor rows, one per robot (the first ``n_robots`` of ``sources``),
+    valid on the shortest paths to the viewpoints."""
     sources: IntArray
     """Node index of each source (robot v: ``sources[v]``; viewpoint l: ``sources[k + l]``)."""
     node_xy: FloatArray
@@ -439,7 +439,8 @@ def _distances(
     graph_rrg: RRG, grid: OccupancyGrid, robots: FloatArray, vps: Sequence[Viewpoint]
 ) -> tuple[BoolArray, FloatArray, FloatArray, npt.NDArray[np.int32], IntArray]:
     """Graph distances from each robot to each viewpoint and between viewpoints, with the
-    robots that could be attached to the graph, the Dijkstra predecessors and sources."""
+    robots that could be attached to the graph, the robots' Dijkstra predecessors and the
+    sources (robots, then viewpoints)."""
     k, m = robots.shape[0], len(vps)
     robot_links = graph_rrg.connections(robots, grid.free)
     for v, (nodes, _) in enumerate(robot_links):
@@ -454,8 +455,17 @@ def _distances(
     # Only the distances to viewpoints are used, and the paths to them: each search stops
     # when every viewpoint is settled (a client's, near its robot, after a small part of
     # the graph). No path leads to a robot (its links only leave it).
+    # The search runs on the nodes renumbered by place (see shortest_paths_to_targets).
+    vp_xy = np.stack([v.xy for v in vps]) if vps else np.zeros((0, 2))
+    node_xy = np.vstack([graph_rrg.nodes, robots, vp_xy])
     to_viewpoints, pred = shortest_paths_to_targets(
-        adjacency.indptr, adjacency.indices, adjacency.data, sources, sources[k:]
+        adjacency.indptr,
+        adjacency.indices,
+        adjacency.data,
+        sources,
+        sources[k:],
+        paths_from=k,
+        cells_rc=np.maximum(grid.world_to_cell(node_xy), 0),
     )
     robot_distance = to_viewpoints[:k]
     # Shortest paths never pass through a robot's position (so none runs through another

@@ -327,6 +327,23 @@ def test_a_bucket_grid_breaks_ties_in_distance_by_index() -> None:
         assert d[0, :5].tolist() == [1.0] * 5
 
 
+def _check_paths(graph, sources, targets, got, pred) -> None:
+    """The predecessors lead from each reached target back to its source along a path of
+    the target's distance."""
+    for i, s in enumerate(sources):
+        for t in targets[np.isfinite(got[i])]:
+            path, node = [int(t)], int(t)
+            while node != s:
+                node = int(pred[i, node])
+                assert node >= 0
+                path.append(node)
+                assert len(path) <= graph.shape[0], "the predecessors make a cycle"
+            length = 0.0
+            for a, b in zip(path[::-1][:-1], path[::-1][1:], strict=True):
+                length += graph[a, b]
+            assert length == got[i, list(targets).index(t)]
+
+
 @settings(max_examples=80, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), tie_weights=st.booleans())
 def test_shortest_paths_to_targets_answer_as_scipys_dijkstra(seed, tie_weights):
@@ -347,23 +364,36 @@ def test_shortest_paths_to_targets_answer_as_scipys_dijkstra(seed, tie_weights):
     got, pred = shortest_paths_to_targets(graph.indptr, graph.indices, graph.data, sources, targets)
     dist, want_pred = dijkstra(graph, directed=True, indices=sources, return_predecessors=True)
     assert np.array_equal(got, dist[:, targets])
-    for i, s in enumerate(sources):
-        for t in targets[np.isfinite(got[i])]:
-            # The predecessors lead from the target back to the source along a path of
-            # the target's distance (the same path as scipy's, but for ties).
-            path, node = [int(t)], int(t)
-            while node != s:
-                node = int(pred[i, node])
-                assert node >= 0
-                path.append(node)
-            length = 0.0
-            for a, b in zip(path[::-1][:-1], path[::-1][1:], strict=True):
-                length += graph[a, b]
-            assert length == got[i, list(targets).index(t)]
-            if not tie_weights:
-                assert pred[i, t] == want_pred[i, t]
+    _check_paths(graph, sources, targets, got, pred)
+    if not tie_weights:
+        # The same paths as scipy's, but for ties.
+        assert np.array_equal(pred[:, targets], want_pred[:, targets])
+    # Predecessors kept for only the first sources: the same rows, the same distances.
+    first = int(rng.integers(0, sources.shape[0] + 1))
+    got_some, pred_some = shortest_paths_to_targets(
+        graph.indptr, graph.indices, graph.data, sources, targets, paths_from=first
+    )
+    assert np.array_equal(got_some, got)
+    assert np.array_equal(pred_some, pred[:first])
+    # Renumbered by place (any cells, ties among them included): the same answer.
+    cells = rng.integers(0, int(rng.integers(1, 40)), (n, 2))
+    got_placed, pred_placed = shortest_paths_to_targets(
+        graph.indptr, graph.indices, graph.data, sources, targets, cells_rc=cells
+    )
+    assert np.array_equal(got_placed, got)
+    if not tie_weights:
+        assert np.array_equal(pred_placed[:, targets], pred[:, targets])
+    _check_paths(graph, sources, targets, got_placed, pred_placed)
     with pytest.raises(ValueError, match="distinct"):
         shortest_paths_to_targets(graph.indptr, graph.indices, graph.data, sources, [0, 0])
+    with pytest.raises(ValueError, match="cells"):
+        shortest_paths_to_targets(
+            graph.indptr, graph.indices, graph.data, sources, targets, cells_rc=cells[:-1]
+        )
+    with pytest.raises(ValueError, match="paths_from"):
+        shortest_paths_to_targets(
+            graph.indptr, graph.indices, graph.data, sources, targets, paths_from=len(sources) + 1
+        )
 
 
 @settings(max_examples=60, deadline=None)
@@ -380,3 +410,19 @@ def test_cells_near_finds_every_other_cell_within_reach(seed, reach):
             ((np.abs(others[:, 0] - r) <= reach) & (np.abs(others[:, 1] - c) <= reach)).any()
         )
     assert np.array_equal(cells_near(cells, others, reach), want)
+
+
+def test_morton_order_walks_the_quadrants_in_z_order() -> None:
+    from rgx.algo.kernels import morton_order
+
+    # A 4 x 4 block of cells, listed row by row: the Z curve visits 2 x 2 blocks in turn.
+    cells = np.array([(r, c) for r in range(4) for c in range(4)])
+    order = morton_order(cells)
+    assert [tuple(cells[i]) for i in order[:4]] == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    assert [tuple(cells[i]) for i in order[4:8]] == [(0, 2), (0, 3), (1, 2), (1, 3)]
+    assert sorted(order.tolist()) == list(range(16))
+    # Large coordinates (a map of 100,000 cells a side) and ties keep a stable order.
+    far = np.array([[100_000, 3], [0, 0], [100_000, 3], [99_999, 99_999]])
+    assert morton_order(far).tolist() == [1, 0, 2, 3]
+    with pytest.raises(ValueError, match="non-negative"):
+        morton_order(np.array([[0, -1]]))
