@@ -225,11 +225,14 @@ def plan_basis(
     timings["partition"] = clock() - t
 
     t = clock()
-    attached, robot_distance, vp_distance, pred, sources = _distances(graph_rrg, grid, robots, vps)
+    vp_xy = np.stack([v.xy for v in vps]) if vps else np.zeros((0, 2))
+    node_xy = np.vstack([graph_rrg.nodes, robots, vp_xy])
+    attached, robot_distance, vp_distance, pred, sources = _distances(
+        graph_rrg, grid, robots, vps, node_xy
+    )
     timings["distances"] = clock() - t
 
     t = clock()
-    vp_xy = np.stack([v.xy for v in vps]) if vps else np.zeros((0, 2))
     region_graph = _region_graph(labels, depth_m, vps, vp_xy, vp_distance, grid, stats, s)
     timings["graph"] = clock() - t
 
@@ -248,7 +251,7 @@ def plan_basis(
         timings_s=timings,
         predecessors=pred,
         sources=sources,
-        node_xy=np.vstack([graph_rrg.nodes, robots, vp_xy]),
+        node_xy=node_xy,
         grid=grid,
     )
 
@@ -436,11 +439,16 @@ def _select(
 
 
 def _distances(
-    graph_rrg: RRG, grid: OccupancyGrid, robots: FloatArray, vps: Sequence[Viewpoint]
+    graph_rrg: RRG,
+    grid: OccupancyGrid,
+    robots: FloatArray,
+    vps: Sequence[Viewpoint],
+    node_xy: FloatArray,
 ) -> tuple[BoolArray, FloatArray, FloatArray, npt.NDArray[np.int32], IntArray]:
     """Graph distances from each robot to each viewpoint and between viewpoints, with the
     robots that could be attached to the graph, the robots' Dijkstra predecessors and the
-    sources (robots, then viewpoints)."""
+    sources (robots, then viewpoints). ``node_xy``: the graph's nodes, the robots and the
+    viewpoints, in the order of the search's nodes (``PlanBasis.node_xy``)."""
     k, m = robots.shape[0], len(vps)
     robot_links = graph_rrg.connections(robots, grid.free)
     for v, (nodes, _) in enumerate(robot_links):
@@ -456,8 +464,6 @@ def _distances(
     # when every viewpoint is settled (a client's, near its robot, after a small part of
     # the graph). No path leads to a robot (its links only leave it).
     # The search runs on the nodes renumbered by place (see shortest_paths_to_targets).
-    vp_xy = np.stack([v.xy for v in vps]) if vps else np.zeros((0, 2))
-    node_xy = np.vstack([graph_rrg.nodes, robots, vp_xy])
     to_viewpoints, pred = shortest_paths_to_targets(
         adjacency.indptr,
         adjacency.indices,
