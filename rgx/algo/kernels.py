@@ -407,24 +407,6 @@ def drop_later_of_pairs(pairs: IntArray, n: int) -> BoolArray:
     return keep
 
 
-@njit(**_JIT)  # type: ignore[untyped-decorator]
-def _boxes_touch(
-    a: FloatArray, b: FloatArray, table: npt.NDArray[np.int32], out: BoolArray
-) -> None:
-    rows = table.shape[0] - 1
-    cols = table.shape[1] - 1
-    for i in range(a.shape[0]):
-        # One cell of margin: a sample's floor may stray a cell past an end by rounding.
-        r0 = max(0, min(math.floor(a[i, 0]), math.floor(b[i, 0])) - 1)
-        r1 = min(rows, max(math.floor(a[i, 0]), math.floor(b[i, 0])) + 2)
-        c0 = max(0, min(math.floor(a[i, 1]), math.floor(b[i, 1])) - 1)
-        c1 = min(cols, max(math.floor(a[i, 1]), math.floor(b[i, 1])) + 2)
-        if r0 >= r1 or c0 >= c1:
-            out[i] = False
-            continue
-        out[i] = table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0] > 0
-
-
 def bounding_box(mask: BoolArray) -> tuple[int, int, int, int] | None:
     """``(r0, r1, c0, c1)``: rows ``r0..r1 - 1`` and columns ``c0..c1 - 1`` hold every cell
     of ``mask``; None for an empty mask."""
@@ -433,27 +415,6 @@ def bounding_box(mask: BoolArray) -> tuple[int, int, int, int] | None:
         return None
     cols = np.flatnonzero(mask.any(axis=0))
     return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
-
-
-def boxes_touch(a_rc: FloatArray, b_rc: FloatArray, mask: BoolArray) -> BoolArray:
-    """For segments ``a[i] -> b[i]`` (continuous cell coordinates), whether a ``mask``
-    cell lies in the segment's bounding box of cells, widened by one cell: a segment
-    whose box holds none has no sample on a ``mask`` cell (see :func:`segments_clear`)."""
-    a = np.ascontiguousarray(a_rc, dtype=np.float64).reshape(-1, 2)
-    b = np.ascontiguousarray(b_rc, dtype=np.float64).reshape(-1, 2)
-    out = np.zeros(a.shape[0], dtype=bool)
-    if a.shape[0] == 0 or not mask.any():
-        return out
-    # The summed-area table covers only the mask's bounding box (a newly blocked patch
-    # of a large map, not the map): boxes are shifted into it, and clipped to it.
-    box = bounding_box(mask)
-    assert box is not None  # the mask has a cell
-    r0, r1, c0, c1 = box
-    table = np.zeros((r1 - r0 + 1, c1 - c0 + 1), dtype=np.int32)
-    table[1:, 1:] = np.cumsum(np.cumsum(mask[r0:r1, c0:c1], axis=0, dtype=np.int32), axis=1)
-    shift = np.array([r0, c0], dtype=np.float64)
-    _boxes_touch(a - shift, b - shift, table, out)
-    return out
 
 
 @njit(**_JIT)  # type: ignore[untyped-decorator]
@@ -493,9 +454,12 @@ def _boxes_touch_cells(
 def boxes_touch_cells(
     a_rc: FloatArray, b_rc: FloatArray, cells_rc: IntArray, shape: tuple[int, int]
 ) -> BoolArray:
-    """:func:`boxes_touch` for the mask of ``cells_rc`` (n, 2), inside a grid of
-    ``shape``, from the cells themselves: they are sorted into blocks of 16 x 16 cells and
-    each box looks only at the cells of the blocks it overlaps. A few scattered cells of a
+    """For segments ``a[i] -> b[i]`` (continuous cell coordinates), whether one of
+    ``cells_rc`` (n, 2), in a grid of ``shape``, lies in the segment's bounding box of
+    cells, widened by one cell (one cell of margin: a sample's floor may stray a cell past
+    an end by rounding). A segment whose box holds none has no sample on those cells (see
+    :func:`segments_clear`). The cells are sorted into blocks of 16 x 16 cells, and each
+    box looks only at the cells of the blocks it overlaps. A few scattered cells of a
     large map cost their number, not the map's area."""
     a = np.ascontiguousarray(a_rc, dtype=np.float64).reshape(-1, 2)
     b = np.ascontiguousarray(b_rc, dtype=np.float64).reshape(-1, 2)
@@ -648,48 +612,6 @@ def unknown_reaches_free(data: npt.NDArray[np.int8], seeds_rc: IntArray) -> Bool
     out = np.zeros(seeds.shape[0], dtype=bool)
     if seeds.shape[0]:
         _reaches_free(np.ascontiguousarray(data, dtype=np.int8), seeds, out)
-    return out
-
-
-@njit(**_JIT)  # type: ignore[untyped-decorator]
-def _flood8(mask: BoolArray, seeds: IntArray, out: BoolArray) -> None:
-    rows, cols = mask.shape
-    stack = np.empty(rows * cols, dtype=np.intp)
-    top = 0
-    for i in range(seeds.shape[0]):
-        r, c = seeds[i, 0], seeds[i, 1]
-        if mask[r, c] and not out[r, c]:
-            out[r, c] = True
-            stack[top] = r * cols + c
-            top += 1
-    while top > 0:
-        top -= 1
-        cell = stack[top]
-        r = cell // cols
-        c = cell - r * cols
-        for dr in range(-1, 2):
-            rr = r + dr
-            if rr < 0 or rr >= rows:
-                continue
-            for dc in range(-1, 2):
-                cc = c + dc
-                if cc < 0 or cc >= cols or not mask[rr, cc] or out[rr, cc]:
-                    continue
-                out[rr, cc] = True
-                stack[top] = rr * cols + cc
-                top += 1
-
-
-def connected_to(mask: BoolArray, seeds_rc: IntArray) -> BoolArray:
-    """The ``mask`` cells 8-connected, through ``mask`` cells, to one of the seed cells
-    (k, 2) that lie in ``mask`` (seeds must be inside the grid)."""
-    out = np.zeros(mask.shape, dtype=bool)
-    if seeds_rc.shape[0]:
-        _flood8(
-            np.ascontiguousarray(mask, dtype=np.bool_),
-            np.ascontiguousarray(seeds_rc, dtype=np.intp),
-            out,
-        )
     return out
 
 

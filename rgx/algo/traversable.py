@@ -156,8 +156,9 @@ class TraversableSpace:
 
     def candidates(self, seeds_rc: IntArray) -> BoolArray:
         """The traversable cells 8-connected to a traversable seed cell and covered by no
-        node disc: ``connected_to(trav, seeds) & ~within_distance(nodes, min_spacing)``
-        when the covered nodes are the seeds. A new array, the caller's to change."""
+        node disc (the seeds' 8-connected components of the traversable mask, less
+        ``within_distance(nodes, min_spacing)``, when the covered nodes are the seeds). A
+        new array, the caller's to change."""
         if self._data is None:
             raise RuntimeError("update() the space before asking for candidates")
         seeds = np.ascontiguousarray(np.asarray(seeds_rc).reshape(-1, 2), dtype=np.intp)

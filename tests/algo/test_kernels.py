@@ -10,8 +10,7 @@ from scipy import ndimage
 
 from rgx.algo.grid import OccupancyGrid
 from rgx.algo.kernels import (
-    boxes_touch,
-    connected_to,
+    boxes_touch_cells,
     fov_counts,
     near_mask,
     open_unknown_cells,
@@ -134,7 +133,9 @@ def test_a_segment_whose_box_misses_the_mask_has_no_sample_on_it() -> None:
     mask = rng.random(grid.shape) < 0.002
     a = rng.uniform(-2.0, 9.0, (5000, 2))
     b = a + rng.normal(0.0, 1.0, (5000, 2))
-    touch = boxes_touch(grid.world_to_continuous(a), grid.world_to_continuous(b), mask)
+    touch = boxes_touch_cells(
+        grid.world_to_continuous(a), grid.world_to_continuous(b), np.argwhere(mask), mask.shape
+    )
     flat, inside = grid.segment_cells(a, b)
     hit = (inside & mask.ravel()[flat]).any(axis=1)
     assert not (hit & ~touch).any()
@@ -142,9 +143,8 @@ def test_a_segment_whose_box_misses_the_mask_has_no_sample_on_it() -> None:
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_boxes_touch_is_the_box_count_whatever_part_of_the_map_the_mask_holds(seed) -> None:
-    """The summed-area table covers only the mask's bounding box: boxes beyond it, or
-    beyond the map, count as the whole map's table would count them."""
+def test_boxes_touch_cells_is_the_box_count_anywhere_in_the_map(seed) -> None:
+    """Boxes beyond the cells' blocks, or beyond the map, count as the whole map would."""
     rng = np.random.default_rng(seed)
     rows, cols = 70, 90
     mask = np.zeros((rows, cols), dtype=bool)
@@ -153,7 +153,7 @@ def test_boxes_touch_is_the_box_count_whatever_part_of_the_map_the_mask_holds(se
     patch[...] = rng.random(patch.shape) < 0.3
     a = rng.uniform(-5.0, 95.0, (3000, 2))
     b = a + rng.normal(0.0, 4.0, (3000, 2))
-    got = boxes_touch(a, b, mask)
+    got = boxes_touch_cells(a, b, np.argwhere(mask), mask.shape)
     want = np.zeros(a.shape[0], dtype=bool)
     for i in range(a.shape[0]):
         lo = np.floor(np.minimum(a[i], b[i])).astype(int) - 1
@@ -195,18 +195,6 @@ def test_unknown_reaches_free_answers_as_open_unknown_cells_at_each_seed() -> No
         answers |= set(want.tolist())
     assert answers == {False, True}, "both open and closed components were asked about"
     assert unknown_reaches_free(data, np.zeros((0, 2), dtype=np.intp)).shape == (0,)
-
-
-def test_connected_to_matches_labelling() -> None:
-    rng = np.random.default_rng(13)
-    for _ in range(20):
-        mask = rng.random((50, 70)) < rng.uniform(0.3, 0.7)
-        seeds = np.stack([rng.integers(0, 50, 5), rng.integers(0, 70, 5)], axis=1)
-        labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
-        keep = np.zeros(n + 1, dtype=bool)
-        keep[labels[seeds[:, 0], seeds[:, 1]]] = True
-        keep[0] = False
-        assert np.array_equal(connected_to(mask, seeds), keep[labels])
 
 
 def test_a_beam_sample_outside_its_window_is_an_error_not_a_stray_write() -> None:

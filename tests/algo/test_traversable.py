@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy import ndimage
 
 from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
-from rgx.algo.kernels import boxes_touch, boxes_touch_cells, connected_to, within_distance
+from rgx.algo.kernels import boxes_touch_cells, within_distance
 from rgx.algo.rrg import RRG, RRGParams
 from rgx.algo.traversable import TraversableSpace, traversable_mask
 
@@ -44,7 +45,24 @@ def change(rng: np.random.Generator, d: np.ndarray) -> np.ndarray:
 
 
 def whole_grid_candidates(trav: np.ndarray, nodes_rc: np.ndarray, spacing: float) -> np.ndarray:
-    return connected_to(trav, nodes_rc) & ~within_distance(nodes_rc, trav.shape, spacing, RES)
+    """The traversable cells 8-connected to a node's cell, less the nodes' discs."""
+    labels, n = ndimage.label(trav, structure=np.ones((3, 3), dtype=bool))
+    keep = np.zeros(n + 1, dtype=bool)
+    keep[labels[nodes_rc[:, 0], nodes_rc[:, 1]]] = True
+    keep[0] = False
+    return keep[labels] & ~within_distance(nodes_rc, trav.shape, spacing, RES)
+
+
+def box_holds_a_cell(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Whether each segment's box of cells, widened by a cell and clipped to the map,
+    holds a ``mask`` cell (one box at a time)."""
+    want = np.zeros(a.shape[0], dtype=bool)
+    for i in range(a.shape[0]):
+        lo = np.floor(np.minimum(a[i], b[i])).astype(int) - 1
+        hi = np.floor(np.maximum(a[i], b[i])).astype(int) + 2
+        lo, hi = np.clip(lo, 0, mask.shape), np.clip(hi, 0, mask.shape)
+        want[i] = bool(mask[lo[0] : hi[0], lo[1] : hi[1]].any())
+    return want
 
 
 @settings(max_examples=40, deadline=None)
@@ -124,7 +142,7 @@ def test_boxes_touch_cells_answers_as_the_mask_does(seed):
     a = rng.uniform(-3, shape[0] + 3, (50, 2)) * [1, shape[1] / shape[0]]
     b = a + rng.uniform(-12, 12, (50, 2))
     got = boxes_touch_cells(a, b, np.argwhere(mask), shape)
-    assert np.array_equal(got, boxes_touch(a, b, mask))
+    assert np.array_equal(got, box_holds_a_cell(a, b, mask))
 
 
 def grow_through(rrg: RRG, grids: list[np.ndarray], fresh_space: bool) -> RRG:
