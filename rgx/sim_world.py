@@ -298,7 +298,7 @@ class WorldSim:
         if r.snapshot is None:
             data = r.known.copy()
             data.flags.writeable = False
-            r.snapshot = self.truth.with_data(data)
+            r.snapshot = self.truth.with_valid_data(data)
         return r.snapshot
 
     def map_version(self, robot: str) -> int:
@@ -438,7 +438,7 @@ class WorldSim:
     def nav_map(self, robot: str) -> OccupancyGrid:
         """What ``robot``'s navigation plans on: its own map, gaps filled from the shared map
         (an obstacle in either counts)."""
-        return self.truth.with_data(self._nav_cells(self._robots[robot]))
+        return self.truth.with_valid_data(self._nav_cells(self._robots[robot]))
 
     def _nav_cells(self, robot: _Robot) -> CellArray:
         shared = self._shared
@@ -449,7 +449,7 @@ class WorldSim:
         return merged.astype(np.int8)
 
     def _route(self, robot: _Robot, goal: NavGoal) -> tuple[Route, PlannedPath]:
-        known = self.truth.with_data(self._nav_cells(robot))
+        known = self.truth.with_valid_data(self._nav_cells(robot))
         here = (robot.x, robot.y)
         radius = self.settings.robot_radius_m
         given = np.asarray(goal.path, dtype=np.float64).reshape(-1, 2)

@@ -99,14 +99,15 @@ class OccupancyGrid:
         if not self.same_geometry(other):
             raise GridError("cannot merge grids of different shape, resolution or origin")
         # That rule is the larger state of the two, as UNKNOWN < FREE < OCCUPIED: one pass.
-        return self._derived(np.maximum(self.data, other.data))
+        return self.with_valid_data(np.maximum(self.data, other.data))
 
-    def _derived(self, data: CellArray) -> OccupancyGrid:
-        """:meth:`with_data` for cells known to be valid states: made from this grid's
-        and other valid grids' cells by an operation that keeps every cell valid (the
-        maximum of two), or checked already (the tiles of a map message). The check of
-        every cell is skipped: on a 4 M-cell map it was a sixth of a 16-robot benchmark
-        run."""
+    def with_valid_data(self, data: CellArray) -> OccupancyGrid:
+        """:meth:`with_data` for ``int8`` cells that the caller knows to be valid states:
+        made from valid grids' cells by an operation that keeps every cell valid (the
+        maximum of two, a choice between them), or checked already (the tiles of a map
+        message). The check of every cell is skipped: on a 4 M-cell map it was a sixth
+        of a 16-robot benchmark run, and the simulator's copies of its robots' maps a
+        twentieth. Data from outside (a file, a message) goes through :meth:`with_data`."""
         out = object.__new__(OccupancyGrid)
         for name, value in (
             ("data", data),

@@ -201,7 +201,7 @@ class TileReceiver:
         view = self.cells.view()
         view.flags.writeable = False
         self.lent = True
-        return self.blank._derived(view)
+        return self.blank.with_valid_data(view)
 
     def _restart(self, msg: MapTiles) -> None:
         self.epoch = msg.epoch

@@ -85,3 +85,23 @@ def test_a_merged_grid_is_a_whole_grid_like_any_other():
     assert (merged.resolution, merged.origin) == (want.resolution, want.origin)
     assert np.array_equal(merged.cell_to_world([[3, 4]]), want.cell_to_world([[3, 4]]))
     assert np.array_equal(merged.world_to_cell([[2.0, -1.0]]), want.world_to_cell([[2.0, -1.0]]))
+
+
+def test_a_grid_of_valid_cells_is_the_checked_grid_without_the_check():
+    rng = np.random.default_rng(4)
+    states = np.array([0, 100, -1], dtype=np.int8)
+    a = OccupancyGrid(rng.choice(states, (20, 25)), 0.05, (-1.0, 2.0, -0.7))
+    data = rng.choice(states, (20, 25))
+    fast, checked = a.with_valid_data(data), a.with_data(data)
+    assert fast.data is data
+    assert (fast.resolution, fast.origin, fast.shape) == (
+        checked.resolution,
+        checked.origin,
+        checked.shape,
+    )
+    xy = [[0.3, 2.4], [-0.9, 2.9]]
+    assert np.array_equal(fast.world_to_cell(xy), checked.world_to_cell(xy))
+    assert np.array_equal(fast.cell_to_world([[3, 4]]), checked.cell_to_world([[3, 4]]))
+    # The check is what with_data is for: the same values from outside are refused there.
+    with pytest.raises(GridError, match="values other than"):
+        a.with_data(np.full((20, 25), 7, dtype=np.int8))
