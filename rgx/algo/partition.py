@@ -35,8 +35,9 @@ def open_unknown(
     through unknown cells (anywhere in the map), to an unknown cell beside a free cell.
 
     Unknown pockets sealed by obstacles (the inside of a wall or a block, a closed room)
-    are nobody's work and belong to no region. ``roi_box``, a box that holds every cell of
-    ``roi``, spares finding the ROI's box (the answer is the same).
+    are nobody's work and belong to no region. Only the cells of ``roi`` in ``roi_box``
+    are asked: the ROI's own bounding box (the default) asks them all, and giving it
+    spares finding it.
     """
     if roi is None:
         return open_unknown_cells(grid.unknown, grid.free)
@@ -51,7 +52,8 @@ def _full(shape: tuple[int, int], found: Windowed) -> BoolArray:
 
 
 def _open_window(grid: OccupancyGrid, roi: BoolArray, roi_box: Box | None) -> Windowed:
-    """:func:`open_unknown` inside ``roi``, in a window around it."""
+    """:func:`open_unknown` for the cells of ``roi`` in ``roi_box`` (by default the ROI's
+    bounding box, which holds them all), in a window around them."""
     box = bounding_box(roi) if roi_box is None else roi_box
     if box is None:
         return None
@@ -84,7 +86,13 @@ def _open_window(grid: OccupancyGrid, roi: BoolArray, roi_box: Box | None) -> Wi
             opened = beyond[unknown_reaches_free(grid.data, seeds)]
             if opened.size:
                 open_w |= np.isin(labels, opened)
-    return window, open_w & roi_w
+    found = open_w & roi_w
+    # The window reaches a cell beyond the box on each side; those cells were not asked.
+    found[: max(0, box[0] - window[0].start)] = False
+    found[max(0, box[1] - window[0].start) :] = False
+    found[:, : max(0, box[2] - window[1].start)] = False
+    found[:, max(0, box[3] - window[1].start) :] = False
+    return window, found
 
 
 def _window(
@@ -139,14 +147,40 @@ def count_observable_unknown(
 def _observable_window(
     grid: OccupancyGrid, roi: BoolArray | None, range_m: float, roi_box: Box | None
 ) -> Windowed:
+    # Only frontier cells within range of a target cell matter, and they lie in the
+    # target's bounding box grown by the range: the distances are taken in that window
+    # (the same cells, the same answer; a small ROI costs a small window).
+    pad = math.ceil(range_m / grid.resolution) + 2
     if roi is None:
         target = open_unknown_cells(grid.unknown, grid.free)
         box = bounding_box(target)
         if box is None:
             return None
         target_at = (slice(0, grid.shape[0]), slice(0, grid.shape[1]))
+        window = _window(grid.shape, box, pad)
+        frontier = _frontier_in(grid, window)[1]
     else:
-        found = _open_window(grid, roi, roi_box)
+        roi_box = bounding_box(roi) if roi_box is None else roi_box
+        if roi_box is None:
+            return None
+        # A region reaches deep into the unknown, and only its part near the known space
+        # can be seen from a frontier: the ROI's cells farther than the range from every
+        # frontier cell near the ROI are left out before anything is labelled.
+        near_roi = _frontier_in(grid, _window(grid.shape, roi_box, pad))
+        fr = bounding_box(near_roi[1])
+        if fr is None:
+            return None
+        r, c = near_roi[0][0].start, near_roi[0][1].start
+        reach = _window(grid.shape, (fr[0] + r, fr[1] + r, fr[2] + c, fr[3] + c), pad)
+        asked = (
+            max(roi_box[0], reach[0].start),
+            min(roi_box[1], reach[0].stop),
+            max(roi_box[2], reach[1].start),
+            min(roi_box[3], reach[1].stop),
+        )
+        if asked[0] >= asked[1] or asked[2] >= asked[3]:
+            return None
+        found = _open_window(grid, roi, asked)
         if found is None:
             return None
         target_at, target = found
@@ -155,20 +189,26 @@ def _observable_window(
             return None
         r, c = target_at[0].start, target_at[1].start
         box = (inner[0] + r, inner[1] + r, inner[2] + c, inner[3] + c)
-    # Only frontier cells within range of a target cell matter, and they lie in the
-    # target's bounding box grown by the range: the distances are taken in that window
-    # (the same cells, the same answer; a small ROI costs a small window).
-    pad = math.ceil(range_m / grid.resolution) + 2
-    window = _window(grid.shape, box, pad)
-    # The frontier cells of the window, from the window and a cell more on each side.
-    outer = _window(grid.shape, box, pad + 1)
+        window = _window(grid.shape, box, pad)
+        frontier = _in_window(near_roi, window)  # the window lies in the ROI's box + pad
+    target_w = _in_window((target_at, target), window)
+    return window, target_w & near_mask(frontier, range_m, grid.resolution)
+
+
+def _frontier_in(
+    grid: OccupancyGrid, window: tuple[slice, slice]
+) -> tuple[tuple[slice, slice], BoolArray]:
+    """The frontier cells of ``window``, told from the window and a cell more on each
+    side."""
+    outer = tuple(
+        slice(max(0, w.start - 1), min(n, w.stop + 1))
+        for w, n in zip(window, grid.shape, strict=True)
+    )
     cells = grid.data[outer]
     inner_at = tuple(
         slice(w.start - o.start, w.stop - o.start) for w, o in zip(window, outer, strict=True)
     )
-    frontier = frontier_mask(cells == FREE, cells == UNKNOWN)[inner_at]
-    target_w = _in_window((target_at, target), window)
-    return window, target_w & near_mask(frontier, range_m, grid.resolution)
+    return window, frontier_mask(cells == FREE, cells == UNKNOWN)[inner_at]
 
 
 def _in_window(found: Windowed, window: tuple[slice, slice]) -> BoolArray:

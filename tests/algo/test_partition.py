@@ -207,6 +207,11 @@ def test_an_roi_decides_in_its_window_as_the_whole_map_would(seed, unknown_share
     for roi_box in (box, wider):
         if roi_box is not None:
             assert np.array_equal(open_unknown(grid, roi, roi_box), whole & roi)
+    # A smaller box asks only the ROI's cells in it.
+    part = (int(rng.integers(0, shape[0])), shape[0], 0, int(rng.integers(1, shape[1] + 1)))
+    in_part = np.zeros(shape, dtype=bool)
+    in_part[part[0] : part[1], part[2] : part[3]] = True
+    assert np.array_equal(open_unknown(grid, roi, part), whole & roi & in_part)
     frontier = detect_frontier_cells(grid)
     for range_m in (0.3, 1.0):
         want = whole & roi & near_mask(frontier, range_m, grid.resolution)
