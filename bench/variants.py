@@ -79,6 +79,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "ab100": {"center": {"abnormal_share": 1.0}},
     "guided": {"center": {"route_search": "guided"}},
     "greedyc": {"center": {"assignment": "greedy"}},
+    "auto": {"center": {"assignment": "auto"}},
     "stall20": {"planner": {"solver_stall_solutions": 20, "solver_solution_limit": None}},
     "nostall": {"center": {"solver_stall_solutions": None, "solver_solution_limit": 50}},
 }

@@ -281,7 +281,7 @@ def _route(
         problem = replace(
             problem, weight_total=graph.travel_per_area_m_per_m2 * (known + observable)
         )
-    if s.assignment == "greedy":
+    if s.assigns_greedily(basis.n_robots):
         return problem, greedy_routes(basis, problem, s)
     solved = problem
     if owner is not None and s.switch_cost_m > 0:

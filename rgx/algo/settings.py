@@ -10,7 +10,7 @@ Objective = Literal["makespan", "sum", "latency"]
 SolverName = Literal["ortools", "held-karp"]
 RouteStart = Literal["parallel", "cheaper", "warm"]
 """How the OR-Tools routing search starts (see :class:`rgx.algo.routing.OrToolsSolver`)."""
-Assignment = Literal["routes", "greedy"]
+Assignment = Literal["routes", "greedy", "auto"]
 """How a plan gives robots regions (see ``PlannerSettings.assignment``)."""
 RouteSearch = Literal["guided", "descent", "compiled"]
 """How the OR-Tools routing search improves its first solution (see
@@ -99,8 +99,12 @@ class PlannerSettings:
     baseline's coordinated greedy utility (:func:`rgx.algo.routing.greedy_assign`: the
     region's whole unknown area less ``greedy_distance_weight_m2_per_m`` per metre of
     travel, spread by ``greedy_spread_radius_m``), which the robot's client then explores
-    locally. rgx's center sets it (``CenterSettings.assignment``); a client's one-robot
-    plan keeps "routes"."""
+    locally; "auto", "greedy" for a plan of at least ``greedy_from_robots`` robots and
+    "routes" for fewer. rgx's center sets it (``CenterSettings.assignment``); a client's
+    one-robot plan keeps "routes"."""
+    greedy_from_robots: int = 8
+    """With ``assignment="auto"``: the number of robots in a plan from which it assigns
+    greedily (see ``CenterSettings.assignment`` for the measurements behind it)."""
     solver: SolverName = "ortools"
     """Routing back end (see rgx.algo.routing.SOLVERS): "ortools", or "held-karp" (exact
     for one robot and up to 13 regions, a client's local route; OR-Tools otherwise). Left
@@ -146,6 +150,13 @@ class PlannerSettings:
     """GRE baseline: once a viewpoint is assigned, the gain of every viewpoint within this
     (Euclidean) distance of it is scaled by distance / radius, so robots spread out.
     Default: the sensor range r (what one scan from there would also see)."""
+
+    def assigns_greedily(self, n_robots: int) -> bool:
+        """Whether a plan of ``n_robots`` robots gives each one region greedily (see
+        ``assignment``)."""
+        if self.assignment == "auto":
+            return n_robots >= self.greedy_from_robots
+        return self.assignment == "greedy"
 
     def __post_init__(self) -> None:
         positive = (
@@ -201,8 +212,12 @@ class PlannerSettings:
             raise SettingsError(
                 f"route_start must be 'parallel', 'cheaper' or 'warm', got {self.route_start!r}"
             )
-        if self.assignment not in ("routes", "greedy"):
-            raise SettingsError(f"assignment must be 'routes' or 'greedy', got {self.assignment!r}")
+        if self.assignment not in ("routes", "greedy", "auto"):
+            raise SettingsError(
+                f"assignment must be 'routes', 'greedy' or 'auto', got {self.assignment!r}"
+            )
+        if self.greedy_from_robots < 1:
+            raise SettingsError(f"greedy_from_robots must be >= 1, got {self.greedy_from_robots}")
         if self.route_search not in ("guided", "descent", "compiled"):
             raise SettingsError(
                 f"route_search must be 'guided', 'descent' or 'compiled', got {self.route_search!r}"

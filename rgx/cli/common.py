@@ -86,6 +86,7 @@ class SearchOpt(StrEnum):
 class AssignmentOpt(StrEnum):
     routes = "routes"
     greedy = "greedy"
+    auto = "auto"
 
 
 class MethodOpt(StrEnum):
@@ -239,8 +240,9 @@ AssignOpt = Annotated[
     AssignmentOpt,
     typer.Option(
         "--assignment",
-        help="How the center gives robots regions: the RegionGraph's routes, or one region "
-        "per robot by GRE's greedy utility (the client explores it locally).",
+        help="How the center gives robots regions: the RegionGraph's routes, one region "
+        "per robot by GRE's greedy utility (the client explores it locally), or auto: "
+        "greedy for a plan of 8 robots or more, routes for fewer.",
     ),
 ]
 SearchOptT = Annotated[

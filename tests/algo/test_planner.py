@@ -268,8 +268,17 @@ def test_a_greedy_assignment_gives_each_robot_its_best_region_as_gre_would(seed)
         check_guide_path(p, a, known)
     routed = plan(known, starts, rng=np.random.default_rng(seed), settings=FAST)
     assert sorted(r for a in routed.assignments for r in a.regions) == list(range(p.graph.size))
+    # "auto" assigns greedily from greedy_from_robots robots in the plan, routes below.
+    for from_robots, want in ((3, p), (4, routed)):
+        auto = PlannerSettings(
+            solver_solution_limit=20, assignment="auto", greedy_from_robots=from_robots
+        )
+        got = plan(known, starts, rng=np.random.default_rng(seed), settings=auto)
+        assert [a.regions for a in got.assignments] == [a.regions for a in want.assignments]
     with pytest.raises(SettingsError, match="assignment"):
         PlannerSettings(assignment="auction")  # type: ignore[arg-type]
+    with pytest.raises(SettingsError, match="greedy_from_robots"):
+        PlannerSettings(assignment="auto", greedy_from_robots=0)
 
 
 def test_a_working_robot_keeps_its_target_under_a_switch_cost_and_costs_stay_true():

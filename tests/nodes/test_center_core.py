@@ -474,6 +474,7 @@ def test_the_workload_ratio_counts_each_robots_own_area_when_asked():
         ("route_search", "compiled", "guided", "guided", "sideways"),
         ("route_search", "compiled", "descent", "guided", "sideways"),
         ("assignment", "routes", "greedy", "routes", "auction"),
+        ("assignment", "routes", "auto", "routes", "auction"),
     ],
 )
 def test_a_center_routing_setting_reaches_rgx_plans_and_never_a_baselines(
