@@ -353,3 +353,24 @@ def test_rgx_s_center_routes_until_its_search_stalls_and_the_others_keep_their_b
     old = RunSpec(method=method, map_name=rooms, robots=2, solver_stall_solutions=None)
     s = TeamRun(old, make_arena(old)).center.settings.planner()
     assert (s.solver_stall_solutions, s.solver_solution_limit) == (None, 50)
+
+
+@pytest.mark.slow
+def test_a_fleet_of_16_explores_a_large_map_in_the_benchmark_mode() -> None:
+    """16 robots on the 200 x 200 m warehouse, for the first simulated minute (a whole run
+    takes tens of minutes of CPU: the benchmark's business, not the suite's): the team
+    is placed, the center plans for all of them, and every robot drives and adds to the
+    map."""
+    spec = RunSpec(method="rgx", map_name="warehouse", robots=16, seed=0, time_cap_s=60.0)
+    result = TeamRun(spec, make_arena(spec), plan_fn=run_plan).run()
+    rec = result.record
+    assert rec.outcome == "time cap", rec.reason
+    assert rec.center_plans >= 2 and rec.subtasks_sent >= 16
+    for robot, path in result.trajectories.items():
+        xy = np.asarray([p[1:3] for p in path], dtype=float)
+        assert np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() > 5.0, robot
+    curve = [share for _, share in rec.curve]
+    assert curve == sorted(curve) and curve[-1] > 2 * curve[0] > 0
+    # Each robot's own sensing (not the team's merged map) covers more than its start.
+    start_disc_cells = np.pi * 6.0**2 / 0.1**2
+    assert all(k.sum() > start_disc_cells for k in result.known_by_robot)
