@@ -218,11 +218,21 @@ class CenterSettings(NodePlanning):
     16-robot benchmark run explored the same (24.9% against 25.1% at 200 s, 40.6% against
     40.3% at 300 s; ``bench/results/2026-12-24-session19.md``)."""
 
-    assignment: Assignment = "routes"
+    assignment: Assignment = "auto"
     """rgx: how the center gives robots regions (``PlannerSettings.assignment``): "routes",
     the RegionGraph's open VRP; "greedy", one region per robot by GRE's coordinated greedy
-    utility, explored locally by the robot's client. The centralized baselines keep
-    "routes" (GRE assigns greedily in any case)."""
+    utility, explored locally by the robot's client; "auto" (the default), greedy for a
+    plan of 8 robots or more (``PlannerSettings.greedy_from_robots``) and routes for fewer.
+    The centralized baselines keep "routes" (GRE assigns greedily in any case).
+
+    Why 8: the greedy center against the routes (rgx AET paired, 10 maps) was 1.079 at 2
+    robots (seeds 6-7), 1.065 and 0.990 at 4 (seeds 4-5, 6-7), and 0.994, 0.975 and, on
+    the fresh seeds 15-19, 0.985 at 8 (50 runs; 95% interval 0.954-1.016); with 16 robots
+    on the warehouse it completed in 742 s against the routes' 920 s (seed 0). A larger
+    team replans more often (any robot's end or abnormal progress starts a plan), so only
+    each robot's first region is driven, and the routes' balance of the work the team can
+    see matters less than reaching much unknown soon
+    (``bench/results/2026-12-24-session18.md``, ``2026-12-24-session24.md``)."""
 
     route_search: RouteSearch = "compiled"
     """rgx: how the center's routing search improves its first solution

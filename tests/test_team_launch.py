@@ -45,7 +45,7 @@ def test_the_simulator_is_given_every_robots_start_pose_in_order(tmp_path, given
 @pytest.mark.parametrize(
     ("extra", "want"),
     [
-        ([], ("compiled", "parallel", "routes")),
+        ([], ("compiled", "parallel", "auto")),
         (
             ["--route-search", "guided", "--route-start", "warm", "--assignment", "greedy"],
             ("guided", "warm", "greedy"),

@@ -174,6 +174,7 @@ def build_settings(
     objective: ObjectiveOpt,
     stall_solutions: int = 0,
     route_search: SearchOpt = SearchOpt.guided,
+    assignment: AssignmentOpt = AssignmentOpt.routes,
 ) -> PlannerSettings:
     if stall_solutions < 0:
         fail(f"--stall-solutions must be >= 0, got {stall_solutions}")
@@ -185,6 +186,7 @@ def build_settings(
             solver_stall_solutions=stall_solutions or None,
             objective=objective.value,
             route_search=route_search.value,
+            assignment=assignment.value,
         )
     except SettingsError as exc:
         fail(str(exc))
@@ -222,7 +224,7 @@ CENTER_SEARCH = SearchOpt.compiled
 test holds the two equal, and the CLI does not import the center to start): also what
 ``rgx plan`` and ``rgx bench-plan`` use, so that what they draw and time is what a
 center plans."""
-CENTER_ASSIGNMENT = AssignmentOpt.routes
+CENTER_ASSIGNMENT = AssignmentOpt.auto
 """How rgx's center gives robots regions unless told (``CenterSettings.assignment``)."""
 CENTER_START = RouteStartChoice.parallel
 """How rgx's center starts its routing search unless told (``CenterSettings.route_start``)."""

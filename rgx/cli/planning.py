@@ -12,7 +12,9 @@ import numpy as np
 import typer
 
 from rgx.cli.common import (
+    CENTER_ASSIGNMENT,
     CENTER_SEARCH,
+    AssignOpt,
     LimitOpt,
     MapOpt,
     ObjectiveOpt,
@@ -50,6 +52,7 @@ def plan_cmd(
     stall_solutions: StallOpt = 20,
     objective: ObjOpt = ObjectiveOpt.makespan,
     route_search: SearchOptT = CENTER_SEARCH,
+    assignment: AssignOpt = CENTER_ASSIGNMENT,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
     """Plan once on a partly explored map and draw the plan (regions, RRG, routes)."""
@@ -58,7 +61,13 @@ def plan_cmd(
     from rgx.recording.render import render_plan, save_png
 
     settings = build_settings(
-        sensor_range_m, robot_radius_m, time_limit_ms, objective, stall_solutions, route_search
+        sensor_range_m,
+        robot_radius_m,
+        time_limit_ms,
+        objective,
+        stall_solutions,
+        route_search,
+        assignment,
     )
     truth, starts = load_truth(map_name, robots=robots, robot_radius_m=robot_radius_m)
     xy = starts[:, :2]
@@ -118,13 +127,16 @@ def bench_plan_cmd(
     stall_solutions: StallOpt = 20,
     objective: ObjOpt = ObjectiveOpt.makespan,
     route_search: SearchOptT = CENTER_SEARCH,
+    assignment: AssignOpt = CENTER_ASSIGNMENT,
     out: Annotated[Path | None, typer.Option(help="Write the full results as JSON here.")] = None,
 ) -> None:
     """Time plan() per stage on half-explored maps; print Markdown tables."""
     from rgx.evaluation.bench_plan import markdown as to_markdown
     from rgx.evaluation.bench_plan import run
 
-    settings = build_settings(6.0, 0.3, time_limit_ms, objective, stall_solutions, route_search)
+    settings = build_settings(
+        6.0, 0.3, time_limit_ms, objective, stall_solutions, route_search, assignment
+    )
     try:
         sizes = tuple(int(v) for v in team_sizes.split(","))
     except ValueError:

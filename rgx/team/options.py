@@ -92,9 +92,9 @@ class TeamOptions:
     --route-search``; the baselines keep theirs)."""
     route_start: RouteStart = "parallel"
     """rgx's center: where its routing search starts (``rgx center --route-start``)."""
-    assignment: Assignment = "routes"
-    """rgx's center: routes of regions, or one region per robot (``rgx center
-    --assignment``; the baselines always route)."""
+    assignment: Assignment = "auto"
+    """rgx's center: routes of regions, one region per robot, or auto (greedy from 8
+    robots in a plan; ``rgx center --assignment``; the baselines always route)."""
     faults: tuple[Fault, ...] = ()
     checkpoint_s: float = 10.0
     """Real seconds between two checkpoints of the results."""

@@ -39,7 +39,18 @@ def test_a_team_larger_than_the_start_area_starts_beside_it(tmp_path):
         ["plan", "--map", "campus", "--robots", "16", "-o", str(tmp_path / "p.png"), "--json"],
     )
     assert r.exit_code == 0, r.output
-    assert json.loads(r.stdout)["robots"] == 16
+    summary = json.loads(r.stdout)
+    assert summary["robots"] == 16
+    # As the center plans a team this large (assignment "auto"): one region per robot.
+    assert all(len(s) <= 1 for s in summary["routes"]) and summary["regions"] > 16
+    r = runner.invoke(
+        app,
+        ["plan", "--map", "campus", "--robots", "16", "--assignment", "routes", "--json",
+         "-o", str(tmp_path / "q.png")],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert sorted(i for s in summary["routes"] for i in s) == list(range(summary["regions"]))
 
 
 @pytest.mark.parametrize(

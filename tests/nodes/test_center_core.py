@@ -473,8 +473,8 @@ def test_the_workload_ratio_counts_each_robots_own_area_when_asked():
         ("route_start", "parallel", "warm", "parallel", "sideways"),
         ("route_search", "compiled", "guided", "guided", "sideways"),
         ("route_search", "compiled", "descent", "guided", "sideways"),
-        ("assignment", "routes", "greedy", "routes", "auction"),
-        ("assignment", "routes", "auto", "routes", "auction"),
+        ("assignment", "auto", "greedy", "routes", "auction"),
+        ("assignment", "auto", "routes", "routes", "auction"),
     ],
 )
 def test_a_center_routing_setting_reaches_rgx_plans_and_never_a_baselines(
