@@ -2,44 +2,26 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import numpy.typing as npt
 from scipy import sparse
 from scipy.sparse.csgraph import dijkstra
 
 from rgx.algo.grid import BoolArray, FloatArray
+from rgx.algo.kernels import grid_csr
 
 
 def grid_graph(passable: BoolArray) -> sparse.csr_matrix:
     """8-connected graph of the ``passable`` cells (flat indices), edge lengths in cells.
 
     A diagonal move needs both cells beside it passable, so paths never cut a wall corner.
+    Built by a compiled pass in scipy's canonical form (sorted rows, the same matrix as
+    one assembled from its edges): the numpy assembly cost 0.25 s on a 4M-cell map, and
+    an RRG split by a prune bridges its parts over this graph at every update.
     """
-    rows, cols = passable.shape
-    idx = np.arange(rows * cols).reshape(rows, cols)
-    src: list[npt.NDArray[np.intp]] = []
-    dst: list[npt.NDArray[np.intp]] = []
-    val: list[FloatArray] = []
-    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        r0, r1 = max(0, -dr), rows - max(0, dr)
-        c0, c1 = max(0, -dc), cols - max(0, dc)
-        a = passable[r0:r1, c0:c1]
-        b = passable[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
-        ok = a & b
-        if dr and dc:
-            ok &= passable[r0 + dr : r1 + dr, c0:c1] & passable[r0:r1, c0 + dc : c1 + dc]
-        ia = idx[r0:r1, c0:c1][ok]
-        ib = idx[r0 + dr : r1 + dr, c0 + dc : c1 + dc][ok]
-        w = math.sqrt(2.0) if dr and dc else 1.0
-        src += [ia, ib]
-        dst += [ib, ia]
-        val += [np.full(ia.size, w), np.full(ia.size, w)]
-    n = rows * cols
-    return sparse.csr_matrix(
-        (np.concatenate(val), (np.concatenate(src), np.concatenate(dst))), shape=(n, n)
-    )
+    indptr, indices, data = grid_csr(passable)
+    n = passable.size
+    return sparse.csr_matrix((data, indices, indptr), shape=(n, n))
 
 
 def geodesic_distance(passable: BoolArray, sources_rc: npt.ArrayLike) -> FloatArray:

@@ -1331,3 +1331,55 @@ def cells_near(cells_rc: IntArray, others_rc: IntArray, reach: int) -> BoolArray
         out,
     )
     return out
+
+
+@njit(**_JIT)  # type: ignore[untyped-decorator]
+def _grid_csr(
+    passable: BoolArray, indptr: npt.NDArray[np.int32], fill: bool
+) -> tuple[npt.NDArray[np.int32], FloatArray]:
+    rows, cols = passable.shape
+    total = indptr[rows * cols] if fill else 0
+    indices = np.empty(total, dtype=np.int32)
+    data = np.empty(total, dtype=np.float64)
+    diagonal = math.sqrt(2.0)
+    k = 0
+    for r in range(rows):
+        for c in range(cols):
+            if fill:
+                k = indptr[r * cols + c]
+            n = 0
+            if passable[r, c]:
+                # The neighbours in the order of their flat indices (a CSR row's order).
+                for dr in (-1, 0, 1):
+                    rr = r + dr
+                    if rr < 0 or rr >= rows:
+                        continue
+                    for dc in (-1, 0, 1):
+                        cc = c + dc
+                        if (dr == 0 and dc == 0) or cc < 0 or cc >= cols:
+                            continue
+                        if not passable[rr, cc]:
+                            continue
+                        if dr != 0 and dc != 0 and not (passable[rr, c] and passable[r, cc]):
+                            continue  # a diagonal step never cuts a wall corner
+                        if fill:
+                            indices[k + n] = rr * cols + cc
+                            data[k + n] = diagonal if dr != 0 and dc != 0 else 1.0
+                        n += 1
+            if not fill:
+                indptr[r * cols + c + 1] = n
+    return indices, data
+
+
+def grid_csr(
+    passable: BoolArray,
+) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], FloatArray]:
+    """(indptr, indices, data) of the 8-connected graph of the ``passable`` cells (flat
+    indices, lengths in cells; a diagonal step needs both cells beside it passable), in
+    the canonical CSR form: each row's columns sorted, no duplicates."""
+    cells = np.ascontiguousarray(passable, dtype=np.bool_)
+    indptr = np.zeros(cells.size + 1, dtype=np.int32)
+    _grid_csr(cells, indptr, False)
+    np.cumsum(indptr, out=indptr)
+    indices, data = _grid_csr(cells, indptr, True)
+    return indptr, indices, data

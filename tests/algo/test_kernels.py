@@ -414,3 +414,61 @@ def test_morton_order_walks_the_quadrants_in_z_order() -> None:
     assert morton_order(far).tolist() == [1, 0, 2, 3]
     with pytest.raises(ValueError, match="non-negative"):
         morton_order(np.array([[0, -1]]))
+
+
+def _grid_graph_from_edges(passable: np.ndarray):
+    """The 8-connected grid graph assembled from its edges with numpy (the form the
+    compiled pass replaced): the reference."""
+    import math
+
+    from scipy import sparse
+
+    rows, cols = passable.shape
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    src, dst, val = [], [], []
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        r0, r1 = max(0, -dr), rows - max(0, dr)
+        c0, c1 = max(0, -dc), cols - max(0, dc)
+        ok = passable[r0:r1, c0:c1] & passable[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+        if dr and dc:
+            ok &= passable[r0 + dr : r1 + dr, c0:c1] & passable[r0:r1, c0 + dc : c1 + dc]
+        ia = idx[r0:r1, c0:c1][ok]
+        ib = idx[r0 + dr : r1 + dr, c0 + dc : c1 + dc][ok]
+        w = math.sqrt(2.0) if dr and dc else 1.0
+        src += [ia, ib]
+        dst += [ib, ia]
+        val += [np.full(ia.size, w), np.full(ia.size, w)]
+    n = rows * cols
+    return sparse.csr_matrix(
+        (np.concatenate(val), (np.concatenate(src), np.concatenate(dst))), shape=(n, n)
+    )
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    rows=st.integers(1, 30),
+    cols=st.integers(1, 30),
+    share=st.floats(0.0, 1.0),
+)
+def test_the_compiled_grid_graph_is_the_matrix_assembled_from_its_edges(seed, rows, cols, share):
+    """The same CSR arrays, entry for entry, so a search over it (scipy's Dijkstra, whose
+    ties follow the rows' order) gives the same answers."""
+    from scipy.sparse.csgraph import dijkstra
+
+    from rgx.algo.geodesic import grid_graph
+
+    rng = np.random.default_rng(seed)
+    passable = rng.random((rows, cols)) < share
+    got, want = grid_graph(passable), _grid_graph_from_edges(passable)
+    assert got.shape == want.shape and got.has_sorted_indices == want.has_sorted_indices
+    for name in ("indptr", "indices", "data"):
+        assert np.array_equal(getattr(got, name), getattr(want, name)), name
+        assert getattr(got, name).dtype == getattr(want, name).dtype, name
+    free = np.flatnonzero(passable.ravel())
+    if free.size:
+        sources = rng.choice(free, size=min(3, free.size), replace=False)
+        a = dijkstra(got, indices=sources, min_only=True, return_predecessors=True)
+        b = dijkstra(want, indices=sources, min_only=True, return_predecessors=True)
+        for x, y in zip(a, b, strict=True):
+            assert np.array_equal(x, y)
