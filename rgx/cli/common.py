@@ -244,7 +244,8 @@ AssignOpt = Annotated[
         "--assignment",
         help="How the center gives robots regions: the RegionGraph's routes, one region "
         "per robot by GRE's greedy utility (the client explores it locally), or auto: "
-        "greedy for a plan of 8 robots or more, routes for fewer.",
+        f"greedy for a plan of {PlannerSettings.greedy_from_robots} robots or more, routes "
+        "for fewer.",
     ),
 ]
 SearchOptT = Annotated[
