@@ -153,10 +153,14 @@ def plan_greedy(
     """GRE baseline: one goal region per robot by coordinated greedy utility
     (:func:`rgx.algo.planner.greedy_routes`), on the travel-only problem.
 
-    Arguments as :func:`rgx.algo.planner.plan`.
+    Arguments as :func:`rgx.algo.planner.plan`. One region per robot needs no travel between viewpoints: the basis is made without
+    those searches (``viewpoint_pairs=False``), and the problem's region-to-region costs
+    are NaN.
     """
     s = inputs.get("settings") or PlannerSettings()
-    basis = plan_basis(grid, robots_xy, rng=rng, **(inputs | {"settings": s}))
+    basis = plan_basis(
+        grid, robots_xy, rng=rng, viewpoint_pairs=False, **(inputs | {"settings": s})
+    )
     timings = dict(basis.timings_s)
     t = time.perf_counter()
     problem = travel_problem(basis)

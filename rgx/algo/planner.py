@@ -77,7 +77,10 @@ class Plan:
 
     ``viewpoint_distance_m[i, j]`` is the RRG travel distance between the viewpoints of
     ``viewpoints.viewpoints[i]`` and ``[j]``; ``robot_distance_m[v, i]`` from robot v to
-    viewpoint i. ``labels`` is the partition, by viewpoint position.
+    viewpoint i. ``labels`` is the partition, by viewpoint position. A plan that gives
+    one region per robot (``settings.assigns_greedily``) computes no travel between
+    viewpoints: ``viewpoint_distance_m``, ``graph.distance_m`` and the problem's
+    region-to-region costs are then NaN off the diagonal.
     """
 
     robots_xy: FloatArray
@@ -115,6 +118,8 @@ class PlanBasis:
 
     ``robot_distance_m`` (k, L) and ``viewpoint_distance_m`` (L, L) are indexed by
     viewpoint (label); ``region_labels[i]`` is the label of region ``graph.regions[i]``.
+    ``viewpoint_distance_m`` is NaN off the diagonal in a basis made without the pairs
+    (``plan_basis(viewpoint_pairs=False)``, for one region per robot).
     ``timings_s`` holds the front-half stages of :data:`STAGES`.
     """
 
@@ -182,9 +187,18 @@ def plan_basis(
     robots_xy: npt.ArrayLike,
     *,
     rng: np.random.Generator,
+    viewpoint_pairs: bool = True,
     **inputs: Unpack[Inputs],
 ) -> PlanBasis:
-    """The front half of :func:`plan` (same arguments): stages 'rrg' to 'graph'."""
+    """The front half of :func:`plan` (same arguments): stages 'rrg' to 'graph'.
+
+    ``viewpoint_pairs=False`` leaves out the travel distances between viewpoints (one
+    search per viewpoint, most of the stage 'distances' on a large map): an assignment of
+    one region per robot needs only the robots' distances. ``viewpoint_distance_m`` and
+    the RegionGraph's ``distance_m`` are then NaN off the diagonal, and no route of more
+    than one region can be solved on them (:func:`rgx.algo.routing.solve_open_vrp`
+    refuses). Everything else is the same as with the pairs.
+    """
     s = inputs.get("settings") or PlannerSettings()
     stats = inputs.get("stats") or ExplorationStats()
     roi, rrg, avoid_xy = inputs.get("roi"), inputs.get("rrg"), inputs.get("avoid_xy")
@@ -228,7 +242,7 @@ def plan_basis(
     vp_xy = np.stack([v.xy for v in vps]) if vps else np.zeros((0, 2))
     node_xy = np.vstack([graph_rrg.nodes, robots, vp_xy])
     attached, robot_distance, vp_distance, pred, sources = _distances(
-        graph_rrg, grid, robots, vps, node_xy
+        graph_rrg, grid, robots, vps, node_xy, pairs=viewpoint_pairs
     )
     timings["distances"] = clock() - t
 
@@ -444,11 +458,15 @@ def _distances(
     robots: FloatArray,
     vps: Sequence[Viewpoint],
     node_xy: FloatArray,
+    *,
+    pairs: bool = True,
 ) -> tuple[BoolArray, FloatArray, FloatArray, npt.NDArray[np.int32], IntArray]:
     """Graph distances from each robot to each viewpoint and between viewpoints, with the
     robots that could be attached to the graph, the robots' Dijkstra predecessors and the
     sources (robots, then viewpoints). ``node_xy``: the graph's nodes, the robots and the
-    viewpoints, in the order of the search's nodes (``PlanBasis.node_xy``)."""
+    viewpoints, in the order of the search's nodes (``PlanBasis.node_xy``). Without
+    ``pairs`` no search starts at a viewpoint, and the distances between viewpoints are
+    NaN off the diagonal (each search is on its own, so the robots' are the same)."""
     k, m = robots.shape[0], len(vps)
     robot_links = graph_rrg.connections(robots, grid.free)
     for v, (nodes, _) in enumerate(robot_links):
@@ -468,12 +486,16 @@ def _distances(
         adjacency.indptr,
         adjacency.indices,
         adjacency.data,
-        sources,
+        sources if pairs else sources[:k],
         sources[k:],
         paths_from=k,
         cells_rc=np.maximum(grid.world_to_cell(node_xy), 0),
     )
     robot_distance = to_viewpoints[:k]
+    if not pairs:
+        unknown = np.full((m, m), np.nan)
+        np.fill_diagonal(unknown, 0.0)
+        return attached, robot_distance, unknown, pred, sources
     # Shortest paths never pass through a robot's position (so none runs through another
     # robot), but a robot may drive back through where it stands: a robot that joins two
     # parts of the graph otherwise leaves viewpoints on either side "unreachable" from
@@ -590,7 +612,14 @@ def plan(
             starts from those routes (see :func:`match_route_hint`).
     """
     s = inputs.get("settings") or PlannerSettings()
-    basis = plan_basis(grid, robots_xy, rng=rng, **(inputs | {"settings": s}))
+    k = np.asarray(robots_xy, dtype=np.float64).reshape(-1, 2).shape[0]
+    basis = plan_basis(
+        grid,
+        robots_xy,
+        rng=rng,
+        viewpoint_pairs=not s.assigns_greedily(k),
+        **(inputs | {"settings": s}),
+    )
     timings = dict(basis.timings_s)
 
     t = time.perf_counter()

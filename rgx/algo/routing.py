@@ -839,11 +839,18 @@ def solve_open_vrp(
     """Give every reachable region to exactly one robot, minimising ``objective``.
 
     Regions no robot can reach are returned in ``Routes.unassigned``. Raises
-    :class:`RoutingError` when the back end fails and ``ValueError`` for an empty team.
+    :class:`RoutingError` when the back end fails and ``ValueError`` for an empty team
+    or for region-to-region costs that are NaN (a plan basis made without the travel
+    between viewpoints, ``plan_basis(viewpoint_pairs=False)``).
     """
     k = problem.n_robots
     if k == 0:
         raise ValueError("routing needs at least one robot")
+    if problem.n_regions > 1 and np.isnan(problem.region_cost_m).any():
+        raise ValueError(
+            "region-to-region costs are NaN: the plan basis was made without the travel "
+            "between viewpoints (viewpoint_pairs=False), which routes need"
+        )
     solver = solver or OrToolsSolver()
     t0 = time.perf_counter()
     reachable_any = problem.reachable.any(axis=0)

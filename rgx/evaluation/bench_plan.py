@@ -10,7 +10,7 @@ import math
 import statistics
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -196,7 +196,11 @@ def solver_quality(
     limits_ms: Sequence[float] = (10, 25, 50, 100, 250, 1000),
     reference_ms: float = 5000,
 ) -> list[SolverResult]:
-    """Solve the routing problem of one plan with several time limits and both objectives."""
+    """Solve the routing problem of one plan with several time limits and both objectives.
+
+    The plan is made with ``assignment="routes"`` whatever ``settings`` say: this times
+    the routing search, which a greedy assignment does not run."""
+    settings = replace(settings, assignment="routes")
     xy = starts[:robots, :2]
     known = partially_explored(
         truth, xy, 0.5, range_m=settings.sensor_range_m, robot_radius_m=settings.robot_radius_m

@@ -262,7 +262,11 @@ def test_baselines_share_the_front_half_with_plan():
         p = f(grid, starts, rng=np.random.default_rng(3), settings=FAST)
         assert np.array_equal(p.labels, ref.labels)
         assert np.array_equal(p.robot_distance_m, ref.robot_distance_m)
-        assert np.array_equal(p.viewpoint_distance_m, ref.viewpoint_distance_m)
+        if f is plan_greedy:  # one region per robot: no travel between viewpoints
+            off = ~np.eye(len(ref.viewpoint_distance_m), dtype=bool)
+            assert np.isnan(p.viewpoint_distance_m[off]).all()
+        else:
+            assert np.array_equal(p.viewpoint_distance_m, ref.viewpoint_distance_m)
         assert [r.label for r in p.graph.regions] == [r.label for r in ref.graph.regions]
 
 

@@ -281,6 +281,51 @@ def test_a_greedy_assignment_gives_each_robot_its_best_region_as_gre_would(seed)
         PlannerSettings(assignment="auto", greedy_from_robots=0)
 
 
+@pytest.mark.parametrize("seed", [0, 3])
+def test_one_region_per_robot_skips_the_viewpoint_pairs_and_plans_the_same(seed):
+    from rgx.algo.planner import greedy_routes, plan_basis
+    from rgx.algo.routing import build_routing_problem, solve_open_vrp
+
+    truth = rooms(seed)
+    starts = np.array([[0.6, 0.6], [1.2, 0.6], [0.6, 1.2]])
+    known = partially_explored(truth, starts, 0.3)
+    greedy = PlannerSettings(solver_solution_limit=20, assignment="greedy")
+    full, lean = (
+        plan_basis(known, starts, rng=np.random.default_rng(seed), settings=greedy,
+                   viewpoint_pairs=pairs)
+        for pairs in (True, False)
+    )  # fmt: skip
+    m = len(full.viewpoints.viewpoints)
+    assert m > len(starts) and np.isfinite(full.viewpoint_distance_m).all()
+    # The robots' searches are the same searches: distances and paths bit for bit.
+    np.testing.assert_array_equal(lean.robot_distance_m, full.robot_distance_m)
+    np.testing.assert_array_equal(lean.predecessors, full.predecessors)
+    np.testing.assert_array_equal(lean.labels, full.labels)
+    assert lean.graph.workload_m.tolist() == full.graph.workload_m.tolist()
+    # The pairs are unknown, not made up: NaN off the diagonal, in the graph too.
+    off = ~np.eye(m, dtype=bool)
+    assert np.isnan(lean.viewpoint_distance_m[off]).all()
+    assert (np.diag(lean.viewpoint_distance_m) == 0).all()
+    n = lean.graph.size
+    assert np.isnan(lean.graph.distance_m[~np.eye(n, dtype=bool)]).all()
+    routes = []
+    for basis in (full, lean):
+        problem = build_routing_problem(basis.graph, basis.region_robot_distance_m)
+        routes.append(greedy_routes(basis, problem, greedy))
+    assert routes[0].sequences == routes[1].sequences
+    assert routes[0].costs_m == routes[1].costs_m
+    # plan() makes a greedy plan without them, and a route over them is refused.
+    p = plan(known, starts, rng=np.random.default_rng(seed), settings=greedy)
+    assert np.isnan(p.viewpoint_distance_m[off]).all()
+    assert [a.regions for a in p.assignments] == list(routes[0].sequences)
+    with pytest.raises(ValueError, match="NaN"):
+        solve_open_vrp(p.problem)
+    # A routed plan (fewer robots than greedy_from_robots) still has every pair.
+    auto = PlannerSettings(solver_solution_limit=20, assignment="auto", greedy_from_robots=4)
+    routed = plan(known, starts, rng=np.random.default_rng(seed), settings=auto)
+    np.testing.assert_array_equal(routed.viewpoint_distance_m, full.viewpoint_distance_m)
+
+
 def test_a_working_robot_keeps_its_target_under_a_switch_cost_and_costs_stay_true():
     truth = rooms(0)
     starts = np.array([[0.6, 0.6], [1.2, 0.6], [0.6, 1.2]])
