@@ -80,6 +80,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "guided": {"center": {"route_search": "guided"}},
     "greedyc": {"center": {"assignment": "greedy"}},
     "auto": {"center": {"assignment": "auto"}},
+    "mri0": {"center": {"min_replan_interval_s": 0.0}},
     "stall20": {"planner": {"solver_stall_solutions": 20, "solver_solution_limit": None}},
     "nostall": {"center": {"solver_stall_solutions": None, "solver_solution_limit": 50}},
 }
