@@ -153,9 +153,9 @@ def plan_greedy(
     """GRE baseline: one goal region per robot by coordinated greedy utility
     (:func:`rgx.algo.planner.greedy_routes`), on the travel-only problem.
 
-    Arguments as :func:`rgx.algo.planner.plan`. One region per robot needs no travel between viewpoints: the basis is made without
-    those searches (``viewpoint_pairs=False``), and the problem's region-to-region costs
-    are NaN.
+    Arguments as :func:`rgx.algo.planner.plan`. One region per robot needs no travel
+    between viewpoints: the basis is made without those searches
+    (``viewpoint_pairs=False``), and the problem's region-to-region costs are NaN.
     """
     s = inputs.get("settings") or PlannerSettings()
     basis = plan_basis(
