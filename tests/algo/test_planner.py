@@ -246,14 +246,18 @@ def test_no_robot_is_left_empty_while_it_could_take_a_region(seed):
     assert any(not a.regions for a in off.assignments), "the routing alone leaves one empty"
 
 
+def _three_robots_in_rooms(seed):
+    """A rooms map 30% explored from three starts, and greedy planner settings."""
+    starts = np.array([[0.6, 0.6], [1.2, 0.6], [0.6, 1.2]])
+    known = partially_explored(rooms(seed), starts, 0.3)
+    return known, starts, PlannerSettings(solver_solution_limit=20, assignment="greedy")
+
+
 @pytest.mark.parametrize("seed", [0, 3])
 def test_a_greedy_assignment_gives_each_robot_its_best_region_as_gre_would(seed):
     from rgx.algo.baselines import plan_greedy
 
-    truth = rooms(seed)
-    starts = np.array([[0.6, 0.6], [1.2, 0.6], [0.6, 1.2]])
-    known = partially_explored(truth, starts, 0.3)
-    greedy = PlannerSettings(solver_solution_limit=20, assignment="greedy")
+    known, starts, greedy = _three_robots_in_rooms(seed)
     p = plan(known, starts, rng=np.random.default_rng(seed), settings=greedy)
     gre = plan_greedy(known, starts, rng=np.random.default_rng(seed), settings=FAST)
     assert p.graph.size > len(starts), "more regions than robots: the greedy choice matters"
@@ -286,10 +290,7 @@ def test_one_region_per_robot_skips_the_viewpoint_pairs_and_plans_the_same(seed)
     from rgx.algo.planner import greedy_routes, plan_basis
     from rgx.algo.routing import build_routing_problem, solve_open_vrp
 
-    truth = rooms(seed)
-    starts = np.array([[0.6, 0.6], [1.2, 0.6], [0.6, 1.2]])
-    known = partially_explored(truth, starts, 0.3)
-    greedy = PlannerSettings(solver_solution_limit=20, assignment="greedy")
+    known, starts, greedy = _three_robots_in_rooms(seed)
     full, lean = (
         plan_basis(known, starts, rng=np.random.default_rng(seed), settings=greedy,
                    viewpoint_pairs=pairs)
