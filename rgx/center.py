@@ -9,8 +9,9 @@ receiving while OR-Tools works).
 
 Replanning triggers: the start command or a ``replan`` command; a robot's current subtask
 reported done or failed; abnormal progress, ``explored + remaining - expected >=
-abnormal_threshold_m`` (workloads in metres, see :class:`rgx.protocol.Progress`), summed
-over the subtasks of one assignment (a plan that hands a robot its current region again
+abnormal_threshold_m`` (workloads in metres, see :class:`rgx.protocol.Progress`; not for
+a greedy plan's regions, ``CenterSettings.abnormal_when_greedy``), summed over the
+subtasks of one assignment (a plan that hands a robot its current region again
 continues the assignment: ``Subtask.assignment_id``, matched by overlap).
 Triggers that arrive while a plan is running are merged into one plan after it.
 
@@ -138,6 +139,17 @@ class CenterSettings(NodePlanning):
     (28.5% against 25.4% at 200 s, 41.9% against 38.2% at 300 s), but the AET was 935 s
     against 920 s: the last tenth of the map, where the subtasks are small and the 20 m
     floor rules, took longer (``bench/results/2026-12-24-session21.md``)."""
+    abnormal_when_greedy: bool = False
+    """rgx: watch abnormal progress on the subtasks of a greedy plan too (one region per
+    robot; ``PlannerSettings.assigns_greedily``). Off by default: the signal is the
+    hierarchy's check that a robot's route still matches the plan that made it, and a
+    greedy plan makes no route. Its team replans whenever any robot ends its region, so
+    with 8 robots and more the plans come every few seconds anyway, and every plan an
+    abnormal report adds re-routes robots that are driving to their regions. Measured
+    (rgx AET paired against watching, benchmark mode): 0.968 with 8 robots on 10 maps,
+    tuning seeds 20-23 (40 runs; 95% interval 0.933-1.004); with 16 robots on the
+    warehouse and the hospital campus, tuning seed 2, 720 s against 712 s and 612 s
+    against 735 s (``bench/results/2026-12-25-session26.md``)."""
     min_replan_interval_s: float | None = Field(None, ge=0)
     """Simulated seconds between two plans (triggers in between are merged). Default: 1 s
     for rgx; 0 for the centralized baselines, which replan at every goal reached."""
@@ -322,6 +334,9 @@ class RobotView:
     """The current subtask's assignment (``Subtask.assignment_id``)."""
     carried_excess_m: float = 0.0
     """The abnormal-progress excess of the assignment's earlier subtasks (metres)."""
+    watch_progress: bool = True
+    """Whether the current subtask's progress is judged for abnormal progress (not when a
+    greedy plan sent it; see ``CenterSettings.abnormal_when_greedy``)."""
     barren: list[tuple[float, float]] = field(default_factory=list)
     """The goals it reached without seeing a cell of their region (its latest report):
     no plan chooses a viewpoint near one."""
@@ -540,6 +555,8 @@ class CenterCore:
             return
         if current.mode == "goal":
             return  # a goal has no workload to watch: its end triggers the next plan
+        if not view.watch_progress:
+            return  # a greedy plan's region: its end triggers the next plan
         excess = view.carried_excess_m + _excess(msg)
         if excess >= self._abnormal_at(msg) and not view.abnormal_reported:
             view.abnormal_reported = True
@@ -719,6 +736,9 @@ class CenterCore:
             return [self.status_message(now)]
         out: list[Out] = []
         goal_mode = self.settings.centralized
+        watch = self.settings.abnormal_when_greedy or not self.settings.planner().assigns_greedily(
+            len(self._in_flight_robots)
+        )
         for robot, part in zip(self._in_flight_robots, outcome.parts, strict=True):
             view = self.views[robot]
             if not view.alive:
@@ -748,6 +768,7 @@ class CenterCore:
             view.first_region = None if goal_mode or part.regions == 0 else part.first_region
             view.sent_t = now
             view.abnormal_reported = False
+            view.watch_progress = watch
             view.finish_reported = False
             if part.regions == 0:
                 view.idle_trigger_t = now  # its idle reports wait idle_replan_s from here
