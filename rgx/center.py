@@ -736,9 +736,10 @@ class CenterCore:
             return [self.status_message(now)]
         out: list[Out] = []
         goal_mode = self.settings.centralized
-        watch = self.settings.abnormal_when_greedy or not self.settings.planner().assigns_greedily(
+        greedy = not goal_mode and self.settings.planner().assigns_greedily(
             len(self._in_flight_robots)
         )
+        watch = self.settings.abnormal_when_greedy or not greedy
         for robot, part in zip(self._in_flight_robots, outcome.parts, strict=True):
             view = self.views[robot]
             if not view.alive:
@@ -762,6 +763,7 @@ class CenterCore:
                 travel_per_area_m_per_m2=outcome.travel_per_area_m_per_m2,
                 mode="goal" if goal_mode else "region",
                 assignment_id=view.assignment_id,
+                greedy=greedy,
             )
             view.subtask = msg
             view.roi = None if goal_mode else part.roi

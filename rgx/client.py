@@ -130,6 +130,16 @@ class ClientSettings(NodePlanning):
     against it off: 1.00 at 1 robot, 1.03 at 2, 1.01 at 4). The 1.5 s local replan
     already drops most such targets once the robot plans locally, and a robot that
     stops short plans from where its ROI's other regions may lie behind it."""
+    end_greedy_guide_when_known: bool = True
+    """``end_guide_when_known`` for the subtasks of a greedy plan (``Subtask.greedy``, the
+    center's plans from 8 robots): on by default. With many robots a teammate often sees
+    a robot's target before it gets there (a greedy plan's guide paths run 50-150 m with
+    16 robots on a 200 x 200 m map), and driving on to it shows nothing; planning in the
+    ROI from where the robot is takes it to what is left of its region. Measured (rgx
+    AET paired against off, benchmark mode, tuning seeds): 0.970 with 8 robots on 10
+    maps (seeds 20-23, 40 runs; 95% interval 0.934-1.008), 0.986 with 16 (0.966-1.006);
+    with 16 robots on the warehouse and the hospital campus (seed 2), 690 s against 712 s
+    and 634 s against 735 s (``bench/results/2026-12-25-session26.md``)."""
     end_unseeable_goals: bool = False
     """Plan again once nothing more of the goal's region could be seen from its target (a
     scan there, through unknown as if free, would show less than the robot's footprint
@@ -383,7 +393,10 @@ class ClientCore:
         if path.shape[0] >= 2 and self.settings.follow_guide_path:
             self._event("subtask guide")
             self.need_plan = False
-            target = self._guide_target(path[-1]) if self.settings.end_guide_when_known else None
+            leave = self.settings.end_guide_when_known or (
+                msg.greedy and self.settings.end_greedy_guide_when_known
+            )
+            target = self._guide_target(path[-1]) if leave else None
             return [self._send_goal(path, None, now, target), self._progress(now)]
         self._event("subtask explore")
         self.need_plan = True

@@ -460,6 +460,9 @@ class Subtask(Message):
     """The robot's work on one region across plans: a re-issue that hands the robot its
     current region again keeps the id (see ``rgx.center.CenterCore._continues``); -1 for
     a goal or when the sender keeps no identity."""
+    greedy: bool = False
+    """The region of a greedy plan (one region per robot, no route behind it; see
+    ``rgx.algo.settings.PlannerSettings.assigns_greedily``)."""
 
 
 ClientState = Literal["idle", "guiding", "exploring", "done", "failed"]

@@ -102,7 +102,7 @@ def test_abnormal_progress_triggers_once_per_subtask():
     assert core.plan_request(3.0) is not None
 
 
-def test_a_greedy_plans_regions_are_not_judged_for_abnormal_progress():
+def test_a_greedy_plans_regions_say_so_and_are_not_judged_for_abnormal_progress():
     # One region per robot (the greedy assignment): the end of any robot's region brings
     # the next plan; running over the estimate does not, unless asked for.
     over = {"explored": 9.0, "remaining": 6.0, "expected": 10.0}  # +5 m: the threshold
@@ -111,7 +111,9 @@ def test_a_greedy_plans_regions_are_not_judged_for_abnormal_progress():
             abnormal_threshold_m=5.0, assignment="greedy", abnormal_when_greedy=watched
         )
         core.on_command(Command(kind="start"), 0.0)
-        sid = plan_round(core, 0.0)[1].subtask_id
+        subs = plan_round(core, 0.0)
+        assert all(s.greedy for s in subs), "the clients are told the plan was greedy"
+        sid = subs[1].subtask_id
         core.on_progress(progress("r2", sid, 1, **over), 1.0)
         abnormal = [r for _, r in core.triggers if "abnormal" in r]
         assert len(abnormal) == int(watched)
@@ -122,7 +124,9 @@ def test_a_greedy_plans_regions_are_not_judged_for_abnormal_progress():
     # A routed plan's subtasks are judged, as before.
     routed = ready_core(abnormal_threshold_m=5.0, assignment="routes")
     routed.on_command(Command(kind="start"), 0.0)
-    sid = plan_round(routed, 0.0)[1].subtask_id
+    subs = plan_round(routed, 0.0)
+    assert not any(s.greedy for s in subs)
+    sid = subs[1].subtask_id
     routed.on_progress(progress("r2", sid, 1, **over), 1.0)
     assert routed.plan_request(1.0) is not None
 

@@ -47,11 +47,19 @@ def test_follows_the_guide_path_then_plans_locally():
 
 
 def test_the_guide_path_ends_once_its_target_is_known():
-    for end_early in (True, False):
-        core = ClientCore(ClientSettings(robot="r1", end_guide_when_known=end_early))
+    # (settings, a greedy plan's subtask, whether the guide path ends early): a routed
+    # plan's subtask only with end_guide_when_known, a greedy plan's by default.
+    cases = [
+        ({"end_guide_when_known": True}, False, True),
+        ({}, False, False),
+        ({}, True, True),
+        ({"end_greedy_guide_when_known": False}, True, False),
+    ]
+    for kw, greedy, end_early in cases:
+        core = ClientCore(ClientSettings(robot="r1", **kw))
         core.on_map(map_msg(GLOBAL, open_room()), 0.0)
         core.on_pose(pose("r1", 1.0, 1.0), 0.0)
-        (g,) = goals(core.on_subtask(subtask(5), 0.0))
+        (g,) = goals(core.on_subtask(subtask(5).model_copy(update={"greedy": greedy}), 0.0))
         grid = open_room()
         d = grid.data.copy()
         d[20:25, :] = 0  # unknown outside the ROI (rows 25-39) becomes known: no change
