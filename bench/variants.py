@@ -81,12 +81,12 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "greedyc": {"center": {"assignment": "greedy"}},
     "auto": {"center": {"assignment": "auto"}},
     "mri0": {"center": {"min_replan_interval_s": 0.0}},
-    # Session 26's defaults undone, one at a time and both (the session-25 behaviour).
-    "abg": {"center": {"abnormal_when_greedy": True}},
-    "noendg": {"client": {"end_greedy_guide_when_known": False}},
-    "s25": {
-        "center": {"abnormal_when_greedy": True},
-        "client": {"end_greedy_guide_when_known": False},
+    # Session 26's two greedy-plan options, one at a time and both.
+    "noabg": {"center": {"abnormal_when_greedy": False}},
+    "endg": {"client": {"end_greedy_guide_when_known": True}},
+    "s26": {
+        "center": {"abnormal_when_greedy": False},
+        "client": {"end_greedy_guide_when_known": True},
     },
     "stall20": {"planner": {"solver_stall_solutions": 20, "solver_solution_limit": None}},
     "nostall": {"center": {"solver_stall_solutions": None, "solver_solution_limit": 50}},

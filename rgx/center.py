@@ -9,9 +9,9 @@ receiving while OR-Tools works).
 
 Replanning triggers: the start command or a ``replan`` command; a robot's current subtask
 reported done or failed; abnormal progress, ``explored + remaining - expected >=
-abnormal_threshold_m`` (workloads in metres, see :class:`rgx.protocol.Progress`; not for
-a greedy plan's regions, ``CenterSettings.abnormal_when_greedy``), summed over the
-subtasks of one assignment (a plan that hands a robot its current region again
+abnormal_threshold_m`` (workloads in metres, see :class:`rgx.protocol.Progress`; for a
+greedy plan's regions only with ``CenterSettings.abnormal_when_greedy``), summed over
+the subtasks of one assignment (a plan that hands a robot its current region again
 continues the assignment: ``Subtask.assignment_id``, matched by overlap).
 Triggers that arrive while a plan is running are merged into one plan after it.
 
@@ -139,17 +139,18 @@ class CenterSettings(NodePlanning):
     (28.5% against 25.4% at 200 s, 41.9% against 38.2% at 300 s), but the AET was 935 s
     against 920 s: the last tenth of the map, where the subtasks are small and the 20 m
     floor rules, took longer (``bench/results/2026-12-24-session21.md``)."""
-    abnormal_when_greedy: bool = False
+    abnormal_when_greedy: bool = True
     """rgx: watch abnormal progress on the subtasks of a greedy plan too (one region per
-    robot; ``PlannerSettings.assigns_greedily``). Off by default: the signal is the
-    hierarchy's check that a robot's route still matches the plan that made it, and a
-    greedy plan makes no route. Its team replans whenever any robot ends its region, so
-    with 8 robots and more the plans come every few seconds anyway, and every plan an
-    abnormal report adds re-routes robots that are driving to their regions. Measured
-    (rgx AET paired against watching, benchmark mode): 0.968 with 8 robots on 10 maps,
-    tuning seeds 20-23 (40 runs; 95% interval 0.933-1.004); with 16 robots on the
-    warehouse and the hospital campus, tuning seed 2, 720 s against 712 s and 612 s
-    against 735 s (``bench/results/2026-12-25-session26.md``)."""
+    robot; ``PlannerSettings.assigns_greedily``). False: a greedy plan's regions bring a
+    plan only when they end. Why False was tried: the signal is the hierarchy's check that
+    a robot's route still matches the plan that made it, a greedy plan makes no route,
+    and its team replans whenever any robot ends its region. Left at True: measured (rgx
+    AET paired against True, benchmark mode) it gave 0.968 with 8 robots on 10 maps on
+    tuning seeds 20-23 (40 runs; 95% interval 0.933-1.004) and 1.002 with 16; with
+    ``ClientSettings.end_greedy_guide_when_known`` on fresh seeds 40-43, 0.993 with 8
+    robots (0.965-1.021) and 0.998 with 16, and with 16 robots on the two 200 x 200 m maps
+    (fresh seeds 3-4) 1.028 over four runs that ranged from 0.87 to 1.21
+    (``bench/results/2026-12-25-session26.md``): no gain that the runs can show."""
     min_replan_interval_s: float | None = Field(None, ge=0)
     """Simulated seconds between two plans (triggers in between are merged). Default: 1 s
     for rgx; 0 for the centralized baselines, which replan at every goal reached."""

@@ -130,16 +130,17 @@ class ClientSettings(NodePlanning):
     against it off: 1.00 at 1 robot, 1.03 at 2, 1.01 at 4). The 1.5 s local replan
     already drops most such targets once the robot plans locally, and a robot that
     stops short plans from where its ROI's other regions may lie behind it."""
-    end_greedy_guide_when_known: bool = True
+    end_greedy_guide_when_known: bool = False
     """``end_guide_when_known`` for the subtasks of a greedy plan (``Subtask.greedy``, the
-    center's plans from 8 robots): on by default. With many robots a teammate often sees
-    a robot's target before it gets there (a greedy plan's guide paths run 50-150 m with
-    16 robots on a 200 x 200 m map), and driving on to it shows nothing; planning in the
-    ROI from where the robot is takes it to what is left of its region. Measured (rgx
-    AET paired against off, benchmark mode, tuning seeds): 0.970 with 8 robots on 10
-    maps (seeds 20-23, 40 runs; 95% interval 0.934-1.008), 0.986 with 16 (0.966-1.006);
-    with 16 robots on the warehouse and the hospital campus (seed 2), 690 s against 712 s
-    and 634 s against 735 s (``bench/results/2026-12-25-session26.md``)."""
+    center's plans from 8 robots). Why it was tried: with many robots a teammate often
+    sees a robot's target before it gets there (a greedy plan's guide paths run 50-150 m
+    with 16 robots on a 200 x 200 m map), and driving on to it shows nothing. Left off:
+    measured (rgx AET paired against off, benchmark mode) it gave 0.970 with 8 robots on
+    10 maps on tuning seeds 20-23 (40 runs; 95% interval 0.934-1.008) and 0.986 with 16
+    (0.966-1.006), but with ``CenterSettings.abnormal_when_greedy = False`` on fresh seeds
+    40-43, 0.993 with 8 robots (0.965-1.021) and 0.998 with 16, and with 16 robots on the
+    two 200 x 200 m maps (fresh seeds 3-4) 1.028 over four runs that ranged from 0.87 to
+    1.21 (``bench/results/2026-12-25-session26.md``): no gain that the runs can show."""
     end_unseeable_goals: bool = False
     """Plan again once nothing more of the goal's region could be seen from its target (a
     scan there, through unknown as if free, would show less than the robot's footprint

@@ -48,12 +48,14 @@ def test_follows_the_guide_path_then_plans_locally():
 
 def test_the_guide_path_ends_once_its_target_is_known():
     # (settings, a greedy plan's subtask, whether the guide path ends early): a routed
-    # plan's subtask only with end_guide_when_known, a greedy plan's by default.
+    # plan's subtask with end_guide_when_known, a greedy plan's with either setting.
     cases = [
         ({"end_guide_when_known": True}, False, True),
         ({}, False, False),
-        ({}, True, True),
-        ({"end_greedy_guide_when_known": False}, True, False),
+        ({"end_greedy_guide_when_known": True}, False, False),
+        ({}, True, False),
+        ({"end_greedy_guide_when_known": True}, True, True),
+        ({"end_guide_when_known": True}, True, True),
     ]
     for kw, greedy, end_early in cases:
         core = ClientCore(ClientSettings(robot="r1", **kw))
