@@ -335,9 +335,6 @@ class RobotView:
     """The current subtask's assignment (``Subtask.assignment_id``)."""
     carried_excess_m: float = 0.0
     """The abnormal-progress excess of the assignment's earlier subtasks (metres)."""
-    watch_progress: bool = True
-    """Whether the current subtask's progress is judged for abnormal progress (not when a
-    greedy plan sent it; see ``CenterSettings.abnormal_when_greedy``)."""
     barren: list[tuple[float, float]] = field(default_factory=list)
     """The goals it reached without seeing a cell of their region (its latest report):
     no plan chooses a viewpoint near one."""
@@ -556,7 +553,7 @@ class CenterCore:
             return
         if current.mode == "goal":
             return  # a goal has no workload to watch: its end triggers the next plan
-        if not view.watch_progress:
+        if current.greedy and not self.settings.abnormal_when_greedy:
             return  # a greedy plan's region: its end triggers the next plan
         excess = view.carried_excess_m + _excess(msg)
         if excess >= self._abnormal_at(msg) and not view.abnormal_reported:
@@ -740,7 +737,6 @@ class CenterCore:
         greedy = not goal_mode and self.settings.planner().assigns_greedily(
             len(self._in_flight_robots)
         )
-        watch = self.settings.abnormal_when_greedy or not greedy
         for robot, part in zip(self._in_flight_robots, outcome.parts, strict=True):
             view = self.views[robot]
             if not view.alive:
@@ -771,7 +767,6 @@ class CenterCore:
             view.first_region = None if goal_mode or part.regions == 0 else part.first_region
             view.sent_t = now
             view.abnormal_reported = False
-            view.watch_progress = watch
             view.finish_reported = False
             if part.regions == 0:
                 view.idle_trigger_t = now  # its idle reports wait idle_replan_s from here

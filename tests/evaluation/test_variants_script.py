@@ -21,9 +21,12 @@ def _variants() -> dict:
     return module.VARIANTS
 
 
-@pytest.mark.parametrize("name", sorted(_variants()))
+VARIANTS = _variants()
+
+
+@pytest.mark.parametrize("name", sorted(VARIANTS))
 def test_each_variant_builds_valid_settings(name):
-    over = _variants()[name]
+    over = VARIANTS[name]
     assert set(over) <= {"planner", "local", "client", "center"}
     for part in ("planner", "local"):
         if part in over:
