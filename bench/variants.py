@@ -44,6 +44,7 @@ DEFAULT_MAPS = "empty,grid,random,campus," + ",".join(
 )
 VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "base": {},
+    "cshare": {"planner": {"greedy_cluster_share": True}},
     "sum": {"planner": {"objective": "sum"}},
     "nofill": {"planner": {"fill_empty_robots": False}},
     "noguide": {"client": {"follow_guide_path": False}},

@@ -9,6 +9,8 @@ from typing import TypedDict, Unpack
 
 import numpy as np
 import numpy.typing as npt
+from scipy.sparse import csr_array
+from scipy.sparse.csgraph import connected_components
 
 from rgx.algo.frontiers import Frontier, cluster_frontiers, detect_frontier_cells
 from rgx.algo.geodesic import free_path
@@ -374,6 +376,7 @@ def greedy_routes(basis: PlanBasis, problem: RoutingProblem, s: PlannerSettings)
         np.array([r.viewpoint_xy for r in graph.regions], dtype=np.float64).reshape(-1, 2),
         distance_weight_m2_per_m=s.greedy_distance_weight_m2_per_m,
         spread_radius_m=s.greedy_spread_radius_m,
+        cluster=touching_groups(graph) if s.greedy_cluster_share else None,
     )
     seqs = tuple(() if g is None else (g,) for g in goals)
     return Routes(
@@ -384,6 +387,15 @@ def greedy_routes(basis: PlanBasis, problem: RoutingProblem, s: PlannerSettings)
         objective="sum",
         solve_time_s=time.perf_counter() - t,
     )
+
+
+def touching_groups(graph: RegionGraph) -> IntArray:
+    """Per region of ``graph``, the id of its group: the regions connected through
+    touching ones (``RegionGraph.touching``), one body of unknown."""
+    if graph.size == 0:
+        return np.zeros(0, dtype=np.intp)
+    _, ids = connected_components(csr_array(graph.touching), directed=False)
+    return np.asarray(ids, dtype=np.intp)
 
 
 def _region_graph(

@@ -762,6 +762,7 @@ def greedy_assign(
     *,
     distance_weight_m2_per_m: float,
     spread_radius_m: float,
+    cluster: IntArray | None = None,
 ) -> list[int | None]:
     """Coordinated greedy assignment: per robot, its goal (column index) or None.
 
@@ -769,6 +770,13 @@ def greedy_assign(
     highest utility ``gain - weight * distance`` is assigned (first robot, then first point,
     on a tie); then every point within ``spread_radius_m`` (Euclidean, between viewpoints)
     of the chosen one has its gain multiplied by ``distance / spread_radius_m``.
+
+    ``cluster`` (one id per point, or None): points with the same id are one body of work
+    (touching regions of unknown). Each point's gain then also counts its cluster's share,
+    the cluster's whole original gain over one more than the robots already sent into it:
+    the work a robot's goal leads to, shared with the robots that went there before it.
+    Points of one cluster get the same share, so while all the unknown is one cluster the
+    assignment is the one without clusters.
     """
     gain = np.array(gain_m2, dtype=np.float64)
     d = np.asarray(robot_distance_m, dtype=np.float64)
@@ -777,15 +785,22 @@ def greedy_assign(
     goal: list[int | None] = [None] * k
     open_robot = np.ones(k, dtype=bool)
     open_point = np.ones(n, dtype=bool)
+    if cluster is not None:
+        ids = np.asarray(cluster, dtype=np.intp).reshape(n)
+        backlog = np.bincount(ids, weights=gain) if n else np.zeros(0)
+        sent = np.zeros(backlog.shape[0], dtype=np.float64)
     while True:
         ok = np.isfinite(d) & open_robot[:, None] & open_point[None, :]
         if not ok.any():
             return goal
-        utility = np.where(ok, gain[None, :] - distance_weight_m2_per_m * d, -np.inf)
+        value = gain if cluster is None else gain + (backlog / (1.0 + sent))[ids]
+        utility = np.where(ok, value[None, :] - distance_weight_m2_per_m * d, -np.inf)
         v, j = np.unravel_index(int(np.argmax(utility)), utility.shape)
         goal[int(v)] = int(j)
         open_robot[v] = False
         open_point[j] = False
+        if cluster is not None:
+            sent[ids[j]] += 1.0
         near = np.linalg.norm(xy - xy[j], axis=1)
         gain *= np.minimum(1.0, near / spread_radius_m)
 

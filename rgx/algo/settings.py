@@ -150,6 +150,15 @@ class PlannerSettings:
     """GRE baseline: once a viewpoint is assigned, the gain of every viewpoint within this
     (Euclidean) distance of it is scaled by distance / radius, so robots spread out.
     Default: the sensor range r (what one scan from there would also see)."""
+    greedy_cluster_share: bool = False
+    """One region per robot (``assignment``): a region's gain also counts its share of the
+    unknown it touches (the connected group of touching regions it belongs to, over one
+    more than the robots already sent into that group; see
+    :func:`rgx.algo.routing.greedy_assign`). A region's own area says nothing of a hall
+    cut into many regions, or of a speck: late in a run robots far from all that is left
+    otherwise take the nearest speck. While the unknown is one group (early in a run)
+    the plan is the one without it. rgx's center sets it
+    (``CenterSettings.greedy_cluster_share``); the GRE baseline keeps False."""
 
     def assigns_greedily(self, n_robots: int) -> bool:
         """Whether a plan of ``n_robots`` robots gives each one region greedily (see

@@ -252,6 +252,39 @@ def test_greedy_assign_without_cost_or_spreading_takes_the_largest_gains(k, n, s
         assert goals[0] == int(np.argmax(gain))
 
 
+def test_greedy_assign_with_clusters_sees_the_work_a_region_leads_to():
+    # A speck of 2 m2 at 2 m, and a hall of three touching 20 m2 regions at 14-16 m. By
+    # area alone the speck wins (2 - 2 * 2 > 20 - 2 * 14); with the hall's share (60 m2)
+    # the hall does.
+    gain = np.array([2.0, 20.0, 20.0, 20.0])
+    xy = np.array([[2.0, 0.0], [14.0, 0.0], [15.0, 3.0], [16.0, -3.0]])
+    d = np.array([[2.0, 14.0, 15.0, 16.0]])
+    kw = {"distance_weight_m2_per_m": 2.0, "spread_radius_m": 0.5}
+    assert greedy_assign(gain, d, xy, **kw) == [0]
+    assert greedy_assign(gain, d, xy, cluster=np.array([0, 1, 1, 1]), **kw) == [1]
+    # The share is split among the robots sent in: the second robot's is 60 / 2 = 30 and
+    # the third's 20, and the hall still beats the speck (2 + 2 - 4). A speck of 40 m2
+    # alone (40 + 40 - 4) beats the hall's first region (20 + 60 - 28) and goes first.
+    d3 = np.tile(d, (3, 1))
+    assert greedy_assign(gain, d3, xy, cluster=np.array([0, 1, 1, 1]), **kw) == [1, 2, 3]
+    gain2 = np.array([40.0, 20.0, 20.0, 20.0])
+    got = greedy_assign(gain2, d3, xy, cluster=np.array([0, 1, 1, 1]), **kw)
+    assert got[0] == 0 and sorted(got[1:]) == [1, 2]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 5), st.integers(0, 7), st.integers(0, 2**32 - 1))
+def test_greedy_assign_with_one_cluster_is_greedy_assign_without(k, n, seed):
+    rng = np.random.default_rng(seed)
+    gain = rng.permutation(n).astype(float) * 3.0 + 1.0  # distinct, no near ties
+    d = np.round(rng.uniform(0.0, 10.0, (k, n)), 1)
+    d[rng.random((k, n)) < 0.2] = np.inf
+    xy = rng.uniform(0.0, 10.0, (n, 2))
+    kw = {"distance_weight_m2_per_m": 1.0, "spread_radius_m": 3.0}
+    one = np.zeros(n, dtype=np.intp)
+    assert greedy_assign(gain, d, xy, cluster=one, **kw) == greedy_assign(gain, d, xy, **kw)
+
+
 # -- dispatch and settings -------------------------------------------------------------
 
 

@@ -285,6 +285,47 @@ def test_a_greedy_assignment_gives_each_robot_its_best_region_as_gre_would(seed)
         PlannerSettings(assignment="auto", greedy_from_robots=0)
 
 
+def test_a_greedy_plan_with_cluster_shares_groups_touching_regions():
+    from dataclasses import replace
+
+    from scipy import ndimage
+
+    from rgx.algo.planner import touching_groups
+
+    seed = 3
+    starts = np.array([[0.6, 0.6], [1.2, 0.6], [0.6, 1.2]])
+    known = partially_explored(rooms(seed), starts, 0.7)
+    greedy = PlannerSettings(solver_solution_limit=20, assignment="greedy")
+    p = plan(known, starts, rng=np.random.default_rng(seed), settings=greedy)
+    ids = touching_groups(p.graph)
+    assert np.unique(ids).size >= 2, "the unknown is in more than one body"
+    # A group is a connected body of unknown: regions whose cells share a 4-connected
+    # component of the labelled cells are in one group (a region may span several), and
+    # regions in different groups share none.
+    blobs, _ = ndimage.label(p.labels >= 0)
+    of = [set(np.unique(blobs[p.labels == r.label]).tolist()) for r in p.graph.regions]
+    group = list(range(len(of)))
+    changed = True
+    while changed:  # the smallest index over chains of regions that share a blob
+        changed = False
+        for i in range(len(of)):
+            for j in range(len(of)):
+                if of[i] & of[j] and group[j] > group[i]:
+                    group[j] = group[i]
+                    changed = True
+    for i in range(len(of)):
+        for j in range(len(of)):
+            assert (ids[i] == ids[j]) == (group[i] == group[j])
+    shared = plan(
+        known, starts, rng=np.random.default_rng(seed),
+        settings=replace(greedy, greedy_cluster_share=True),
+    )  # fmt: skip
+    firsts = [a.regions for a in shared.assignments]
+    assert all(len(q) == 1 for q in firsts) and len({q[0] for q in firsts}) == len(firsts)
+    for a in shared.assignments:
+        check_guide_path(shared, a, known)
+
+
 @pytest.mark.parametrize("seed", [0, 3])
 def test_one_region_per_robot_skips_the_viewpoint_pairs_and_plans_the_same(seed):
     from rgx.algo.planner import greedy_routes, plan_basis
