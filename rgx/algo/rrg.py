@@ -34,6 +34,12 @@ from rgx.algo.kernels import (
 )
 from rgx.algo.traversable import TraversableSpace
 
+_BRIDGE_WINDOW_M = 8.0
+"""How far beyond a smaller part of a split graph its bridges are first looked for
+(:meth:`RRG._bridge`). A cut is mended within a metre or two (every bridge of a
+16-robot warehouse run was 1.5 m), and a bridge the window does not hold is searched for
+on the whole grid: the figure changes the time a split graph costs, never its bridges."""
+
 _STEER_TRIES = 4
 """Nearest nodes tried, in order, when steering towards a random target."""
 
@@ -236,20 +242,34 @@ class RRG:
         # The first main node in each source cell stands for the cell.
         cells, first = np.unique(flat[sources], return_index=True)
         node_of_cell = dict(zip(cells.tolist(), sources[first].tolist(), strict=True))
-        dist, _, origin = dijkstra(
-            grid_graph(grid.free),
-            directed=True,
-            indices=cells,
-            min_only=True,
-            return_predecessors=True,
-        )
         others = np.flatnonzero((part != main) & inb)
-        d = dist[flat[others]]
+        if others.size == 0:
+            return
+        d = np.full(others.size, np.inf)
+        origin = np.full(others.size, -1, dtype=np.intp)
+        # A cut is mended within a few cells: search first in a window around each
+        # smaller part (a large map's whole grid is 4M cells, and a bridge is a metre or
+        # two), then on the whole grid for what the windows could not settle.
+        margin = math.ceil(_BRIDGE_WINDOW_M / grid.resolution)
+        for p in np.unique(part[others]).tolist():
+            members = np.flatnonzero(part[others] == p)
+            _window_search(grid, rc[others[members]], cells, margin, d, origin, members)
+        left = np.flatnonzero(~np.isfinite(d))
+        if left.size:
+            dist, _, full_origin = dijkstra(
+                grid_graph(grid.free),
+                directed=True,
+                indices=cells,
+                min_only=True,
+                return_predecessors=True,
+            )
+            d[left] = dist[flat[others[left]]]
+            origin[left] = full_origin[flat[others[left]]]
         ok = np.isfinite(d)
         others, d = others[ok], d[ok]
         if others.size == 0:
             return
-        ends = np.array([node_of_cell[int(c)] for c in origin[flat[others]]], dtype=np.intp)
+        ends = np.array([node_of_cell[int(c)] for c in origin[ok]], dtype=np.intp)
         self.bridges = np.stack([ends, others], axis=1)
         self.bridge_lengths = np.maximum(d * grid.resolution, 1e-6)
 
@@ -541,3 +561,47 @@ def _thin(points: FloatArray, spacing: float) -> BoolArray:
         return keep
     pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
     return drop_later_of_pairs(pairs, points.shape[0])
+
+
+def _window_search(
+    grid: OccupancyGrid,
+    targets_rc: IntArray,
+    sources: IntArray,
+    margin: int,
+    d: FloatArray,
+    origin: IntArray,
+    at: IntArray,
+) -> None:
+    """The free-cell distance (cells) from the nearest of ``sources`` (sorted flat cells)
+    to each cell of ``targets_rc``, and that source, searched in a window ``margin`` cells
+    beyond the targets' box; written to ``d[at]`` and ``origin[at]`` where it is exact.
+
+    A path that leaves the window is longer than ``margin`` (it must step beyond the
+    margin), so a distance found within ``margin`` is the distance on the whole grid;
+    the others are left as they were (inf)."""
+    rows, cols = grid.shape
+    r0 = max(0, int(targets_rc[:, 0].min()) - margin)
+    r1 = min(rows, int(targets_rc[:, 0].max()) + 1 + margin)
+    c0 = max(0, int(targets_rc[:, 1].min()) - margin)
+    c1 = min(cols, int(targets_rc[:, 1].max()) + 1 + margin)
+    sr, sc = np.divmod(sources, cols)
+    inside = (sr >= r0) & (sr < r1) & (sc >= c0) & (sc < c1)
+    if not inside.any():
+        return
+    width = c1 - c0
+    local = (sr[inside] - r0) * width + (sc[inside] - c0)
+    dist, _, found = dijkstra(
+        grid_graph(grid.free[r0:r1, c0:c1]),
+        directed=True,
+        indices=local,
+        min_only=True,
+        return_predecessors=True,
+    )
+    target = (targets_rc[:, 0] - r0) * width + (targets_rc[:, 1] - c0)
+    got = dist[target]
+    exact = got <= margin
+    if not exact.any():
+        return
+    fr, fc = np.divmod(found[target[exact]], width)
+    d[at[exact]] = got[exact]
+    origin[at[exact]] = (fr + r0) * cols + (fc + c0)

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.sparse.csgraph import connected_components
@@ -144,6 +145,39 @@ def test_a_split_graph_is_bridged_along_free_cells():
     a, b = rrg.nodes[rrg.bridges[:, 0]], rrg.nodes[rrg.bridges[:, 1]]
     assert (rrg.bridge_lengths >= np.linalg.norm(a - b, axis=1) - 0.15).all()
     assert ((a[:, 0] < 5.0) != (b[:, 0] < 5.0)).all(), "bridges cross the door"
+
+
+def two_rooms_and_a_long_narrow_corridor():
+    """Rooms 5 m wide at both ends of a 30 m map, joined only by a 20 m corridor 0.4 m
+    wide: free, but too narrow for a 0.3 m radius."""
+    d = walled(60, 300)
+    d[:, 50:250] = OCCUPIED
+    d[28:32, 50:250] = 0
+    return OccupancyGrid(d, 0.1)
+
+
+@pytest.mark.parametrize(
+    ("make", "long"),
+    [(two_rooms_and_a_narrow_door, False), (two_rooms_and_a_long_narrow_corridor, True)],
+)
+def test_bridges_found_in_a_window_are_the_whole_grids(monkeypatch, make, long):
+    import rgx.algo.rrg as rrg_module
+
+    g = make()
+    x1 = g.shape[1] * 0.1 - 2.0
+    found = {}
+    default = rrg_module._BRIDGE_WINDOW_M
+    for window_m in (0.0, default, 1e6):  # none, the default, all
+        monkeypatch.setattr(rrg_module, "_BRIDGE_WINDOW_M", window_m)
+        rrg = RRG(RRGParams(robot_radius_m=0.3))
+        rrg.update(g, np.array([[2.0, 3.0], [x1, 3.0]]), np.random.default_rng(5))
+        found[window_m] = (rrg.bridges, rrg.bridge_lengths)
+    (b0, l0), (b1, l1), (b2, l2) = found.values()
+    assert b0.shape[0] > 0
+    assert np.array_equal(b0, b1) and np.array_equal(b1, b2)
+    assert np.array_equal(l0, l1) and np.array_equal(l1, l2)
+    # The corridor's bridges are longer than the window, found on the whole grid.
+    assert (l1.min() > default) == long
 
 
 def test_a_connected_graph_has_no_bridges():
