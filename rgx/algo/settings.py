@@ -157,8 +157,9 @@ class PlannerSettings:
     :func:`rgx.algo.routing.greedy_assign`). A region's own area says nothing of a hall
     cut into many regions, or of a speck: late in a run robots far from all that is left
     otherwise take the nearest speck. While the unknown is one group (early in a run)
-    the plan is the one without it. rgx's center sets it
-    (``CenterSettings.greedy_cluster_share``); the GRE baseline keeps False."""
+    the plan is the one without it. Off: see the README ("Routes, or one region per
+    robot") for what it was measured to do; ``bench/variants.py --variant cshare``
+    turns it on for rgx's plans only."""
 
     def assigns_greedily(self, n_robots: int) -> bool:
         """Whether a plan of ``n_robots`` robots gives each one region greedily (see
