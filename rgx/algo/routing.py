@@ -787,7 +787,7 @@ def greedy_assign(
     open_point = np.ones(n, dtype=bool)
     if cluster is not None:
         ids = np.asarray(cluster, dtype=np.intp).reshape(n)
-        backlog = np.bincount(ids, weights=gain) if n else np.zeros(0)
+        backlog = np.bincount(ids, weights=gain)
         sent = np.zeros(backlog.shape[0], dtype=np.float64)
     while True:
         ok = np.isfinite(d) & open_robot[:, None] & open_point[None, :]

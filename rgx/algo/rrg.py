@@ -256,15 +256,7 @@ class RRG:
             _window_search(grid, rc[others[members]], cells, margin, d, origin, members)
         left = np.flatnonzero(~np.isfinite(d))
         if left.size:
-            dist, _, full_origin = dijkstra(
-                grid_graph(grid.free),
-                directed=True,
-                indices=cells,
-                min_only=True,
-                return_predecessors=True,
-            )
-            d[left] = dist[flat[others[left]]]
-            origin[left] = full_origin[flat[others[left]]]
+            _window_search(grid, rc[others[left]], cells, None, d, origin, left)
         ok = np.isfinite(d)
         others, d = others[ok], d[ok]
         if others.size == 0:
@@ -567,19 +559,24 @@ def _window_search(
     grid: OccupancyGrid,
     targets_rc: IntArray,
     sources: IntArray,
-    margin: int,
+    margin: int | None,
     d: FloatArray,
     origin: IntArray,
     at: IntArray,
 ) -> None:
     """The free-cell distance (cells) from the nearest of ``sources`` (sorted flat cells)
     to each cell of ``targets_rc``, and that source, searched in a window ``margin`` cells
-    beyond the targets' box; written to ``d[at]`` and ``origin[at]`` where it is exact.
+    beyond the targets' box (None: the whole grid); written to ``d[at]`` and
+    ``origin[at]`` where it is exact.
 
     A path that leaves the window is longer than ``margin`` (it must step beyond the
     margin), so a distance found within ``margin`` is the distance on the whole grid;
     the others are left as they were (inf)."""
     rows, cols = grid.shape
+    # The whole grid is a window whose every distance is exact.
+    exact_within = math.inf if margin is None else margin
+    if margin is None:
+        margin = max(rows, cols)
     r0 = max(0, int(targets_rc[:, 0].min()) - margin)
     r1 = min(rows, int(targets_rc[:, 0].max()) + 1 + margin)
     c0 = max(0, int(targets_rc[:, 1].min()) - margin)
@@ -599,7 +596,7 @@ def _window_search(
     )
     target = (targets_rc[:, 0] - r0) * width + (targets_rc[:, 1] - c0)
     got = dist[target]
-    exact = got <= margin
+    exact = np.isfinite(got) & (got <= exact_within)
     if not exact.any():
         return
     fr, fc = np.divmod(found[target[exact]], width)
