@@ -45,6 +45,65 @@ def traversable_mask(grid: OccupancyGrid, robot_radius_m: float) -> BoolArray:
     return np.asarray(grid.free & ~near_mask(occupied, robot_radius_m, grid.resolution))
 
 
+class TraversableMask:
+    """:func:`traversable_mask` of one map geometry as the map changes, redone only in the
+    tiles that changed (see the module's docstring): the same mask, at the cost of the
+    change rather than of the map.
+
+    The simulator keeps one per robot for its navigation: a goal planned on a 4M-cell
+    map cost a pass of the clearance disc over the whole grid (a seventh of a 16-robot
+    benchmark run), while the robot's map changed in a few tiles since its last goal.
+    """
+
+    def __init__(self, robot_radius_m: float, tile: int = TILE) -> None:
+        if tile < 2:
+            raise ValueError(f"tile must be at least 2 cells, got {tile}")
+        self.robot_radius_m = robot_radius_m
+        self.tile = tile
+        self.mask: BoolArray | None = None
+        """The mask of the last grid; replaced, never changed in place."""
+        self._data: np.ndarray | None = None
+        self._resolution = 0.0
+
+    def update(self, grid: OccupancyGrid) -> BoolArray:
+        """The traversable mask of ``grid`` (the caller must not change it). A grid of
+        another shape or resolution than the first is refused."""
+        self.redo(grid)
+        assert self.mask is not None
+        return self.mask
+
+    def redo(self, grid: OccupancyGrid) -> tuple[BoolArray, IntArray] | None:
+        """Bring the mask to ``grid``. Returns None on the first call (the mask built
+        afresh), else the tiles (t, 2) whose mask changed and the cells (n, 2) that were
+        traversable before and are not now (possibly repeated)."""
+        if self._data is None:
+            self._data = grid.data.copy()
+            self._resolution = grid.resolution
+            self.mask = traversable_mask(grid, self.robot_radius_m)
+            return None
+        if grid.shape != self._data.shape or grid.resolution != self._resolution:
+            raise ValueError(f"a {type(self).__name__} serves one map geometry")
+        rows, cols = grid.shape
+        tr, tc = -(-rows // self.tile), -(-cols // self.tile)
+        changed = np.zeros((tr, tc), dtype=np.bool_)
+        _changed_tiles(self._data, grid.data, self.tile, changed)
+        old = self.mask
+        assert old is not None
+        if not changed.any():
+            return np.zeros((0, 2), dtype=np.intp), np.zeros((0, 2), dtype=np.intp)
+        half = _disc_half_widths(float(self.robot_radius_m), float(grid.resolution))
+        new = old.copy()
+        trav_changed = np.zeros((tr, tc), dtype=np.bool_)
+        lost = np.empty((4096, 2), dtype=np.intp)
+        n_lost = np.zeros(1, dtype=np.int64)
+        tiles = np.argwhere(changed).astype(np.intp)
+        lost = _redo_traversable(
+            grid.data, tiles, self.tile, half, old, new, trav_changed, lost, n_lost
+        )
+        self.mask = new
+        return np.argwhere(trav_changed).astype(np.intp), lost[: int(n_lost[0])].copy()
+
+
 class TraversableSpace:
     """The incremental masks of one map geometry (see the module's docstring).
 
@@ -53,13 +112,10 @@ class TraversableSpace:
     """
 
     def __init__(self, robot_radius_m: float, min_spacing_m: float, tile: int = TILE) -> None:
-        if tile < 2:
-            raise ValueError(f"tile must be at least 2 cells, got {tile}")
+        self._mask = TraversableMask(robot_radius_m, tile)
         self.robot_radius_m = robot_radius_m
         self.min_spacing_m = min_spacing_m
         self.tile = tile
-        self.traversable: BoolArray | None = None
-        self._data: np.ndarray | None = None
         self._resolution = 0.0
         self._labels = np.zeros((0, 0), dtype=np.int16)
         self._count = np.zeros((0, 0), dtype=np.int32)
@@ -69,6 +125,11 @@ class TraversableSpace:
         self._covered_changed = np.zeros((0, 0), dtype=bool)
         self._prev_offsets = np.zeros((0, 0), dtype=np.int64)
         self._prev_reach = np.zeros(0, dtype=bool)
+
+    @property
+    def traversable(self) -> BoolArray | None:
+        """The traversable mask of the last grid (None before the first)."""
+        return self._mask.mask
 
     # -- the map ----------------------------------------------------------------------
     def update(
@@ -85,42 +146,27 @@ class TraversableSpace:
         ``nodes_rc`` the cells of the nodes that already exist, for the cover counts.
         Later calls need neither. A grid of another shape or resolution is refused.
         """
-        if self._data is None:
-            return self._build(grid, previous, nodes_rc)
-        if grid.shape != self._data.shape or grid.resolution != self._resolution:
-            raise ValueError("a TraversableSpace serves one map geometry")
-        tr, tc = self._count.shape
-        changed = np.zeros((tr, tc), dtype=np.bool_)
-        _changed_tiles(self._data, grid.data, self.tile, changed)
-        old = self.traversable
-        assert old is not None
-        if not changed.any():
-            return old, np.zeros((0, 2), dtype=np.intp)
-        half = _disc_half_widths(float(self.robot_radius_m), float(grid.resolution))
-        new = old.copy()
-        trav_changed = np.zeros((tr, tc), dtype=np.bool_)
-        lost = np.empty((4096, 2), dtype=np.intp)
-        n_lost = np.zeros(1, dtype=np.int64)
-        tiles = np.argwhere(changed).astype(np.intp)
-        lost = _redo_traversable(
-            grid.data, tiles, self.tile, half, old, new, trav_changed, lost, n_lost
-        )
-        self.traversable = new
-        relabel = np.argwhere(trav_changed).astype(np.intp)
+        redone = self._mask.redo(grid)
+        trav = self._mask.mask
+        assert trav is not None
+        if redone is None:
+            return self._build(grid, trav, previous, nodes_rc)
+        relabel, lost = redone
         if relabel.shape[0]:
-            _label_tiles(new, relabel, self.tile, self._labels, self._count)
-            self._relabelled |= trav_changed
-        return new, lost[: int(n_lost[0])].copy()
+            _label_tiles(trav, relabel, self.tile, self._labels, self._count)
+            self._relabelled[relabel[:, 0], relabel[:, 1]] = True
+        return trav, lost
 
     def _build(
-        self, grid: OccupancyGrid, previous: BoolArray | None, nodes_rc: IntArray | None
+        self,
+        grid: OccupancyGrid,
+        trav: BoolArray,
+        previous: BoolArray | None,
+        nodes_rc: IntArray | None,
     ) -> tuple[BoolArray, IntArray]:
         rows, cols = grid.shape
         tr, tc = -(-rows // self.tile), -(-cols // self.tile)
-        self._data = grid.data.copy()
         self._resolution = grid.resolution
-        trav = traversable_mask(grid, self.robot_radius_m)
-        self.traversable = trav
         self._labels = np.zeros((rows, cols), dtype=np.int16)
         self._count = np.zeros((tr, tc), dtype=np.int32)
         _label_tiles(
@@ -146,7 +192,7 @@ class TraversableSpace:
     def cover(self, cells_rc: IntArray, sign: int) -> None:
         """Add (``sign`` +1) or remove (-1) the discs of ``min_spacing_m`` around nodes at
         ``cells_rc`` (n, 2); cells outside the grid are ignored."""
-        if self._data is None:
+        if self.traversable is None:
             raise RuntimeError("update() the space before covering cells")
         cells = np.ascontiguousarray(np.asarray(cells_rc).reshape(-1, 2), dtype=np.intp)
         if cells.shape[0] == 0:
@@ -159,7 +205,7 @@ class TraversableSpace:
         node disc (the seeds' 8-connected components of the traversable mask, less
         ``within_distance(nodes, min_spacing)``, when the covered nodes are the seeds). A
         new array, the caller's to change."""
-        if self._data is None:
+        if self.traversable is None:
             raise RuntimeError("update() the space before asking for candidates")
         seeds = np.ascontiguousarray(np.asarray(seeds_rc).reshape(-1, 2), dtype=np.intp)
         offsets = np.zeros(self._count.size + 1, dtype=np.int64)

@@ -11,7 +11,7 @@ from scipy import ndimage
 from rgx.algo.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 from rgx.algo.kernels import boxes_touch_cells, within_distance
 from rgx.algo.rrg import RRG, RRGParams
-from rgx.algo.traversable import TraversableSpace, traversable_mask
+from rgx.algo.traversable import TraversableMask, TraversableSpace, traversable_mask
 
 RES = 0.1
 
@@ -105,6 +105,30 @@ def test_the_space_carried_along_gives_the_whole_grid_masks(seed, tile, radius):
         data = change(rng, data)
 
 
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    tile=st.sampled_from([5, 16, 64]),
+    radius=st.sampled_from([0.0, 0.3, 0.45]),
+)
+def test_the_mask_alone_carried_along_is_the_whole_grid_mask(seed, tile, radius):
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(20, 90)), int(rng.integers(20, 90)))
+    data = random_grid(rng, shape)
+    kept = TraversableMask(radius, tile=tile)
+    held: list[tuple[np.ndarray, np.ndarray]] = []
+    for _ in range(6):
+        grid = OccupancyGrid(data, RES)
+        mask = kept.update(grid)
+        expected = traversable_mask(grid, radius)
+        assert np.array_equal(mask, expected)
+        held.append((mask, expected))
+        data = change(rng, data)
+    # A mask handed out earlier is never changed by a later update.
+    for mask, expected in held:
+        assert np.array_equal(mask, expected)
+
+
 def test_a_component_joined_across_many_tiles_is_reached_from_one_seed():
     # A corridor that winds through every tile of its rows: one seed reaches all of it.
     d = np.full((40, 120), OCCUPIED, np.int8)
@@ -131,6 +155,12 @@ def test_the_space_refuses_another_geometry():
         space.update(OccupancyGrid(np.zeros((10, 11), np.int8), RES))
     with pytest.raises(RuntimeError, match="update"):
         TraversableSpace(0.3, 0.75).candidates(np.zeros((0, 2), np.intp))
+    kept = TraversableMask(0.3)
+    kept.update(OccupancyGrid(np.zeros((10, 10), np.int8), RES))
+    with pytest.raises(ValueError, match="one map geometry"):
+        kept.update(OccupancyGrid(np.zeros((10, 10), np.int8), 2 * RES))
+    with pytest.raises(ValueError, match="at least 2"):
+        TraversableMask(0.3, tile=1)
 
 
 @settings(max_examples=60, deadline=None)
