@@ -37,7 +37,7 @@ from typing import Annotated, Final, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from rgx.algo.grid import OCCUPIED, UNKNOWN, BoolArray, CellArray, FloatArray, OccupancyGrid
+from rgx.algo.grid import UNKNOWN, BoolArray, CellArray, FloatArray, IntArray, OccupancyGrid
 from rgx.algo.navigation import (
     NoPathError,
     PlanMask,
@@ -49,7 +49,7 @@ from rgx.algo.navigation import (
     segment_clear,
 )
 from rgx.algo.sensor import scan_window
-from rgx.algo.traversable import traversable_mask
+from rgx.algo.traversable import TraversableMask
 from rgx.protocol import (
     GLOBAL,
     Clock,
@@ -221,6 +221,11 @@ class _Robot:
     """(t, goal_id) of the newest goal taken: an older one arriving late is ignored."""
     snapshot: OccupancyGrid | None = None
     """The known map as a read-only grid, made on demand; None once the map changes."""
+    clearance: TraversableMask | None = None
+    """The traversable mask of what navigation plans on, kept between goals."""
+    sensed: list[IntArray] | None = None
+    """With ``journal``: the flat indices of the cells seen first since the last
+    :meth:`WorldSim.take_sensed`, one array per scan."""
 
 
 class WorldSim:
@@ -239,6 +244,8 @@ class WorldSim:
         start_time_s: simulated time of the first trajectory samples.
         schedule: what :meth:`due` publishes and how often (default: the live
             simulator's, :meth:`Schedule.live`).
+        journal: keep, per robot, the cells it sees first, for :meth:`take_sensed` (the
+            benchmark counts the team's coverage by them, not by a pass over every map).
 
     Raises:
         ValueError: an invalid robot id, or a start pose outside the map or not on a
@@ -253,6 +260,7 @@ class WorldSim:
         *,
         start_time_s: float = 0.0,
         schedule: Schedule | None = None,
+        journal: bool = False,
     ) -> None:
         if not starts:
             raise ValueError("the simulator needs at least one robot")
@@ -281,6 +289,8 @@ class WorldSim:
             if cell is None or not truth.free[cell]:
                 raise ValueError(f"start pose of {rid} ({x:g}, {y:g}) is not on a free cell")
             robot = _Robot(x, y, yaw, np.full(truth.shape, UNKNOWN, dtype=np.int8))
+            if journal:
+                robot.sensed = []
             robot.trajectory.append((start_time_s, x, y))
             self._robots[rid] = robot
             self._sense(robot)
@@ -300,6 +310,18 @@ class WorldSim:
             data.flags.writeable = False
             r.snapshot = self.truth.with_valid_data(data)
         return r.snapshot
+
+    def take_sensed(self, robot: str) -> IntArray:
+        """The flat indices (into the grid's cells, row-major) of the cells ``robot`` has
+        seen for the first time since the last call, each once: the start's scan on the
+        first call. Its known map only ever gains cells, so these are all it gained.
+        RuntimeError unless the simulator keeps a journal."""
+        r = self._robots[robot]
+        if r.sensed is None:
+            raise RuntimeError("take_sensed needs a WorldSim made with journal=True")
+        taken = np.concatenate(r.sensed) if r.sensed else np.zeros(0, dtype=np.intp)
+        r.sensed = []
+        return taken
 
     def map_version(self, robot: str) -> int:
         """Increases whenever the robot's known map changes (for caching encodings)."""
@@ -444,16 +466,20 @@ class WorldSim:
         shared = self._shared
         if shared is None:
             return robot.known
-        merged = np.where(robot.known == UNKNOWN, shared, robot.known)
-        merged[shared == OCCUPIED] = OCCUPIED
-        return merged.astype(np.int8)
+        # The larger state of the two, as UNKNOWN < FREE < OCCUPIED (OccupancyGrid.merged_with).
+        return np.maximum(robot.known, shared)
 
     def _route(self, robot: _Robot, goal: NavGoal) -> tuple[Route, PlannedPath]:
         known = self.truth.with_valid_data(self._nav_cells(robot))
         here = (robot.x, robot.y)
         radius = self.settings.robot_radius_m
         given = np.asarray(goal.path, dtype=np.float64).reshape(-1, 2)
-        trav = traversable_mask(known, radius) if radius > 0.0 else known.free
+        if radius > 0.0:
+            if robot.clearance is None:
+                robot.clearance = TraversableMask(radius)
+            trav = robot.clearance.update(known)
+        else:
+            trav = known.free
         cell = cell_of(known, here)
         clear_here = cell is not None and bool(trav[cell])
         mask: BoolArray = trav if clear_here else known.free
@@ -551,6 +577,11 @@ class WorldSim:
         new = seen & (known == UNKNOWN)
         if new.any():
             known[new] = self.truth.data[window][new]
+            if robot.sensed is not None:
+                rows, cols = np.nonzero(new)
+                width = robot.known.shape[1]
+                start_r, start_c = window[0].start or 0, window[1].start or 0
+                robot.sensed.append((rows + start_r) * width + cols + start_c)
             robot.map_version += 1
             robot.snapshot = None
 

@@ -225,6 +225,7 @@ def _cores(spec: RunSpec, arena: Arena) -> tuple[WorldSim, CenterCore, dict[str,
         # Rates per simulated second, on the exact clock. No byte leaves this process:
         # every reader takes the grid a map's payload holds (nothing is compressed).
         schedule=Schedule(spec.pose_hz, spec.map_hz),
+        journal=True,  # the coverage samples count the cells each robot saw first
     )
     common = {
         "sensor_range_m": spec.sensor_range_m,
@@ -304,7 +305,11 @@ class TeamRun:
         # Driving that showed the team nothing (see RunRecord.dry_s), judged at each
         # coverage sample against the team's map at the previous one.
         self.dry_s = 0.0
-        self._last_sample: tuple[float, BoolArray, dict[str, float]] | None = None
+        self._last_sample: tuple[float, dict[str, float]] | None = None
+        # The team's map at the last sample (flat: known to some robot) and its known
+        # observable cells, carried along by the cells each robot saw first since.
+        self._union = np.zeros(0, dtype=bool)
+        self._union_observable = 0
         self._footprint_m2 = math.pi * spec.robot_radius_m**2
         self.drops = DropCounter(log)
         """Messages a core sent on a key that may not carry them (a bug; none expected)."""
@@ -492,22 +497,35 @@ class TeamRun:
     def _sample(self) -> float:
         """The coverage now, with the dry driving since the last sample accounted: a robot
         that drove, and whose map holds less new observable area (not in the team's map
-        at the last sample) than its own footprint per second, drove dry."""
-        known = self._known()
-        union = np.logical_or.reduce(known)
+        at the last sample) than its own footprint per second, drove dry.
+
+        The team's map is carried from sample to sample by the cells each robot saw first
+        (:meth:`WorldSim.take_sensed`): the same counts as the union of every robot's
+        map, at the cost of what changed, not of 16 maps of 4M cells each second."""
+        observable = self.arena.observable.ravel()
+        sensed = {r: self.sim.take_sensed(r) for r in self.robots}
         odometry = {r: self.sim.odometry(r) for r in self.robots}
         last = self._last_sample
-        if last is not None and self.t > last[0]:
-            dt = self.t - last[0]
-            fresh = self.arena.observable & ~last[1]
-            for r, mine in zip(self.robots, known, strict=True):
-                if odometry[r] <= last[2][r]:
-                    continue  # standing: counted as such
-                new_m2 = int(np.count_nonzero(mine & fresh)) * self.arena.truth.cell_area_m2
-                if new_m2 < self._footprint_m2 * dt:
-                    self.dry_s += dt
-        self._last_sample = (self.t, union, odometry)
-        return self._share(union)
+        if last is None:
+            self._union = np.logical_or.reduce(self._known()).ravel()
+            self._union_observable = int(np.count_nonzero(self._union & observable))
+        else:
+            union = self._union
+            if self.t > last[0]:
+                dt = self.t - last[0]
+                for r in self.robots:
+                    if odometry[r] <= last[1][r]:
+                        continue  # standing: counted as such
+                    cells = sensed[r]
+                    fresh = int(np.count_nonzero(observable[cells] & ~union[cells]))
+                    if fresh * self.arena.truth.cell_area_m2 < self._footprint_m2 * dt:
+                        self.dry_s += dt
+            for cells in sensed.values():
+                gained = cells[~union[cells]]
+                union[gained] = True
+                self._union_observable += int(np.count_nonzero(observable[gained]))
+        self._last_sample = (self.t, odometry)
+        return self._union_observable / self._observable_cells
 
     # -- the run --------------------------------------------------------------------------
     def run(self) -> RunResult:

@@ -70,14 +70,40 @@ def test_dry_driving_is_counted_only_while_a_robot_shows_nothing_new(rooms: str)
     fresh = run.arena.observable & np.logical_and.reduce([~k for k in run._known()])
     cells = np.argwhere(fresh)[:200]
     assert len(cells) == 200, "the far room is still unknown at the start"
-    r2.known[cells[:, 0], cells[:, 1]] = 0
+    r2.known[cells[:, 0], cells[:, 1]] = 0  # seen, as the simulator's scan records it
+    assert r2.sensed is not None
+    r2.sensed.append(np.ravel_multi_index((cells[:, 0], cells[:, 1]), r2.known.shape))
     r2.snapshot = None
     run.t = 3.0
-    run._sample()
+    share = run._sample()
     assert run.dry_s == pytest.approx(1.0), "2 m2 new in a second is more than a footprint"
+    assert share == pytest.approx(run.coverage()), "the carried union is every map's union"
     rec = run_once(spec).record
     driving = rec.robot_s["guiding"] + rec.robot_s["exploring"]
     assert 0.0 <= rec.dry_s <= driving
+
+
+def test_the_coverage_carried_by_first_seen_cells_is_the_union_of_every_map(rooms: str) -> None:
+    """Each coverage sample counts only the cells the robots saw first since the last one;
+    all along a run it equals the union of every robot's whole map."""
+    spec = RunSpec(method="rgx", map_name=rooms, robots=3, compute_time="ignored", seed=1)
+    run = TeamRun(spec, make_arena(spec))
+    sample = run._sample
+    shares: list[float] = []
+
+    def checked_sample() -> float:
+        share = sample()
+        union = np.logical_or.reduce(run._known())
+        assert np.array_equal(run._union, union.ravel())
+        assert share == int(np.count_nonzero(union & run.arena.observable)) / union_cells
+        shares.append(share)
+        return share
+
+    union_cells = int(run.arena.observable.sum())
+    run._sample = checked_sample  # type: ignore[method-assign]
+    rec = run.run().record
+    assert rec.outcome == "complete", rec.reason
+    assert len(shares) >= 5 and shares == [share for _, share in rec.curve]
 
 
 def test_compute_time_ignored_is_reproducible_from_the_seed(rooms: str) -> None:

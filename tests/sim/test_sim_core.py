@@ -431,3 +431,52 @@ def test_navigation_uses_the_shared_team_map_but_sensing_stays_own():
     results, _ = run_until_result(sim)
     assert [(r.goal_id, r.status) for r in results] == [(2, "reached")]
     assert known_is_truth_or_unknown(sim, "r1")
+
+
+def test_navigation_keeps_its_clearance_mask_up_to_date_with_the_map():
+    """Goals planned one after another, as the shared map changes, take the paths that a
+    plan made afresh on the map of the moment takes: the clearance mask kept between
+    goals is never a stale one."""
+    rows = ["#" * 40, *["#" + "." * 38 + "#"] * 18, "#" * 40]  # 10 m x 5 m at 0.25 m
+    room = grid_from_strings(rows, 0.25)
+    sim = WorldSim(room, {"r1": (1.0, 2.5, 0.0)}, SimSettings(sensor_range_m=1.0))
+    blocked = room.data.copy()
+    blocked[4:16, 18:22] = OCCUPIED  # a pillar across the straight line
+    gid = 0
+    lengths: list[float] = []
+    for shared in (room.data, blocked, room.data, blocked):
+        assert sim.share_map(room.with_data(shared.copy()))
+        for target in ((9.0, 2.5), (1.0, 2.5)):
+            gid += 1
+            here = sim.position("r1")[:2]
+            out = sim.handle_goal(goal("r1", gid, target), 0.0)
+            assert out.decision == "accepted"
+            fresh = plan_path(sim.nav_map("r1"), here, target, 0.3)
+            assert np.allclose(sim.waypoints("r1"), fresh.waypoints)
+            lengths.append(fresh.length_m)
+            results, _ = run_until_result(sim)
+            assert [r.status for r in results] == ["reached"]
+    # Straight across the open room, around the pillar when the map shows it.
+    open_m, around_m = lengths[0::4] + lengths[1::4], lengths[2::4] + lengths[3::4]
+    assert max(open_m) < 8.1 < min(around_m)
+
+
+def test_the_journal_gives_each_cell_a_robot_sees_once():
+    truth = grid_from_strings(DOOR, 0.25)
+    sim = WorldSim(truth, {"r1": (0.6, 0.6, 0.0)}, SimSettings(sensor_range_m=2.0), journal=True)
+    taken = [sim.take_sensed("r1")]  # the start's scan
+    assert sim.handle_goal(goal("r1", 1, (2.0, 1.5)), 0.0).decision == "accepted"
+    now = 0.0
+    for _ in range(40):
+        now += 0.25
+        sim.step(now, 0.25)
+        taken.append(sim.take_sensed("r1"))
+    cells = np.concatenate(taken)
+    assert len(taken[0]) > 0 and sum(map(len, taken[1:])) > 0, "the start, then on the way"
+    assert len(np.unique(cells)) == len(cells), "each cell once"
+    seen = np.zeros(truth.data.size, dtype=bool)
+    seen[cells] = True
+    assert np.array_equal(seen, ~sim.known("r1").unknown.ravel()), "and every cell seen"
+    assert len(sim.take_sensed("r1")) == 0, "nothing new since the last call"
+    with pytest.raises(RuntimeError, match="journal"):
+        WorldSim(truth, {"r1": (0.6, 0.6, 0.0)}, SimSettings()).take_sensed("r1")
