@@ -12,8 +12,9 @@ import pytest
 from rgx.algo.grid import OccupancyGrid
 from rgx.center import CenterCore
 from rgx.client import ClientCore
+from rgx.evaluation.bench_plan import resample
 from rgx.evaluation.simrun import RunSpec, TeamRun, make_arena, run_once
-from rgx.maps import save_map
+from rgx.maps import given_map, resolve_map, save_map
 from rgx.maps.mapserver import start_pose_comment
 from rgx.node.planjob import PlanOutcome, PlanRequest, run_plan
 from rgx.node.serving import NodeCore
@@ -382,21 +383,34 @@ def test_rgx_s_center_routes_until_its_search_stalls_and_the_others_keep_their_b
 
 
 @pytest.mark.slow
-def test_a_fleet_of_16_explores_a_large_map_in_the_benchmark_mode() -> None:
-    """16 robots on the 200 x 200 m warehouse, for the first simulated minute (a whole run
-    takes tens of minutes of CPU: the benchmark's business, not the suite's): the team
-    is placed, the center plans for all of them, and every robot drives and adds to the
-    map."""
-    spec = RunSpec(method="rgx", map_name="warehouse", robots=16, seed=0, time_cap_s=60.0)
-    result = TeamRun(spec, make_arena(spec), plan_fn=run_plan).run()
+def test_a_fleet_of_16_explores_a_large_map_to_the_goal_in_the_benchmark_mode() -> None:
+    """16 robots explore the 200 x 200 m warehouse until the team knows the coverage goal.
+
+    The map is the built-in warehouse at 0.2 m cells (its 0.1 m cells max-pooled by 2:
+    1M cells, 3 m aisles and 2.4 m doors still open to a 0.3 m robot). At 0.1 m a whole
+    run takes about 6 minutes of one core, the benchmark's business (``rgx bench --maps
+    warehouse --robots 16``); this one takes about 3. The team is placed, the center plans
+    for all of them, every robot drives and adds to the map, and the run ends complete,
+    plan time ignored (a function of the seed, whatever the machine's load).
+    """
+    truth, poses = resolve_map("warehouse")
+    coarse = resample(truth, 0.5)
+    assert coarse.shape == (1000, 1000) and coarse.resolution == pytest.approx(0.2)
+    with given_map("warehouse", coarse, poses):
+        spec = RunSpec(
+            method="rgx", map_name="warehouse", robots=16, seed=0, compute_time="ignored"
+        )
+        result = TeamRun(spec, make_arena(spec), plan_fn=run_plan).run()
     rec = result.record
-    assert rec.outcome == "time cap", rec.reason
-    assert rec.center_plans >= 2 and rec.subtasks_sent >= 16
+    assert rec.outcome == "complete", rec.reason
+    assert rec.aet_s is not None and rec.lower_bound_s < rec.aet_s < spec.time_cap_s
+    assert rec.coverage >= spec.coverage_goal
+    assert rec.center_plans >= 16 and rec.subtasks_sent >= 16
     for robot, path in result.trajectories.items():
         xy = np.asarray([p[1:3] for p in path], dtype=float)
-        assert np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() > 5.0, robot
+        assert np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() > 20.0, robot
     curve = [share for _, share in rec.curve]
-    assert curve == sorted(curve) and curve[-1] > 2 * curve[0] > 0
+    assert curve == sorted(curve) and curve[0] < 0.1 < 0.99 <= curve[-1]
     # Each robot's own sensing (not the team's merged map) covers more than its start.
-    start_disc_cells = np.pi * 6.0**2 / 0.1**2
-    assert all(k.sum() > start_disc_cells for k in result.known_by_robot)
+    start_disc_cells = np.pi * 6.0**2 / 0.2**2
+    assert all(k.sum() > 4 * start_disc_cells for k in result.known_by_robot)
