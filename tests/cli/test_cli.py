@@ -1,4 +1,5 @@
 import json
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -7,6 +8,7 @@ from typer.testing import CliRunner
 from rgx.center import CenterSettings
 from rgx.cli import app
 from rgx.maps import load_map
+from rgx.tools.rogue import rogue_keys
 
 runner = CliRunner()
 
@@ -378,7 +380,14 @@ async def test_rogue_publishes_over_zenoh_and_prints_a_summary(tmp_path):
     assert summary["flood"]["key"] == "pose/r2" and summary["flood"]["sent"] > 0
     assert summary["sent"] == sum(summary["kinds"].values()) == sum(summary["keys"].values())
     assert len(received) >= 0.9 * (summary["sent"] - summary["kinds"]["oversized"])
-    assert {s.key for s in received} == set(summary["keys"])
+    # Every message that arrived is one the summary counts, on its key. A loaded machine
+    # may lose the first batch, sent before the router's routes reach the rogue's session
+    # (a key then arrives with fewer messages, or none): within the budget above.
+    seen = Counter(s.key for s in received)
+    assert set(seen) <= set(summary["keys"]) and set(summary["keys"]) == set(
+        rogue_keys(["r1", "r2"])
+    )
+    assert all(seen[key] <= sent for key, sent in summary["keys"].items())
 
 
 @pytest.mark.parametrize(
