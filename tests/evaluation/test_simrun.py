@@ -389,7 +389,7 @@ def test_a_fleet_of_16_explores_a_large_map_to_the_goal_in_the_benchmark_mode() 
     The map is the built-in warehouse at 0.2 m cells (its 0.1 m cells max-pooled by 2:
     1M cells, 3 m aisles and 2.4 m doors still open to a 0.3 m robot). At 0.1 m a whole
     run takes about 6 minutes of one core, the benchmark's business (``rgx bench --maps
-    warehouse --robots 16``); this one takes about 3. The team is placed, the center plans
+    warehouse --robots 16``); this one takes about 2.5. The team is placed, the center plans
     for all of them, every robot drives and adds to the map, and the run ends complete,
     plan time ignored (a function of the seed, whatever the machine's load).
     """
@@ -410,7 +410,7 @@ def test_a_fleet_of_16_explores_a_large_map_to_the_goal_in_the_benchmark_mode() 
         xy = np.asarray([p[1:3] for p in path], dtype=float)
         assert np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() > 20.0, robot
     curve = [share for _, share in rec.curve]
-    assert curve == sorted(curve) and curve[0] < 0.1 < 0.99 <= curve[-1]
+    assert curve == sorted(curve) and curve[0] < 0.1 and curve[-1] >= spec.coverage_goal
     # Each robot's own sensing (not the team's merged map) covers more than its start.
     start_disc_cells = np.pi * 6.0**2 / 0.2**2
     assert all(k.sum() > 4 * start_disc_cells for k in result.known_by_robot)
