@@ -21,6 +21,7 @@ answered by the sender's queryable: :meth:`MapWire.snapshot`). Pure: no bus, no 
 from __future__ import annotations
 
 import secrets
+import sys
 from dataclasses import dataclass, field
 from typing import Final
 
@@ -140,7 +141,8 @@ class TileReceiver:
     blank: OccupancyGrid | None = None
     """An all-unknown grid of the stream's geometry (checked once, when it starts)."""
     lent: bool = False
-    """Whether a grid handed out shares :attr:`cells` (see :meth:`grid`)."""
+    """Whether a grid was handed out since :attr:`cells` was last copied (see
+    :meth:`grid`); whether it still shares them is told by :meth:`_shared`."""
 
     @property
     def complete(self) -> bool:
@@ -176,9 +178,10 @@ class TileReceiver:
         tc = tile_grid_shape(rows, cols, msg.tile)[1]
         for index, version, cells in msg.tiles():
             if version > self.versions[index]:
-                if self.lent:  # a grid handed out holds these cells: they become its own
+                if self.lent and self._shared():
+                    # A grid handed out still holds these cells: they become its own.
                     self.cells = self.cells.copy()
-                    self.lent = False
+                self.lent = False
                 r, c = divmod(index, tc)
                 window = self.cells[
                     r * msg.tile : r * msg.tile + cells.shape[0],
@@ -195,13 +198,24 @@ class TileReceiver:
         never changes, and a map that did not change costs no copy. Its cells are not
         checked again: every tile's were when its message was decoded
         (:class:`~rgx.protocol.MapTiles`). On a 4 M-cell map, that check and a copy per
-        message were most of a client's time in a 16-robot team."""
+        message were most of a client's time in a 16-robot team. Once every grid handed
+        out (and every array made from its cells) is gone, the cells are written in place:
+        a copy of a 4 M-cell map for each message, from each teammate, was a sixth of a
+        live client's time and a tenth of the center's in a 16-robot team."""
         if self.cells is None or self.blank is None:
             return None
         view = self.cells.view()
         view.flags.writeable = False
         self.lent = True
         return self.blank.with_valid_data(view)
+
+    def _shared(self) -> bool:
+        """Whether anything but this receiver refers to :attr:`cells`. Every array that
+        shares a NumPy array's memory (a view, a slice, an array over its buffer) holds a
+        reference to it (its ``base``, or the buffer's exporter), so beyond this
+        attribute's and the call's own references there is one only while some array may
+        still read these cells (CPython's reference counts)."""
+        return sys.getrefcount(self.cells) > 2
 
     def _restart(self, msg: MapTiles) -> None:
         self.epoch = msg.epoch

@@ -169,3 +169,37 @@ def test_a_map_handed_out_never_changes_and_an_unchanged_map_is_not_copied() -> 
     np.testing.assert_array_equal(later.data, data)
     assert (first.data[50:60, 100:120] == UNKNOWN).all(), "the earlier grid kept its cells"
     assert not np.shares_memory(later.data, first.data)
+
+
+def test_a_map_whose_grids_are_all_gone_is_written_in_place_and_a_kept_slice_is_not() -> None:
+    # A copy of the whole map for every message, from every teammate, was a sixth of a
+    # live client's time in a 16-robot team: a grid nobody holds any more needs none.
+    sender, receiver = TileSender("r1"), TileReceiver()
+    grid = OccupancyGrid(np.full((100, 130), UNKNOWN, np.int8), 0.1)
+    data = grid.data.copy()
+    data[:10, :10] = FREE
+    receiver.apply(sender.update(grid.with_data(data.copy()), 1.0))
+    handed = receiver.grid()
+    assert handed is not None
+    address = handed.data.__array_interface__["data"][0]
+    del handed  # nobody holds the grid any more
+    data[20:30, 20:30] = OCCUPIED
+    receiver.apply(sender.update(grid.with_data(data.copy()), 2.0))
+    later = receiver.grid()
+    assert later is not None
+    np.testing.assert_array_equal(later.data, data)
+    assert later.data.__array_interface__["data"][0] == address, "written in place"
+    kept = later.data[20:30, 20:30]  # only a slice of the cells is held
+    del later
+    data[20:30, 20:30] = FREE
+    receiver.apply(sender.update(grid.with_data(data.copy()), 3.0))
+    assert (kept == OCCUPIED).all(), "a slice held keeps its cells"
+    newest = receiver.grid()
+    assert newest is not None
+    np.testing.assert_array_equal(newest.data, data)
+    view = memoryview(newest.data)  # an array over its buffer holds them too
+    held = np.asarray(view)
+    del newest, view
+    data[0:5, 0:5] = OCCUPIED
+    receiver.apply(sender.update(grid.with_data(data.copy()), 4.0))
+    assert (held[0:5, 0:5] == FREE).all()
