@@ -361,7 +361,12 @@ class CenterCore:
     robots: Sequence[str]
     state: CenterState = "waiting"
     views: dict[str, RobotView] = field(default_factory=dict)
+    mapped: set[str] = field(default_factory=set)
+    """The robots whose maps have come."""
     local_maps: dict[str, OccupancyGrid] = field(default_factory=dict)
+    """Each robot's latest map, kept only for ``ratio_area="own"``, which counts what
+    each knows: a grid held keeps the wire's receiver copying the whole map for every
+    message (a tenth of the center's time in a live 16-robot team)."""
     merged: OccupancyGrid | None = None
     plan_id: int = 0
     subtask_id: int = 0
@@ -498,7 +503,9 @@ class CenterCore:
         if self.merged is not None and not grid.same_geometry(self.merged):
             log.warning("map from %s has a different geometry; ignored", msg.source)
             return
-        self.local_maps[msg.source] = grid
+        self.mapped.add(msg.source)
+        if self.settings.ratio_area == "own":
+            self.local_maps[msg.source] = grid
         self.merged = grid if self.merged is None else self.merged.merged_with(grid)
         self._map_dirty = True
         self._merges += 1
@@ -606,7 +613,7 @@ class CenterCore:
         if any(self.views[r].pose is None for r in robots):
             return None
         missing = (
-            [r for r in robots if r not in self.local_maps]
+            [r for r in robots if r not in self.mapped]
             if self.taking_over or self.plan_id == 0
             else []
         )

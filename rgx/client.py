@@ -363,6 +363,7 @@ class ClientCore:
         if self.autonomous:
             log.info("%s: subtask %d from a center; autonomy ends", self.robot, msg.subtask_id)
             self.autonomous = False
+            self.others_maps.clear()  # the center's merged map holds them again
             self.view = self._merge()
         previous, was_exploring = self.goal, self.state == "exploring"
         self.subtask = msg
@@ -426,10 +427,16 @@ class ClientCore:
             self.global_map = grid
         elif msg.source == self.robot:
             self.own_map = grid
+        elif not self.autonomous:
+            # The center's merged map holds it. Not kept: a grid held keeps the wire's
+            # receiver copying the whole map for every message from every teammate (a
+            # sixth of a live client's time with 16 robots). A client that goes
+            # autonomous has the center's last merged map, and the teammates' maps
+            # again with their next messages.
+            self.others_maps.pop(msg.source, None)
+            return
         else:
             self.others_maps[msg.source] = grid
-            if not self.autonomous:
-                return  # the center's merged map holds it
         self.view = self._merge()
         if self._judge is not None and msg.source == self.robot:
             self._judge_yield()

@@ -144,10 +144,13 @@ def test_a_reordered_older_map_is_not_merged():
     core = CenterCore(CenterSettings(), ["r1"])
     room = open_room()
     newer = room.with_data(np.where(room.data == -1, 0, room.data).astype(np.int8))
+    older = room.data.copy()
+    free_cell = tuple(np.argwhere(newer.data == 0)[0])
+    older[free_cell] = 100  # what a merge of it would bring
     core.on_map(map_msg("r1", newer, seq=5), 0.0)
-    core.on_map(map_msg("r1", room, seq=4), 0.0)
-    assert core.local_maps["r1"] is not None
-    assert not core.local_maps["r1"].unknown.any()
+    core.on_map(map_msg("r1", room.with_data(older), seq=4), 0.0)
+    assert core.merged is not None
+    np.testing.assert_array_equal(core.merged.data, newer.data)
 
 
 # -- clients without a center ---------------------------------------------------------------
@@ -246,7 +249,11 @@ def test_without_a_center_a_client_merges_every_robots_map_and_a_new_subtask_end
     assert core.view is not None and core.view.unknown[35, 5], "ignored with a center up"
     core.on_center_alive(False, 1.0)
     core.tick(1.0)
-    assert core.autonomous and not core.view.unknown[35, 5]
+    assert core.autonomous
+    # A teammate's map is not kept while a center merges them (holding it would cost the
+    # wire a copy of the map per message): the next one, half a second on, is merged.
+    core.on_map(map_msg("r2", room.with_data(seen)), 1.5)
+    assert not core.view.unknown[35, 5]
     core.on_center_alive(True, 5.0)
     assert core.autonomous, "until the new center sends work"
     out = core.on_subtask(region_subtask(60), 6.0)
