@@ -560,9 +560,14 @@ def open_unknown_cells(unknown: BoolArray, free: BoolArray) -> BoolArray:
 @njit(**_JIT)  # type: ignore[untyped-decorator]
 def _reaches_free(data: npt.NDArray[np.int8], seeds: IntArray, out: BoolArray) -> None:
     # Cell states as in rgx.algo.grid (which imports this module): -1 unknown, 0 free.
+    # Each walk is breadth first: it meets the nearest cell beside a free one after the
+    # cells around the seed out to that distance. A depth-first walk went straight on
+    # through a large unknown component (a building not yet entered) and could cover
+    # most of it before turning back to the free space beside the seed: a twelfth of a
+    # live client's time in a 16-robot team. The answer is the same either way.
     rows, cols = data.shape
     seen = np.zeros(rows * cols, dtype=np.int32)  # seed number + 1 of the walk that met it
-    stack = np.empty(rows * cols, dtype=np.intp)
+    queue = np.empty(rows * cols, dtype=np.intp)  # each cell joins one walk, once
     step_r = (-1, 1, 0, 0)
     step_c = (0, 0, -1, 1)
     for i in range(seeds.shape[0]):
@@ -571,13 +576,14 @@ def _reaches_free(data: npt.NDArray[np.int8], seeds: IntArray, out: BoolArray) -
             out[i] = out[seen[start] - 1]
             continue
         seen[start] = i + 1
-        stack[0] = start
-        top = 1
+        queue[0] = start
+        head, tail = 0, 1
         found = False
-        while top > 0 and not found:
-            top -= 1
-            r = stack[top] // cols
-            c = stack[top] - r * cols
+        met = False  # an earlier walk's cell: its answer is this one's
+        while head < tail and not found and not met:
+            r = queue[head] // cols
+            c = queue[head] - r * cols
+            head += 1
             for k in range(4):
                 rr = r + step_r[k]
                 cc = c + step_c[k]
@@ -591,13 +597,13 @@ def _reaches_free(data: npt.NDArray[np.int8], seeds: IntArray, out: BoolArray) -
                     continue
                 if seen[cell] == 0:
                     seen[cell] = i + 1
-                    stack[top] = cell
-                    top += 1
+                    queue[tail] = cell
+                    tail += 1
                 elif seen[cell] != i + 1:
                     # An earlier walk in this component: it went on to the first cell
                     # beside a free one, or it walked the whole component and found none.
                     found = out[seen[cell] - 1]
-                    top = 0
+                    met = True
                     break
         out[i] = found
 
