@@ -122,3 +122,25 @@ def test_a_process_groups_cpu_counts_what_its_children_spend() -> None:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
         proc.stdout.close()
+
+
+def test_checkpoints_take_at_most_a_twentieth_of_the_supervisors_cpu(tmp_path, monkeypatch) -> None:
+    """A large map's checkpoint (its picture) takes seconds of CPU: the next waits 20
+    times that, and never less than ``--checkpoint-s``."""
+    import rgx.team.supervisor as sup
+
+    team = _team(TeamOptions(map_name="campus", robots=2, checkpoint_s=10.0), tmp_path)
+    cpu = iter([0.0, 0.1, 5.0, 8.0, 20.0, 20.0])  # the thread's CPU around each checkpoint
+    monkeypatch.setattr(sup.time, "thread_time", lambda: next(cpu))
+    monkeypatch.setattr(team, "checkpoint", lambda: None)
+    waits: list[float] = []
+
+    async def sleep(s: float) -> None:
+        waits.append(s)
+        if len(waits) == 4:
+            raise asyncio.CancelledError
+
+    monkeypatch.setattr(sup.asyncio, "sleep", sleep)
+    with pytest.raises(asyncio.CancelledError):
+        asyncio.run(team._checkpoints())
+    assert waits == [10.0, 10.0, pytest.approx(60.0), 10.0]

@@ -67,7 +67,11 @@ def team_cmd(
     ] = None,
     checkpoint_s: Annotated[
         float,
-        typer.Option(min=0.1, help="Real seconds between checkpoints of the results."),
+        typer.Option(
+            min=0.1,
+            help="Real seconds between checkpoints of the results (at least 20 times the "
+            "CPU the last one took).",
+        ),
     ] = 10.0,
     secure: Annotated[
         bool,

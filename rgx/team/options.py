@@ -97,7 +97,9 @@ class TeamOptions:
     robots in a plan; ``rgx center --assignment``; the baselines always route)."""
     faults: tuple[Fault, ...] = ()
     checkpoint_s: float = 10.0
-    """Real seconds between two checkpoints of the results."""
+    """Real seconds between two checkpoints of the results, at least: a checkpoint also
+    waits 20 times the CPU that the last one took (a large map's picture takes seconds),
+    so that it never takes more than a twentieth of the supervisor's core."""
     secure: bool = False
     """Run on TLS with client certificates, passwords and the router's access rules
     (throwaway credentials, see :mod:`rgx.transport.secure`); deleted at the end."""

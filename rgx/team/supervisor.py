@@ -60,6 +60,19 @@ from rgx.team.results import (
 log = logging.getLogger("rgx.team")
 
 PUMP_BATCH: Final = 256
+CHECKPOINT_DUTY: Final = 20.0
+"""A checkpoint waits at least this many times the CPU that the last one took."""
+
+
+def checkpoint_wait_s(every_s: float, took_cpu_s: float) -> float:
+    """Real seconds to the next checkpoint, after one that took ``took_cpu_s`` of CPU:
+    ``every_s`` (``--checkpoint-s``), or longer, so that checkpoints take at most a
+    twentieth of the supervisor's core. On a 200 x 200 m map the picture (16 M pixels)
+    took about 3 s of CPU: every 10 s, a third of the supervisor's time, on the cores
+    that the team plans on."""
+    return max(every_s, CHECKPOINT_DUTY * max(0.0, took_cpu_s))
+
+
 """Samples the supervisor takes in before it lets its other tasks run."""
 
 
@@ -341,9 +354,12 @@ class _Team:
         return {k: round(v, 2) for k, v in sorted(out.items())}
 
     async def _checkpoints(self) -> None:
+        wait = self.opts.checkpoint_s
         while True:
-            await asyncio.sleep(self.opts.checkpoint_s)
+            await asyncio.sleep(wait)
+            took = time.thread_time()
             self.checkpoint()
+            wait = checkpoint_wait_s(self.opts.checkpoint_s, time.thread_time() - took)
 
     async def _read_liveliness(self, live: Subscription, needed: set[str]) -> None:
         """Track the tokens; once every node is up, send the start command (again every
