@@ -88,3 +88,31 @@ def test_first_motion_is_timed_from_the_launch_and_from_the_start():
     assert metrics["first_motion_by_robot_s"] == {"r1": 21.5}
     assert metrics["exploring_after_s"] == 18.0
     assert metrics["first_motion_after_start_by_robot_s"] == {"r1": 3.5}
+
+
+def test_the_counted_union_of_the_maps_equals_their_union_when_maps_grow_and_forget():
+    # The explored share is carried along cell by cell as maps change (the union of 17
+    # 4 M-cell maps after every batch was a quarter of the supervisor's time); it must
+    # stay the union's, also when a map forgets cells (a restarted node's new map).
+    rng = np.random.default_rng(5)
+    truth = OccupancyGrid(np.full((12, 15), FREE, dtype=np.int8), 0.5)
+    observable = rng.random((12, 15)) < 0.7
+    m = Monitor(robots=["r1", "r2", "r3"], observable=observable, truth=truth, started_real=0.0)
+    cells = {s: np.full((12, 15), UNKNOWN, dtype=np.int8) for s in ("r1", "r2", "r3", "global")}
+    for step in range(60):
+        source = str(rng.choice(list(cells)))
+        if rng.random() < 0.15:
+            cells[source] = np.full((12, 15), UNKNOWN, dtype=np.int8)  # a fresh map
+        seen = rng.random((12, 15)) < 0.1
+        cells[source][seen] = rng.choice(np.array([0, 100], np.int8), size=int(seen.sum()))
+        grid = OccupancyGrid(cells[source].copy(), 0.5)
+        m.take_map(
+            MapUpdate(source=source, seq=step + 1, t=float(step), grid=GridPayload.wrap(grid))
+        )
+        m.note_explored()
+        union = np.logical_or.reduce([c != UNKNOWN for c in cells.values()])
+        assert np.array_equal(m.team_known(), union)
+        want = int(np.count_nonzero(union & observable))
+        assert m._union_observable == want
+        if m.explored:
+            assert m.explored[-1][2] == max(s for _, _, s in m.explored)

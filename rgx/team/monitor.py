@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from rgx.algo.grid import OccupancyGrid, merge_grids
+from rgx.algo.grid import UNKNOWN, OccupancyGrid, merge_grids
 from rgx.protocol import (
     GLOBAL,
     CenterStatus,
@@ -90,6 +90,10 @@ class Monitor:
         self.observable_cells = int(self.observable.sum())
         self._known: dict[str, np.ndarray] = {}
         """The known cells of each map taken (the merged map and the robots' own)."""
+        self._knowers = np.zeros(self.truth.shape, dtype=np.int16)
+        """Per cell, how many of those maps know it (carried along by :meth:`take_map`)."""
+        self._union_observable = 0
+        """Observable cells that some map knows: the count of :meth:`team_known`'s."""
         self._maps_t: float | None = None
         """The latest time of the maps taken since :meth:`note_explored` (None: none)."""
 
@@ -163,7 +167,7 @@ class Monitor:
             self.tracks[msg.source].local_map = grid
         else:
             return
-        self._known[msg.source] = np.asarray(~grid.unknown)
+        self._count_known(msg.source, grid.data != UNKNOWN)
         self._maps_t = max(self._maps_t, msg.t) if self._maps_t is not None else msg.t
 
     def note_explored(self) -> None:
@@ -173,11 +177,31 @@ class Monitor:
         if self._maps_t is None:
             return
         t, self._maps_t = self._maps_t, None
-        known = self.team_known()
-        cells = int(np.count_nonzero(known & self.observable))
+        cells = self._union_observable
         share = cells / max(1, self.observable_cells)
         if not self.explored or share > self.explored[-1][2]:
             self.explored.append((t, cells * self.truth.cell_area_m2, share))
+
+    def _count_known(self, source: str, known: np.ndarray) -> None:
+        """Take ``known``, the cells that ``source``'s map now knows, into the counts.
+
+        Only the cells whose state changed are counted again (a map gains a few
+        thousand cells a message): the union of every map, made after each batch of
+        messages, was a quarter of the supervisor's time with 16 robots on a 4 M-cell
+        map. A cell that a map forgets (a restarted node's new map) is taken out."""
+        old = self._known.get(source)
+        self._known[source] = known
+        changed = np.flatnonzero(known if old is None else known != old)
+        if changed.size == 0:
+            return
+        flat = self._knowers.reshape(-1)
+        gained = known.reshape(-1)[changed]
+        before = flat[changed]
+        after = before + np.where(gained, 1, -1).astype(np.int16)
+        flat[changed] = after
+        seen = self.observable.reshape(-1)[changed]
+        self._union_observable += int(np.count_nonzero(seen & (before == 0) & (after > 0)))
+        self._union_observable -= int(np.count_nonzero(seen & (before > 0) & (after == 0)))
 
     def team_known(self) -> np.ndarray:
         """Cells known in the merged map or in any robot's own map (there may be no
