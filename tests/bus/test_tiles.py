@@ -151,12 +151,19 @@ def test_tile_cells_must_be_occupancy_values() -> None:
         decode(encode(MapTiles.model_construct(**body)), MapTiles)
 
 
-def test_a_map_handed_out_never_changes_and_an_unchanged_map_is_not_copied() -> None:
+def _a_first_map() -> tuple[TileSender, TileReceiver, OccupancyGrid, np.ndarray]:
+    """A sender and a receiver that took its first map (a free corner), the map's blank
+    grid and the cells sent."""
     sender, receiver = TileSender("r1"), TileReceiver()
     grid = OccupancyGrid(np.full((100, 130), UNKNOWN, np.int8), 0.1)
     data = grid.data.copy()
     data[:10, :10] = FREE
     receiver.apply(sender.update(grid.with_data(data.copy()), 1.0))
+    return sender, receiver, grid, data
+
+
+def test_a_map_handed_out_never_changes_and_an_unchanged_map_is_not_copied() -> None:
+    sender, receiver, grid, data = _a_first_map()
     first = receiver.grid()
     assert first is not None and not first.data.flags.writeable
     receiver.apply(sender.update(grid.with_data(data.copy()), 2.0))  # nothing changed
@@ -174,11 +181,7 @@ def test_a_map_handed_out_never_changes_and_an_unchanged_map_is_not_copied() -> 
 def test_a_map_whose_grids_are_all_gone_is_written_in_place_and_a_kept_slice_is_not() -> None:
     # A copy of the whole map for every message, from every teammate, was a sixth of a
     # live client's time in a 16-robot team: a grid nobody holds any more needs none.
-    sender, receiver = TileSender("r1"), TileReceiver()
-    grid = OccupancyGrid(np.full((100, 130), UNKNOWN, np.int8), 0.1)
-    data = grid.data.copy()
-    data[:10, :10] = FREE
-    receiver.apply(sender.update(grid.with_data(data.copy()), 1.0))
+    sender, receiver, grid, data = _a_first_map()
     handed = receiver.grid()
     assert handed is not None
     address = handed.data.__array_interface__["data"][0]
