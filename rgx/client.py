@@ -431,8 +431,8 @@ class ClientCore:
             # The center's merged map holds it. Not kept: a grid held keeps the wire's
             # receiver copying the whole map for every message from every teammate (a
             # sixth of a live client's time with 16 robots). A client that goes
-            # autonomous has the center's last merged map, and the teammates' maps
-            # again with their next messages.
+            # autonomous has the center's last merged map, and then subscribes to the
+            # teammates' maps (``run_client``), each of which comes whole, as a snapshot.
             self.others_maps.pop(msg.source, None)
             return
         else:
@@ -759,8 +759,15 @@ async def run_client(
         Input(Keys.nav_result(me), "fifo", 64),
         Input(Keys.CMD, "fifo", 16),
         # For exploring without a center: the others' maps and goals (the merged map and
-        # our own come on their own inputs).
-        Input(Keys.MAPS_ALL, "fifo", 512, skip=(Keys.MAPS_GLOBAL, Keys.maps(me))),
+        # our own come on their own inputs). The maps only while without one: they are
+        # most of what a client would receive, and then it asks for each map's snapshot.
+        Input(
+            Keys.MAPS_ALL,
+            "fifo",
+            512,
+            skip=(Keys.MAPS_GLOBAL, Keys.maps(me)),
+            open_while=lambda: core.autonomous,
+        ),
         Input(Keys.NAV_GOAL_ALL, "latest", 64, skip=(Keys.nav_goal(me),)),
         Input(Keys.alive("center"), liveliness=True),
     )

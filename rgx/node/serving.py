@@ -293,6 +293,12 @@ class Input:
     liveliness: bool = False
     skip: tuple[str, ...] = ()
     """Keys this input leaves to another one (a wildcard beside a key of its own)."""
+    open_while: Callable[[], bool] | None = None
+    """Subscribe only while this says so (asked after every input; None: always). Samples
+    that the core would not read are then not taken off the bus at all: a live client
+    received every teammate's map, 30 messages a second with 16 robots, that it reads only
+    without a center. A map input opened later asks for each map's snapshot (its tiles
+    show the gap), as a node that joins late does."""
 
     def open(self, bus: Bus) -> Subscription:
         if self.liveliness:
@@ -346,6 +352,9 @@ class _Server:
         self.tg: asyncio.TaskGroup | None = None
         self.maps = MapLink(bus, core.drops, self._snapshot)
         self._maps_due: dict[str, MapUpdate] = {}
+        self._inputs: tuple[Input, ...] = ()
+        self._switched: dict[int, Subscription | None] = {}
+        """The inputs with an ``open_while`` (by position) and their subscriptions now."""
         """Maps completed by the samples of the current burst: the core gets the latest
         of each once the burst is handled (one merge per burst, as before tiles)."""
 
@@ -356,7 +365,9 @@ class _Server:
 
     async def serve(self, inputs: Sequence[Input]) -> None:
         stop = self.stop
-        subs = [(i, i.open(self.bus)) for i in inputs]
+        subs = [(i, i.open(self.bus)) for i in inputs if i.open_while is None]
+        self._switched = {n: None for n, i in enumerate(inputs) if i.open_while is not None}
+        self._inputs = tuple(inputs)
         clocks = self.bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
         try:
             async with asyncio.TaskGroup() as tg:
@@ -365,12 +376,35 @@ class _Server:
                 tasks.append(tg.create_task(self._read_clock(clocks)))
                 self._after()
                 await stop.wait()
+                for sub in self._switched.values():
+                    if sub is not None:
+                        sub.close()  # its reader ends
                 for t in [*tasks, *self.planning]:  # a plan still running is not waited for
                     t.cancel()
         finally:
-            for sub in [*(sub for _, sub in subs), clocks]:
+            switched = [sub for sub in self._switched.values() if sub is not None]
+            for sub in [*(sub for _, sub in subs), *switched, clocks]:
                 sub.close()
             await self.maps.aclose()
+
+    def _switch_inputs(self) -> None:
+        """Open the inputs whose ``open_while`` now holds, close those whose no longer
+        does (a closed subscription ends its reader)."""
+        if self.tg is None:
+            return
+        for n, sub in self._switched.items():
+            spec = self._inputs[n]
+            assert spec.open_while is not None
+            wanted = spec.open_while()
+            if wanted and sub is None:
+                opened = spec.open(self.bus)
+                self._switched[n] = opened
+                self.tg.create_task(self._read(opened, spec))
+                log.debug("subscribed to %s", spec.key_expr)
+            elif not wanted and sub is not None:
+                self._switched[n] = None
+                sub.close()
+                log.debug("unsubscribed from %s", spec.key_expr)
 
     async def _read(self, sub: Subscription, spec: Input) -> None:
         """Hand every sample to the core; what follows (:meth:`_after`) once the samples
@@ -438,3 +472,5 @@ class _Server:
             task.add_done_callback(self.planning.discard)
         if core.finished:
             self.stop.set()
+            return
+        self._switch_inputs()

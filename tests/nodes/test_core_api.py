@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import math
 
+import numpy as np
 import pytest
 
 from rgx.center import TRANSITIONS as CENTER_TRANSITIONS
@@ -187,3 +188,72 @@ async def test_the_runner_ticks_on_the_deadline_and_never_polls():
     async with asyncio.timeout(5):
         await task  # the core finished: the runner ends by itself
     assert core.handled == [Keys.CMD] and core.drops.total == 1
+
+
+@pytest.mark.asyncio
+async def test_an_input_open_only_while_the_core_wants_it_takes_nothing_before_then_whole_maps():
+    # A live client received every teammate's map (30 messages a second with 16 robots)
+    # though it reads them only without a center: such an input subscribes only while
+    # the core wants it, and a map then comes whole, from its sender's snapshot.
+    from rgx.protocol import MapUpdate
+    from rgx.transport.maplink import MapLink
+
+    hub = InMemoryHub()
+    node_bus, sender_bus, test_bus = hub.bus(), hub.bus(), hub.bus()
+    core = _Ticker()
+    core.wants_maps = False
+    maps: list[MapUpdate] = []
+
+    def handle(key, msg, now):
+        if isinstance(msg, MapUpdate):
+            maps.append(msg)
+        elif isinstance(msg, Command) and msg.kind == "replan":
+            core.wants_maps = True  # stands for: the center is gone
+        return _Ticker.handle(core, key, msg, now)
+
+    core.handle = handle
+    stop = asyncio.Event()
+    task = asyncio.create_task(
+        serve_core(
+            core,  # type: ignore[arg-type]
+            node_bus,
+            inputs=(Input(Keys.CMD), Input(Keys.MAPS_ALL, open_while=lambda: core.wants_maps)),
+            stop=stop,
+            executor=None,
+            plan_fn=lambda r: None,  # type: ignore[arg-type,return-value]
+        )
+    )
+    sender = MapLink(sender_bus, DropCounter(), lambda key, update: None)
+    room = open_room()
+
+    def send(seq: int, free_rows: int) -> None:
+        data = room.data.copy()
+        data[:free_rows][data[:free_rows] == -1] = 0
+        grid = room.with_data(data)
+        out = sender.outgoing(map_msg("r2", grid, seq=seq))
+        sender_bus.publish(Keys.maps("r2"), encode(out))
+
+    async def until(cond) -> None:
+        async with asyncio.timeout(10):
+            while not cond():  # noqa: ASYNC110 (the bus's own state, no event to wait on)
+                await asyncio.sleep(0.01)
+
+    await asyncio.sleep(0.05)
+    for seq in range(1, 4):
+        send(seq, 2 * seq)
+    await asyncio.sleep(0.1)
+    assert maps == [] and not any(e == Keys.MAPS_ALL for e, _ in node_bus._subs), "not taken"
+    test_bus.publish(Keys.CMD, encode(Command(kind="replan")))
+    await until(lambda: any(e == Keys.MAPS_ALL for e, _ in node_bus._subs))
+    send(4, 10)  # the first map it sees shows the gap: it asks for the whole map
+    await until(lambda: len(maps) > 0)
+    latest = maps[-1].grid.to_grid()
+    want = room.data.copy()
+    want[:10][want[:10] == -1] = 0
+    np.testing.assert_array_equal(latest.data, want)
+    core.wants_maps = False
+    test_bus.publish(Keys.CMD, encode(Command(kind="stop")))
+    async with asyncio.timeout(5):
+        await task
+    assert not any(e == Keys.MAPS_ALL for e, _ in node_bus._subs), "closed at the end"
+    await sender.aclose()

@@ -91,4 +91,7 @@ def test_without_a_center_the_clients_explore_on_their_own_to_the_end(tmp_path):
     for r in ("r1", "r2", "r3"):
         client = log(out, f"client-{r}")
         assert "the center is gone" in client and "exploring on my own" in client
+        alone = client.index("exploring on my own")
+        for mate in {"r1", "r2", "r3"} - {r}:  # subscribed only now: each map comes whole
+            assert f"map {mate}: the whole map from its sender" in client[alone:], (r, mate)
     assert m["exploration_time_s"] is not None
