@@ -352,11 +352,10 @@ class _Server:
         self.tg: asyncio.TaskGroup | None = None
         self.maps = MapLink(bus, core.drops, self._snapshot)
         self._maps_due: dict[str, MapUpdate] = {}
-        self._inputs: tuple[Input, ...] = ()
-        self._switched: dict[int, Subscription | None] = {}
-        """The inputs with an ``open_while`` (by position) and their subscriptions now."""
         """Maps completed by the samples of the current burst: the core gets the latest
         of each once the burst is handled (one merge per burst, as before tiles)."""
+        self._switched: list[tuple[Input, Subscription | None]] = []
+        """The inputs with an ``open_while`` and their subscriptions now (None: closed)."""
 
     def _publish(self, out: Iterable[Out]) -> None:
         """Send what the core returned; a map goes out as its tiles."""
@@ -366,8 +365,7 @@ class _Server:
     async def serve(self, inputs: Sequence[Input]) -> None:
         stop = self.stop
         subs = [(i, i.open(self.bus)) for i in inputs if i.open_while is None]
-        self._switched = {n: None for n, i in enumerate(inputs) if i.open_while is not None}
-        self._inputs = tuple(inputs)
+        self._switched = [(i, None) for i in inputs if i.open_while is not None]
         clocks = self.bus.subscribe(Keys.CLOCK, policy="latest", depth=1)
         try:
             async with asyncio.TaskGroup() as tg:
@@ -376,13 +374,13 @@ class _Server:
                 tasks.append(tg.create_task(self._read_clock(clocks)))
                 self._after()
                 await stop.wait()
-                for sub in self._switched.values():
+                for _, sub in self._switched:
                     if sub is not None:
                         sub.close()  # its reader ends
                 for t in [*tasks, *self.planning]:  # a plan still running is not waited for
                     t.cancel()
         finally:
-            switched = [sub for sub in self._switched.values() if sub is not None]
+            switched = [sub for _, sub in self._switched if sub is not None]
             for sub in [*(sub for _, sub in subs), *switched, clocks]:
                 sub.close()
             await self.maps.aclose()
@@ -392,17 +390,16 @@ class _Server:
         does (a closed subscription ends its reader)."""
         if self.tg is None:
             return
-        for n, sub in self._switched.items():
-            spec = self._inputs[n]
+        for n, (spec, sub) in enumerate(self._switched):
             assert spec.open_while is not None
             wanted = spec.open_while()
             if wanted and sub is None:
                 opened = spec.open(self.bus)
-                self._switched[n] = opened
+                self._switched[n] = (spec, opened)
                 self.tg.create_task(self._read(opened, spec))
                 log.debug("subscribed to %s", spec.key_expr)
             elif not wanted and sub is not None:
-                self._switched[n] = None
+                self._switched[n] = (spec, None)
                 sub.close()
                 log.debug("unsubscribed from %s", spec.key_expr)
 

@@ -60,6 +60,7 @@ from rgx.team.results import (
 log = logging.getLogger("rgx.team")
 
 PUMP_BATCH: Final = 256
+"""Samples the supervisor takes in before it lets its other tasks run."""
 CHECKPOINT_DUTY: Final = 20.0
 """A checkpoint waits at least this many times the CPU that the last one took."""
 
@@ -71,9 +72,6 @@ def checkpoint_wait_s(every_s: float, took_cpu_s: float) -> float:
     took about 3 s of CPU: every 10 s, a third of the supervisor's time, on the cores
     that the team plans on."""
     return max(every_s, CHECKPOINT_DUTY * max(0.0, took_cpu_s))
-
-
-"""Samples the supervisor takes in before it lets its other tasks run."""
 
 
 def _cpu_times() -> tuple[float, float]:

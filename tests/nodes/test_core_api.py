@@ -203,10 +203,12 @@ async def test_an_input_open_only_while_the_core_wants_it_takes_nothing_before_t
     core = _Ticker()
     core.wants_maps = False
     maps: list[MapUpdate] = []
+    got_map = asyncio.Event()
 
     def handle(key, msg, now):
         if isinstance(msg, MapUpdate):
             maps.append(msg)
+            got_map.set()
         elif isinstance(msg, Command) and msg.kind == "replan":
             core.wants_maps = True  # stands for: the center is gone
         return _Ticker.handle(core, key, msg, now)
@@ -246,7 +248,8 @@ async def test_an_input_open_only_while_the_core_wants_it_takes_nothing_before_t
     test_bus.publish(Keys.CMD, encode(Command(kind="replan")))
     await until(lambda: any(e == Keys.MAPS_ALL for e, _ in node_bus._subs))
     send(4, 10)  # the first map it sees shows the gap: it asks for the whole map
-    await until(lambda: len(maps) > 0)
+    async with asyncio.timeout(10):
+        await got_map.wait()
     latest = maps[-1].grid.to_grid()
     want = room.data.copy()
     want[:10][want[:10] == -1] = 0
