@@ -8,8 +8,9 @@ and stops at the first answer. The numpy forms stay the reference in the tests
 (``tests/algo/test_kernels.py``).
 
 ``cache=True`` keeps the machine code on disk beside this module (or in numba's user
-cache where that is not writable), so a process compiles a kernel only the first time
-it is ever used on the machine.
+cache where that is not writable), keyed by this file's stamp, numba's version and the
+CPU, so a process compiles a kernel only the first time it is used after an install or
+an edit (:mod:`rgx.evaluation.precompile` does that once, before a team starts).
 """
 
 from __future__ import annotations

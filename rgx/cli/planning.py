@@ -1,5 +1,5 @@
-"""``rgx plan``, ``rgx bench-plan``, ``rgx maps`` and ``rgx export-map``: one plan, the
-planner benchmark and the maps.
+"""``rgx plan``, ``rgx bench-plan``, ``rgx maps``, ``rgx precompile`` and ``rgx
+export-map``: one plan, the planner benchmark, the maps and the kernels.
 """
 
 from __future__ import annotations
@@ -189,6 +189,22 @@ def maps_cmd() -> None:
             f"{name:10s} {grid.width_m:.0f} m x {grid.height_m:.0f} m at {grid.resolution} m/cell, "
             f"free {grid.free.sum() * grid.cell_area_m2:.0f} m2, {starts.shape[0]} start poses"
         )
+
+
+@app.command("precompile")
+def precompile_cmd(
+    force: Annotated[
+        bool,
+        typer.Option(
+            help="Run the warm-up episodes even when the kernels look cached (they compile "
+            "whatever is missing)."
+        ),
+    ] = False,
+) -> None:
+    """Compile rgx's kernels into numba's cache, once per install (rgx team does it first)."""
+    from rgx.evaluation.precompile import precompile
+
+    typer.echo(precompile(force=force).describe())
 
 
 @app.command("export-map")

@@ -1,5 +1,6 @@
 """Evaluation: the baselines' framework, the simulated-clock benchmark and its report,
-the full-knowledge reference and the planner benchmark (``rgx bench-plan``).
+the full-knowledge reference, the planner benchmark (``rgx bench-plan``) and the kernels'
+precompiling (``rgx precompile``).
 
 The benchmark drives the same node cores as a live team, on a simulated clock.
 
