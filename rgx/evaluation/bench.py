@@ -35,6 +35,7 @@ from typing import Any
 from distributed import Client, Future, as_completed
 
 from rgx.algo.grid import OccupancyGrid
+from rgx.evaluation.precompile import precompile
 from rgx.evaluation.records import ComputeTime, Method, RunRecord
 from rgx.evaluation.simrun import Arena, RunSpec, make_arena, run_once
 from rgx.maps import BUILTIN_MAPS, Pose, given_map, resolve_map
@@ -216,6 +217,12 @@ def run_spec(
     from rgx.recording.render import overlap_image
 
     attempt = uuid.uuid4().hex
+    # On a fresh install the kernels compile here, before the run, not inside its first
+    # plans: with measured compute time a run would otherwise be charged 20 s or more of
+    # compiling (on a warm cache this reads numba's index files: milliseconds).
+    done = precompile()
+    if done.cold:
+        log.info("worker %d: %s", os.getpid(), done.describe())
     if start_topic is not None:
         from distributed import get_worker
 

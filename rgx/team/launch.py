@@ -96,3 +96,33 @@ async def stop_children(children: list[Child], grace_s: float = 5.0) -> None:
                     await c.proc.wait()
 
     await asyncio.gather(*(finish(c) for c in children))
+
+
+async def precompile_kernels(logs: Path, python: str) -> None:
+    """Run ``python -m rgx.evaluation.precompile`` (what ``rgx precompile`` does; its
+    output goes to ``logs/precompile.log``) and wait for it: on a fresh install it compiles
+    the kernels once (about 35 s of one core), instead of every node compiling them at once
+    when it first needs them. A failure is logged and otherwise ignored: the nodes then
+    compile what they use, as they would anyway."""
+    path = logs / "precompile.log"
+    with path.open("wb") as fh:
+        proc = await asyncio.create_subprocess_exec(
+            python, "-m", "rgx.evaluation.precompile", stdin=asyncio.subprocess.DEVNULL, stdout=fh,
+            stderr=fh,
+        )  # fmt: skip
+    try:
+        code = await proc.wait()
+    finally:
+        if proc.returncode is None:  # cancelled (the team was interrupted): not left behind
+            with contextlib.suppress(ProcessLookupError):
+                proc.kill()
+            await proc.wait()
+    lines = path.read_text(errors="replace").strip().splitlines()
+    if code != 0:
+        log.warning(
+            "precompiling the kernels failed (exit %d; %s); each node compiles what it uses",
+            code,
+            path,
+        )
+    elif lines:
+        log.info("%s", lines[-1])

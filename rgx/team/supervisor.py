@@ -43,6 +43,7 @@ from rgx.team.display import (
 from rgx.team.launch import (
     Child,
     free_port,
+    precompile_kernels,
     process_group_cpu,
     spawn,
     stop_children,
@@ -252,14 +253,21 @@ class _Team:
             self.secure = make_secure_setup(self.creds / "creds", self.robots, int(port), host)
             self.endpoint = self.secure.endpoint
             team_config = str(self.secure.config_for("team"))
-        router_args = ["router", "--listen", self.endpoint, *self._identity_config("router")]
-        self.children.append(await spawn("router", router_args, self.logs, opts.python))
-        self.bus = await ZenohBus.open(
-            ZenohConfig(mode="client", connect=(self.endpoint,), config_file=team_config)
-        )
-        self.maps = MapLink(self.bus, self.monitor.drops, self._take_map)
-        live = self.bus.watch_liveliness(Keys.ALIVE_ALL)
-        everything = self.bus.subscribe("**", policy="fifo", depth=1 << 14)
+        # The kernels compile (on a fresh install) while the router starts and the bus opens.
+        compiling = asyncio.create_task(precompile_kernels(self.logs, opts.python))
+        try:
+            router_args = ["router", "--listen", self.endpoint, *self._identity_config("router")]
+            self.children.append(await spawn("router", router_args, self.logs, opts.python))
+            self.bus = await ZenohBus.open(
+                ZenohConfig(mode="client", connect=(self.endpoint,), config_file=team_config)
+            )
+            self.maps = MapLink(self.bus, self.monitor.drops, self._take_map)
+            live = self.bus.watch_liveliness(Keys.ALIVE_ALL)
+            everything = self.bus.subscribe("**", policy="fifo", depth=1 << 14)
+            if not await self._precompiled(compiling):
+                return "interrupted"
+        finally:
+            compiling.cancel()  # nothing when it is done; else its process is killed
         for name, args in self._node_args():
             self.args[name] = args
             self.children.append(await spawn(name, args, self.logs, opts.python))
@@ -273,6 +281,19 @@ class _Team:
             return await self._supervise(live, everything, needed, display)
         finally:
             display.close()
+
+    async def _precompiled(self, compiling: asyncio.Task[None]) -> bool:
+        """Wait for :func:`precompile_kernels`, or for an interrupt (then False)."""
+        interrupt = asyncio.create_task(self.interrupted.wait())
+        try:
+            await asyncio.wait((compiling, interrupt), return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            interrupt.cancel()
+        if compiling.done() and not compiling.cancelled() and compiling.exception() is not None:
+            error = compiling.exception()
+            log.warning("precompiling the kernels could not start (%s); each node compiles "
+                        "what it uses", error)  # fmt: skip
+        return not self.interrupted.is_set()
 
     async def _supervise(
         self, live: Subscription, everything: Subscription, needed: set[str], display: Display

@@ -72,6 +72,10 @@ def test_a_two_robot_team_explores_the_empty_map(tmp_path):
     assert all(v > 0 for k, v in by_node.items() if k != "router"), by_node
     for name in ("map.yaml", "map.pgm", "final.png", "trajectories.json", "logs/center.log"):
         assert (out / name).is_file(), name
+    # The kernels were precompiled (or found cached) before the nodes started.
+    said = (out / "logs" / "precompile.log").read_text().strip().splitlines()[-1]
+    assert said.startswith(("compiled ", "rgx's kernels are compiled already")), said
+    assert said in r.stderr
     assert no_rgx_processes_left(str(out))
     # How closely the live AET follows the benchmark mode's is a measurement, not a test:
     # it moves with the machine's load (plan time is wall time in a live team). It lives
