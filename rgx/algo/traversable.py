@@ -96,12 +96,12 @@ class TraversableMask:
         trav_changed = np.zeros((tr, tc), dtype=np.bool_)
         lost = np.empty((4096, 2), dtype=np.intp)
         n_lost = np.zeros(1, dtype=np.int64)
-        tiles = np.argwhere(changed).astype(np.intp)
+        tiles = _cells(changed)
         lost = _redo_traversable(
             grid.data, tiles, self.tile, half, old, new, trav_changed, lost, n_lost
         )
         self.mask = new
-        return np.argwhere(trav_changed).astype(np.intp), lost[: int(n_lost[0])].copy()
+        return _cells(trav_changed), lost[: int(n_lost[0])].copy()
 
 
 class TraversableSpace:
@@ -171,7 +171,7 @@ class TraversableSpace:
         self._count = np.zeros((tr, tc), dtype=np.int32)
         _label_tiles(
             trav,
-            np.argwhere(np.ones((tr, tc), dtype=bool)).astype(np.intp),
+            _cells(np.ones((tr, tc), dtype=bool)),
             self.tile,
             self._labels,
             self._count,
@@ -186,7 +186,7 @@ class TraversableSpace:
             self.cover(nodes_rc, +1)
         if previous is None or previous.shape != trav.shape:
             return trav, np.zeros((0, 2), dtype=np.intp)
-        return trav, np.argwhere(previous & ~trav).astype(np.intp)
+        return trav, _cells(previous & ~trav)
 
     # -- the nodes --------------------------------------------------------------------
     def cover(self, cells_rc: IntArray, sign: int) -> None:
@@ -221,7 +221,7 @@ class TraversableSpace:
             tile_offsets,
             reach,
             self._cover,
-            np.argwhere(redo).astype(np.intp),
+            _cells(redo),
             self.tile,
             self._cand,
         )
@@ -230,6 +230,14 @@ class TraversableSpace:
         self._relabelled[:] = False
         self._covered_changed[:] = False
         return self._cand.copy()
+
+
+def _cells(mask: BoolArray) -> IntArray:
+    """(n, 2) the indices of ``mask``'s true entries, row-major and C-ordered whatever n.
+    (``np.argwhere`` gives a Fortran-ordered array, except for one entry, which is both: a
+    kernel would then be compiled, and cached, for each layout, and a run may meet the
+    second one hours in.)"""
+    return np.ascontiguousarray(np.argwhere(mask), dtype=np.intp)
 
 
 # -- kernels ----------------------------------------------------------------------------
