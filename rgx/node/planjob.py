@@ -17,7 +17,7 @@ import time
 from collections import Counter
 from collections.abc import Iterator
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -315,12 +315,33 @@ def make_executor(*, warm: bool = False) -> Executor:
     return pool
 
 
+def stop_workers(executor: Executor) -> None:
+    """Shut ``executor`` down without waiting, and end its worker processes now.
+
+    ``shutdown(wait=False)`` alone leaves a plan in progress running, and the interpreter
+    then waits for it at exit (``concurrent.futures`` joins its workers): in live 16-robot
+    teams every node outlived the 5 s that ``rgx team`` grants after its stop command, on
+    a plan whose result nobody would read, and ended on SIGTERM. The worker holds nothing
+    to lose: a plan is a pure function of its request.
+    """
+    terminate = getattr(executor, "terminate_workers", None)  # Python >= 3.14
+    if terminate is not None:
+        terminate()
+        return
+    # Before shutdown(), which forgets them; a pool that never started a worker has none.
+    workers = list((getattr(executor, "_processes", None) or {}).values())
+    executor.shutdown(wait=False, cancel_futures=True)
+    for proc in workers:
+        with suppress(Exception):  # gone already
+            proc.terminate()
+
+
 @contextmanager
 def plan_worker(*, warm: bool = False) -> Iterator[Executor]:
-    """A node's plan worker (:func:`make_executor`), shut down at the end of the block
-    without waiting for a plan in progress."""
+    """A node's plan worker (:func:`make_executor`), ended at the end of the block
+    without waiting for a plan in progress (:func:`stop_workers`)."""
     executor = make_executor(warm=warm)
     try:
         yield executor
     finally:
-        executor.shutdown(wait=False, cancel_futures=True)
+        stop_workers(executor)

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import pickle
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 from hypothesis import given, settings
@@ -147,3 +150,29 @@ def test_a_worker_keeps_the_graph_between_plans_and_a_new_one_grows_its_own():
     alone = run_plan(replace(requests[0], rrg=KeptGraph(1)))
     assert isinstance(alone.rrg, RRG)
     assert [(p.regions, p.cost_m) for p in alone.parts] == here[0]
+
+
+_EXIT_DURING_A_PLAN = """
+import os, sys, time
+from rgx.node.planjob import plan_worker
+
+with plan_worker() as executor:
+    job = executor.submit(time.sleep, 120)  # a plan that would outlast the node
+    while not job.running():
+        time.sleep(0.05)
+    print(next(iter(executor._processes)), flush=True)
+"""
+
+
+def test_a_node_that_stops_during_a_plan_exits_without_waiting_for_it() -> None:
+    # Without ending the worker, the interpreter joins it at exit: 120 s here, and in
+    # live teams every node outlived the supervisor's grace after its stop command.
+    proc = subprocess.run(
+        [sys.executable, "-c", _EXIT_DURING_A_PLAN], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    worker = int(proc.stdout.split()[-1])
+    assert (
+        not Path(f"/proc/{worker}").exists()
+        or "Z" in Path(f"/proc/{worker}/stat").read_text().split()[2]
+    )
