@@ -72,7 +72,7 @@ class TraversableMask:
         assert self.mask is not None
         return self.mask
 
-    def redo(self, grid: OccupancyGrid) -> tuple[BoolArray, IntArray] | None:
+    def redo(self, grid: OccupancyGrid) -> tuple[IntArray, IntArray] | None:
         """Bring the mask to ``grid``. Returns None on the first call (the mask built
         afresh), else the tiles (t, 2) whose mask changed and the cells (n, 2) that were
         traversable before and are not now (possibly repeated)."""

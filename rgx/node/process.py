@@ -83,4 +83,19 @@ async def serve(
 
 
 def run_node(cfg: ZenohConfig, body: NodeBody, *, name: str, parent_pid: int | None = None) -> int:
-    return asyncio.run(serve(cfg, body, name=name, parent_pid=parent_pid))
+    """Serve the node (:func:`serve`); its exit status.
+
+    A node that a supervisor started (``parent_pid``) then ends at once, with that status,
+    once its log is flushed: its bus is closed and its plan worker ended, so nothing is
+    left to do but the interpreter's teardown. That teardown (the final garbage collection
+    over a heap of maps and graphs, and the modules') took more than the 5 s that ``rgx
+    team`` grants after its stop command when 18 nodes ended at once on two cores, and
+    every node then ended on SIGTERM, its exit status lost.
+    """
+    status = asyncio.run(serve(cfg, body, name=name, parent_pid=parent_pid))
+    if parent_pid is not None:
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status

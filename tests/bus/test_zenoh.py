@@ -540,6 +540,38 @@ async def test_a_node_process_reports_how_its_body_ended(net: Net) -> None:
         assert ok == 0
 
 
+_TEARDOWN_PROBE = """
+import atexit, logging, os, sys
+from rgx.node.process import run_node, setup_logging
+from rgx.transport.bus import ZenohConfig
+
+setup_logging("probe")
+# Stands for the interpreter's teardown, which took seconds in nodes of a 16-robot team.
+atexit.register(lambda: print("teardown ran", file=sys.stderr, flush=True))
+
+
+async def body(bus, stop):
+    logging.getLogger("rgx.probe").info("last words")
+
+
+sys.exit(run_node(ZenohConfig(mode="peer"), body, name="probe", parent_pid=PARENT))
+"""
+
+
+@pytest.mark.parametrize("supervised", [True, False])
+def test_a_supervised_node_ends_with_its_status_and_log_but_without_the_teardown(
+    supervised: bool,
+) -> None:
+    import subprocess
+
+    code = _TEARDOWN_PROBE.replace("PARENT", "os.getppid()" if supervised else "None")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "last words" in done.stderr and "probe down" in done.stderr
+    # Alone (a node on a robot) it ends as any program does; under a supervisor, at once.
+    assert ("teardown ran" in done.stderr) is not supervised, done.stderr[-2000:]
+
+
 async def replies_until(bus: ZenohBus, key: str, want: int, tries: int = 100) -> list[Sample]:
     """Query ``key`` until ``want`` replies come (a new queryable takes a moment to be
     known at the router). Bounded: returns the last answer after ``tries``."""
