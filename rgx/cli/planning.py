@@ -202,9 +202,9 @@ def precompile_cmd(
     ] = False,
 ) -> None:
     """Compile rgx's kernels into numba's cache, once per install (rgx team does it first)."""
-    from rgx.evaluation.precompile import precompile
+    from rgx.evaluation.precompile import main
 
-    typer.echo(precompile(force=force).describe())
+    main(force)
 
 
 @app.command("export-map")

@@ -18,6 +18,7 @@ install. ``rgx bench`` runs it in each worker before each run.
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass
 from types import ModuleType
@@ -147,5 +148,20 @@ def run_once(spec: RunSpec) -> object:
     return run(spec)
 
 
-if __name__ == "__main__":  # what `rgx team` runs first: `python -m rgx.evaluation.precompile`
-    print(precompile().describe(), flush=True)
+ANNOUNCEMENT = (
+    "rgx: compiling the kernels into numba's cache, once after an install or an upgrade "
+    "(about 30 s of one core)"
+)
+"""What :func:`main` says on stderr before it compiles (and only then)."""
+
+
+def main(force: bool = False) -> None:
+    """``rgx precompile`` and ``python -m rgx.evaluation.precompile``: say on stderr that
+    the kernels compile (when they do), compile them, and print what was done on stdout."""
+    if force or cold_kernels():
+        print(ANNOUNCEMENT, file=sys.stderr, flush=True)
+    print(precompile(force=force).describe(), flush=True)
+
+
+if __name__ == "__main__":  # what `rgx team` runs first
+    main()

@@ -99,16 +99,16 @@ async def stop_children(children: list[Child], grace_s: float = 5.0) -> None:
 
 
 async def precompile_kernels(logs: Path, python: str) -> None:
-    """Run ``python -m rgx.evaluation.precompile`` (what ``rgx precompile`` does; its
-    output goes to ``logs/precompile.log``) and wait for it: on a fresh install it compiles
-    the kernels once (about 35 s of one core), instead of every node compiling them at once
-    when it first needs them. A failure is logged and otherwise ignored: the nodes then
+    """Run ``python -m rgx.evaluation.precompile`` (what ``rgx precompile`` does) and wait
+    for it: on a fresh install it compiles the kernels once (about 30 s of one core),
+    instead of every node compiling them at once when it first needs them. What it did
+    goes to ``logs/precompile.log``; its stderr is the team's, so a user waiting on a
+    first run is told why. A failure is logged and otherwise ignored: the nodes then
     compile what they use, as they would anyway."""
     path = logs / "precompile.log"
     with path.open("wb") as fh:
         proc = await asyncio.create_subprocess_exec(
             python, "-m", "rgx.evaluation.precompile", stdin=asyncio.subprocess.DEVNULL, stdout=fh,
-            stderr=fh,
         )  # fmt: skip
     try:
         code = await proc.wait()
@@ -120,9 +120,7 @@ async def precompile_kernels(logs: Path, python: str) -> None:
     lines = path.read_text(errors="replace").strip().splitlines()
     if code != 0:
         log.warning(
-            "precompiling the kernels failed (exit %d; %s); each node compiles what it uses",
-            code,
-            path,
+            "precompiling the kernels failed (exit %d); each node compiles what it uses", code
         )
     elif lines:
         log.info("%s", lines[-1])

@@ -154,3 +154,15 @@ def test_a_benchmark_run_compiles_before_it_starts_its_clock(monkeypatch) -> Non
     with pytest.raises(RuntimeError, match="stop here"):
         bench.run_spec(pc.episodes()[0], object())
     assert events == ["precompile", "run"]
+
+
+def test_rgx_precompile_announces_the_compiling_only_when_it_compiles(monkeypatch, capsys) -> None:
+    monkeypatch.setattr(pc, "run_once", lambda spec: None)
+    monkeypatch.setattr(pc, "cold_kernels", list)
+    pc.main()
+    warm = capsys.readouterr()
+    assert pc.ANNOUNCEMENT not in warm.err and "compiled already" in warm.out
+    monkeypatch.setattr(pc, "cold_kernels", lambda: ["rgx.algo.descent._descend"])
+    pc.main()
+    cold = capsys.readouterr()
+    assert pc.ANNOUNCEMENT in cold.err and cold.out.startswith("compiled ")

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from rgx.evaluation.precompile import ANNOUNCEMENT
+
 pytestmark = [pytest.mark.slow, pytest.mark.processes]
 
 
@@ -75,7 +77,8 @@ def test_a_two_robot_team_explores_the_empty_map(tmp_path):
     # The kernels were precompiled (or found cached) before the nodes started.
     said = (out / "logs" / "precompile.log").read_text().strip().splitlines()[-1]
     assert said.startswith(("compiled ", "rgx's kernels are compiled already")), said
-    assert said in r.stderr
+    # A user who waits for the compiling (a fresh install: CI's first team) is told why.
+    assert (ANNOUNCEMENT in r.stderr) is said.startswith("compiled "), r.stderr[-2000:]
     assert no_rgx_processes_left(str(out))
     # How closely the live AET follows the benchmark mode's is a measurement, not a test:
     # it moves with the machine's load (plan time is wall time in a live team). It lives
