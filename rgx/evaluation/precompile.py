@@ -38,7 +38,7 @@ def episodes() -> list[RunSpec]:
     with rgx's center and with the greedy baseline's (``--method gre``). Together they call
     every kernel that a run calls but for :data:`NOT_IN_A_RUN`, with the argument types a
     run gives it: the simulator's sensing, the center's plan (the compiled routing descent
-    included), the clients' local plans and the benchmark's bookkeeping. About 35 s of one
+    included), the clients' local plans and the benchmark's bookkeeping. 21-26 s of one
     core on a cold cache."""
     from rgx.evaluation.simrun import RunSpec
 
