@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from types import ModuleType
 from typing import TYPE_CHECKING, Any
@@ -48,10 +49,14 @@ def episodes() -> list[RunSpec]:
     ]
 
 
-def _dispatchers(module: ModuleType) -> list[Any]:
+def _kernels() -> Iterator[tuple[str, Any]]:
+    """(``module.name``, numba dispatcher) of every kernel in :data:`KERNEL_MODULES`."""
     from numba.core.registry import CPUDispatcher
 
-    return [v for v in vars(module).values() if isinstance(v, CPUDispatcher)]
+    for module in KERNEL_MODULES:
+        for name, value in vars(module).items():
+            if isinstance(value, CPUDispatcher):
+                yield f"{module.__name__}.{name}", value
 
 
 def _machine() -> tuple[Any, ...]:
@@ -78,20 +83,19 @@ def cold_kernels() -> list[str]:
     entry of its kernels stale at once; a process that called some kernels already (the
     team's supervisor measures the map with a few) leaves the others cold.
     """
-    names = [f"{m.__name__}.{d.__name__}" for m in KERNEL_MODULES for d in _dispatchers(m)]
+    kernels = list(_kernels())
     try:
         machine = _machine()
-        cold = []
-        for module in KERNEL_MODULES:
-            for d in _dispatchers(module):
-                name = f"{module.__name__}.{d.__name__}"
-                index = d._cache._cache_file._load_index()  # {} when absent or stale
-                if name not in NOT_IN_A_RUN and not any(tuple(k[1]) == machine for k in index):
-                    cold.append(name)
-        return cold
+        return [
+            name
+            for name, d in kernels
+            if name not in NOT_IN_A_RUN
+            # {} when absent or stale
+            and not any(tuple(key[1]) == machine for key in d._cache._cache_file._load_index())
+        ]
     except (AttributeError, TypeError, IndexError, OSError):
         # numba's cache internals moved: compiling again costs seconds, never a wrong result.
-        return names
+        return [name for name, _ in kernels]
 
 
 @dataclass(frozen=True)
@@ -118,22 +122,23 @@ class Precompiled:
 def _cache_counts() -> tuple[int, int]:
     """(compiled, loaded) signatures so far in this process, over every kernel."""
     compiled = loaded = 0
-    for module in KERNEL_MODULES:
-        for d in _dispatchers(module):
-            compiled += sum(d.stats.cache_misses.values())
-            loaded += sum(d.stats.cache_hits.values())
+    for _, d in _kernels():
+        compiled += sum(d.stats.cache_misses.values())
+        loaded += sum(d.stats.cache_hits.values())
     return compiled, loaded
 
 
-def precompile(*, force: bool = False) -> Precompiled:
+def precompile(*, force: bool = False, announce: Callable[[], None] | None = None) -> Precompiled:
     """Compile rgx's kernels into numba's cache if one of them is cold (always with
-    ``force``), by running :func:`episodes`."""
+    ``force``), by running :func:`episodes`; ``announce`` is called first when it does."""
     t0 = time.perf_counter()
     cold = cold_kernels()
     if force and not cold:
         cold = ["forced"]
     if not cold:
         return Precompiled((), 0, 0, time.perf_counter() - t0)
+    if announce is not None:
+        announce()
     for spec in episodes():
         run_once(spec)
     compiled, loaded = _cache_counts()
@@ -158,9 +163,10 @@ ANNOUNCEMENT = (
 def main(force: bool = False) -> None:
     """``rgx precompile`` and ``python -m rgx.evaluation.precompile``: say on stderr that
     the kernels compile (when they do), compile them, and print what was done on stdout."""
-    if force or cold_kernels():
-        print(ANNOUNCEMENT, file=sys.stderr, flush=True)
-    print(precompile(force=force).describe(), flush=True)
+    done = precompile(
+        force=force, announce=lambda: print(ANNOUNCEMENT, file=sys.stderr, flush=True)
+    )
+    print(done.describe(), flush=True)
 
 
 if __name__ == "__main__":  # what `rgx team` runs first

@@ -62,7 +62,7 @@ def test_a_kernel_is_cold_until_it_runs_and_again_once_its_source_changes(
 
 def test_the_kernels_no_run_calls_are_rgx_kernels() -> None:
     # A renamed kernel would otherwise drop out of the exemption silently (and count cold).
-    names = {f"{m.__name__}.{d.__name__}" for m in pc.KERNEL_MODULES for d in pc._dispatchers(m)}
+    names = {name for name, _ in pc._kernels()}
     assert names >= pc.NOT_IN_A_RUN
     assert len(names) > 30
 
