@@ -235,8 +235,22 @@ class CenterSettings(NodePlanning):
     """rgx: how the center gives robots regions (``PlannerSettings.assignment``): "routes",
     the RegionGraph's open VRP; "greedy", one region per robot by GRE's coordinated greedy
     utility, explored locally by the robot's client; "auto" (the default), greedy for a
-    plan of 8 robots or more (``PlannerSettings.greedy_from_robots``) and routes for fewer.
-    The centralized baselines keep "routes" (GRE assigns greedily in any case).
+    plan of 8 robots or more (``PlannerSettings.greedy_from_robots``) or on a map of
+    3,600 m2 or more per robot (``PlannerSettings.greedy_from_area_m2_per_robot``), and
+    routes otherwise. The centralized baselines keep "routes" (GRE assigns greedily in any
+    case).
+
+    Why the map's area as well (session 31): with 4 robots on the 200 x 200 m maps
+    (10,000 m2 per robot) the routes fell far behind: the team knew 14.5% of the warehouse
+    at 400 s against the greedy center's 26.2%, and 46.2% of the hospital at 800 s against
+    61.6% (seed 1). A routed robot's regions there are a quarter of the site, its route
+    grew to 380 m within 400 s, and the robots drove over known ground 41% of the time
+    (20% greedy); on the small maps (at most 2,540 m2 of map, so at most 1,270 m2 per
+    robot with 2) the routes are driven (3-7 center plans in a 4-robot run) and win
+    (greedy / routes 1.082 at 4 robots, fresh seeds 50-51). 3,600 m2 (a 60 m square per
+    robot) lies in the gap between the two scales measured, nearer the small one because
+    routes on a large site cost more than greedy plans on a small one; sites between are
+    untested (``bench/results/2026-12-25-session31.md``).
 
     Why 8: the greedy center against the routes (rgx AET paired, 10 maps) was 1.079 at 2
     robots (seeds 6-7), 1.065 and 0.990 at 4 (seeds 4-5, 6-7), and 0.994, 0.975 and, on
@@ -741,8 +755,12 @@ class CenterCore:
             return [self.status_message(now)]
         out: list[Out] = []
         goal_mode = self.settings.centralized
-        greedy = not goal_mode and self.settings.planner().assigns_greedily(
-            len(self._in_flight_robots)
+        greedy = (
+            not goal_mode
+            and self.merged is not None
+            and self.settings.planner().assigns_greedily(
+                len(self._in_flight_robots), self.merged.area_m2
+            )
         )
         for robot, part in zip(self._in_flight_robots, outcome.parts, strict=True):
             view = self.views[robot]

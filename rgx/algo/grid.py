@@ -229,6 +229,11 @@ class OccupancyGrid:
     def unknown(self) -> BoolArray:
         return np.asarray(self.data == UNKNOWN, dtype=bool)
 
+    @property
+    def area_m2(self) -> float:
+        """The whole grid's area, square metres."""
+        return self.shape[0] * self.shape[1] * self.cell_area_m2
+
     def known_area_m2(self) -> float:
         """Area of cells that are free or occupied, in square metres."""
         return float(np.count_nonzero(~self.unknown)) * self.cell_area_m2

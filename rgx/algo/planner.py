@@ -297,7 +297,7 @@ def _route(
         problem = replace(
             problem, weight_total=graph.travel_per_area_m_per_m2 * (known + observable)
         )
-    if s.assigns_greedily(basis.n_robots):
+    if s.assigns_greedily(basis.n_robots, grid.area_m2):
         return problem, greedy_routes(basis, problem, s)
     solved = problem
     if owner is not None and s.switch_cost_m > 0:
@@ -629,7 +629,7 @@ def plan(
         grid,
         robots_xy,
         rng=rng,
-        viewpoint_pairs=not s.assigns_greedily(k),
+        viewpoint_pairs=not s.assigns_greedily(k, grid.area_m2),
         **(inputs | {"settings": s}),
     )
     timings = dict(basis.timings_s)

@@ -99,12 +99,18 @@ class PlannerSettings:
     baseline's coordinated greedy utility (:func:`rgx.algo.routing.greedy_assign`: the
     region's whole unknown area less ``greedy_distance_weight_m2_per_m`` per metre of
     travel, spread by ``greedy_spread_radius_m``), which the robot's client then explores
-    locally; "auto", "greedy" for a plan of at least ``greedy_from_robots`` robots and
-    "routes" for fewer. rgx's center sets it (``CenterSettings.assignment``); a client's
-    one-robot plan keeps "routes"."""
+    locally; "auto", "greedy" for a plan of at least ``greedy_from_robots`` robots or on a
+    map of at least ``greedy_from_area_m2_per_robot`` per robot, and "routes" otherwise.
+    rgx's center sets it (``CenterSettings.assignment``); a client's one-robot plan keeps
+    "routes"."""
     greedy_from_robots: int = 8
     """With ``assignment="auto"``: the number of robots in a plan from which it assigns
     greedily (see ``CenterSettings.assignment`` for the measurements behind it)."""
+    greedy_from_area_m2_per_robot: float | None = 3600.0
+    """With ``assignment="auto"``: the map's area per robot of the plan (the whole grid,
+    square metres) from which it assigns greedily whatever the team's size; None: the
+    team's size alone decides. See ``CenterSettings.assignment`` for why and for the
+    measurements behind it."""
     solver: SolverName = "ortools"
     """Routing back end (see rgx.algo.routing.SOLVERS): "ortools", or "held-karp" (exact
     for one robot and up to 13 regions, a client's local route; OR-Tools otherwise). Left
@@ -161,11 +167,14 @@ class PlannerSettings:
     robot") for what it was measured to do; ``bench/variants.py --variant cshare``
     turns it on for rgx's plans only."""
 
-    def assigns_greedily(self, n_robots: int) -> bool:
-        """Whether a plan of ``n_robots`` robots gives each one region greedily (see
-        ``assignment``)."""
+    def assigns_greedily(self, n_robots: int, map_area_m2: float) -> bool:
+        """Whether a plan of ``n_robots`` robots on a map (grid) of ``map_area_m2`` gives
+        each robot one region greedily (see ``assignment``)."""
         if self.assignment == "auto":
-            return n_robots >= self.greedy_from_robots
+            per_robot = self.greedy_from_area_m2_per_robot
+            return n_robots >= self.greedy_from_robots or (
+                per_robot is not None and n_robots > 0 and map_area_m2 >= per_robot * n_robots
+            )
         return self.assignment == "greedy"
 
     def __post_init__(self) -> None:
@@ -225,6 +234,12 @@ class PlannerSettings:
         if self.assignment not in ("routes", "greedy", "auto"):
             raise SettingsError(
                 f"assignment must be 'routes', 'greedy' or 'auto', got {self.assignment!r}"
+            )
+        per_robot = self.greedy_from_area_m2_per_robot
+        if per_robot is not None and not (math.isfinite(per_robot) and per_robot > 0):
+            raise SettingsError(
+                "greedy_from_area_m2_per_robot must be a positive number or None, "
+                f"got {per_robot!r}"
             )
         if self.greedy_from_robots < 1:
             raise SettingsError(f"greedy_from_robots must be >= 1, got {self.greedy_from_robots}")

@@ -244,8 +244,9 @@ AssignOpt = Annotated[
         "--assignment",
         help="How the center gives robots regions: the RegionGraph's routes, one region "
         "per robot by GRE's greedy utility (the client explores it locally), or auto: "
-        f"greedy for a plan of {PlannerSettings.greedy_from_robots} robots or more, routes "
-        "for fewer.",
+        f"greedy for a plan of {PlannerSettings.greedy_from_robots} robots or more, or of "
+        f"{PlannerSettings.greedy_from_area_m2_per_robot:.0f} m2 of map or more per robot, "
+        "routes otherwise.",
     ),
 ]
 SearchOptT = Annotated[

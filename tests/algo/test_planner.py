@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -279,6 +281,20 @@ def test_a_greedy_assignment_gives_each_robot_its_best_region_as_gre_would(seed)
         )
         got = plan(known, starts, rng=np.random.default_rng(seed), settings=auto)
         assert [a.regions for a in got.assignments] == [a.regions for a in want.assignments]
+    # ... and on a map of at least greedy_from_area_m2_per_robot per robot, at any size.
+    area = known.area_m2
+    for per_robot, want in ((area / 3 * 0.99, p), (area / 3 * 1.01, routed), (None, routed)):
+        auto = PlannerSettings(
+            solver_solution_limit=20, assignment="auto", greedy_from_area_m2_per_robot=per_robot
+        )
+        assert auto.assigns_greedily(3, area) == (want is p)
+        got = plan(known, starts, rng=np.random.default_rng(seed), settings=auto)
+        assert [a.regions for a in got.assignments] == [a.regions for a in want.assignments]
+    assert not PlannerSettings(assignment="routes").assigns_greedily(100, 1e9)
+    assert PlannerSettings(assignment="greedy").assigns_greedily(1, 1.0)
+    for bad in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(SettingsError, match="greedy_from_area_m2_per_robot"):
+            PlannerSettings(assignment="auto", greedy_from_area_m2_per_robot=bad)
     with pytest.raises(SettingsError, match="assignment"):
         PlannerSettings(assignment="auction")  # type: ignore[arg-type]
     with pytest.raises(SettingsError, match="greedy_from_robots"):

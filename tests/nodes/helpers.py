@@ -27,11 +27,11 @@ from rgx.protocol import (
 from rgx.transport.bus import Bus
 
 
-def open_room(rows: int = 40, cols: int = 60) -> OccupancyGrid:
+def open_room(rows: int = 40, cols: int = 60, resolution: float = 0.1) -> OccupancyGrid:
     d = np.full((rows, cols), -1, np.int8)
     d[: rows // 2, :] = 0
     d[0, :] = d[:, 0] = d[:, -1] = 100
-    return OccupancyGrid(d, 0.1)
+    return OccupancyGrid(d, resolution)
 
 
 def map_msg(source: str, grid: OccupancyGrid, seq: int = 1, t: float = 0.0) -> MapUpdate:

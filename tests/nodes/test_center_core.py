@@ -131,6 +131,22 @@ def test_a_greedy_plans_regions_say_so_and_are_not_judged_for_abnormal_progress(
     assert routed.plan_request(1.0) is not None
 
 
+def test_the_auto_assignment_is_greedy_on_a_large_map_whatever_the_team_size():
+    # Two robots: routes on a 6 x 4 m room, greedy on a 100 x 100 m site (5,000 m2 per
+    # robot, over PlannerSettings.greedy_from_area_m2_per_robot).
+    for grid, greedy in ((open_room(), False), (open_room(200, 200, 0.5), True)):
+        core = CenterCore(CenterSettings(min_replan_interval_s=0.0), ROBOTS)
+        for robot in ROBOTS:
+            core.on_map(map_msg(robot, grid), 0.0)
+        core.on_pose(pose("r1", 1.0, 1.0), 0.0)
+        core.on_pose(pose("r2", 2.0, 1.0), 0.0)
+        core.on_command(Command(kind="start"), 0.0)
+        subs = plan_round(core, 0.0)
+        assert [s.greedy for s in subs] == [greedy, greedy]
+        assert core.plan_request(0.0) is None
+        assert core.settings.planner().assigns_greedily(2, grid.area_m2) == greedy
+
+
 def test_abnormal_progress_with_a_share_is_judged_against_the_expected_workload():
     # With abnormal_share, a long subtask must run over by that share of its estimate too:
     # 20 m over 200 m expected is within the estimate's error; 20 m over 30 m is not.
