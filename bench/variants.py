@@ -81,6 +81,7 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "guided": {"center": {"route_search": "guided"}},
     "greedyc": {"center": {"assignment": "greedy"}},
     "auto": {"center": {"assignment": "auto"}},
+    "routes": {"center": {"assignment": "routes"}},
     "mri0": {"center": {"min_replan_interval_s": 0.0}},
     # Session 26's two greedy-plan options, one at a time and both.
     "noabg": {"center": {"abnormal_when_greedy": False}},
@@ -102,8 +103,8 @@ _FIELDS = (
 )  # fmt: skip
 
 
-def run_case(case: tuple[str, str, int, int, str, bool]) -> dict[str, Any]:
-    method, map_name, robots, seed, variant, shared = case
+def run_case(case: tuple[str, str, int, int, str, bool, float]) -> dict[str, Any]:
+    method, map_name, robots, seed, variant, shared, time_cap_s = case
     import rgx.evaluation.simrun as simrun
     from rgx.center import CenterSettings
     from rgx.client import ClientSettings
@@ -136,6 +137,7 @@ def run_case(case: tuple[str, str, int, int, str, bool]) -> dict[str, Any]:
         seed=seed,
         compute_time="ignored",
         reference=False,
+        time_cap_s=time_cap_s,
     )
     record = simrun.TeamRun(spec, simrun.make_arena(spec), plan_fn=plan_fn).run().record
     out = {k: getattr(record, k) for k in _FIELDS}
@@ -214,6 +216,13 @@ def main() -> int:
         action="store_true",
         help="the variant's planner settings are the shared basis: every method gets them",
     )
+    ap.add_argument(
+        "--time-cap-s",
+        type=float,
+        default=TIME_CAP_S,
+        help="end each run at this simulated time; its record's curve and coverage say how "
+        f"far it got (--compare counts an unfinished run at {TIME_CAP_S:g} s)",
+    )
     ap.add_argument("--compare", nargs="+", type=Path, metavar="FILE")
     args = ap.parse_args()
     if args.compare:
@@ -223,7 +232,7 @@ def main() -> int:
         ap.error("--out is needed to run a variant")
     maps = args.maps.split(",")
     cases = [
-        (m, mp, int(k), int(s), args.variant, args.shared)
+        (m, mp, int(k), int(s), args.variant, args.shared, args.time_cap_s)
         for s in args.seeds.split(",")
         for mp in maps
         for k in args.robots.split(",")
