@@ -243,7 +243,8 @@ class CenterSettings(NodePlanning):
     Why the map's area as well (session 31): with 4 robots on the 200 x 200 m maps
     (10,000 m2 per robot) the routes fell far behind: the team knew 14.5% of the warehouse
     at 400 s against the greedy center's 26.2%, and 46.2% of the hospital at 800 s against
-    61.6% (seed 1). A routed robot's regions there are a quarter of the site, its route
+    61.6% (seed 1); on fresh seed 2, 29.9% against 54.2% and 52.6% against 61.3% at
+    800 s. A routed robot's regions there are a quarter of the site, its route
     grew to 380 m within 400 s, and the robots drove over known ground 41% of the time
     (20% greedy); on the small maps (at most 2,540 m2 of map, so at most 1,270 m2 per
     robot with 2) the routes are driven (3-7 center plans in a 4-robot run) and win
