@@ -756,13 +756,7 @@ class CenterCore:
             return [self.status_message(now)]
         out: list[Out] = []
         goal_mode = self.settings.centralized
-        greedy = (
-            not goal_mode
-            and self.merged is not None
-            and self.settings.planner().assigns_greedily(
-                len(self._in_flight_robots), self.merged.area_m2
-            )
-        )
+        greedy = outcome.greedy and not goal_mode
         for robot, part in zip(self._in_flight_robots, outcome.parts, strict=True):
             view = self.views[robot]
             if not view.alive:

@@ -173,6 +173,9 @@ class PlanOutcome:
     unattached: int = 0
     """Robots the plan could not join to its graph (no free way out of where the map says
     they stand): every region is unreachable for them."""
+    greedy: bool = False
+    """The plan gave each robot one region greedily (``PlannerSettings.assigns_greedily``),
+    not a route."""
 
     @property
     def complete(self) -> bool:
@@ -258,6 +261,7 @@ def run_plan(request: PlanRequest) -> PlanOutcome:
         stages_ms={k: 1000 * v for k, v in p.timings_s.items()},
         dropped=dict(Counter(reason.name for reason in p.viewpoints.dropped.values())),
         unattached=int(np.count_nonzero(~p.robot_attached)),
+        greedy=p.routes.solver == "greedy",
     )
 
 

@@ -100,6 +100,7 @@ def fake_outcome(request: PlanRequest, regions_per_robot: list[int]) -> PlanOutc
         rrg=RRG(RRGParams()),
         compute_s=0.001,
         stages_ms={},
+        greedy=request.settings.assigns_greedily(len(parts), request.grid.area_m2),
     )
 
 

@@ -120,6 +120,17 @@ def test_a_plan_crosses_to_a_worker_and_back_unchanged():
     assert [p.regions for p in here.parts] == [p.regions for p in there.parts]
 
 
+def test_a_plan_says_whether_it_assigned_greedily():
+    request = warm_up_request()
+    for assignment, greedy in (("greedy", True), ("routes", False)):
+        settings = replace(request.settings, assignment=assignment)
+        out = run_plan(replace(request, settings=settings))
+        assert out.greedy == greedy
+        assert pickle.loads(pickle.dumps(out)).greedy == greedy
+        if greedy:
+            assert all(p.regions <= 1 for p in out.parts)
+
+
 def test_a_worker_keeps_the_graph_between_plans_and_a_new_one_grows_its_own():
     first = warm_up_request()
     requests = [replace(first, plan_id=i, seed=i) for i in (1, 2, 3)]
